@@ -1,0 +1,39 @@
+"""ipblr-jax: randomized value functions with an informative prior (IP-BLR DQN) in JAX.
+
+The top level holds the pure, flax-free core that other JAX agents import:
+Bayesian linear regression with an informative prior (``ipblr_jax.blr``) and TD targets
+(``ipblr_jax.targets``). The agents and the training program live in
+``ipblr_jax.networks``, ``ipblr_jax.agents`` and ``ipblr_jax.train`` (flax, gymnax).
+"""
+
+from ipblr_jax.blr import (
+    BETA_MAX,
+    BETA_MIN,
+    RULES,
+    BLRPosterior,
+    FixedPointHistory,
+    beta_fixed_point,
+    blr_update,
+    kl_posterior_prior,
+    kl_predictive,
+    log_evidence,
+    thompson_sample,
+)
+from ipblr_jax.targets import td_targets
+
+__all__ = [
+    "BETA_MAX",
+    "BETA_MIN",
+    "RULES",
+    "BLRPosterior",
+    "FixedPointHistory",
+    "beta_fixed_point",
+    "blr_update",
+    "kl_posterior_prior",
+    "kl_predictive",
+    "log_evidence",
+    "td_targets",
+    "thompson_sample",
+]
+
+__version__ = "0.1.0"

@@ -1,0 +1,476 @@
+"""Bayesian linear regression with an informative prior (IP-BLR), as pure functions.
+
+The model (paper eq 3, 5): ``y = w^T phi + eps``, ``eps ~ N(0, 1/beta)``, with the prior
+``w ~ N(m_p, sigma^2 I)`` (Definition 1). Every function here handles ONE regression, or
+one agent's per-action set of regressions that share a single noise precision ``beta``.
+Seeds and hyperparameter points are added by the caller with ``jax.vmap``.
+
+Dimension letters: ``N`` rows passed in, ``M`` rows that count (the mask's ones), ``D``
+feature dim, ``A`` actions.
+
+Layouts accepted by every data function:
+
+* single: ``phi [N, D]``, ``y [N]``, ``prior_mean [D]``, ``mask [N]``;
+* per-action, one shared beta: ``phi [A, N, D]``, ``y [A, N]``, ``prior_mean [A, D]``,
+  ``mask [A, N]``. These are ``A`` independent regressions (``phi(s, a) = onehot(a) kron
+  phi(s)`` makes the Gram matrix block diagonal) whose beta update pools their sums.
+
+Numerics. Each call forms one Gram matrix ``G = Phi^T Phi`` and one eigendecomposition
+``G = V diag(lam) V^T`` per regression; every beta iteration is then O(D) for the mean
+and the trace and O(N D) for the residual (DESIGN.md section 1). Eigenvalues at or below
+``D * eps(dtype) * max(lam)`` are treated as exactly zero, and so is the projection of the
+data on their eigenvectors: the posterior never moves along a direction the data did not
+see. ``M - gamma`` is computed as ``(M - rank) + sum 1 / (1 + x)``. The computation runs in
+the inputs' floating dtype, promoted to at least float32: float32 on device by default,
+float64 when the caller enables x64 and passes float64 arrays. All products use
+``Precision.HIGHEST`` so that GPUs do not drop to TF32.
+"""
+
+from __future__ import annotations
+
+import math
+from numbers import Real
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.typing import ArrayLike
+
+BETA_MIN = 1e-6
+BETA_MAX = 1e8
+RULES = ("paper", "mackay")
+
+_HIGHEST = lax.Precision.HIGHEST
+
+
+class BLRPosterior(NamedTuple):
+    """The posterior ``N(m', S')`` of paper eq (7), with its eigenbasis for cheap draws.
+
+    Attributes:
+        mean: ``[..., D]`` posterior mean ``m'``.
+        cov: ``[..., D, D]`` posterior covariance ``S' = (I / sigma^2 + beta G)^-1``.
+        eigvecs: ``[..., D, D]`` orthonormal eigenvectors ``V`` of ``S'`` (columns).
+        stddev: ``[..., D]`` square roots of the eigenvalues of ``S'``,
+            ``sigma / sqrt(1 + sigma^2 beta lam)``; ``S' = V diag(stddev^2) V^T``.
+    """
+
+    mean: jax.Array
+    cov: jax.Array
+    eigvecs: jax.Array
+    stddev: jax.Array
+
+
+class FixedPointHistory(NamedTuple):
+    """Per-iteration record of Algorithm 2; entry ``k`` is taken at ``beta_k``.
+
+    Attributes:
+        beta: ``[num_iters + 1]``; ``beta[0]`` is the initial beta, ``beta[-1]`` the result.
+        mse: ``[num_iters + 1]`` ``||y - Phi m'(beta_k)||^2 / M``, pooled over actions.
+        trace: ``[num_iters + 1]`` ``T = Tr(Phi S'(beta_k) Phi^T)``, pooled over actions.
+        log_evidence: ``[num_iters + 1]`` ``log p(y | beta_k)``, summed over actions.
+        prior_mse: ``[]`` ``||y - Phi m_p||^2 / M``, the MSE of the prior mean itself.
+    """
+
+    beta: jax.Array
+    mse: jax.Array
+    trace: jax.Array
+    log_evidence: jax.Array
+    prior_mse: jax.Array
+
+
+class _Spectrum(NamedTuple):
+    """One regression after its single Gram matrix and eigendecomposition."""
+
+    phi: jax.Array  # [N, D], masked rows zeroed
+    y: jax.Array  # [N], masked rows zeroed
+    prior_mean: jax.Array  # [D]
+    eigvals: jax.Array  # [D], clipped at 0, unseen directions exactly 0
+    eigvecs: jax.Array  # [D, D]
+    proj: jax.Array  # [D], V^T Phi^T (y - Phi m_p), 0 on unseen directions
+    seen: jax.Array  # [D] bool
+    num_rows: jax.Array  # [] M, rows kept by the mask
+    rank: jax.Array  # [] number of seen directions
+    prior_sq_residual: jax.Array  # [] ||y - Phi m_p||^2
+
+
+class _Stats(NamedTuple):
+    """One regression's posterior quantities at one beta."""
+
+    mean: jax.Array  # [D]
+    stddev: jax.Array  # [D]
+    sq_residual: jax.Array  # [] R
+    trace: jax.Array  # [] T
+    dof_left: jax.Array  # [] M - gamma
+    log_evidence: jax.Array  # []
+
+
+# ----------------------------------------------------------------------------- checks
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, Real) or (isinstance(value, np.ndarray) and value.ndim == 0)
+
+
+def _check_scalar(name: str, value) -> None:
+    """Plain numbers must be positive; arrays must be scalars (traced ones are not read)."""
+    if _is_number(value):
+        if not float(value) > 0:
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+        return
+    shape = jnp.shape(value)
+    if shape != ():
+        raise ValueError(f"{name} must be a scalar, got shape {shape}")
+
+
+def _check_layout(phi, y, prior_mean, mask) -> bool:
+    """Validates shapes; returns True for the per-action ``[A, N, D]`` layout."""
+    phi_shape = jnp.shape(phi)
+    if len(phi_shape) not in (2, 3):
+        raise ValueError(f"phi must be [N, D] or [A, N, D], got shape {phi_shape}")
+    lead = phi_shape[:-1]
+    expected = {"y": lead, "prior_mean": phi_shape[:-2] + phi_shape[-1:]}
+    if mask is not None:
+        expected["mask"] = lead
+    given = {"y": y, "prior_mean": prior_mean, "mask": mask}
+    for name, shape in expected.items():
+        if jnp.shape(given[name]) != shape:
+            raise ValueError(
+                f"{name} must have shape {shape} for phi of shape {phi_shape}, "
+                f"got {jnp.shape(given[name])}"
+            )
+    return len(phi_shape) == 3
+
+
+def _check_iteration(num_iters, rule, beta_min, beta_max) -> None:
+    if not isinstance(num_iters, int) or num_iters < 0:
+        raise ValueError(f"num_iters must be a non-negative int, got {num_iters!r}")
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    if not 0 < beta_min <= beta_max:
+        raise ValueError(
+            f"need 0 < beta_min <= beta_max, got beta_min={beta_min}, beta_max={beta_max}"
+        )
+
+
+def _prepare(phi, y, prior_mean, sigma, beta, mask):
+    """Checks arguments and returns per-action arrays ``[A, N, D]`` in the compute dtype."""
+    per_action = _check_layout(phi, y, prior_mean, mask)
+    _check_scalar("sigma", sigma)
+    _check_scalar("beta", beta)
+    dtype = jnp.result_type(
+        jnp.asarray(phi).dtype, jnp.asarray(y).dtype, jnp.asarray(prior_mean).dtype,
+        jnp.float32,
+    )
+    phi = jnp.asarray(phi, dtype)
+    y = jnp.asarray(y, dtype)
+    prior_mean = jnp.asarray(prior_mean, dtype)
+    keep = jnp.ones(y.shape, bool) if mask is None else jnp.asarray(mask) > 0
+    if not per_action:
+        phi, y, prior_mean, keep = phi[None], y[None], prior_mean[None], keep[None]
+    sigma = jnp.asarray(sigma, dtype)
+    beta = jnp.asarray(beta, dtype)
+    return per_action, phi, y, prior_mean, keep, sigma, beta
+
+
+# ----------------------------------------------------------------------------- core
+
+
+def _spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Array):
+    """The one Gram matrix and eigendecomposition of a regression (``[N, D]`` inputs)."""
+    chex.assert_rank([phi, y, prior_mean, keep], [2, 1, 1, 1])
+    num_features = phi.shape[-1]
+    # where(), not a product: a dropped row with inf/NaN features must not leak in.
+    phi = jnp.where(keep[:, None], phi, 0)
+    y = jnp.where(keep, y, 0)
+    gram = jnp.matmul(phi.T, phi, precision=_HIGHEST)
+    eigvals, eigvecs = jnp.linalg.eigh(gram)
+    tol = num_features * jnp.finfo(phi.dtype).eps * jnp.max(eigvals)
+    seen = eigvals > tol
+    eigvals = jnp.where(seen, eigvals, 0)
+    prior_residual = y - jnp.matmul(phi, prior_mean, precision=_HIGHEST)
+    # V^T Phi^T (y - Phi m_p) rather than V^T (b - G m_p): no cancellation when m_p fits.
+    proj = jnp.matmul(
+        eigvecs.T, jnp.matmul(phi.T, prior_residual, precision=_HIGHEST),
+        precision=_HIGHEST,
+    )
+    return _Spectrum(
+        phi=phi,
+        y=y,
+        prior_mean=prior_mean,
+        eigvals=eigvals,
+        eigvecs=eigvecs,
+        proj=jnp.where(seen, proj, 0),
+        seen=seen,
+        num_rows=jnp.sum(keep).astype(phi.dtype),
+        rank=jnp.sum(seen).astype(phi.dtype),
+        prior_sq_residual=jnp.sum(prior_residual**2),
+    )
+
+
+def _stats(spec: _Spectrum, sigma: jax.Array, beta: jax.Array) -> _Stats:
+    """Posterior (eq 7) and evidence terms of one regression at one beta, O(N D)."""
+    var = sigma**2
+    x = var * beta * spec.eigvals
+    step = var * beta / (1 + x) * spec.proj  # V^T (m' - m_p)
+    mean = spec.prior_mean + jnp.matmul(spec.eigvecs, step, precision=_HIGHEST)
+    residual = spec.y - jnp.matmul(spec.phi, mean, precision=_HIGHEST)
+    sq_residual = jnp.sum(residual**2)
+    log_det = jnp.sum(jnp.log1p(x))  # log |I + sigma^2 beta G|
+    # Bishop (2006) eq 3.86 with the prior N(m_p, sigma^2 I).
+    log_evidence = 0.5 * (
+        spec.num_rows * (jnp.log(beta) - math.log(2 * math.pi))
+        - log_det
+        - beta * sq_residual
+        - jnp.sum(step**2) / var
+    )
+    return _Stats(
+        mean=mean,
+        stddev=sigma / jnp.sqrt(1 + x),
+        sq_residual=sq_residual,
+        trace=jnp.sum(var * spec.eigvals / (1 + x)),
+        dof_left=(spec.num_rows - spec.rank) + jnp.sum(jnp.where(spec.seen, 1 / (1 + x), 0)),
+        log_evidence=log_evidence,
+    )
+
+
+_spectra = jax.vmap(_spectrum)
+_all_stats = jax.vmap(_stats, in_axes=(0, None, None))
+
+
+def _next_beta(stats: _Stats, num_rows, beta, rule, beta_min, beta_max):
+    """One pooled beta update: eq (16) (``paper``) or MacKay's ``(M - gamma) / R``."""
+    sq_residual = jnp.sum(stats.sq_residual)
+    if rule == "paper":
+        # Tr(Sigma_y) with Sigma_y = I / beta + Phi S' Phi^T, the posterior predictive.
+        new = 2 * num_rows / (num_rows / beta + jnp.sum(stats.trace) + sq_residual)
+    else:
+        dof_left = jnp.sum(stats.dof_left)
+        new = jnp.where(sq_residual > 0, dof_left / jnp.where(sq_residual > 0, sq_residual, 1), beta_max)
+    new = jnp.where(num_rows > 0, new, beta)  # no data: nothing to learn
+    return jnp.clip(new, beta_min, beta_max)
+
+
+def _posterior(spec: _Spectrum, stats: _Stats) -> BLRPosterior:
+    eigvecs = spec.eigvecs
+    cov = jnp.einsum("...ij,...j,...kj->...ik", eigvecs, stats.stddev**2, eigvecs, precision=_HIGHEST)
+    return BLRPosterior(mean=stats.mean, cov=cov, eigvecs=eigvecs, stddev=stats.stddev)
+
+
+def _squeeze(tree, per_action: bool):
+    return tree if per_action else jax.tree.map(lambda a: a[0], tree)
+
+
+# ----------------------------------------------------------------------------- API
+
+
+def blr_update(
+    phi: ArrayLike,
+    y: ArrayLike,
+    prior_mean: ArrayLike,
+    sigma: ArrayLike,
+    beta: ArrayLike,
+    mask: ArrayLike | None = None,
+) -> BLRPosterior:
+    """The IP-BLR posterior, paper eq (7) with the prior ``N(prior_mean, sigma^2 I)``.
+
+    ``S' = (I / sigma^2 + beta Phi^T Phi)^-1``, ``m' = S' (m_p / sigma^2 + beta Phi^T y)``.
+
+    Args:
+        phi: ``[N, D]`` features, or ``[A, N, D]`` for A per-action regressions.
+        y: ``[N]`` (or ``[A, N]``) regression targets.
+        prior_mean: ``[D]`` (or ``[A, D]``) prior mean ``m_p``.
+        sigma: scalar prior standard deviation, ``> 0``.
+        beta: scalar noise precision, ``> 0``.
+        mask: optional ``[N]`` (or ``[A, N]``) row weights in {0, 1}; a zero row is
+            exactly a dropped row.
+
+    Returns:
+        The posterior; its fields have a leading ``A`` axis in the per-action layout.
+    """
+    per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(
+        phi, y, prior_mean, sigma, beta, mask
+    )
+    spec = _spectra(phi, y, prior_mean, keep)
+    return _squeeze(_posterior(spec, _all_stats(spec, sigma, beta)), per_action)
+
+
+def log_evidence(
+    phi: ArrayLike,
+    y: ArrayLike,
+    prior_mean: ArrayLike,
+    sigma: ArrayLike,
+    beta: ArrayLike,
+    mask: ArrayLike | None = None,
+) -> jax.Array:
+    """``log p(y | beta)``, the marginal likelihood ``N(y; Phi m_p, I / beta + sigma^2 Phi Phi^T)``.
+
+    Bishop (2006) eq 3.86 with the prior ``N(m_p, sigma^2 I)``; the corrected reading of
+    paper eq (14). In the per-action layout it is the sum over the A regressions.
+
+    Args: as :func:`blr_update`.
+
+    Returns:
+        ``[]`` the log evidence.
+    """
+    _, phi, y, prior_mean, keep, sigma, beta = _prepare(phi, y, prior_mean, sigma, beta, mask)
+    return jnp.sum(_all_stats(_spectra(phi, y, prior_mean, keep), sigma, beta).log_evidence)
+
+
+def beta_fixed_point(
+    phi: ArrayLike,
+    y: ArrayLike,
+    prior_mean: ArrayLike,
+    sigma: ArrayLike,
+    beta: ArrayLike,
+    *,
+    num_iters: int = 20,
+    rule: str = "paper",
+    mask: ArrayLike | None = None,
+    beta_min: float = BETA_MIN,
+    beta_max: float = BETA_MAX,
+) -> tuple[jax.Array, BLRPosterior, FixedPointHistory]:
+    """Algorithm 2: alternate the posterior (eq 7) and the noise precision update.
+
+    ``rule="paper"`` is eq (16), ``beta <- 2M / (Tr(Sigma_y) + ||y - Phi m'||^2)`` with
+    ``Sigma_y = I / beta + Phi S' Phi^T`` (a half-damped EM step in ``1 / beta``; the
+    evidence never decreases). ``rule="mackay"`` is ``beta <- (M - gamma) / R`` with
+    ``gamma = sum x / (1 + x)`` (Bishop eq 3.95). Both have the evidence's stationary point
+    ``beta (T + R) = M`` as their fixed point. In the per-action layout one beta is shared,
+    built from sums pooled over the actions. beta is clipped to ``[beta_min, beta_max]``
+    after every update.
+
+    Args:
+        phi, y, prior_mean, mask: as :func:`blr_update`.
+        sigma: scalar prior standard deviation, ``> 0``.
+        beta: scalar initial noise precision, ``> 0`` (warm start from the last update).
+        num_iters: static number of beta updates, ``>= 0``.
+        rule: ``"paper"`` or ``"mackay"``.
+        beta_min, beta_max: static clipping bounds for beta.
+
+    Returns:
+        ``(beta, posterior, history)``: the final ``[]`` beta, the posterior AT that beta,
+        and the :class:`FixedPointHistory` with ``[num_iters + 1]`` arrays.
+    """
+    _check_iteration(num_iters, rule, beta_min, beta_max)
+    per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(
+        phi, y, prior_mean, sigma, beta, mask
+    )
+    beta = jnp.clip(beta, beta_min, beta_max)
+    spec = _spectra(phi, y, prior_mean, keep)
+    num_rows = jnp.sum(spec.num_rows)
+    safe_rows = jnp.maximum(num_rows, 1)
+
+    def record(history, k, beta, stats):
+        return FixedPointHistory(
+            beta=history.beta.at[k].set(beta),
+            mse=history.mse.at[k].set(jnp.sum(stats.sq_residual) / safe_rows),
+            trace=history.trace.at[k].set(jnp.sum(stats.trace)),
+            log_evidence=history.log_evidence.at[k].set(jnp.sum(stats.log_evidence)),
+            prior_mse=history.prior_mse,
+        )
+
+    def body(k, carry):
+        beta, history = carry
+        stats = _all_stats(spec, sigma, beta)
+        history = record(history, k, beta, stats)
+        return _next_beta(stats, num_rows, beta, rule, beta_min, beta_max), history
+
+    empty = jnp.zeros(num_iters + 1, beta.dtype)
+    history = FixedPointHistory(
+        empty, empty, empty, empty, jnp.sum(spec.prior_sq_residual) / safe_rows
+    )
+    beta, history = lax.fori_loop(0, num_iters, body, (beta, history))
+    stats = _all_stats(spec, sigma, beta)
+    history = record(history, num_iters, beta, stats)
+    return beta, _squeeze(_posterior(spec, stats), per_action), history
+
+
+def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
+    """A draw ``w ~ N(m', S')``: ``w = m' + V (stddev * z)``, ``z ~ N(0, I)``, O(D^2).
+
+    Args:
+        key: a PRNG key.
+        posterior: a :class:`BLRPosterior` with ``mean [..., D]``.
+
+    Returns:
+        ``[..., D]`` the sample, in the dtype of ``posterior.mean``.
+    """
+    chex.assert_equal_shape([posterior.mean, posterior.stddev])
+    chex.assert_rank(posterior.eigvecs, posterior.mean.ndim + 1)
+    noise = jax.random.normal(key, posterior.mean.shape, posterior.stddev.dtype)
+    scaled = (posterior.stddev * noise).astype(posterior.eigvecs.dtype)
+    offset = jnp.einsum("...ij,...j->...i", posterior.eigvecs, scaled, precision=_HIGHEST)
+    return posterior.mean + offset.astype(posterior.mean.dtype)
+
+
+def kl_posterior_prior(
+    posterior: BLRPosterior, prior_mean: ArrayLike, sigma: ArrayLike
+) -> jax.Array:
+    """``KL(N(m', S') || N(m_p, sigma^2 I))``, the PAC-Bayes complexity term (paper eq 2).
+
+    ``1/2 sum_i [r_i - 1 - log r_i] + ||m' - m_p||^2 / (2 sigma^2)`` with ``r_i`` the
+    eigenvalues of ``S' / sigma^2`` (``r_i = 1 / (1 + x_i)`` for the posterior of eq 7).
+
+    Args:
+        posterior: ``mean [..., D]``.
+        prior_mean: ``[..., D]``.
+        sigma: scalar prior standard deviation.
+
+    Returns:
+        ``[...]`` one KL per regression (``[A]`` in the per-action layout).
+    """
+    _check_scalar("sigma", sigma)
+    if jnp.shape(prior_mean) != posterior.mean.shape:
+        raise ValueError(
+            f"prior_mean must have shape {posterior.mean.shape}, got {jnp.shape(prior_mean)}"
+        )
+    var = jnp.asarray(sigma, posterior.mean.dtype) ** 2
+    ratio = posterior.stddev**2 / var
+    mean_term = jnp.sum((posterior.mean - prior_mean) ** 2, axis=-1) / var
+    return 0.5 * (jnp.sum(ratio - 1 - jnp.log(ratio), axis=-1) + mean_term)
+
+
+def kl_predictive(
+    phi: ArrayLike,
+    posterior: BLRPosterior,
+    prior_mean: ArrayLike,
+    sigma: ArrayLike,
+    beta: ArrayLike,
+) -> jax.Array:
+    """``KL(P_q || J_q)`` per state-action: posterior vs prior predictive (paper eq 8).
+
+    ``v_P = 1/beta + phi^T S' phi``, ``v_J = 1/beta + sigma^2 |phi|^2``,
+    ``KL = 1/2 [log(v_J / v_P) + (v_P + ((m' - m_p)^T phi)^2) / v_J - 1]``.
+
+    Args:
+        phi: ``[N, D]`` (or ``[A, N, D]`` with a per-action posterior) features.
+        posterior: the posterior, ``mean [D]`` (or ``[A, D]``).
+        prior_mean: ``[D]`` (or ``[A, D]``).
+        sigma: scalar prior standard deviation.
+        beta: scalar noise precision.
+
+    Returns:
+        ``[N]`` (or ``[A, N]``) one KL per row.
+    """
+    phi = jnp.asarray(phi)
+    _check_layout(phi, phi[..., 0], prior_mean, None)
+    _check_scalar("sigma", sigma)
+    _check_scalar("beta", beta)
+    if posterior.mean.shape != jnp.shape(prior_mean):
+        raise ValueError(
+            f"posterior.mean must have shape {jnp.shape(prior_mean)}, "
+            f"got {posterior.mean.shape}"
+        )
+    dtype = posterior.mean.dtype
+    phi = phi.astype(dtype)
+    noise_var = 1 / jnp.asarray(beta, dtype)
+    coords = jnp.einsum("...nd,...de->...ne", phi, posterior.eigvecs, precision=_HIGHEST)
+    var_post = noise_var + jnp.sum((coords * posterior.stddev[..., None, :]) ** 2, axis=-1)
+    var_prior = noise_var + jnp.asarray(sigma, dtype) ** 2 * jnp.sum(phi**2, axis=-1)
+    shift = jnp.einsum(
+        "...nd,...d->...n", phi, posterior.mean - prior_mean, precision=_HIGHEST
+    )
+    return 0.5 * (jnp.log(var_prior / var_post) + (var_post + shift**2) / var_prior - 1)
