@@ -1,0 +1,127 @@
+"""Environments: gymnax ids, the paper's short names, and probe environments.
+
+The probe environments have Q-values known in closed form, for tests of the learners
+(as in rejax and bsuite): ``Probe-OneStep`` (one step, reward 1, so ``Q = 1``) and
+``Probe-TwoStep`` (reward 0 then 1, so ``Q(s0) = gamma`` and ``Q(s1) = 1``).
+"""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any
+
+import gymnax
+import jax
+import jax.numpy as jnp
+from flax import struct
+from gymnax.environments import environment, spaces
+
+# The paper's names (Section 6.1) and its episode limits.
+ALIASES = {"CartPole": "CartPole-v1", "MountainCar": "MountainCar-v0", "Acrobot": "Acrobot-v1"}
+PAPER_MAX_STEPS = {"CartPole-v1": 1000, "MountainCar-v0": 1000, "Acrobot-v1": 500}
+
+
+@struct.dataclass
+class ProbeState(environment.EnvState):
+    position: jax.Array
+
+
+@struct.dataclass
+class ProbeParams(environment.EnvParams):
+    max_steps_in_episode: int = 10
+
+
+class _Probe(environment.Environment[ProbeState, ProbeParams]):
+    """A chain of ``length`` states; reward 1 on leaving the last one, which terminates."""
+
+    length = 1
+
+    @property
+    def default_params(self) -> ProbeParams:
+        return ProbeParams()
+
+    @property
+    def name(self) -> str:
+        return f"Probe-{'OneStep' if self.length == 1 else 'TwoStep'}"
+
+    @property
+    def num_actions(self) -> int:
+        return 2
+
+    def _obs(self, position: jax.Array) -> jax.Array:
+        return jax.nn.one_hot(position, self.length, dtype=jnp.float32)
+
+    def step_env(self, key, state, action, params):
+        del key, action
+        terminated = state.position == self.length - 1
+        reward = terminated.astype(jnp.float32)
+        position = jnp.minimum(state.position + 1, self.length - 1)
+        state = ProbeState(time=state.time + 1, position=position)
+        return self._obs(position), state, reward, terminated, {}
+
+    def reset_env(self, key, params):
+        del key
+        state = ProbeState(time=0, position=jnp.int32(0))
+        return self._obs(state.position), state
+
+    def is_terminated(self, state, params):
+        return jnp.asarray(False)
+
+    def action_space(self, params=None):
+        return spaces.Discrete(2)
+
+    def observation_space(self, params):
+        return spaces.Box(0.0, 1.0, (self.length,), jnp.float32)
+
+
+class ProbeOneStep(_Probe):
+    length = 1
+
+
+class ProbeTwoStep(_Probe):
+    length = 2
+
+
+PROBES = {"Probe-OneStep": ProbeOneStep, "Probe-TwoStep": ProbeTwoStep}
+
+
+def known_env_ids() -> list[str]:
+    return sorted(set(gymnax.registered_envs) | set(PROBES) | set(ALIASES))
+
+
+def resolve_env_id(name: str) -> str:
+    """The gymnax id for a short name or id; ``ValueError`` naming the allowed ones."""
+    env_id = ALIASES.get(name, name)
+    if env_id in PROBES or env_id in gymnax.registered_envs:
+        return env_id
+    close = difflib.get_close_matches(name, known_env_ids(), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise ValueError(
+        f"unknown env {name!r}{hint}; allowed: CartPole, MountainCar, Acrobot or a gymnax "
+        f"id with discrete actions: {', '.join(sorted(gymnax.registered_envs))}"
+    )
+
+
+def make_env(env_id: str, max_steps_in_episode: int) -> tuple[Any, Any]:
+    """The environment and its params with the episode limit set; checks discreteness."""
+    if env_id in PROBES:
+        env = PROBES[env_id]()
+        params = env.default_params
+    else:
+        env, params = gymnax.make(env_id)
+    params = params.replace(max_steps_in_episode=max_steps_in_episode)
+    if not isinstance(env.action_space(params), spaces.Discrete):
+        raise ValueError(
+            f"env {env_id!r} has continuous actions; the agents here need discrete "
+            "actions (e.g. CartPole-v1, MountainCar-v0, Acrobot-v1)"
+        )
+    return env, params
+
+
+def default_max_steps(env_id: str) -> int:
+    """The paper's episode limit where it gives one, else the env's own default."""
+    if env_id in PAPER_MAX_STEPS:
+        return PAPER_MAX_STEPS[env_id]
+    if env_id in PROBES:
+        return ProbeParams().max_steps_in_episode
+    return int(gymnax.make(env_id)[1].max_steps_in_episode)

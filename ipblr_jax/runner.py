@@ -1,0 +1,285 @@
+"""The host loop over chunks: sharding, episode budget, evaluation, metrics, timing.
+
+Everything per step happens on device inside :mod:`ipblr_jax.train`; this loop only
+moves whole chunks' metrics to the host, which gives progress reports, early stopping on
+an episode budget and checkpoints at no cost inside the scan.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax.train import Program, TrainState, build_program, point_sharding
+
+EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One compiled sweep: ``H`` hyperparameter points times ``seeds`` seeds.
+
+    Attributes:
+        static: the compiled-in config.
+        hparams: the ``H`` hyperparameter points (plain floats).
+        seeds: seeds per point; seed ``i`` uses ``fold_in(key(seed), i)`` at every point.
+        seed: the base seed.
+        steps: env-step budget per point, warm-up included (rounded up to whole blocks).
+        episodes: stop once every point has finished this many episodes (0: no limit).
+        eval_every: evaluate greedily every this many env steps (at chunk ends).
+        chunk_blocks: BLR blocks per jitted chunk (at most).
+    """
+
+    static: StaticConfig
+    hparams: tuple[HParams, ...]
+    seeds: int = 5
+    seed: int = 0
+    steps: int = 100_000
+    episodes: int = 0
+    eval_every: int = 10_000
+    chunk_blocks: int = 5
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+        if self.steps < self.static.warmup + self.static.blr_every:
+            raise ValueError(
+                f"steps must be >= warmup + blr_every = "
+                f"{self.static.warmup + self.static.blr_every}, got {self.steps}"
+            )
+        if self.episodes < 0 or self.eval_every < 1 or self.chunk_blocks < 1:
+            raise ValueError("episodes must be >= 0, eval_every and chunk_blocks >= 1")
+        for hp in self.hparams:
+            hp.validate()
+
+    @property
+    def num_blocks(self) -> int:
+        return math.ceil((self.steps - self.static.warmup) / self.static.blr_every)
+
+    @property
+    def blocks_per_chunk(self) -> int:
+        # As even as possible, so that the last chunk has the same shape (one compile).
+        chunks = math.ceil(self.num_blocks / min(self.chunk_blocks, self.num_blocks))
+        return math.ceil(self.num_blocks / chunks)
+
+    @property
+    def num_chunks(self) -> int:
+        return math.ceil(self.num_blocks / self.blocks_per_chunk)
+
+    @property
+    def total_steps(self) -> int:
+        blocks = self.num_chunks * self.blocks_per_chunk
+        return self.static.warmup + blocks * self.static.blr_every
+
+
+@dataclasses.dataclass
+class Progress:
+    """What the host knows after a chunk (passed to the progress callback)."""
+
+    chunk: int
+    num_chunks: int
+    steps: int
+    total_steps: int
+    episodes_min: int
+    recent_return: float
+    steps_per_s: float
+    elapsed_s: float
+
+
+class Run:
+    """A sweep's device state and host-side metrics; ``run()`` drives it to the end."""
+
+    def __init__(self, spec: RunSpec):
+        self.spec = spec
+        self.num_points = len(spec.hparams) * spec.seeds
+        self.sharding, self.padded = point_sharding(self.num_points)
+        self.program: Program = build_program(spec.static, spec.blocks_per_chunk)
+        self.compiled: dict[str, object] = {}
+        self.compile_s = 0.0
+        self.run_s = 0.0
+        self.chunks_done = 0
+        self.steps_done = 0
+        self.state: TrainState | None = None
+        self.host = _HostMetrics(self.padded)
+
+    # -- points ---------------------------------------------------------------
+    def point_hparams(self) -> HParams:
+        """``[P_padded]`` stacked hyperparameters; point ``p = h * seeds + s``."""
+        rows = [hp for hp in self.spec.hparams for _ in range(self.spec.seeds)]
+        rows += [rows[0]] * (self.padded - len(rows))
+        stacked = HParams(*(np.asarray(col, np.float32) for col in zip(*rows)))
+        return jax.device_put(stacked, self.sharding)
+
+    def point_keys(self) -> jax.Array:
+        base = jax.random.key(self.spec.seed)
+        seed_index = np.arange(self.padded) % self.spec.seeds
+        seed_index[self.num_points :] = 0
+        keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(seed_index))
+        return jax.device_put(keys, self.sharding)
+
+    # -- compiled calls (compile time measured apart from run time) ------------
+    def _call(self, name: str, *args):
+        if name not in self.compiled:
+            start = time.perf_counter()
+            self.compiled[name] = getattr(self.program, name).lower(*args).compile()
+            self.compile_s += time.perf_counter() - start
+        start = time.perf_counter()
+        out = self.compiled[name](*args)
+        jax.block_until_ready(out)
+        self.run_s += time.perf_counter() - start
+        return out
+
+    def start(self) -> None:
+        hp = self.point_hparams()
+        self.state = self._call("init", hp, self.point_keys())
+        self.state, steps = self._call("warmup", hp, self.state)
+        self.steps_done = self.spec.static.warmup
+        self.host.add_steps(jax.device_get(steps), offset=0)
+
+    def run_chunk(self) -> None:
+        hp = self.point_hparams()
+        start_step = self.steps_done
+        self.state, blocks = self._call("chunk", hp, self.state)
+        blocks = jax.device_get(blocks)
+        self.host.add_blocks(blocks, start_step, self.spec.static.blr_every)
+        self.chunks_done += 1
+        self.steps_done += self.spec.blocks_per_chunk * self.spec.static.blr_every
+        if self.steps_done // self.spec.eval_every > start_step // self.spec.eval_every:
+            self.evaluate()
+
+    def evaluate(self) -> None:
+        base = jax.random.fold_in(jax.random.key(self.spec.seed + EVAL_KEY_OFFSET), self.steps_done)
+        keys = jax.device_put(jax.random.split(base, self.padded), self.sharding)
+        returns = self._call("evaluate", self.state, keys)
+        self.host.add_eval(self.steps_done, np.asarray(jax.device_get(returns)))
+
+    @property
+    def finished(self) -> bool:
+        if self.chunks_done >= self.spec.num_chunks:
+            return True
+        if self.spec.episodes:
+            counts = self.host.episode_counts()[: self.num_points]
+            return bool(np.all(counts >= self.spec.episodes))
+        return False
+
+    def progress(self) -> Progress:
+        counts = self.host.episode_counts()[: self.num_points]
+        return Progress(
+            chunk=self.chunks_done,
+            num_chunks=self.spec.num_chunks,
+            steps=self.steps_done,
+            total_steps=self.spec.total_steps,
+            episodes_min=int(counts.min()),
+            recent_return=self.host.recent_return(self.num_points),
+            steps_per_s=self.steps_done * self.num_points / max(self.run_s, 1e-9),
+            elapsed_s=self.run_s + self.compile_s,
+        )
+
+    def run(self, on_chunk: Callable[[Run], None] | None = None) -> dict[str, np.ndarray]:
+        if self.state is None:
+            self.start()
+        while not self.finished:
+            self.run_chunk()
+            if on_chunk is not None:
+                on_chunk(self)
+        if not self.host.eval_step or self.host.eval_step[-1] != self.steps_done:
+            self.evaluate()
+        return self.metrics()
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        """Per-point arrays with a leading ``[H, S]``; see the README for the keys."""
+        shape = (len(self.spec.hparams), self.spec.seeds)
+        out = self.host.arrays(self.num_points, self.spec.episodes)
+        out = {
+            k: (v.reshape(shape + v.shape[1:]) if k not in _SHARED else v)
+            for k, v in out.items()
+        }
+        failures = np.asarray(jax.device_get(self.state.blr_failures))[: self.num_points]
+        out["blr_failures"] = failures.reshape(shape)
+        return out
+
+
+_SHARED = ("block_step", "eval_step")
+
+
+class _HostMetrics:
+    """Chunks' metrics gathered on the host, as plain NumPy (easy to checkpoint)."""
+
+    def __init__(self, padded: int):
+        self.padded = padded
+        self.episodes: list[list[tuple[int, float, int]]] = [[] for _ in range(padded)]
+        self.block_step: list[int] = []
+        self.head: dict[str, list[np.ndarray]] = {}
+        self.loss: list[np.ndarray] = []
+        self.eval_step: list[int] = []
+        self.eval_return: list[np.ndarray] = []
+
+    def add_steps(self, steps, offset: int) -> None:
+        """``steps``: StepMetrics with ``[P, K]`` fields, K steps from ``offset``."""
+        done = np.asarray(steps.done)
+        for p, k in zip(*np.nonzero(done)):
+            self.episodes[p].append(
+                (offset + int(k) + 1, float(steps.episode_return[p, k]),
+                 int(steps.episode_length[p, k]))
+            )
+
+    def add_blocks(self, blocks, start_step: int, block_len: int) -> None:
+        num_blocks = blocks.loss.shape[1]
+        for b in range(num_blocks):
+            offset = start_step + b * block_len
+            self.block_step.append(offset)
+            self.add_steps(jax.tree.map(lambda x: x[:, b], blocks.steps), offset)
+        for name, value in blocks.head._asdict().items():
+            self.head.setdefault(name, []).append(np.asarray(value))
+        self.loss.append(np.asarray(blocks.loss))
+
+    def add_eval(self, step: int, returns: np.ndarray) -> None:
+        self.eval_step.append(step)
+        self.eval_return.append(returns.mean(axis=-1))
+
+    def episode_counts(self) -> np.ndarray:
+        return np.array([len(e) for e in self.episodes])
+
+    def recent_return(self, num_points: int, window: int = 20) -> float:
+        recent = [r for e in self.episodes[:num_points] for _, r, _ in e[-window:]]
+        return float(np.mean(recent)) if recent else float("nan")
+
+    def arrays(self, num_points: int, episode_limit: int) -> dict[str, np.ndarray]:
+        episodes = [e[:episode_limit] if episode_limit else e for e in self.episodes]
+        episodes = episodes[:num_points]
+        longest = max((len(e) for e in episodes), default=0)
+        ep_return = np.full((num_points, longest), np.nan, np.float32)
+        ep_length = np.zeros((num_points, longest), np.int32)
+        ep_end = np.zeros((num_points, longest), np.int64)
+        for p, eps in enumerate(episodes):
+            for i, (end, ret, length) in enumerate(eps):
+                ep_end[p, i], ep_return[p, i], ep_length[p, i] = end, ret, length
+        out = {
+            "episode_return": ep_return,
+            "episode_length": ep_length,
+            "episode_end_step": ep_end,
+            "episode_count": np.array([len(e) for e in episodes], np.int32),
+            "block_step": np.asarray(self.block_step, np.int64),
+            "loss": _cat(self.loss, num_points),
+            "eval_step": np.asarray(self.eval_step, np.int64),
+            "eval_return": (
+                np.stack(self.eval_return, axis=1)[:num_points]
+                if self.eval_return else np.zeros((num_points, 0), np.float32)
+            ),
+        }
+        for name, values in self.head.items():
+            out[name] = _cat(values, num_points)
+        return out
+
+
+def _cat(values: Sequence[np.ndarray], num_points: int) -> np.ndarray:
+    if not values:
+        return np.zeros((num_points, 0), np.float32)
+    return np.concatenate(values, axis=1)[:num_points]

@@ -1,0 +1,313 @@
+"""The training program: Algorithm 1 as one jitted ``lax.scan``, vmapped over points.
+
+A *point* is one (hyperparameter point, seed) pair; ``P = H * S`` points run in one
+compiled call, sharded over every local device along the point axis.
+
+Loop shape (DESIGN.md section 2):
+
+* ``warmup``: ``static.warmup`` env steps that act with the initial policy and fill the
+  replay buffer, with no learning;
+* a *block*: one BLR head update (Algorithm 2, between two scans, never under a
+  ``lax.cond``) followed by ``static.blr_every`` env steps, each with one Thompson draw,
+  one env step, one buffer write and one Adam step on a minibatch;
+* a *chunk*: ``lax.scan`` over ``chunk_blocks`` blocks; the host loops over chunks.
+
+So the first BLR update runs right after the warm-up, and then every ``blr_every`` steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax import lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ipblr_jax import agents, blr
+from ipblr_jax.agents import Batch, HeadMetrics
+from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax.envs import make_env
+
+PyTree = Any
+
+
+class TrainState(NamedTuple):
+    """One point's whole training state (a vmapped axis is added in front)."""
+
+    params: PyTree
+    target_params: PyTree
+    opt_state: PyTree
+    posterior: blr.BLRPosterior  # [A, D], [A, D, D]
+    beta: jax.Array  # [] noise precision, warm-started across BLR updates
+    buffer: Batch  # ring buffer, [buffer_size, ...]
+    env_state: PyTree
+    obs: jax.Array  # [obs_dim]
+    episode_return: jax.Array  # [] running return of the current episode
+    episode_length: jax.Array  # [] int32
+    step: jax.Array  # [] int32, env steps taken
+    key: jax.Array  # typed PRNG key
+    blr_failures: jax.Array  # [] int32, rejected non-finite BLR updates
+
+
+class StepMetrics(NamedTuple):
+    """Per env step: the episode that ended there, if any, and the TD loss."""
+
+    done: jax.Array  # [] bool
+    episode_return: jax.Array  # [] return of the episode ending here (else 0)
+    episode_length: jax.Array  # [] int32
+    loss: jax.Array  # []
+
+
+class BlockMetrics(NamedTuple):
+    head: HeadMetrics  # the BLR update that opens the block
+    loss: jax.Array  # [] mean TD loss over the block's steps
+    steps: StepMetrics  # [blr_every] per step
+
+
+@dataclasses.dataclass(frozen=True)
+class Env:
+    """The gymnax env and its params, with the sizes the program needs."""
+
+    env: Any
+    params: Any
+    obs_dim: int
+    num_actions: int
+
+    @classmethod
+    def make(cls, static: StaticConfig) -> Env:
+        env, params = make_env(static.env_id, static.max_steps_in_episode)
+        obs_shape = env.observation_space(params).shape
+        return cls(env, params, int(np.prod(obs_shape)), int(env.action_space(params).n))
+
+
+def _flat_obs(obs: jax.Array) -> jax.Array:
+    return jnp.reshape(obs, (-1,)).astype(jnp.float32)
+
+
+# --------------------------------------------------------------------- per point
+
+
+def init_state(static: StaticConfig, env: Env, hp: HParams, key: jax.Array) -> TrainState:
+    """A fresh state for one point; ``key`` is that point's seed key."""
+    key, key_net, key_env = jax.random.split(key, 3)
+    module = agents.network(static, env.num_actions)
+    params = module.init(key_net, jnp.zeros((env.obs_dim,)))
+    obs, env_state = env.env.reset(key_env, env.params)
+    size = static.buffer_size
+    buffer = Batch(
+        obs=jnp.zeros((size, env.obs_dim)),
+        action=jnp.zeros((size,), jnp.int32),
+        reward=jnp.zeros((size,)),
+        next_obs=jnp.zeros((size, env.obs_dim)),
+        terminated=jnp.zeros((size,), bool),
+    )
+    return TrainState(
+        params=params,
+        target_params=params,
+        opt_state=agents.optimizer(hp.lr).init(params),
+        posterior=agents.initial_posterior(static, env.num_actions, hp.sigma),
+        beta=jnp.asarray(hp.beta, jnp.float32),
+        buffer=buffer,
+        env_state=env_state,
+        obs=_flat_obs(obs),
+        episode_return=jnp.zeros(()),
+        episode_length=jnp.zeros((), jnp.int32),
+        step=jnp.zeros((), jnp.int32),
+        key=key,
+        blr_failures=jnp.zeros((), jnp.int32),
+    )
+
+
+def _write(buffer: Batch, index, transition: Batch) -> Batch:
+    return jax.tree.map(lambda b, x: b.at[index].set(x), buffer, transition)
+
+
+def _sample_minibatch(buffer: Batch, filled, key, size: int) -> Batch:
+    # randint, never a permutation: the minibatch is the hot path (DESIGN.md section 4).
+    index = jax.random.randint(key, (size,), 0, filled)
+    return jax.tree.map(lambda b: b[index], buffer)
+
+
+def _sample_training_set(buffer: Batch, filled, key, size: int) -> Batch:
+    """``size`` distinct transitions, uniform over the filled part of the buffer."""
+    capacity = buffer.reward.shape[0]
+    noise = jax.random.uniform(key, (capacity,))
+    noise = jnp.where(jnp.arange(capacity) < filled, noise, 2.0)
+    _, index = lax.top_k(-noise, size)
+    return jax.tree.map(lambda b: b[index], buffer)
+
+
+def env_step(
+    static: StaticConfig, env: Env, hp: HParams, state: TrainState, learn: bool
+) -> tuple[TrainState, StepMetrics]:
+    """One step of Algorithm 1 (lines 6-13 and 18) for one point."""
+    module = agents.network(static, env.num_actions)
+    key, key_act, key_env, key_batch, key_loss = jax.random.split(state.key, 5)
+    action = agents.act(
+        static, module, state.params, state.posterior, hp, state.step, key_act,
+        state.obs, env.num_actions,
+    )
+    obs, env_state, reward, terminated, truncated, info = env.env.step(
+        key_env, state.env_state, action, env.params
+    )
+    # On truncation gymnax has already reset: bootstrap from the final observation.
+    transition = Batch(
+        state.obs, action, jnp.asarray(reward, jnp.float32),
+        _flat_obs(info["final_observation"]), jnp.asarray(terminated, bool),
+    )
+    buffer = _write(state.buffer, state.step % static.buffer_size, transition)
+    step = state.step + 1
+    params, opt_state, loss = state.params, state.opt_state, jnp.zeros(())
+    if learn:
+        filled = jnp.minimum(step, static.buffer_size)
+        batch = _sample_minibatch(buffer, filled, key_batch, static.batch_size)
+        loss, grads = jax.value_and_grad(agents.td_loss, argnums=2)(
+            static, module, params, state.target_params, state.posterior, hp, batch,
+            key_loss,
+        )
+        updates, opt_state = agents.optimizer(hp.lr).update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+    done = jnp.logical_or(terminated, truncated)
+    # Algorithm 1 line 18, per point: theta^- <- theta at every episode end.
+    target_params = jax.tree.map(
+        lambda new, old: jnp.where(done, new, old), params, state.target_params
+    )
+    episode_return = state.episode_return + reward
+    episode_length = state.episode_length + 1
+    metrics = StepMetrics(
+        done=done,
+        episode_return=jnp.where(done, episode_return, 0.0),
+        episode_length=jnp.where(done, episode_length, 0),
+        loss=loss,
+    )
+    state = state._replace(
+        params=params,
+        target_params=target_params,
+        opt_state=opt_state,
+        buffer=buffer,
+        env_state=env_state,
+        obs=_flat_obs(obs),
+        episode_return=jnp.where(done, 0.0, episode_return),
+        episode_length=jnp.where(done, 0, episode_length),
+        step=step,
+        key=key,
+    )
+    return state, metrics
+
+
+def blr_step(
+    static: StaticConfig, env: Env, hp: HParams, state: TrainState
+) -> tuple[TrainState, HeadMetrics]:
+    """The BLR head update of one point (a no-op for noisynet and dqn)."""
+    if not static.is_blr:
+        return state, agents.no_head_metrics()
+    key, key_sample = jax.random.split(state.key)
+    filled = jnp.minimum(state.step, static.buffer_size)
+    batch = _sample_training_set(state.buffer, filled, key_sample, static.blr_size)
+    module = agents.network(static, env.num_actions)
+    posterior, beta, metrics = agents.head_update(
+        static, module, state.params, state.target_params, state.posterior, state.beta,
+        hp, batch,
+    )
+    state = state._replace(
+        posterior=posterior, beta=beta, key=key,
+        blr_failures=state.blr_failures + metrics.failed,
+    )
+    return state, metrics
+
+
+def warmup(static: StaticConfig, env: Env, hp: HParams, state: TrainState):
+    """``static.warmup`` steps that fill the buffer, without learning."""
+
+    def body(state, _):
+        return env_step(static, env, hp, state, learn=False)
+
+    return lax.scan(body, state, length=static.warmup)
+
+
+def chunk(static: StaticConfig, env: Env, chunk_blocks: int, hp: HParams, state):
+    """``chunk_blocks`` blocks: each a BLR update, then ``blr_every`` learning steps."""
+
+    def steps(state, _):
+        return env_step(static, env, hp, state, learn=True)
+
+    def block(state, _):
+        state, head = blr_step(static, env, hp, state)
+        state, step_metrics = lax.scan(steps, state, length=static.blr_every)
+        return state, BlockMetrics(head, jnp.mean(step_metrics.loss), step_metrics)
+
+    return lax.scan(block, state, length=chunk_blocks)
+
+
+def evaluate(static: StaticConfig, env: Env, state: TrainState, key: jax.Array):
+    """Greedy returns ``[eval_episodes]``: posterior mean / noise-free net / epsilon 0."""
+    module = agents.network(static, env.num_actions)
+    keys = jax.random.split(key, static.eval_episodes)
+
+    def episode(key):
+        key_reset, key_steps = jax.random.split(key)
+        obs, env_state = env.env.reset(key_reset, env.params)
+
+        def body(carry, step_key):
+            obs, env_state, total, running = carry
+            q = agents.greedy_q(static, module, state.params, state.posterior, _flat_obs(obs))
+            action = jnp.argmax(q).astype(jnp.int32)
+            obs, env_state, reward, terminated, truncated, _ = env.env.step(
+                step_key, env_state, action, env.params
+            )
+            total = total + jnp.where(running, reward, 0.0)
+            running = running & ~(terminated | truncated)
+            return (obs, env_state, total, running), None
+
+        step_keys = jax.random.split(key_steps, static.max_steps_in_episode)
+        init = (obs, env_state, jnp.zeros(()), jnp.ones((), bool))
+        (_, _, total, _), _ = lax.scan(body, init, step_keys)
+        return total
+
+    return jax.vmap(episode)(keys)
+
+
+# --------------------------------------------------------------------- compiled program
+
+
+class Program(NamedTuple):
+    """The jitted, vmapped functions of one static config (all over the point axis)."""
+
+    init: Any
+    warmup: Any
+    chunk: Any
+    evaluate: Any
+    env: Env
+
+
+@functools.lru_cache(maxsize=16)
+def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
+    """Compiles lazily; cached per static config, so tests and sweeps reuse it."""
+    env = Env.make(static)
+    vmapped = dict(
+        init=jax.vmap(functools.partial(init_state, static, env)),
+        warmup=jax.vmap(functools.partial(warmup, static, env)),
+        chunk=jax.vmap(functools.partial(chunk, static, env, chunk_blocks)),
+        evaluate=jax.vmap(functools.partial(evaluate, static, env)),
+    )
+    return Program(
+        init=jax.jit(vmapped["init"]),
+        warmup=jax.jit(vmapped["warmup"], donate_argnums=1),
+        chunk=jax.jit(vmapped["chunk"], donate_argnums=1),
+        evaluate=jax.jit(vmapped["evaluate"]),
+        env=env,
+    )
+
+
+def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
+    """The sharding of the point axis over all local devices, and the padded size."""
+    devices = jax.local_devices()
+    padded = -(-num_points // len(devices)) * len(devices)
+    mesh = Mesh(np.asarray(devices), ("points",))
+    return NamedSharding(mesh, PartitionSpec("points")), padded
