@@ -73,8 +73,11 @@ class StaticConfig:
         env_id: gymnax id (or a probe env id).
         max_steps_in_episode: the episode time limit (truncation, bootstrapped through).
         agent: one of ``AGENTS``.
-        prior: BLR prior mean, ``informative`` (last posterior mean) or ``zero``.
-        beta_rule: ``fixed``, or Algorithm 2 with ``paper`` (eq 16) or ``mackay``.
+        prior: BLR prior mean, ``informative`` (last posterior mean) or ``zero``;
+            ``None`` takes the agent's own (ipblr: informative, bdqn: zero). Always
+            ``None`` for noisynet and dqn, which have no BLR head.
+        beta_rule: ``fixed``, or Algorithm 2 with ``paper`` (eq 16) or ``mackay``;
+            ``None`` takes the agent's own (ipblr: paper, bdqn: fixed).
         hidden: torso hidden width (paper: 50).
         feature_dim: ``D``, the torso's output width (paper: 256).
         activation: the torso's last activation, ``tanh`` or ``relu``.
@@ -93,8 +96,8 @@ class StaticConfig:
     env_id: str = "CartPole-v1"
     max_steps_in_episode: int = 1000
     agent: str = "ipblr"
-    prior: str = "informative"
-    beta_rule: str = "paper"
+    prior: str | None = None
+    beta_rule: str | None = None
     hidden: int = 50
     feature_dim: int = 256
     activation: str = "tanh"
@@ -110,10 +113,18 @@ class StaticConfig:
     beta_max: float = 1e8
 
     def __post_init__(self) -> None:
-        choices = {
-            "agent": AGENTS, "prior": PRIORS, "beta_rule": BETA_RULES,
-            "activation": ACTIVATIONS,
-        }
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}")
+        if self.agent in AGENT_HEAD:
+            prior, rule = AGENT_HEAD[self.agent]
+            object.__setattr__(self, "prior", self.prior or prior)
+            object.__setattr__(self, "beta_rule", self.beta_rule or rule)
+        else:
+            object.__setattr__(self, "prior", None)
+            object.__setattr__(self, "beta_rule", None)
+        choices = {"activation": ACTIVATIONS}
+        if self.is_blr:
+            choices.update(prior=PRIORS, beta_rule=BETA_RULES)
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(

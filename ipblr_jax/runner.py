@@ -193,6 +193,41 @@ class Run:
             self.evaluate()
         return self.metrics()
 
+    # -- checkpoints ----------------------------------------------------------
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The whole run as flat NumPy arrays: device state, host metrics, counters."""
+        leaves = jax.tree.leaves(_unwrap_keys(jax.device_get(self.state)))
+        out = {f"state/{i:04d}": np.asarray(leaf) for i, leaf in enumerate(leaves)}
+        out.update({f"host/{k}": v for k, v in self.host.snapshot().items()})
+        out["counters"] = np.array([self.chunks_done, self.steps_done], np.int64)
+        out["seconds"] = np.array([self.compile_s, self.run_s], np.float64)
+        return out
+
+    def restore(self, data: dict[str, np.ndarray]) -> None:
+        """Inverse of :meth:`snapshot`; ``ValueError`` when the shapes do not match."""
+        template = jax.eval_shape(self.program.init, self.point_hparams(), self.point_keys())
+        template = _unwrap_keys(template)
+        leaves, treedef = jax.tree.flatten(template)
+        saved = sorted(k for k in data if k.startswith("state/"))
+        if len(saved) != len(leaves):
+            raise ValueError(f"checkpoint holds {len(saved)} state arrays, expected {len(leaves)}")
+        restored = []
+        for name, leaf in zip(saved, leaves):
+            value = np.asarray(data[name])
+            if value.shape != leaf.shape or value.dtype != leaf.dtype:
+                raise ValueError(
+                    f"checkpoint array {name} is {value.dtype}{list(value.shape)}, "
+                    f"expected {leaf.dtype}{list(leaf.shape)}"
+                )
+            restored.append(value)
+        state = _wrap_keys(jax.tree.unflatten(treedef, restored))
+        self.state = jax.device_put(state, self.sharding)
+        self.host = _HostMetrics.from_snapshot(
+            self.padded, {k[5:]: v for k, v in data.items() if k.startswith("host/")}
+        )
+        self.chunks_done, self.steps_done = (int(v) for v in data["counters"])
+        self.compile_s, self.run_s = (float(v) for v in data["seconds"])
+
     def metrics(self) -> dict[str, np.ndarray]:
         """Per-point arrays with a leading ``[H, S]``; see the README for the keys."""
         shape = (len(self.spec.hparams), self.spec.seeds)
@@ -209,6 +244,41 @@ class Run:
 _SHARED = ("block_step", "eval_step")
 
 
+def _is_key(x) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+class _KeyData:
+    """A typed key's raw data, tagged so that :func:`_wrap_keys` can rebuild it."""
+
+    def __init__(self, data):
+        self.data = data
+
+
+jax.tree_util.register_pytree_node(
+    _KeyData, lambda k: ((k.data,), None), lambda _, children: _KeyData(children[0])
+)
+
+
+def _unwrap_keys(tree):
+    def unwrap(x):
+        if not _is_key(x):
+            return x
+        if isinstance(x, jax.ShapeDtypeStruct):
+            return _KeyData(jax.eval_shape(jax.random.key_data, x))
+        return _KeyData(np.asarray(jax.random.key_data(x)))
+
+    return jax.tree.map(unwrap, tree, is_leaf=_is_key)
+
+
+def _wrap_keys(tree):
+    return jax.tree.map(
+        lambda x: jax.random.wrap_key_data(x.data) if isinstance(x, _KeyData) else x,
+        tree,
+        is_leaf=lambda x: isinstance(x, _KeyData),
+    )
+
+
 class _HostMetrics:
     """Chunks' metrics gathered on the host, as plain NumPy (easy to checkpoint)."""
 
@@ -220,6 +290,36 @@ class _HostMetrics:
         self.loss: list[np.ndarray] = []
         self.eval_step: list[int] = []
         self.eval_return: list[np.ndarray] = []
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        flat = [row for p, eps in enumerate(self.episodes) for row in ((p, *e) for e in eps)]
+        episodes = np.asarray(flat, np.float64).reshape(-1, 4)
+        out = {
+            "episodes": episodes,
+            "block_step": np.asarray(self.block_step, np.int64),
+            "eval_step": np.asarray(self.eval_step, np.int64),
+            "loss": _cat(self.loss, self.padded),
+            "eval_return": (
+                np.stack(self.eval_return, axis=1)
+                if self.eval_return else np.zeros((self.padded, 0), np.float32)
+            ),
+        }
+        out.update({f"head/{k}": _cat(v, self.padded) for k, v in self.head.items()})
+        return out
+
+    @classmethod
+    def from_snapshot(cls, padded: int, data: dict[str, np.ndarray]) -> _HostMetrics:
+        host = cls(padded)
+        for p, end, ret, length in data["episodes"]:
+            host.episodes[int(p)].append((int(end), float(ret), int(length)))
+        host.block_step = [int(v) for v in data["block_step"]]
+        host.eval_step = [int(v) for v in data["eval_step"]]
+        host.loss = [data["loss"]] if data["loss"].shape[1] else []
+        host.eval_return = list(np.moveaxis(data["eval_return"], 1, 0))
+        host.head = {
+            k[5:]: [v] for k, v in data.items() if k.startswith("head/") and v.shape[1]
+        }
+        return host
 
     def add_steps(self, steps, offset: int) -> None:
         """``steps``: StepMetrics with ``[P, K]`` fields, K steps from ``offset``."""
