@@ -18,7 +18,7 @@ Layouts accepted by every data function:
 Numerics. Each call forms one Gram matrix ``G = Phi^T Phi`` and one eigendecomposition
 ``G = V diag(lam) V^T`` per regression; every beta iteration is then O(D) for the mean
 and the trace and O(N D) for the residual (DESIGN.md section 1). Eigenvalues at or below
-``D * eps(dtype) * max(lam)`` are treated as exactly zero, and so is the projection of the
+``4 * eps(dtype) * max(lam)`` are treated as exactly zero, and so is the projection of the
 data on their eigenvectors: the posterior never moves along a direction the data did not
 see. ``M - gamma`` is computed as ``(M - rank) + sum 1 / (1 + x)``. The computation runs in
 the inputs' floating dtype, promoted to at least float32: float32 on device by default,
@@ -44,6 +44,39 @@ BETA_MAX = 1e8
 RULES = ("paper", "mackay")
 
 _HIGHEST = lax.Precision.HIGHEST
+# eigh's absolute error is a few eps * max(lam), whatever D is: the computed eigenvalues
+# of exact null directions stay below 3.1 eps * max(lam) for D = 16 to 1024 (float32).
+# The former threshold, D * eps * max(lam), also dropped directions the data did see:
+# 140-150 of 256 for CartPole-like features (random 4-50-256 MLP, cond(G) ~ 3e6), which
+# put beta up to 45% and the training MSE up to 2x off the exact (float64) posterior.
+# At 4 * eps * max(lam) both are within about 2% there (tests/test_blr.py).
+_NULL_EIGVAL_FACTOR = 4
+
+
+def _serial_lapack() -> bool:
+    """True where batched LAPACK calls must run one at a time.
+
+    With several host devices (``--xla_force_host_platform_device_count``) a batched CPU
+    ``eigh`` (D >= 128) spreads its batch over the same thread pool that runs the
+    devices; once every thread runs a device, the call waits forever (seen with jaxlib
+    0.10.2 on 2 cores: 0% CPU, no progress). One matrix per call does not deadlock.
+    """
+    return jax.default_backend() == "cpu" and jax.local_device_count() > 1
+
+
+@jax.custom_batching.custom_vmap
+def _eigh(gram: jax.Array) -> tuple[jax.Array, jax.Array]:
+    eigvals, eigvecs = jnp.linalg.eigh(gram)
+    return eigvals, eigvecs
+
+
+@_eigh.def_vmap
+def _eigh_batched(axis_size, in_batched, gram):
+    del axis_size, in_batched
+    if _serial_lapack():
+        return lax.map(_eigh, gram), (True, True)
+    eigvals, eigvecs = jnp.linalg.eigh(gram)
+    return (eigvals, eigvecs), (True, True)
 
 
 class BLRPosterior(NamedTuple):
@@ -181,13 +214,12 @@ def _prepare(phi, y, prior_mean, sigma, beta, mask):
 def _spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Array):
     """The one Gram matrix and eigendecomposition of a regression (``[N, D]`` inputs)."""
     chex.assert_rank([phi, y, prior_mean, keep], [2, 1, 1, 1])
-    num_features = phi.shape[-1]
     # where(), not a product: a dropped row with inf/NaN features must not leak in.
     phi = jnp.where(keep[:, None], phi, 0)
     y = jnp.where(keep, y, 0)
     gram = jnp.matmul(phi.T, phi, precision=_HIGHEST)
-    eigvals, eigvecs = jnp.linalg.eigh(gram)
-    tol = num_features * jnp.finfo(phi.dtype).eps * jnp.max(eigvals)
+    eigvals, eigvecs = _eigh(gram)
+    tol = _NULL_EIGVAL_FACTOR * jnp.finfo(phi.dtype).eps * jnp.max(eigvals)
     seen = eigvals > tol
     eigvals = jnp.where(seen, eigvals, 0)
     prior_residual = y - jnp.matmul(phi, prior_mean, precision=_HIGHEST)

@@ -139,6 +139,10 @@ class Run:
     def start(self) -> None:
         hp = self.point_hparams()
         self.state = self._call("init", hp, self.point_keys())
+        # init leaves some leaves replicated (constants such as Adam's zero moments);
+        # put every leaf on the point sharding, as restore() does, so the chunk compiled
+        # from this state also accepts its own outputs when there are several devices.
+        self.state = jax.device_put(self.state, self.sharding)
         self.state, steps = self._call("warmup", hp, self.state)
         self.steps_done = self.spec.static.warmup
         self.host.add_steps(jax.device_get(steps), offset=0)

@@ -286,28 +286,47 @@ class Program(NamedTuple):
     env: Env
 
 
+def _point_mesh() -> Mesh:
+    return Mesh(np.asarray(jax.local_devices()), ("points",))
+
+
+def _per_device(fn, num_args: int):
+    """``jit(shard_map(vmap(fn)))``: each device runs its own block of points.
+
+    The points never talk to each other, so ``shard_map`` states what automatic
+    partitioning might miss: no collective, no resharding of the buffer, ever.
+    """
+    specs = (PartitionSpec("points"),) * num_args
+    return jax.shard_map(
+        jax.vmap(fn),
+        mesh=_point_mesh(),
+        in_specs=specs,
+        out_specs=PartitionSpec("points"),
+        check_vma=False,  # no collectives: nothing to check
+    )
+
+
 @functools.lru_cache(maxsize=16)
 def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
-    """Compiles lazily; cached per static config, so tests and sweeps reuse it."""
+    """Compiles lazily; cached per static config (and device count), so tests and
+    sweeps reuse it. Every function maps over the point axis, sharded over devices."""
     env = Env.make(static)
-    vmapped = dict(
-        init=jax.vmap(functools.partial(init_state, static, env)),
-        warmup=jax.vmap(functools.partial(warmup, static, env)),
-        chunk=jax.vmap(functools.partial(chunk, static, env, chunk_blocks)),
-        evaluate=jax.vmap(functools.partial(evaluate, static, env)),
-    )
     return Program(
-        init=jax.jit(vmapped["init"]),
-        warmup=jax.jit(vmapped["warmup"], donate_argnums=1),
-        chunk=jax.jit(vmapped["chunk"], donate_argnums=1),
-        evaluate=jax.jit(vmapped["evaluate"]),
+        init=jax.jit(_per_device(functools.partial(init_state, static, env), 2)),
+        warmup=jax.jit(
+            _per_device(functools.partial(warmup, static, env), 2), donate_argnums=1
+        ),
+        chunk=jax.jit(
+            _per_device(functools.partial(chunk, static, env, chunk_blocks), 2),
+            donate_argnums=1,
+        ),
+        evaluate=jax.jit(_per_device(functools.partial(evaluate, static, env), 2)),
         env=env,
     )
 
 
 def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
     """The sharding of the point axis over all local devices, and the padded size."""
-    devices = jax.local_devices()
-    padded = -(-num_points // len(devices)) * len(devices)
-    mesh = Mesh(np.asarray(devices), ("points",))
+    mesh = _point_mesh()
+    padded = -(-num_points // mesh.size) * mesh.size
     return NamedSharding(mesh, PartitionSpec("points")), padded

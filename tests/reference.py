@@ -8,13 +8,14 @@ with the eigendecomposition used by the library:
   ``m' = S' (m_p / sigma^2 + beta Phi^T y)``;
 * log evidence: ``y ~ N(Phi m_p, C)`` with ``C = I / beta + sigma^2 Phi Phi^T``
   (Bishop 2006 eq 3.86, the corrected paper eq 14);
-* beta updates: eq (16) ``beta <- 2M / (M / beta + Tr(Phi S' Phi^T) + ||y - Phi m'||^2)``
-  and MacKay ``beta <- (M - gamma) / R`` with ``gamma = Tr(beta G S')``;
+* beta updates: eq (16)
+  ``beta <- 2M / (M / beta + Tr(Phi S' Phi^T) + ||y - Phi m'||^2)``, and MacKay's
+  ``beta <- (M - gamma) / R`` with ``gamma = Tr(beta G S')``;
 * KL divergences from the generic Gaussian formula.
 
 The per-action layout (``phi [A, N, D]``, ``y [A, N]``, ``prior_mean [A, D]``,
 ``mask [A, N]``) is handled as A separate regressions on the rows the mask keeps, which
-are dropped physically (never masked), with one beta built from sums pooled over actions.
+are dropped physically (never masked), with one beta from sums pooled over actions.
 """
 
 from __future__ import annotations
@@ -98,18 +99,24 @@ def blr_update(phi, y, prior_mean, sigma, beta, mask=None) -> Posterior:
     posts = [posterior(reg, sigma, beta) for reg in regs]
     if np.ndim(phi) == 2:
         return posts[0]
-    return Posterior(np.stack([p.mean for p in posts]), np.stack([p.cov for p in posts]))
+    return Posterior(
+        np.stack([p.mean for p in posts]), np.stack([p.cov for p in posts])
+    )
 
 
 def _pooled(regs, sigma, beta):
-    """Pooled ``M``, ``T = sum Tr(Phi S' Phi^T)``, ``R = sum ||y - Phi m'||^2``, gamma."""
+    """Pooled ``M``, ``T = sum Tr(Phi S' Phi^T)``, ``R = sum ||y - Phi m'||^2``, gamma.
+
+    ``Tr(Phi S' Phi^T)`` and ``Tr(beta G S')`` are computed as sums of elementwise
+    products, the same traces without forming the ``M x M`` matrix.
+    """
     num_rows = trace = sq_residual = gamma = 0.0
     for reg in regs:
         post = posterior(reg, sigma, beta)
         num_rows += reg.phi.shape[0]
-        trace += np.trace(reg.phi @ post.cov @ reg.phi.T)
+        trace += np.sum((reg.phi @ post.cov) * reg.phi)
         sq_residual += np.sum((reg.y - reg.phi @ post.mean) ** 2)
-        gamma += np.trace(beta * reg.phi.T @ reg.phi @ post.cov)
+        gamma += beta * np.sum((reg.phi.T @ reg.phi) * post.cov)
     return num_rows, trace, sq_residual, gamma
 
 
@@ -139,8 +146,12 @@ def beta_fixed_point(
     mask=None,
     beta_min=BETA_MIN,
     beta_max=BETA_MAX,
+    with_evidence=True,
 ):
-    """Algorithm 2, plainly: returns ``(beta, posterior, history)``."""
+    """Algorithm 2, plainly: returns ``(beta, posterior, history)``.
+
+    ``with_evidence=False`` skips the ``M x M`` evidence in the history (NaN there).
+    """
     regs = split(phi, y, prior_mean, mask)
     total_rows = sum(reg.phi.shape[0] for reg in regs)
     safe_rows = max(total_rows, 1)
@@ -152,7 +163,11 @@ def beta_fixed_point(
         betas.append(beta)
         mses.append(sq_residual / safe_rows)
         traces.append(trace)
-        evidences.append(sum(log_evidence_one(r, sigma, beta) for r in regs))
+        evidences.append(
+            sum(log_evidence_one(r, sigma, beta) for r in regs)
+            if with_evidence
+            else np.nan
+        )
         if k < num_iters:
             beta = next_beta(regs, sigma, beta, rule, beta_min, beta_max)
     history = History(
@@ -173,7 +188,11 @@ def gaussian_kl(mean_q, cov_q, mean_p, cov_p) -> float:
     _, logdet_p = np.linalg.slogdet(cov_p)
     _, logdet_q = np.linalg.slogdet(cov_q)
     return 0.5 * (
-        np.trace(cov_p_inv @ cov_q) + diff @ cov_p_inv @ diff - dim + logdet_p - logdet_q
+        np.trace(cov_p_inv @ cov_q)
+        + diff @ cov_p_inv @ diff
+        - dim
+        + logdet_p
+        - logdet_q
     )
 
 

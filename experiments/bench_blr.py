@@ -1,0 +1,176 @@
+"""Microbenchmark: one BLR update (Algorithm 2) against one bare Gram + eigh.
+
+Run as ``python -m experiments.bench_blr [key=value ...]``, e.g. ``seeds=5 repeats=20``.
+It times ``beta_fixed_point`` (``num_iters`` iterations, ``rule="paper"``) in the
+per-action layout, ``phi [A, M, D]`` with masks from random actions, vmapped over
+seeds, next to the floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same
+``[M, D]`` features and their ``eigh``, also vmapped over the seeds. Both are jitted;
+compilation is excluded (warm-up calls, ``block_until_ready``, median of the repeats).
+The target is a ratio of at most 1.3: the iterations should cost O(M D) each, and the
+posterior covariance ``V diag(s^2) V^T`` one more ``D^3`` product per action.
+
+The last line printed is JSON with every number.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ipblr_jax import beta_fixed_point
+
+TARGET_RATIO = 1.3
+DEFAULTS = {
+    "seeds": 5,
+    "actions": 2,
+    "features": 256,
+    "rows": 1000,
+    "iters": 20,
+    "repeats": 20,
+    "warmup": 3,
+}
+MINIMUM = {"iters": 0}
+
+
+def parse_args(argv: list[str]) -> dict[str, int]:
+    """``key=value`` pairs over :data:`DEFAULTS`; raises ValueError on bad input."""
+    config = dict(DEFAULTS)
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in DEFAULTS:
+            raise ValueError(
+                f"expected key=value with key in {sorted(DEFAULTS)}, got {arg!r}"
+            )
+        try:
+            number = int(value)
+        except ValueError:
+            raise ValueError(f"{key} must be an integer, got {value!r}") from None
+        if number < MINIMUM.get(key, 1):
+            raise ValueError(f"{key} must be >= {MINIMUM.get(key, 1)}, got {number}")
+        config[key] = number
+    return config
+
+
+def make_inputs(config: dict[str, int]):
+    """Per seed: features ``[A, M, D]`` (one network's features seen by every action),
+    TD-like targets ``[A, M]``, prior means ``[A, D]`` and action masks ``[A, M]``."""
+    seeds, actions = config["seeds"], config["actions"]
+    rows, features = config["rows"], config["features"]
+    rng = np.random.default_rng(0)
+    phi = np.tanh(rng.normal(size=(seeds, 1, rows, features)))
+    phi = np.broadcast_to(phi, (seeds, actions, rows, features))
+    y = rng.normal(size=(seeds, 1, rows)).repeat(actions, axis=1)
+    taken = rng.integers(0, actions, size=(seeds, 1, rows))
+    mask = taken == np.arange(actions)[None, :, None]
+    prior_mean = 0.1 * rng.normal(size=(seeds, actions, features))
+    cast = [jnp.asarray(a, jnp.float32) for a in (phi, y, prior_mean, mask)]
+    return cast
+
+
+def blr_call(num_iters: int, outputs: str = "all"):
+    def one(phi, y, prior_mean, mask):
+        beta, posterior, history = beta_fixed_point(
+            phi, y, prior_mean, 1.0, 1.0, mask=mask, num_iters=num_iters, rule="paper"
+        )
+        if outputs == "beta":  # everything else is dead code to XLA
+            return beta
+        if outputs == "no_cov":
+            return beta, posterior.mean, posterior.eigvecs, posterior.stddev, history
+        return beta, posterior, history
+
+    return jax.jit(jax.vmap(one))
+
+
+def gram_eigh_call():
+    def one(phi):
+        gram = jnp.einsum("and,ane->ade", phi, phi, precision=jax.lax.Precision.HIGHEST)
+        return jnp.linalg.eigh(gram)
+
+    return jax.jit(jax.vmap(one))
+
+
+def time_calls(calls: dict, repeats: int, warmup: int) -> dict[str, list[float]]:
+    """Seconds per call for each function, compile excluded.
+
+    The calls take turns within every repeat, so that a change in the load of a shared
+    machine hits all of them alike instead of biasing their ratio.
+    """
+    for fn, args in calls.values():
+        for _ in range(warmup):
+            jax.block_until_ready(fn(*args))
+    times = {name: [] for name in calls}
+    for _ in range(repeats):
+        for name, (fn, args) in calls.items():
+            start = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            times[name].append(time.perf_counter() - start)
+    return times
+
+
+LABELS = {
+    "blr": "beta_fixed_point",
+    "blr_no_cov": "  same, cov not returned",
+    "blr_beta_only": "  same, only beta returned",
+    "blr_0_iters": "  same, num_iters=0",
+    "gram_eigh": "bare Gram + eigh",
+}
+
+
+def main(argv: list[str]) -> int:
+    try:
+        config = parse_args(argv)
+    except ValueError as error:
+        print(f"bench_blr: {error}", file=sys.stderr)
+        return 2
+    data = make_inputs(config)
+    iters = config["iters"]
+    calls = {
+        "blr": (blr_call(iters), data),
+        "blr_no_cov": (blr_call(iters, "no_cov"), data),
+        "blr_beta_only": (blr_call(iters, "beta"), data),
+        "blr_0_iters": (blr_call(0), data),
+        "gram_eigh": (gram_eigh_call(), data[:1]),
+    }
+    times = time_calls(calls, config["repeats"], config["warmup"])
+    medians = {name: 1e6 * statistics.median(t) for name, t in times.items()}
+    minima = {name: 1e6 * min(t) for name, t in times.items()}
+    ratio = medians["blr"] / medians["gram_eigh"]
+    device = jax.devices()[0]
+    print(
+        f"bench_blr: A={config['actions']} D={config['features']} M={config['rows']} "
+        f"vmapped over seeds={config['seeds']}, num_iters={iters}, rule=paper; "
+        f"{config['repeats']} repeats; jax {jax.__version__} on {device.platform} "
+        f"({device.device_kind}, {jax.device_count()} device(s))"
+    )
+    print(f"{'':<28} {'median us/call':>15} {'min us/call':>12} {'median / bare':>14}")
+    for name, label in LABELS.items():
+        print(
+            f"{label:<28} {medians[name]:>15.1f} {minima[name]:>12.1f} "
+            f"{medians[name] / medians['gram_eigh']:>13.3f}x"
+        )
+    verdict = "meets" if ratio <= TARGET_RATIO else "MISSES"
+    print(f"ratio {ratio:.3f}x, target <= {TARGET_RATIO}x: {verdict} the target")
+    result = {
+        **config,
+        "rule": "paper",
+        "platform": device.platform,
+        "device_kind": device.device_kind,
+        "jax": jax.__version__,
+        "median_us_per_call": {k: round(v, 1) for k, v in medians.items()},
+        "min_us_per_call": {k: round(v, 1) for k, v in minima.items()},
+        "ratio": round(ratio, 4),
+        "target_ratio": TARGET_RATIO,
+        "meets_target": ratio <= TARGET_RATIO,
+    }
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

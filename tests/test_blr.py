@@ -1,0 +1,854 @@
+"""Tests of ``ipblr_jax.blr``: float64 oracle, properties, stress, transforms, errors.
+
+Compilation dominates the run time, so every API function is jitted once at module
+level and the tests reuse a handful of shapes: cases differ in data, not in shapes.
+"""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import reference as ref
+import scipy.optimize
+from conftest import make_features, make_per_action, make_regression
+
+from ipblr_jax import (
+    BETA_MAX,
+    BETA_MIN,
+    RULES,
+    beta_fixed_point,
+    blr_update,
+    kl_posterior_prior,
+    kl_predictive,
+    log_evidence,
+    thompson_sample,
+)
+
+fixed_point = jax.jit(
+    beta_fixed_point, static_argnames=("num_iters", "rule", "beta_min", "beta_max")
+)
+update = jax.jit(blr_update)
+evidence = jax.jit(log_evidence)
+kl_prior = jax.jit(kl_posterior_prior)
+kl_rows = jax.jit(kl_predictive)
+draws = jax.jit(jax.vmap(thompson_sample, in_axes=(0, None)))
+
+# Tolerances of the float32 library against the float64 reference (issue #2).
+BETA_RTOL = 1e-4  # beta, and the history's beta, MSE and trace
+MEAN_RTOL = 1e-4  # ||m - m_ref|| / ||m_ref||
+COV_TOL = 1e-3  # max |S - S_ref| / max |S_ref|
+EVIDENCE_RTOL = 1e-4  # |L - L_ref| / (|L_ref| + M)
+KL_RTOL = 1e-4  # |KL - KL_ref| / (KL_ref + 1)
+
+
+def f32(*arrays):
+    return tuple(np.float32(a) for a in arrays)
+
+
+def relative(a, b):
+    return np.abs(np.asarray(a, np.float64) - b) / np.abs(b)
+
+
+def assert_mean_close(mean, mean_ref, rtol=MEAN_RTOL):
+    mean = np.asarray(mean, np.float64)
+    err = np.linalg.norm(mean - mean_ref) / np.linalg.norm(mean_ref)
+    assert err <= rtol, f"mean off by {err:.2e} (norm-relative), allowed {rtol:.0e}"
+
+
+def assert_cov_close(cov, cov_ref, tol=COV_TOL):
+    err = np.max(np.abs(np.asarray(cov, np.float64) - cov_ref)) / np.max(
+        np.abs(cov_ref)
+    )
+    assert err <= tol, f"cov off by {err:.2e} of its largest entry, allowed {tol:.0e}"
+
+
+def assert_history_close(history, history_ref, num_rows, evidence_too=True):
+    np.testing.assert_allclose(history.beta, history_ref.beta, rtol=BETA_RTOL)
+    np.testing.assert_allclose(history.mse, history_ref.mse, rtol=BETA_RTOL)
+    np.testing.assert_allclose(history.trace, history_ref.trace, rtol=BETA_RTOL)
+    np.testing.assert_allclose(history.prior_mse, history_ref.prior_mse, rtol=1e-5)
+    if evidence_too:
+        err = np.abs(
+            np.asarray(history.log_evidence, np.float64) - history_ref.log_evidence
+        )
+        scale = np.abs(history_ref.log_evidence) + num_rows
+        assert np.all(err <= EVIDENCE_RTOL * scale), np.max(err / scale)
+
+
+# ------------------------------------------------------------------------- oracles
+
+# (sigma, beta): the corners of sigma in [0.01, 10] and beta in [0.1, 1e4], and inside.
+ORACLE_CASES = {
+    "gauss-s0.01-b0.1": ("gauss", 0.01, 0.1),
+    "gauss-s10-b1e4": ("gauss", 10.0, 1e4),
+    "tanh-s10-b0.1": ("tanh", 10.0, 0.1),
+    "tanh-s0.01-b1e4": ("tanh", 0.01, 1e4),
+    "tanh-s1-b1": ("tanh", 1.0, 1.0),
+    "gauss-s0.3-b30": ("gauss", 0.3, 30.0),
+}
+
+
+@pytest.mark.parametrize("case", list(ORACLE_CASES))
+def test_blr_update_matches_reference(case, rng):
+    kind, sigma, beta = ORACLE_CASES[case]
+    phi, y, prior_mean = make_regression(rng, 1000, 256, kind)
+    post = update(phi, y, prior_mean, *f32(sigma, beta))
+    post_ref = ref.blr_update(phi, y, prior_mean, sigma, beta)
+    assert_mean_close(post.mean, post_ref.mean)
+    assert_cov_close(post.cov, post_ref.cov)
+    # The eigenbasis and the covariance describe the same matrix.
+    rebuilt = np.einsum("ij,j,kj->ik", post.eigvecs, post.stddev**2, post.eigvecs)
+    assert_cov_close(rebuilt, post_ref.cov)
+
+
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("case", list(ORACLE_CASES))
+def test_beta_fixed_point_matches_reference(case, rule, rng):
+    kind, sigma, beta = ORACLE_CASES[case]
+    phi, y, prior_mean = make_regression(rng, 1000, 256, kind)
+    with_evidence = case in ("tanh-s1-b1", "gauss-s10-b1e4")
+    beta_out, post, history = fixed_point(
+        phi, y, prior_mean, *f32(sigma, beta), num_iters=20, rule=rule
+    )
+    beta_ref, post_ref, history_ref = ref.beta_fixed_point(
+        phi,
+        y,
+        prior_mean,
+        sigma,
+        beta,
+        num_iters=20,
+        rule=rule,
+        with_evidence=with_evidence,
+    )
+    assert relative(beta_out, beta_ref) <= BETA_RTOL
+    assert_mean_close(post.mean, post_ref.mean)
+    assert_cov_close(post.cov, post_ref.cov)
+    assert_history_close(history, history_ref, 1000, evidence_too=with_evidence)
+
+
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_per_action_shared_beta_matches_reference(rule, seed):
+    """The paper's sizes: A = 2, N = M = 1000 rows split by action, D = 256, masked."""
+    rng = np.random.default_rng(100 + seed)
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
+    sigma, beta = [(1.0, 1.0), (0.1, 300.0)][seed]
+    beta_out, post, history = fixed_point(
+        phi, y, prior_mean, *f32(sigma, beta), mask=mask, num_iters=20, rule=rule
+    )
+    beta_ref, post_ref, history_ref = ref.beta_fixed_point(
+        phi,
+        y,
+        prior_mean,
+        sigma,
+        beta,
+        mask=mask,
+        num_iters=20,
+        rule=rule,
+        with_evidence=rule == "paper",
+    )
+    assert relative(beta_out, beta_ref) <= BETA_RTOL
+    assert post.mean.shape == (2, 256) and post.cov.shape == (2, 256, 256)
+    for a in range(2):
+        assert_mean_close(post.mean[a], post_ref.mean[a])
+        assert_cov_close(post.cov[a], post_ref.cov[a])
+    assert_history_close(history, history_ref, mask.sum(), evidence_too=rule == "paper")
+
+
+SKEWED_CASES = {  # (sigma, beta)
+    "s1-b1": (1.0, 1.0),
+    "s0.01-b1e4": (0.01, 1e4),
+    "s10-b0.1": (10.0, 0.1),
+}
+
+
+@pytest.mark.parametrize("rule", RULES)
+@pytest.mark.parametrize("case", list(SKEWED_CASES))
+def test_per_action_skewed_actions_match_reference(case, rule, rng):
+    """A = 4 with a busy action, one with 5 rows (< D), and one with no rows at all."""
+    sigma, beta = SKEWED_CASES[case]
+    phi, y, prior_mean, mask = make_per_action(
+        rng, 4, 300, 16, "gauss", action_probs=[0.7, 0.3, 0.0, 0.0]
+    )
+    mask[3] = 0
+    mask[3, rng.choice(300, 5, replace=False)] = 1
+    assert mask[2].sum() == 0 and mask[3].sum() == 5
+    beta_out, post, history = fixed_point(
+        phi, y, prior_mean, *f32(sigma, beta), mask=mask, num_iters=20, rule=rule
+    )
+    beta_ref, post_ref, history_ref = ref.beta_fixed_point(
+        phi, y, prior_mean, sigma, beta, mask=mask, num_iters=20, rule=rule
+    )
+    assert relative(beta_out, beta_ref) <= BETA_RTOL
+    for a in range(4):
+        assert_mean_close(post.mean[a], post_ref.mean[a])
+        assert_cov_close(post.cov[a], post_ref.cov[a])
+    assert_history_close(history, history_ref, mask.sum())
+    # The action without data keeps its prior exactly.
+    np.testing.assert_array_equal(post.mean[2], prior_mean[2])
+    np.testing.assert_allclose(post.cov[2], sigma**2 * np.eye(16), rtol=1e-6)
+
+
+@pytest.mark.parametrize("layout", ["single", "per_action"])
+def test_log_evidence_matches_reference(layout, rng):
+    if layout == "single":
+        phi, y, prior_mean = make_regression(rng, 1000, 256, "tanh")
+        mask = (rng.random(1000) > 0.2).astype(np.float32)
+    else:
+        phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
+    for sigma, beta in [(0.01, 0.1), (10.0, 1e4), (1.0, 3.0)]:
+        value = evidence(phi, y, prior_mean, *f32(sigma, beta), mask=mask)
+        value_ref = ref.log_evidence(phi, y, prior_mean, sigma, beta, mask=mask)
+        scale = abs(value_ref) + mask.sum()
+        assert abs(float(value) - value_ref) <= EVIDENCE_RTOL * scale, (
+            value,
+            value_ref,
+        )
+
+
+@pytest.mark.parametrize("layout", ["single", "per_action"])
+def test_kl_divergences_match_reference(layout, rng):
+    if layout == "single":
+        phi, y, prior_mean = make_regression(rng, 1000, 256, "tanh")
+        mask = None
+    else:
+        phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
+    for sigma, beta in [(0.01, 0.1), (10.0, 1e4), (1.0, 3.0)]:
+        post = update(phi, y, prior_mean, *f32(sigma, beta), mask=mask)
+        post_ref = ref.blr_update(phi, y, prior_mean, sigma, beta, mask=mask)
+        kl = kl_prior(post, prior_mean, np.float32(sigma))
+        kl_ref = ref.kl_posterior_prior(post_ref, prior_mean, sigma)
+        assert kl.shape == kl_ref.shape
+        np.testing.assert_array_less(np.abs(kl - kl_ref) / (kl_ref + 1), KL_RTOL)
+        # Per-row predictive KL on the first 100 rows of each regression.
+        rows = phi[..., :100, :]
+        kl_q = kl_rows(rows, post, prior_mean, *f32(sigma, beta))
+        kl_q_ref = ref.kl_predictive(rows, post_ref, prior_mean, sigma, beta)
+        assert kl_q.shape == kl_q_ref.shape == rows.shape[:-1]
+        np.testing.assert_array_less(np.abs(kl_q - kl_q_ref) / (kl_q_ref + 1), KL_RTOL)
+
+
+def test_x64_policy_float64_in_float64_out(rng):
+    """With x64 enabled and float64 inputs the whole solve runs in float64."""
+    phi, y, prior_mean = make_regression(rng, 300, 32, "network")
+    phi, y, prior_mean = (np.float64(a) for a in (phi, y, prior_mean))
+    with jax.enable_x64(True):
+        beta_out, post, history = fixed_point(
+            phi, y, prior_mean, 1.0, 1.0, num_iters=20
+        )
+        value = evidence(phi, y, prior_mean, 1.0, 1.0)
+    for array in (beta_out, post.mean, post.cov, history.log_evidence, value):
+        assert array.dtype == jnp.float64
+    beta_ref, post_ref, history_ref = ref.beta_fixed_point(phi, y, prior_mean, 1.0, 1.0)
+    np.testing.assert_allclose(beta_out, beta_ref, rtol=1e-9)
+    assert_mean_close(post.mean, post_ref.mean, rtol=1e-8)
+    np.testing.assert_allclose(
+        history.log_evidence, history_ref.log_evidence, rtol=1e-9
+    )
+    # float32 inputs stay float32, even with x64 on.
+    with jax.enable_x64(True):
+        post32 = update(*f32(phi, y, prior_mean), 1.0, 1.0)
+    assert post32.mean.dtype == jnp.float32
+
+
+def test_float32_accuracy_on_ill_conditioned_network_features(rng):
+    """CartPole-like tanh features, cond(G) ~ 1e7: the limit of Gram + eigh in float32.
+
+    eigh's absolute error, a few eps * max(lam), makes the smallest eigenvalues (and so
+    the mean along them) inaccurate; beta and the fit stay within 1%, the training MSE
+    within 3%. The weights themselves are not identified to float32 precision here, so
+    they are not compared.
+    """
+    phi, y, prior_mean = make_regression(rng, 1000, 256, "network")
+    for sigma, beta in [(1.0, 1.0), (10.0, 1e4)]:
+        beta_out, post, history = fixed_point(phi, y, prior_mean, *f32(sigma, beta))
+        beta_ref, post_ref, history_ref = ref.beta_fixed_point(
+            phi, y, prior_mean, sigma, beta, with_evidence=False
+        )
+        assert relative(beta_out, beta_ref) <= 1e-2
+        assert relative(history.mse[-1], history_ref.mse[-1]) <= 3e-2
+        fit = phi.astype(np.float64) @ np.asarray(post.mean, np.float64)
+        fit_ref = phi.astype(np.float64) @ post_ref.mean
+        assert np.linalg.norm(fit - fit_ref) / np.linalg.norm(fit_ref) <= 1e-2
+
+
+# ------------------------------------------------------------------------- properties
+
+
+def _with_junk_rows(rng, phi, y, num_junk):
+    """Appends masked-out rows holding NaN, inf and huge features and NaN targets."""
+    junk = rng.normal(size=(num_junk, phi.shape[1])).astype(np.float32) * 1e30
+    junk[0, 0], junk[1, :], junk[2, 1] = np.nan, np.inf, -np.inf
+    junk_y = np.full(num_junk, np.nan, np.float32)
+    mask = np.r_[np.ones(len(y)), np.zeros(num_junk)].astype(np.float32)
+    order = rng.permutation(len(y) + num_junk)
+    return (
+        np.concatenate([phi, junk])[order],
+        np.concatenate([y, junk_y])[order],
+        mask[order],
+    )
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_masked_row_is_a_dropped_row(rule, rng):
+    phi, y, prior_mean = make_regression(rng, 60, 8)
+    phi_junk, y_junk, mask = _with_junk_rows(rng, phi, y, 12)
+    args = f32(0.5, 2.0)
+    out = fixed_point(phi, y, prior_mean, *args, rule=rule)
+    out_masked = fixed_point(phi_junk, y_junk, prior_mean, *args, rule=rule, mask=mask)
+    for leaf, leaf_masked in zip(
+        jax.tree.leaves(out), jax.tree.leaves(out_masked), strict=True
+    ):
+        assert np.all(np.isfinite(leaf_masked))
+        np.testing.assert_allclose(leaf_masked, leaf, rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        evidence(phi_junk, y_junk, prior_mean, *args, mask=mask),
+        evidence(phi, y, prior_mean, *args),
+        rtol=1e-6,
+    )
+    # A 0/1 float mask and a bool mask are the same thing.
+    post_bool = update(phi_junk, y_junk, prior_mean, *args, mask=mask > 0)
+    post_float = update(phi_junk, y_junk, prior_mean, *args, mask=mask)
+    np.testing.assert_array_equal(post_bool.mean, post_float.mean)
+
+
+def test_permuting_rows_changes_nothing(rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
+    order = rng.permutation(60)
+    args = f32(0.5, 2.0)
+    out = fixed_point(phi, y, prior_mean, *args, mask=mask)
+    out_perm = fixed_point(
+        phi[:, order], y[:, order], prior_mean, *args, mask=mask[:, order]
+    )
+    for leaf, leaf_perm in zip(
+        jax.tree.leaves(out), jax.tree.leaves(out_perm), strict=True
+    ):
+        np.testing.assert_allclose(leaf_perm, leaf, rtol=2e-5, atol=1e-6)
+
+
+def test_covariance_is_symmetric_positive_definite(rng):
+    phi, y, prior_mean = make_regression(rng, 1000, 256, "tanh")
+    post = update(phi, y, prior_mean, *f32(1.0, 1.0))
+    cov = np.asarray(post.cov, np.float64)
+    np.testing.assert_allclose(cov, cov.T, atol=1e-6 * np.abs(cov).max())
+    np.linalg.cholesky(cov)  # raises unless positive definite
+    eigvecs = np.asarray(post.eigvecs, np.float64)
+    np.testing.assert_allclose(eigvecs.T @ eigvecs, np.eye(256), atol=1e-5)
+    assert np.all(post.stddev > 0) and np.all(post.stddev <= 1.0 + 1e-6)
+
+
+def test_thompson_draws_have_the_posterior_mean_and_cov(rng):
+    phi, y, prior_mean = make_regression(rng, 30, 4)
+    post = update(phi, y, prior_mean, *f32(1.0, 0.5))
+    num_draws = 40_000
+    w = np.asarray(draws(jax.random.split(jax.random.key(0), num_draws), post), float)
+    mean, cov = np.asarray(post.mean, float), np.asarray(post.cov, float)
+    # Whitened draws should be N(0, I): mean within 5 standard errors, cov within 0.05.
+    white = np.linalg.solve(np.linalg.cholesky(cov), (w - mean).T).T
+    assert np.all(np.abs(white.mean(0)) < 5 / np.sqrt(num_draws))
+    np.testing.assert_allclose(np.cov(white.T), np.eye(4), atol=0.05)
+
+
+def test_thompson_sample_is_deterministic_in_its_key(rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
+    post = update(phi, y, prior_mean, *f32(1.0, 1.0), mask=mask)
+    sample = jax.jit(thompson_sample)
+    a = sample(jax.random.key(3), post)
+    b = sample(jax.random.key(3), post)
+    c = sample(jax.random.key(4), post)
+    assert a.shape == (2, 8) and a.dtype == jnp.float32
+    np.testing.assert_array_equal(a, b)
+    assert np.all(a != c)
+
+
+def test_sequential_updates_equal_one_batch_update(rng):
+    """Sequential Bayes through the isotropic-prior API, where it is exact.
+
+    A first batch with orthogonal features ``Phi_1^T Phi_1 = c I`` leaves an isotropic
+    posterior ``N(m_1, s_1^2 I)``, ``s_1^2 = 1 / (1 / sigma^2 + beta c)``. Updating that
+    prior with a second batch must give the batch posterior of both, and the evidence
+    must factor: ``log p(y_1, y_2) = log p(y_1) + log p(y_2 | y_1)``.
+    """
+    dim, sigma, beta, scale = 8, 0.7, 3.0, 2.5
+    q, _ = np.linalg.qr(rng.normal(size=(dim, dim)))
+    phi1 = np.float32(np.sqrt(scale) * q.T)
+    y1 = np.float32(rng.normal(size=dim))
+    phi2, y2, prior_mean = make_regression(rng, 40, dim)
+    first = update(phi1, y1, prior_mean, *f32(sigma, beta))
+    sigma1 = (1 / sigma**2 + beta * scale) ** -0.5
+    np.testing.assert_allclose(first.cov, sigma1**2 * np.eye(dim), atol=1e-6)
+    second = update(phi2, y2, first.mean, *f32(sigma1, beta))
+    both = update(np.r_[phi1, phi2], np.r_[y1, y2], prior_mean, *f32(sigma, beta))
+    np.testing.assert_allclose(second.mean, both.mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(second.cov, both.cov, rtol=1e-5, atol=1e-7)
+    chained = evidence(phi1, y1, prior_mean, *f32(sigma, beta)) + evidence(
+        phi2, y2, first.mean, *f32(sigma1, beta)
+    )
+    joint = evidence(np.r_[phi1, phi2], np.r_[y1, y2], prior_mean, *f32(sigma, beta))
+    np.testing.assert_allclose(chained, joint, rtol=1e-5)
+
+
+# Problems where the evidence is hard to climb: (kind, M, D, sigma, beta0, prior scale).
+CLIMB_CASES = {
+    "wide-prior-far-start": ("gauss", 200, 16, 10.0, 1e4, 1.0),
+    "narrow-prior": ("tanh", 200, 16, 0.01, 0.1, 1.0),
+    "far-prior-mean": ("gauss", 200, 16, 0.05, 1.0, 30.0),
+    "fewer-rows-than-features": ("tanh", 10, 16, 1.0, 1.0, 1.0),
+    "network-features": ("network", 200, 16, 1.0, 1e3, 1.0),
+}
+
+
+def _climb_problem(rng, case):
+    kind, num_rows, dim, sigma, beta, prior_scale = CLIMB_CASES[case]
+    phi, y, prior_mean = make_regression(rng, num_rows, dim, kind)
+    prior_mean = prior_scale * prior_mean
+    return phi, y, prior_mean, sigma, beta
+
+
+@pytest.mark.parametrize("case", list(CLIMB_CASES))
+def test_evidence_never_drops_over_the_iterations(case, rng):
+    """eq (16) is a half-damped EM step in 1/beta, so it climbs the evidence."""
+    phi, y, prior_mean, sigma, beta = _climb_problem(rng, case)
+    with jax.enable_x64(True):
+        _, _, history = fixed_point(
+            np.float64(phi),
+            np.float64(y),
+            np.float64(prior_mean),
+            sigma,
+            beta,
+            num_iters=30,
+        )
+    steps = np.diff(np.asarray(history.log_evidence))
+    assert np.all(steps >= -1e-9 * np.abs(history.log_evidence[:-1])), steps.min()
+    # float32, with a tolerance of float32 rounding of the evidence.
+    _, _, history32 = fixed_point(phi, y, prior_mean, *f32(sigma, beta), num_iters=30)
+    ev32 = np.asarray(history32.log_evidence, np.float64)
+    assert np.all(np.diff(ev32) >= -1e-5 * (np.abs(ev32[:-1]) + len(y)))
+
+
+@pytest.mark.parametrize(
+    "case", [c for c in CLIMB_CASES if c != "fewer-rows-than-features"]
+)
+def test_beta_satisfies_its_own_fixed_point(case, rng):
+    """After enough iterations both rules return ``beta (T + R) = M``, the same beta."""
+    phi, y, prior_mean, sigma, beta = _climb_problem(rng, case)
+    betas = {}
+    for rule, num_iters in (("paper", 400), ("mackay", 100)):
+        beta_out, _, history = fixed_point(
+            phi, y, prior_mean, *f32(sigma, beta), num_iters=num_iters, rule=rule
+        )
+        num_rows = len(y)
+        balance = beta_out * (history.trace[-1] + history.mse[-1] * num_rows) / num_rows
+        assert abs(float(balance) - 1) <= 1e-4, (rule, float(balance))
+        betas[rule] = float(beta_out)
+    assert relative(betas["paper"], betas["mackay"]) <= 1e-4, betas
+
+
+def _evidence_maximum(phi, y, prior_mean, sigma, mask=None, bracket=(-8.0, 12.0)):
+    """argmax over beta of the reference log evidence, found by scipy over log(beta)."""
+    result = scipy.optimize.minimize_scalar(
+        lambda log_beta: (
+            -ref.log_evidence(phi, y, prior_mean, sigma, np.exp(log_beta), mask=mask)
+        ),
+        bounds=bracket,
+        method="bounded",
+        options={"xatol": 1e-6},
+    )
+    return float(np.exp(result.x))
+
+
+@pytest.mark.parametrize("layout", ["single", "per_action"])
+def test_fixed_point_is_the_evidence_maximum(layout, rng):
+    if layout == "single":
+        phi, y, prior_mean = make_regression(rng, 200, 16, "tanh")
+        mask = None
+    else:
+        phi, y, prior_mean, mask = make_per_action(rng, 3, 200, 16, "tanh")
+    sigma = 0.5
+    best = _evidence_maximum(phi, y, prior_mean, sigma, mask=mask)
+    for rule, num_iters in (("paper", 400), ("mackay", 100)):
+        beta_out, _, _ = fixed_point(
+            phi,
+            y,
+            prior_mean,
+            *f32(sigma, 1.0),
+            mask=mask,
+            num_iters=num_iters,
+            rule=rule,
+        )
+        assert relative(beta_out, best) <= 1e-3, (rule, float(beta_out), best)
+
+
+def test_fixed_point_is_the_evidence_maximum_on_a_bimodal_evidence():
+    """Small sigma, prior mean far from the data: the evidence has two maxima in beta.
+
+    The paper's concavity claim fails here (DESIGN.md). eq (16) still climbs from every
+    start, and stops at the local maximum on its side of the valley.
+    """
+    rng = np.random.default_rng(0)
+    num_rows, dim, sigma = 50, 2, 0.05
+    phi = rng.normal(size=(num_rows, dim))
+    weights = rng.normal(size=dim)
+    y = phi @ weights + 0.03 * rng.normal(size=num_rows)
+    prior_mean = weights + np.sign(rng.normal(size=dim))
+    grid = np.geomspace(1e-3, 1e6, 300)
+    curve = np.array([ref.log_evidence(phi, y, prior_mean, sigma, b) for b in grid])
+    peaks = np.flatnonzero((curve[1:-1] > curve[:-2]) & (curve[1:-1] > curve[2:])) + 1
+    assert len(peaks) == 2, "the problem should have two evidence maxima"
+    valley = grid[peaks[0] + np.argmin(curve[peaks[0] : peaks[1]])]
+    low = _evidence_maximum(phi, y, prior_mean, sigma, bracket=(-8, np.log(valley)))
+    high = _evidence_maximum(phi, y, prior_mean, sigma, bracket=(np.log(valley), 14))
+    assert low < valley < high
+    starts = {1e-3: low, valley / 3: low, valley * 3: high, 1e6: high}
+    with jax.enable_x64(True):
+        for start, target in starts.items():
+            beta_out, _, history = fixed_point(
+                phi, y, prior_mean, sigma, start, num_iters=400
+            )
+            ev = np.asarray(history.log_evidence)
+            assert np.all(np.diff(ev) >= -1e-9 * np.abs(ev[:-1])), start
+            assert relative(beta_out, target) <= 1e-4, (start, float(beta_out), target)
+
+
+def test_posterior_residual_never_exceeds_the_prior_means(rng):
+    """R(m') <= R(m_p) at every iterate, on rank-deficient and degenerate problems.
+
+    A posterior that moved along a direction the data never saw (the prototype bug of
+    DESIGN.md) fit ``y = 1`` worse than ``m = 0``.
+    """
+    dim = 32
+    base = rng.normal(size=(200, 8))
+    features = {
+        "duplicated-columns": base[:, rng.integers(0, 8, size=dim)],
+        "fewer-rows": rng.normal(size=(10, dim)),
+        "saturated": np.sign(rng.normal(size=(200, dim))),
+        "network": make_features(rng, 200, dim, "network"),
+        "scaled-columns": rng.normal(size=(20, dim)) * np.geomspace(1e-3, 1e3, dim),
+    }
+    for name, phi in features.items():
+        phi = np.float32(phi)
+        for target in ("ones", "noise"):
+            y = np.ones(len(phi)) if target == "ones" else rng.normal(size=len(phi))
+            for sigma, beta in [(10.0, 1e4), (1e3, 1e8), (1.0, 1.0)]:
+                # Pad to one shape so that a single compiled function serves all cases.
+                pad = 200 - len(phi)
+                mask = np.r_[np.ones(len(phi)), np.zeros(pad)]
+                args = (
+                    np.pad(phi, ((0, pad), (0, 0))),
+                    np.float32(np.pad(y, (0, pad))),
+                )
+                _, post, history = fixed_point(
+                    *args, np.zeros(dim, np.float32), *f32(sigma, beta), mask=mask
+                )
+                label = (name, target, sigma, beta)
+                prior_mse = float(history.prior_mse)
+                assert np.all(history.mse <= prior_mse * (1 + 1e-5)), label
+                fit = phi.astype(np.float64) @ np.asarray(post.mean, np.float64)
+                assert np.sum((y - fit) ** 2) <= np.sum(y**2) * (1 + 1e-5), label
+                assert np.all(np.isfinite(post.mean)), label
+
+
+def test_posterior_is_at_the_returned_beta(rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
+    for rule in RULES:
+        beta_out, post, history = fixed_point(
+            phi, y, prior_mean, *f32(0.5, 10.0), mask=mask, rule=rule
+        )
+        assert history.beta[-1] == beta_out
+        at_beta = update(phi, y, prior_mean, np.float32(0.5), beta_out, mask=mask)
+        for leaf, leaf_at in zip(
+            jax.tree.leaves(post), jax.tree.leaves(at_beta), strict=True
+        ):
+            np.testing.assert_allclose(leaf, leaf_at, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(
+            history.log_evidence[-1],
+            evidence(phi, y, prior_mean, np.float32(0.5), beta_out, mask=mask),
+            rtol=1e-6,
+        )
+
+
+@pytest.mark.parametrize("num_iters", [0, 1, 7])
+def test_history_shapes_and_start(num_iters, rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
+    beta0 = np.float32(3.0)
+    beta_out, post, history = fixed_point(
+        phi, y, prior_mean, np.float32(0.5), beta0, mask=mask, num_iters=num_iters
+    )
+    for field in ("beta", "mse", "trace", "log_evidence"):
+        assert getattr(history, field).shape == (num_iters + 1,), field
+    assert history.prior_mse.shape == ()
+    assert history.beta[0] == beta0
+    if num_iters == 0:
+        assert beta_out == beta0
+        at_beta = update(phi, y, prior_mean, np.float32(0.5), beta0, mask=mask)
+        np.testing.assert_allclose(post.mean, at_beta.mean, rtol=1e-6)
+
+
+def test_initial_beta_is_clipped_to_the_bounds(rng):
+    phi, y, prior_mean = make_regression(rng, 60, 8)
+    _, _, history = fixed_point(
+        phi, y, prior_mean, np.float32(0.5), np.float32(1e12), num_iters=3
+    )
+    assert history.beta[0] == np.float32(BETA_MAX)
+    beta_out, _, history = fixed_point(
+        phi, y, prior_mean, *f32(0.5, 1.0), num_iters=3, beta_min=5.0, beta_max=5.0
+    )
+    assert beta_out == 5.0 and np.all(history.beta == 5.0)
+    assert BETA_MIN < BETA_MAX
+
+
+def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
+    """M <= rank and an exact fit: eq (16) returns beta_new ~= beta, MacKay moves on.
+
+    With ``x_i = sigma^2 beta lam_i >> 1`` on all ``M`` seen directions, eq (16) gives
+    ``beta_new = beta + O(1 / (sigma^2 lam))``: beta crawls (here by about 2e-4 per
+    iteration). The evidence keeps rising with beta, and MacKay's rule multiplies beta
+    by a large factor each step, until ``R`` is at the rounding floor of the residual;
+    from there its beta wanders (in float32 somewhere in 1e3-1e5), never back down to
+    the start. Both are what the float64 reference does too, for eq (16) exactly.
+    """
+    num_rows, dim = 20, 50
+    phi = rng.normal(size=(num_rows, dim)).astype(np.float32)
+    y = (phi @ rng.normal(size=dim)).astype(np.float32)
+    prior_mean = np.zeros(dim, np.float32)
+    for beta in (1.0, 100.0):
+        paper, _, history = fixed_point(phi, y, prior_mean, *f32(10.0, beta))
+        paper_ref, _, _ = ref.beta_fixed_point(
+            phi, y, prior_mean, 10.0, beta, with_evidence=False
+        )
+        assert relative(paper, beta) < 1e-2
+        assert relative(paper, paper_ref) < 1e-5
+        assert np.all(np.diff(history.beta) > 0)  # crawling up, not standing still
+        mackay, _, history = fixed_point(
+            phi, y, prior_mean, *f32(10.0, beta), rule="mackay"
+        )
+        assert history.beta[1] > 10 * beta and np.all(history.beta[1:] > 10 * beta)
+        assert mackay > 10 * paper
+        assert history.mse[-1] < 1e-6 * history.prior_mse
+    # The evidence really does increase with beta here, towards beta_max.
+    curve = [ref.log_evidence(phi, y, prior_mean, 10.0, b) for b in (1.0, 1e2, 1e4)]
+    assert curve[0] < curve[1] < curve[2]
+
+
+# ------------------------------------------------------------------------- stress
+
+
+def _everything(phi, y, prior_mean, mask, sigma, beta, key):
+    """Every output of the API for one problem, for the NaN/inf stress grid."""
+    out = {}
+    for rule in RULES:
+        beta_out, post, history = beta_fixed_point(
+            phi, y, prior_mean, sigma, beta, mask=mask, num_iters=20, rule=rule
+        )
+        out[rule] = dict(
+            beta=beta_out,
+            posterior=post,
+            history=history,
+            kl_prior=kl_posterior_prior(post, prior_mean, sigma),
+            kl_rows=kl_predictive(phi, post, prior_mean, sigma, beta_out),
+            sample=thompson_sample(key, post),
+            evidence=log_evidence(phi, y, prior_mean, sigma, beta_out, mask=mask),
+        )
+    return out
+
+
+everything = jax.jit(jax.vmap(_everything))
+
+STRESS_SIGMA_BETA = [(1e-3, 1e-3), (1e-3, 1e8), (1e3, 1e-3), (1e3, 1e8), (1.0, 1.0)]
+
+
+def _stress_batch(rng, dim, num_rows, feature_kinds, mask_kinds):
+    """A stack of A = 2 problems over features x masks x (sigma, beta)."""
+    problems = []
+    for feature_kind in feature_kinds:
+        for mask_kind in mask_kinds:
+            for sigma, beta in STRESS_SIGMA_BETA:
+                if feature_kind == "gauss":
+                    phi = rng.normal(size=(2, num_rows, dim))
+                elif feature_kind == "saturated":  # tanh at +-1
+                    phi = np.tanh(1e3 * rng.normal(size=(2, num_rows, dim)))
+                else:  # half the rows all zero
+                    phi = rng.normal(size=(2, num_rows, dim))
+                    phi[:, ::2] = 0
+                y = 10 * rng.normal(size=(2, num_rows))
+                actions = rng.integers(0, 2, size=num_rows)
+                mask = actions[None] == np.arange(2)[:, None]
+                if mask_kind == "one-action-empty":
+                    mask[1] = False
+                elif mask_kind == "all-masked":
+                    mask[:] = False
+                elif mask_kind == "few-rows":  # M < D for every D >= 4
+                    mask[:, 3:] = False
+                problems.append((phi, y, rng.normal(size=(2, dim)), mask, sigma, beta))
+    columns = [np.float32(np.stack(c)) for c in zip(*problems, strict=True)]
+    keys = jax.random.split(jax.random.key(0), len(problems))
+    return columns, keys
+
+
+STRESS_GRID = {  # D: (N, feature kinds, mask kinds)
+    2: (
+        64,
+        ["gauss", "saturated", "zero-rows"],
+        ["random", "one-action-empty", "all-masked"],
+    ),
+    32: (64, ["gauss", "saturated", "zero-rows"], ["random", "few-rows", "all-masked"]),
+    512: (128, ["saturated", "zero-rows"], ["random", "one-action-empty"]),
+}
+
+
+@pytest.mark.parametrize("dim", list(STRESS_GRID))
+def test_no_nan_or_inf_anywhere(dim, rng):
+    num_rows, feature_kinds, mask_kinds = STRESS_GRID[dim]
+    columns, keys = _stress_batch(rng, dim, num_rows, feature_kinds, mask_kinds)
+    out = everything(*columns, keys)
+    for path, leaf in jax.tree_util.tree_leaves_with_path(out):
+        bad = ~np.isfinite(np.asarray(leaf)).reshape(len(keys), -1).all(axis=1)
+        assert not bad.any(), (jax.tree_util.keystr(path), np.flatnonzero(bad))
+    for rule in RULES:
+        beta_out = out[rule]["beta"]
+        assert np.all((beta_out >= BETA_MIN) & (beta_out <= BETA_MAX))
+        assert np.all(out[rule]["kl_prior"] >= -1e-3)
+    # Fully masked problems keep beta and the prior exactly.
+    mask = columns[3]
+    empty = ~mask.any(axis=(1, 2))
+    for rule in RULES:
+        np.testing.assert_array_equal(out[rule]["beta"][empty], columns[5][empty])
+        np.testing.assert_array_equal(
+            out[rule]["posterior"].mean[empty], columns[2][empty]
+        )
+
+
+# ------------------------------------------------------------------------- transforms
+
+
+def test_jit_equals_no_jit(rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
+    args = (phi, y, prior_mean, np.float32(0.5), np.float32(2.0))
+    eager = beta_fixed_point(*args, mask=mask, num_iters=20)
+    jitted = fixed_point(*args, mask=mask, num_iters=20)
+    for leaf, leaf_jit in zip(
+        jax.tree.leaves(eager), jax.tree.leaves(jitted), strict=True
+    ):
+        leaf = np.asarray(leaf)
+        np.testing.assert_allclose(leaf_jit, leaf, atol=1e-5 * np.abs(leaf).max())
+
+
+def test_vmap_over_seeds_equals_a_loop(rng):
+    problems = [make_per_action(np.random.default_rng(s), 2, 60, 8) for s in range(5)]
+    stacked = [np.stack(c) for c in zip(*problems, strict=True)]
+    sigma, beta = np.float32(0.5), np.float32([0.1, 1.0, 10.0, 100.0, 1e3])
+
+    def one(phi, y, prior_mean, mask, beta):
+        return beta_fixed_point(
+            phi, y, prior_mean, sigma, beta, mask=mask, num_iters=20
+        )
+
+    batched = jax.jit(jax.vmap(one))(*stacked, beta)
+    for s, (phi, y, prior_mean, mask) in enumerate(problems):
+        single = fixed_point(
+            phi, y, prior_mean, sigma, beta[s], mask=mask, num_iters=20
+        )
+        for leaf, leaf_s in zip(
+            jax.tree.leaves(batched), jax.tree.leaves(single), strict=True
+        ):
+            np.testing.assert_allclose(leaf[s], leaf_s, rtol=1e-5, atol=1e-7)
+
+
+def test_new_hyperparameter_values_do_not_recompile(rng):
+    phi, y, prior_mean = make_regression(rng, 60, 8)
+    fresh = jax.jit(functools.partial(beta_fixed_point, num_iters=5))
+    for sigma, beta in [(0.5, 1.0), (3.0, 1e4), (0.01, 1e-2)]:
+        fresh(phi, y, prior_mean, *f32(sigma, beta))
+    assert fresh._cache_size() == 1
+
+
+# ------------------------------------------------------------------------- errors
+
+
+def _valid_args(rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 20, 4)
+    return dict(phi=phi, y=y, prior_mean=prior_mean, sigma=1.0, beta=1.0, mask=mask)
+
+
+BAD_ARGUMENTS = {
+    "phi-rank": (dict(phi=np.zeros(20)), "phi must be"),
+    "phi-rank-4": (dict(phi=np.zeros((1, 2, 20, 4))), "phi must be"),
+    "y-shape": (dict(y=np.zeros((2, 19))), "y must have shape"),
+    "y-single-for-per-action": (dict(y=np.zeros(20)), "y must have shape"),
+    "prior-mean-shape": (
+        dict(prior_mean=np.zeros((2, 5))),
+        "prior_mean must have shape",
+    ),
+    "prior-mean-unbatched": (
+        dict(prior_mean=np.zeros(4)),
+        "prior_mean must have shape",
+    ),
+    "mask-shape": (dict(mask=np.ones(20)), "mask must have shape"),
+    "sigma-zero": (dict(sigma=0.0), "sigma must be a positive number"),
+    "sigma-negative": (dict(sigma=-1.0), "sigma must be a positive number"),
+    "sigma-nan": (dict(sigma=float("nan")), "sigma must be a positive number"),
+    "sigma-vector": (dict(sigma=np.ones(2)), "sigma must be a scalar"),
+    "beta-zero": (dict(beta=0), "beta must be a positive number"),
+    "beta-negative": (dict(beta=-3.0), "beta must be a positive number"),
+    "beta-numpy-scalar": (dict(beta=np.float32(-1)), "beta must be a positive number"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_ARGUMENTS))
+def test_bad_arguments_raise_value_errors_naming_them(case, rng):
+    changes, message = BAD_ARGUMENTS[case]
+    kwargs = {**_valid_args(rng), **changes}
+    for function in (beta_fixed_point, blr_update, log_evidence):
+        with pytest.raises(ValueError, match=message):
+            function(**kwargs)
+
+
+BAD_ITERATION = {
+    "num-iters-negative": (dict(num_iters=-1), "num_iters must be a non-negative int"),
+    "num-iters-float": (dict(num_iters=2.0), "num_iters must be a non-negative int"),
+    "rule-unknown": (dict(rule="em"), "rule must be one of"),
+    "beta-bounds": (dict(beta_min=2.0, beta_max=1.0), "beta_min <= beta_max"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_ITERATION))
+def test_bad_iteration_options_raise_value_errors(case, rng):
+    changes, message = BAD_ITERATION[case]
+    with pytest.raises(ValueError, match=message):
+        beta_fixed_point(**_valid_args(rng), **changes)
+
+
+def test_kl_functions_check_their_arguments(rng):
+    args = _valid_args(rng)
+    post = blr_update(**args)
+    with pytest.raises(ValueError, match="prior_mean must have shape"):
+        kl_posterior_prior(post, np.zeros((2, 5)), 1.0)
+    with pytest.raises(ValueError, match="sigma must be a positive number"):
+        kl_posterior_prior(post, args["prior_mean"], -1.0)
+    with pytest.raises(ValueError, match="beta must be a positive number"):
+        kl_predictive(args["phi"], post, args["prior_mean"], 1.0, 0.0)
+    with pytest.raises(ValueError, match="prior_mean must have shape"):
+        kl_predictive(args["phi"], post, np.zeros((2, 5)), 1.0, 1.0)
+    with pytest.raises(ValueError, match="posterior.mean must have shape"):
+        kl_predictive(args["phi"][0], post, args["prior_mean"][0], 1.0, 1.0)
+
+
+# ------------------------------------------------------------------------- layering
+
+
+def test_importing_blr_pulls_in_neither_flax_nor_gymnax():
+    code = (
+        "import sys, ipblr_jax.blr, ipblr_jax.targets, ipblr_jax; "
+        "bad = [m for m in ('flax', 'gymnax') if m in sys.modules]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
+    )
+    assert result.returncode == 0, result.stdout + result.stderr

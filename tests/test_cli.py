@@ -1,0 +1,336 @@
+"""The command line: parsing, defaults, sweeps, bad input, and the files of a good run.
+
+Bad input is checked in-process through ``experiments.run.main`` (no compile, so fast);
+one subprocess checks the real entry point's exit code and stderr, and one tiny sweep
+runs end to end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import cli, outputs
+from experiments import run as run_cli
+
+TINY = [
+    "env=CartPole",
+    "buffer_size=2000",
+    "blr_size=100",
+    "warmup=200",
+    "blr_every=200",
+    "steps=1000",
+    "feature_dim=16",
+    "seeds=2",
+    "eval_episodes=2",
+    "max_steps_in_episode=100",
+]
+
+
+def subprocess_env(tmp_path_factory) -> dict[str, str]:
+    """One device, CPU, and a compile cache shared by this session's subprocesses."""
+    cache = tmp_path_factory.getbasetemp() / "jax-compile-cache"
+    return {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+        "JAX_PLATFORMS": "cpu",
+        "JAX_COMPILATION_CACHE_DIR": str(cache),
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    }
+
+
+def run_command(args, env, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.run", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+
+
+def with_args(*extra: str) -> list[str]:
+    """TINY with ``extra`` overriding the keys it names."""
+    names = {word.split("=", 1)[0] for word in extra}
+    return [w for w in TINY if w.split("=", 1)[0] not in names] + list(extra)
+
+
+def test_help_lists_every_key(capsys):
+    assert run_cli.main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for name in cli.KEYS:
+        assert re.search(rf"^  {name}=", text, re.MULTILINE), name
+    assert "seeds=5" in text and "chunk_blocks=5" in text and "resume=true" in text
+    assert "sigma=1 (bdqn 0.1)" in text
+    assert run_cli.main(["lr=1", "-h"]) == 0
+
+
+def test_overrides_and_defaults():
+    plan = cli.parse_plan(with_args("lr=1e-3", "activation=relu", "out=x"))
+    (run,) = plan.runs
+    assert run.static.feature_dim == 16 and run.static.activation == "relu"
+    assert run.static.env_id == "CartPole-v1" and run.hparams[0].lr == 1e-3
+    assert run.spec.seeds == 2 and run.spec.steps == 1000 and run.spec.episodes == 0
+    assert (run.spec.eval_every, run.spec.chunk_blocks) == (10_000, 5)
+    assert run.static.prior == "informative" and run.static.beta_rule == "paper"
+    assert plan.out == Path("x") and plan.resume and not plan.overwrite
+
+    # The paper preset: 1000 episodes, steps = episodes * the env's episode limit.
+    (run,) = cli.parse_plan(["env=Acrobot"]).runs
+    assert run.static.max_steps_in_episode == 500 and run.spec.seeds == 5
+    assert (run.spec.episodes, run.spec.steps) == (1000, 500_000)
+    (run,) = cli.parse_plan(["episodes=20"]).runs
+    assert (run.spec.episodes, run.spec.steps) == (20, 20_000)
+    assert cli.parse_plan(["buffer_size=1e5"]).runs[0].static.buffer_size == 100_000
+
+
+def test_each_agent_takes_its_own_defaults_unless_set():
+    ipblr, bdqn = cli.parse_plan(with_args("agent=[ipblr,bdqn]")).runs
+    assert (ipblr.hparams[0].sigma, ipblr.hparams[0].beta) == (1.0, 1.0)
+    assert (bdqn.hparams[0].sigma, bdqn.hparams[0].beta) == (0.1, 100.0)
+    assert bdqn.static.prior == "zero" and bdqn.static.beta_rule == "fixed"
+    ipblr, bdqn = cli.parse_plan(with_args("agent=[ipblr,bdqn]", "sigma=0.5")).runs
+    assert ipblr.hparams[0].sigma == bdqn.hparams[0].sigma == 0.5
+
+
+def test_lists_make_sweeps_and_runs():
+    plan = cli.parse_plan(with_args("beta=[0.1,1]", "lr=[1e-3,3e-4]"))
+    (run,) = plan.runs  # one compiled call, H = 4, in the key table's order
+    assert [(hp.lr, hp.beta) for hp in run.hparams] == [
+        (1e-3, 0.1),
+        (1e-3, 1.0),
+        (3e-4, 0.1),
+        (3e-4, 1.0),
+    ]
+    assert run.point_labels()[1] == "ipblr lr=0.001 beta=1"
+    assert run.sweep == {"lr": (1e-3, 3e-4), "beta": (0.1, 1.0)}
+
+    plan = cli.parse_plan(with_args("feature_dim=[2,6]", "activation=[tanh,relu]"))
+    assert [r.label for r in plan.runs] == [
+        "ipblr feature_dim=2 activation=tanh",
+        "ipblr feature_dim=2 activation=relu",
+        "ipblr feature_dim=6 activation=tanh",
+        "ipblr feature_dim=6 activation=relu",
+    ]
+    # dqn has no prior: one dqn run, not two identical ones.
+    plan = cli.parse_plan(with_args("agent=[ipblr,dqn]", "prior=[informative,zero]"))
+    assert [r.label for r in plan.runs] == [
+        "ipblr prior=informative",
+        "ipblr prior=zero",
+        "dqn",
+    ]
+    assert re.fullmatch(r"results/CartPole-v1-ipblr\+dqn-[0-9a-f]{8}", str(plan.out))
+
+
+def test_default_out_hash_ignores_the_budget_only():
+    def out(*extra):
+        return cli.parse_plan(with_args(*extra)).out
+
+    assert out("steps=1000") == out("steps=2000") == out("episodes=5")
+    assert out("steps=1000") != out("feature_dim=8") != out("seed=1")
+
+
+BAD_INPUTS = {
+    "unknown key": (["foo=1"], "unknown key 'foo'; allowed: env,"),
+    "misspelled key": (["feture_dim=3"], "did you mean 'feature_dim'?"),
+    "synonym": (["learning_rate=3"], "did you mean 'lr'?"),
+    "not key=value": (["CartPole"], "expected key=value"),
+    "unknown env": (["env=CartPoll"], "unknown env 'CartPoll' (did you mean"),
+    "continuous env": (["env=Pendulum-v1"], "has continuous actions"),
+    "unknown agent": (["agent=ppo"], "agent must be one of ipblr, bdqn, noisynet, dqn"),
+    "seeds=abc": (["seeds=abc"], "seeds must be an integer, got 'abc'"),
+    "steps=1.5": (["steps=1.5"], "steps must be an integer, got '1.5'"),
+    "bad bool": (["resume=maybe"], "resume must be true or false"),
+    "list on seeds": (["seeds=[1,2]"], "seeds takes one value, not a list"),
+    "list on env": (["env=[CartPole,Acrobot]"], "env takes one value, not a list"),
+    "list on out": (["out=[a,b]"], "out takes one value, not a list"),
+    "seeds=0": (["seeds=0"], "seeds must be an integer >= 1, got 0"),
+    "steps below warm-up": (["steps=300"], "steps must be >= warmup + blr_every = 400"),
+    "sigma=0": (["sigma=0"], "sigma must be > 0"),
+    "beta<0": (["beta=-1"], "beta must be > 0"),
+    "lr=0": (["lr=0"], "lr must be > 0"),
+    "lr sweep": (["lr=[1e-3,-1]"], "lr must be > 0, got -1.0"),
+    "lr=nan": (["lr=nan"], "lr must be a finite number"),
+    "batch_size=0": (["batch_size=0"], "batch_size must be an integer >= 1"),
+    "gamma": (["gamma=1.5"], "gamma must be in [0, 1]"),
+    "feature_dim=0": (["feature_dim=0"], "feature_dim must be an integer >= 1"),
+    "num_iters<0": (["num_iters=-1"], "num_iters must be an integer >= 0"),
+    "blr_size>buffer": (
+        ["blr_size=3000"],
+        "blr_size (3000) must not exceed buffer_size",
+    ),
+    "batch>buffer": (
+        ["batch_size=3000"],
+        "batch_size (3000) must not exceed buffer_size",
+    ),
+    "activation": (["activation=gelu"], "activation must be one of tanh, relu"),
+    "prior on dqn": (["agent=dqn", "prior=zero"], "prior applies to ipblr and bdqn"),
+    "in one of the runs": (["agent=[ipblr,dqn]", "gamma=-1"], "ipblr: gamma must be"),
+    "twice": (["lr=1", "lr=2"], "lr is given twice"),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_INPUTS))
+def test_bad_input_is_one_line_exit_2_and_no_folder(name, tmp_path, capsys):
+    extra, message = BAD_INPUTS[name]
+    out = tmp_path / "out"
+    args = with_args(*extra)
+    if not any(word.startswith("out=") for word in args):
+        args.append(f"out={out}")
+    assert run_cli.main(args) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err
+    assert len(captured.err.strip().splitlines()) == 1, captured.err
+    assert captured.err.startswith("error: ") and "Traceback" not in captured.err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_out(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert run_cli.main(with_args(f"out={blocker / 'out'}")) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert run_cli.main(with_args(f"out={blocker}")) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    if os.geteuid() != 0:  # root may write anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        assert run_cli.main(with_args(f"out={locked / 'out'}")) == 2
+        assert "is not writable" in capsys.readouterr().err
+
+
+def test_bad_input_through_the_entry_point(tmp_path, tmp_path_factory):
+    out = tmp_path / "out"
+    result = run_command(
+        with_args("seeds=abc", f"out={out}"), subprocess_env(tmp_path_factory)
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip() == "error: seeds must be an integer, got 'abc'"
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def sweep_run(tmp_path_factory):
+    """A finished tiny sweep beta=[0.1,1], and how it was run."""
+    out = tmp_path_factory.mktemp("sweep") / "out"
+    args = with_args("beta=[0.1,1]", "lr=1e-3", "chunk_blocks=2", f"out={out}")
+    env = subprocess_env(tmp_path_factory)
+    result = run_command(args, env)
+    assert result.returncode == 0, result.stderr
+    return out, args, env, result
+
+
+def test_sweep_is_one_compiled_call_with_its_files(sweep_run):
+    out, _, _, result = sweep_run
+    names = {p.name for p in out.iterdir() if not p.name.startswith(".")}
+    assert names == {
+        "config.json",
+        "checkpoint.npz",
+        "metrics.npz",
+        "summary.json",
+        "curves.png",
+    }
+    metrics = np.load(out / "metrics.npz")
+    assert metrics["episode_return"].shape[:2] == (2, 2)  # [H, S, E]
+    assert metrics["loss"].shape == (2, 2, 4) and metrics["blr_failures"].shape == (
+        2,
+        2,
+    )
+    np.testing.assert_array_equal(metrics["hparams/beta"], [0.1, 1.0])
+    assert list(metrics["point_labels"]) == ["ipblr beta=0.1", "ipblr beta=1"]
+    assert list(metrics["labels"]) == ["ipblr"]
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["runs"]) == 1 and summary["runs"][0]["points"] == 2
+    assert [p["hparams"]["beta"] for p in summary["points"]] == [0.1, 1.0]
+    for point in summary["points"]:
+        for name in ("final_return", "eval_return", "episodes", "steps"):
+            assert set(point[name]) == {"mean", "std", "ci95", "n"}, name
+            assert len(point["per_seed"][name]) == 2
+        assert point["steps_per_s"] > 0 and point["compile_s"] > 0
+        assert point["steps"]["mean"] == 1000 and point["blr_failures"] == 0
+    assert summary["blr_failures"] == 0
+
+    config = json.loads((out / "config.json").read_text())
+    (run,) = config["runs"]
+    assert run["static"]["feature_dim"] == 16 and run["static"]["buffer_size"] == 2000
+    assert [hp["lr"] for hp in run["hparams"]] == [1e-3, 1e-3]
+    assert run["sweep"] == {"beta": [0.1, 1.0]}
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "ipblr beta=0.1" in result.stdout and "ipblr beta=1" in result.stdout
+    assert "step 1000/1000" in result.stderr  # the progress line, plain when not a tty
+
+
+def test_finished_run_same_config_prints_summary(sweep_run, capsys):
+    out, args, _, _ = sweep_run
+    before = (out / "summary.json").stat().st_mtime_ns
+    assert run_cli.main(args) == 0
+    assert "holds this finished run" in capsys.readouterr().out
+    assert (out / "summary.json").stat().st_mtime_ns == before
+
+
+def test_finished_run_other_config_needs_overwrite(sweep_run, capsys):
+    out, args, _, _ = sweep_run
+
+    def replaced(word):
+        name = word.split("=", 1)[0]
+        return [w for w in args if not w.startswith(name + "=")] + [word]
+
+    assert run_cli.main(replaced("beta=[0.1,2]")) == 2
+    err = capsys.readouterr().err
+    assert "holds a finished run with another config" in err and "overwrite=true" in err
+    assert "beta[1]: 1.0 -> 2.0" in err and len(err.strip().splitlines()) == 1
+    assert run_cli.main(replaced("steps=1200")) == 2  # a finished budget is config too
+    assert "steps: 1000 -> 1200" in capsys.readouterr().err
+
+
+def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
+    out = tmp_path / "out"
+    args = with_args("lr=[1e-3,1e30]", "chunk_blocks=2", f"out={out}")
+    result = run_command(args, subprocess_env(tmp_path_factory))
+    assert result.returncode == 3, result.stderr
+    line = result.stderr.strip().splitlines()[-1]
+    assert line.startswith("error: non-finite loss at env steps 200-400")
+    assert "seed index 0" in line and "hyperparameter point 1 (lr=1e+30" in line
+    assert (out / "checkpoint.npz").exists() and not (out / "summary.json").exists()
+
+
+def test_summary_statistics():
+    stats = outputs.aggregate([1.0, 2.0, 3.0, float("nan")])
+    assert stats["mean"] == 2.0 and stats["n"] == 3 and stats["std"] == 1.0
+    assert 1.0 <= stats["ci95"][0] < 2.0 < stats["ci95"][1] <= 3.0
+    assert outputs.aggregate([5.0])["ci95"] == [5.0, 5.0]
+    assert outputs.aggregate([float("nan")])["mean"] is None
+    np.testing.assert_allclose(
+        outputs._moving_average(np.arange(4.0), 2), [0, 0.5, 1.5, 2.5]
+    )
+
+
+def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
+    out, args, env, _ = sweep_run
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    args = [w for w in args if not w.startswith(("out=", "beta="))]
+    result = run_command([*args, "beta=[0.5,2]", f"out={copy}", "overwrite=true"], env)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((copy / "summary.json").read_text())
+    assert [p["hparams"]["beta"] for p in summary["points"]] == [0.5, 2.0]
+
+
+def test_plan_benchmark_is_one_compiled_call():
+    run = cli.plan_benchmark(with_args("beta=[0.1,1]", "steps=20000", "episodes=0"))
+    assert len(run.hparams) == 2 and run.spec.steps == 20_000 and run.spec.episodes == 0
+    assert run.spec_args["seeds"] == 2 and run.static.feature_dim == 16
+    with pytest.raises(ValueError, match="feature_dim takes one value in a benchmark"):
+        cli.plan_benchmark(with_args("feature_dim=[2,6]"))
+    with pytest.raises(ValueError, match="unknown key 'out'"):
+        cli.plan_benchmark(with_args("out=x"))
