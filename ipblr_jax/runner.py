@@ -21,6 +21,8 @@ from ipblr_jax.train import Program, TrainState, build_program, point_sharding
 
 EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key
 
+_COMPILED: dict[tuple, object] = {}  # (static, chunk blocks, function, points) -> executable
+
 
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
@@ -101,7 +103,6 @@ class Run:
         self.num_points = len(spec.hparams) * spec.seeds
         self.sharding, self.padded = point_sharding(self.num_points)
         self.program: Program = build_program(spec.static, spec.blocks_per_chunk)
-        self.compiled: dict[str, object] = {}
         self.compile_s = 0.0
         self.run_s = 0.0
         self.chunks_done = 0
@@ -126,12 +127,16 @@ class Run:
 
     # -- compiled calls (compile time measured apart from run time) ------------
     def _call(self, name: str, *args):
-        if name not in self.compiled:
+        # Compiled ahead of time, so that compile time is measured apart from run time,
+        # and cached per program and input shapes: a new run of the same static config
+        # and size (new hyperparameter values, new seeds) reuses the executable.
+        cache_key = (self.spec.static, self.spec.blocks_per_chunk, name, self.padded)
+        if cache_key not in _COMPILED:
             start = time.perf_counter()
-            self.compiled[name] = getattr(self.program, name).lower(*args).compile()
+            _COMPILED[cache_key] = getattr(self.program, name).lower(*args).compile()
             self.compile_s += time.perf_counter() - start
         start = time.perf_counter()
-        out = self.compiled[name](*args)
+        out = _COMPILED[cache_key](*args)
         jax.block_until_ready(out)
         self.run_s += time.perf_counter() - start
         return out

@@ -251,24 +251,24 @@ def evaluate(static: StaticConfig, env: Env, state: TrainState, key: jax.Array):
     keys = jax.random.split(key, static.eval_episodes)
 
     def episode(key):
-        key_reset, key_steps = jax.random.split(key)
+        key, key_reset = jax.random.split(key)
         obs, env_state = env.env.reset(key_reset, env.params)
 
-        def body(carry, step_key):
-            obs, env_state, total, running = carry
+        def body(carry, _):
+            key, obs, env_state, total, running = carry
+            key, key_step = jax.random.split(key)
             q = agents.greedy_q(static, module, state.params, state.posterior, _flat_obs(obs))
             action = jnp.argmax(q).astype(jnp.int32)
             obs, env_state, reward, terminated, truncated, _ = env.env.step(
-                step_key, env_state, action, env.params
+                key_step, env_state, action, env.params
             )
             total = total + jnp.where(running, reward, 0.0)
             running = running & ~(terminated | truncated)
-            return (obs, env_state, total, running), None
+            return (key, obs, env_state, total, running), None
 
-        step_keys = jax.random.split(key_steps, static.max_steps_in_episode)
-        init = (obs, env_state, jnp.zeros(()), jnp.ones((), bool))
-        (_, _, total, _), _ = lax.scan(body, init, step_keys)
-        return total
+        init = (key, obs, env_state, jnp.zeros(()), jnp.ones((), bool))
+        carry, _ = lax.scan(body, init, length=static.max_steps_in_episode)
+        return carry[3]
 
     return jax.vmap(episode)(keys)
 

@@ -1,0 +1,204 @@
+"""The training program: probes with known Q, seeds, devices, recompiles, smoke matrix."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ipblr_jax import agents
+from ipblr_jax.config import AGENTS, HParams, StaticConfig
+from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.train import build_program
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+TINY = dict(
+    hidden=16, feature_dim=8, buffer_size=512, batch_size=16, blr_size=64,
+    warmup=64, blr_every=64, eval_episodes=2, max_steps_in_episode=50,
+)
+
+
+def tiny(env_id="CartPole-v1", agent="ipblr", **changes) -> StaticConfig:
+    return StaticConfig(env_id=env_id, agent=agent, **{**TINY, **changes})
+
+
+def run_tiny(static, hparams=(HParams(),), seeds=2, steps=320, **kwargs) -> Run:
+    run = Run(RunSpec(static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs))
+    run.run()
+    return run
+
+
+def point_state(run: Run, point: int):
+    return jax.tree.map(lambda x: x[point], run.state)
+
+
+# ----------------------------------------------------------------------------- probes
+
+PROBE = dict(
+    hidden=16, feature_dim=16, buffer_size=2000, batch_size=32, blr_size=200,
+    warmup=200, blr_every=200, eval_episodes=2, max_steps_in_episode=10,
+)
+
+
+@pytest.mark.parametrize("agent", ["dqn", "ipblr"])
+@pytest.mark.parametrize("env_id", ["Probe-OneStep", "Probe-TwoStep"])
+def test_probe_q_values(agent, env_id):
+    gamma = 0.9
+    static = StaticConfig(env_id=env_id, agent=agent, **PROBE)
+    hp = HParams(lr=3e-3, gamma=gamma, eps_decay_steps=500.0)
+    run = run_tiny(static, (hp,), seeds=2, steps=4000)
+    module = agents.network(static, 2)
+    length = 1 if env_id == "Probe-OneStep" else 2
+    observations = jnp.eye(length)
+    truth = gamma ** (length - 1 - np.arange(length))  # Q(s_k, .) for both actions
+    for point in range(2):
+        state = point_state(run, point)
+        q = agents.greedy_q(static, module, state.params, state.posterior, observations)
+        np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
+        if agent == "ipblr":
+            # the posterior predictive variance at the probe states shrinks from the prior's
+            phi = module.apply(state.params, observations)  # [S, D]
+            prior_var = hp.sigma**2 * jnp.sum(phi**2, -1)
+            post_var = jnp.einsum("sd,ade,se->as", phi, state.posterior.cov, phi)
+            assert jnp.all(post_var < 1e-2 * prior_var)
+
+
+# ----------------------------------------------------------------------------- seeds
+
+
+@pytest.fixture(scope="module")
+def ipblr_runs():
+    static = tiny()
+    return run_tiny(static), run_tiny(static), static
+
+
+def test_same_seed_is_bitwise_equal(ipblr_runs):
+    first, second, _ = ipblr_runs
+    a, b = first.metrics(), second.metrics()
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_different_seeds_differ(ipblr_runs):
+    run, _, static = ipblr_runs
+    program = build_program(static, run.spec.blocks_per_chunk)
+    init = program.init(run.point_hparams(), run.point_keys())
+    kernels = [leaf for leaf in jax.tree.leaves(init.params) if leaf.ndim == 3]
+    assert len(kernels) == 2  # biases start at zero for every seed; kernels must not
+    assert all(not np.array_equal(leaf[0], leaf[1]) for leaf in kernels)
+    metrics = run.metrics()
+    returns = metrics["episode_return"][0]
+    assert not np.array_equal(returns[0], returns[1], equal_nan=True)
+    assert not np.array_equal(metrics["beta"][0, 0], metrics["beta"][0, 1])
+    other = Run(RunSpec(static, (HParams(),), seeds=2, seed=1, steps=320, eval_every=10**9))
+    other.run()
+    assert not np.array_equal(other.metrics()["beta"], metrics["beta"])
+
+
+def test_new_hyperparameters_do_not_recompile(ipblr_runs):
+    _, _, static = ipblr_runs
+    run = run_tiny(static, (HParams(sigma=0.3, beta=5.0, lr=1e-3, gamma=0.9),))
+    assert run.compile_s == 0.0, "a new hyperparameter value recompiled the program"
+
+
+def test_sweep_is_one_call_with_points_in_order(ipblr_runs):
+    first, _, static = ipblr_runs
+    sweep = run_tiny(static, (HParams(beta=0.5), HParams()), seeds=2)
+    metrics = sweep.metrics()
+    assert metrics["beta"].shape[:2] == (2, 2)
+    # point (h=1, s) is the same computation as the single-point run's seed s
+    np.testing.assert_array_equal(metrics["beta"][1], first.metrics()["beta"][0])
+    assert not np.array_equal(metrics["beta"][0], metrics["beta"][1])
+
+
+def test_key_reuse_is_clean():
+    static = tiny(feature_dim=4)
+    with jax.debug_key_reuse(True):
+        run_tiny(static, seeds=1, steps=128)
+
+
+# ----------------------------------------------------------------------------- gymnax 1.0
+
+
+def test_truncation_bootstraps_from_final_observation():
+    static = tiny(max_steps_in_episode=5, warmup=64)
+    run = Run(RunSpec(static, (HParams(),), seeds=1, steps=128, eval_every=10**9))
+    run.start()
+    buffer = jax.tree.map(lambda x: np.asarray(x[0]), run.state.buffer)
+    steps = np.arange(64)
+    boundary = (steps + 1) % 5 == 0
+    assert not buffer.terminated[:64].any()  # CartPole does not fall within 5 steps
+    # within an episode, s_{t+1} is the next row's s_t; at a truncation it is the
+    # final observation, not the reset one
+    np.testing.assert_array_equal(buffer.next_obs[:63][~boundary[:63]], buffer.obs[1:64][~boundary[:63]])
+    assert not np.allclose(buffer.next_obs[:63][boundary[:63]], buffer.obs[1:64][boundary[:63]])
+    episodes = run.host.episodes[0]
+    assert [length for _, _, length in episodes] == [5] * 12
+
+
+# ----------------------------------------------------------------------------- devices
+
+
+def test_two_devices_match_one(ipblr_runs, tmp_path):
+    """Sharded over 2 host devices (a subprocess), the run matches the 1-device run.
+
+    Not bit for bit: XLA:CPU compiles other kernels for another device count and batch
+    size (and LAPACK runs one matrix at a time with several devices), which agree to
+    float32 rounding; RL then amplifies rounding over a long run. Bitwise determinism
+    holds for a fixed device count (README, "Determinism"). So: the warm-up (no
+    learning) is identical, the first block's losses agree to 1e-5, and the first BLR
+    update's beta to 1e-4.
+    """
+    run, _, static = ipblr_runs
+    assert jax.local_device_count() == 1
+    script = f"""
+import json, numpy as np, jax
+from ipblr_jax.config import StaticConfig, HParams
+from ipblr_jax.runner import Run, RunSpec
+assert jax.local_device_count() == 2
+static = StaticConfig(**json.loads({json.dumps(json.dumps(static.__dict__))}))
+run = Run(RunSpec(static, (HParams(),), seeds=2, steps=320, eval_every=10**9))
+np.savez({str(tmp_path / 'two.npz')!r}, **run.run())
+"""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, cwd=ROOT, timeout=300)
+    two = np.load(tmp_path / "two.npz")
+    one = run.metrics()
+    assert one.keys() == set(two.files)
+    warm = one["episode_end_step"] <= static.warmup
+    np.testing.assert_array_equal(one["episode_return"][warm], two["episode_return"][warm])
+    np.testing.assert_allclose(one["loss"][..., 0], two["loss"][..., 0], rtol=1e-5)
+    np.testing.assert_allclose(one["beta"][..., 0], two["beta"][..., 0], rtol=1e-4)
+    for key in one:
+        assert one[key].shape[:2] == two[key].shape[:2] or key.endswith("_step"), key
+
+
+# ----------------------------------------------------------------------------- smoke
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1"])
+def test_smoke_matrix(agent, env_id):
+    static = tiny(env_id, agent, feature_dim=4, hidden=8, buffer_size=256, blr_size=32,
+                  warmup=32, blr_every=32, batch_size=8)
+    run = run_tiny(static, seeds=2, steps=96)
+    metrics = run.metrics()
+    assert metrics["loss"].shape == (1, 2, 2)
+    assert np.all(np.isfinite(metrics["loss"]))
+    assert metrics["eval_return"].shape == (1, 2, 1)
+    assert np.all(np.isfinite(metrics["eval_return"]))
+    if static.is_blr:
+        for key in ("beta", "mse_prior", "mse_last", "trace", "kl_posterior_prior", "kl_predictive"):
+            assert np.all(np.isfinite(metrics[key])), key
+        assert metrics["blr_failures"].sum() == 0
+    else:
+        assert np.all(np.isnan(metrics["beta"]))
+    json.dumps({k: v.tolist() for k, v in metrics.items()})  # plain arrays, no objects
