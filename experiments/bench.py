@@ -4,9 +4,9 @@
     python -m experiments.bench env=CartPole agent=all seeds=5 steps=20000 floor=true
 
 Prints one line per agent (env steps/s summed over seeds, compile seconds, peak memory)
-and, with ``floor=true``, the bare gradient step of the same network and batch with no
-env and no buffer, vmapped over the same seeds, on one device and on all devices. The
-last line is JSON.
+and, with ``floor=true``, the bare gradient step of that agent's network, loss and batch
+with no env and no buffer, vmapped over the same seeds, on one device and on all
+devices. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -77,8 +77,11 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
             params, opt_state = carry
             index = jax.random.randint(key, (static.batch_size,), 0, 1024)
             batch = agents.Batch(
-                pool[index], index % env.num_actions, jnp.ones(static.batch_size),
-                pool[(index + 1) % 1024], jnp.zeros(static.batch_size, bool),
+                pool[index],
+                index % env.num_actions,
+                jnp.ones(static.batch_size),
+                pool[(index + 1) % 1024],
+                jnp.zeros(static.batch_size, bool),
             )
             grads = jax.grad(agents.td_loss, argnums=2)(
                 static, module, params, params, posterior, hp, batch, key
@@ -91,9 +94,14 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
         return carry[0]
 
     results = {}
-    for label, devices in (("one_device", jax.local_devices()[:1]), ("all_devices", jax.local_devices())):
+    for label, devices in (
+        ("one_device", jax.local_devices()[:1]),
+        ("all_devices", jax.local_devices()),
+    ):
         padded = -(-num_seeds // len(devices)) * len(devices)
-        sharding = NamedSharding(Mesh(np.asarray(devices), ("points",)), PartitionSpec("points"))
+        sharding = NamedSharding(
+            Mesh(np.asarray(devices), ("points",)), PartitionSpec("points")
+        )
         keys = jax.device_put(jax.random.split(jax.random.key(0), padded), sharding)
         fn = jax.jit(jax.vmap(one_seed))
         start = time.perf_counter()
@@ -103,7 +111,9 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
         jax.block_until_ready(compiled(keys))
         run_s = time.perf_counter() - start
         results[label] = {
-            "steps_per_s": num_seeds * steps / run_s,  # the padded seeds are not counted
+            "steps_per_s": num_seeds
+            * steps
+            / run_s,  # the padded seeds are not counted
             "devices": len(devices),
             "compile_s": compile_s,
         }
@@ -119,11 +129,15 @@ def main(argv: list[str]) -> int:
     args.setdefault("episodes", "0")
     import jax
 
-    report = {"device": str(jax.local_devices()[0].platform), "devices": jax.local_device_count()}
-    plan = None
+    report = {
+        "device": str(jax.local_devices()[0].platform),
+        "devices": jax.local_device_count(),
+    }
     for name in names:
         try:
-            plan = cli.plan_benchmark([f"{k}={v}" for k, v in args.items()] + [f"agent={name}"])
+            plan = cli.plan_benchmark(
+                [f"{k}={v}" for k, v in args.items()] + [f"agent={name}"]
+            )
         except ValueError as error:
             print(f"error: {error}", file=sys.stderr)
             return 2
@@ -136,16 +150,24 @@ def main(argv: list[str]) -> int:
             f"peak memory {result['peak_memory_mb']:.0f} MB",
             flush=True,
         )
-    if floor:
-        report["floor"] = time_floor(plan.spec.static, plan.spec.seeds, plan.spec.total_steps)
-        for label, result in report["floor"].items():
-            print(f"floor {label:11s} {result['steps_per_s']:9.0f} grad steps/s "
-                  f"({result['devices']} device(s))", flush=True)
-        ref = report["floor"]["all_devices"]["steps_per_s"]
-        for name in names:
-            report[name]["vs_floor"] = report[name]["steps_per_s"] / ref
+        if floor:
+            # The same network, loss and batch as this agent, with no env and no buffer.
+            result["floor"] = time_floor(
+                plan.spec.static, plan.spec.seeds, plan.spec.total_steps
+            )
+            result["vs_floor"] = (
+                result["steps_per_s"] / result["floor"]["all_devices"]["steps_per_s"]
+            )
+            for label, timing in result["floor"].items():
+                print(
+                    f"  floor {label:11s} {timing['steps_per_s']:9.0f} grad steps/s "
+                    f"({timing['devices']} device(s)); agent at {result['steps_per_s'] / timing['steps_per_s']:.2f}x",
+                    flush=True,
+                )
     if "ipblr" in report and "dqn" in report:
-        report["ipblr_vs_dqn"] = report["ipblr"]["steps_per_s"] / report["dqn"]["steps_per_s"]
+        report["ipblr_vs_dqn"] = (
+            report["ipblr"]["steps_per_s"] / report["dqn"]["steps_per_s"]
+        )
     print(json.dumps(report))
     return 0
 

@@ -318,6 +318,8 @@ def format_table(summary: Mapping[str, Any]) -> str:
         f"{'episodes':>8s} {'steps':>9s} {'steps/s':>9s} {'compile':>8s} "
         f"{'blr_fail':>8s}"
     )
+    width = max([28] + [len(point["label"]) for point in summary["points"]])
+    header = f"{'point':{width}s}" + header[28:]
     rows = [header, "-" * len(header)]
     for point in summary["points"]:
         final = point["final_return"]
@@ -329,7 +331,7 @@ def format_table(summary: Mapping[str, Any]) -> str:
                 f"{final['mean']:.1f}+-{final['std']:.1f} [{low:.1f}, {high:.1f}]"
             )
         rows.append(
-            f"{point['label'][:28]:28s} {final_text:>34s} "
+            f"{point['label']:{width}s} {final_text:>34s} "
             f"{_num(point['eval_return']['mean']):>8s} "
             f"{_num(point['episodes']['mean'], 0):>8s} "
             f"{_num(point['steps']['mean'], 0):>9s} {point['steps_per_s']:9.0f} "

@@ -33,7 +33,7 @@ AGENT_HPARAMS = {
     "ipblr": dict(sigma=1.0, beta=1.0),
     "bdqn": dict(sigma=0.1, beta=100.0),
     "noisynet": dict(),
-    "dqn": dict(eps_start=1.0, eps_end=0.05, eps_decay_steps=10_000.0),
+    "dqn": dict(eps_start=1.0, eps_end=0.01, eps_decay_steps=5_000.0),
 }
 
 

@@ -49,7 +49,10 @@ def network(static: StaticConfig, num_actions: int):
         return Torso(static.hidden, static.feature_dim, static.activation)
     if static.agent == "noisynet":
         return NoisyQNetwork(
-            static.hidden, static.feature_dim, static.activation, num_actions,
+            static.hidden,
+            static.feature_dim,
+            static.activation,
+            num_actions,
             static.noisy_sigma_0,
         )
     return QNetwork(static.hidden, static.feature_dim, static.activation, num_actions)
@@ -60,7 +63,9 @@ def optimizer(learning_rate) -> optax.GradientTransformation:
     return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
 
 
-def initial_posterior(static: StaticConfig, num_actions: int, sigma) -> blr.BLRPosterior:
+def initial_posterior(
+    static: StaticConfig, num_actions: int, sigma
+) -> blr.BLRPosterior:
     """The prior ``N(0, sigma^2 I)`` per action, before any BLR update."""
     shape = (num_actions, static.feature_dim)
     eye = jnp.broadcast_to(jnp.eye(static.feature_dim), shape + (static.feature_dim,))
@@ -83,7 +88,9 @@ def epsilon(hp: HParams, step) -> jax.Array:
     return hp.eps_end + (hp.eps_start - hp.eps_end) * frac
 
 
-def act(static, module, params, posterior, hp, step, key, obs, num_actions) -> jax.Array:
+def act(
+    static, module, params, posterior, hp, step, key, obs, num_actions
+) -> jax.Array:
     """The exploration policy's action ``[]`` for one observation ``[obs]``."""
     if static.is_blr:
         # Algorithm 1 lines 6-7: a Thompson draw every step, greedy w.r.t. w_a^T phi(s).
@@ -110,7 +117,9 @@ def td_loss(static, module, params, target_params, posterior, hp, batch: Batch, 
         q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
         next_q = module.apply(target_params, batch.next_obs, key_target)
     else:
-        q = jnp.take_along_axis(module.apply(params, batch.obs), batch.action[:, None], -1)
+        q = jnp.take_along_axis(
+            module.apply(params, batch.obs), batch.action[:, None], -1
+        )
         q = q[:, 0]
         next_q = module.apply(target_params, batch.next_obs)
     target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
@@ -141,7 +150,9 @@ def head_update(
     phi_a = jnp.broadcast_to(phi, (num_actions,) + phi.shape)
     y_a = jnp.broadcast_to(y, mask.shape)
     prior_mean = (
-        posterior.mean if static.prior == "informative" else jnp.zeros_like(posterior.mean)
+        posterior.mean
+        if static.prior == "informative"
+        else jnp.zeros_like(posterior.mean)
     )
     adaptive = static.beta_rule != "fixed"
     new_beta, new_posterior, history = blr.beta_fixed_point(
@@ -163,14 +174,18 @@ def head_update(
         mse_first=history.mse[0],
         mse_last=history.mse[-1],
         trace=history.trace[-1],
-        kl_posterior_prior=jnp.sum(blr.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)),
+        kl_posterior_prior=jnp.sum(
+            blr.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)
+        ),
         kl_predictive=jnp.sum(kl_rows * mask) / jnp.maximum(jnp.sum(mask), 1),
         failed=jnp.zeros((), jnp.int32),
     )
     finite = jnp.all(
         jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in (new_beta, *new_posterior)])
     )
-    posterior = jax.tree.map(lambda n, o: jnp.where(finite, n, o), new_posterior, posterior)
+    posterior = jax.tree.map(
+        lambda n, o: jnp.where(finite, n, o), new_posterior, posterior
+    )
     beta = jnp.where(finite, new_beta, beta)
     return posterior, beta, metrics._replace(failed=(~finite).astype(jnp.int32))
 
@@ -178,4 +193,3 @@ def head_update(
 def no_head_metrics() -> HeadMetrics:
     nan = jnp.full((), jnp.nan, jnp.float32)
     return HeadMetrics(nan, nan, nan, nan, nan, nan, nan, jnp.zeros((), jnp.int32))
-

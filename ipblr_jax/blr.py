@@ -144,7 +144,9 @@ class _Stats(NamedTuple):
 
 
 def _is_number(value) -> bool:
-    return isinstance(value, Real) or (isinstance(value, np.ndarray) and value.ndim == 0)
+    return isinstance(value, Real) or (
+        isinstance(value, np.ndarray) and value.ndim == 0
+    )
 
 
 def _check_scalar(name: str, value) -> None:
@@ -194,7 +196,9 @@ def _prepare(phi, y, prior_mean, sigma, beta, mask):
     _check_scalar("sigma", sigma)
     _check_scalar("beta", beta)
     dtype = jnp.result_type(
-        jnp.asarray(phi).dtype, jnp.asarray(y).dtype, jnp.asarray(prior_mean).dtype,
+        jnp.asarray(phi).dtype,
+        jnp.asarray(y).dtype,
+        jnp.asarray(prior_mean).dtype,
         jnp.float32,
     )
     phi = jnp.asarray(phi, dtype)
@@ -225,7 +229,8 @@ def _spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Arr
     prior_residual = y - jnp.matmul(phi, prior_mean, precision=_HIGHEST)
     # V^T Phi^T (y - Phi m_p) rather than V^T (b - G m_p): no cancellation when m_p fits.
     proj = jnp.matmul(
-        eigvecs.T, jnp.matmul(phi.T, prior_residual, precision=_HIGHEST),
+        eigvecs.T,
+        jnp.matmul(phi.T, prior_residual, precision=_HIGHEST),
         precision=_HIGHEST,
     )
     return _Spectrum(
@@ -263,7 +268,8 @@ def _stats(spec: _Spectrum, sigma: jax.Array, beta: jax.Array) -> _Stats:
         stddev=sigma / jnp.sqrt(1 + x),
         sq_residual=sq_residual,
         trace=jnp.sum(var * spec.eigvals / (1 + x)),
-        dof_left=(spec.num_rows - spec.rank) + jnp.sum(jnp.where(spec.seen, 1 / (1 + x), 0)),
+        dof_left=(spec.num_rows - spec.rank)
+        + jnp.sum(jnp.where(spec.seen, 1 / (1 + x), 0)),
         log_evidence=log_evidence,
     )
 
@@ -280,14 +286,20 @@ def _next_beta(stats: _Stats, num_rows, beta, rule, beta_min, beta_max):
         new = 2 * num_rows / (num_rows / beta + jnp.sum(stats.trace) + sq_residual)
     else:
         dof_left = jnp.sum(stats.dof_left)
-        new = jnp.where(sq_residual > 0, dof_left / jnp.where(sq_residual > 0, sq_residual, 1), beta_max)
+        new = jnp.where(
+            sq_residual > 0,
+            dof_left / jnp.where(sq_residual > 0, sq_residual, 1),
+            beta_max,
+        )
     new = jnp.where(num_rows > 0, new, beta)  # no data: nothing to learn
     return jnp.clip(new, beta_min, beta_max)
 
 
 def _posterior(spec: _Spectrum, stats: _Stats) -> BLRPosterior:
     eigvecs = spec.eigvecs
-    cov = jnp.einsum("...ij,...j,...kj->...ik", eigvecs, stats.stddev**2, eigvecs, precision=_HIGHEST)
+    cov = jnp.einsum(
+        "...ij,...j,...kj->...ik", eigvecs, stats.stddev**2, eigvecs, precision=_HIGHEST
+    )
     return BLRPosterior(mean=stats.mean, cov=cov, eigvecs=eigvecs, stddev=stats.stddev)
 
 
@@ -347,8 +359,12 @@ def log_evidence(
     Returns:
         ``[]`` the log evidence.
     """
-    _, phi, y, prior_mean, keep, sigma, beta = _prepare(phi, y, prior_mean, sigma, beta, mask)
-    return jnp.sum(_all_stats(_spectra(phi, y, prior_mean, keep), sigma, beta).log_evidence)
+    _, phi, y, prior_mean, keep, sigma, beta = _prepare(
+        phi, y, prior_mean, sigma, beta, mask
+    )
+    return jnp.sum(
+        _all_stats(_spectra(phi, y, prior_mean, keep), sigma, beta).log_evidence
+    )
 
 
 def beta_fixed_point(
@@ -434,7 +450,9 @@ def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
     chex.assert_rank(posterior.eigvecs, posterior.mean.ndim + 1)
     noise = jax.random.normal(key, posterior.mean.shape, posterior.stddev.dtype)
     scaled = (posterior.stddev * noise).astype(posterior.eigvecs.dtype)
-    offset = jnp.einsum("...ij,...j->...i", posterior.eigvecs, scaled, precision=_HIGHEST)
+    offset = jnp.einsum(
+        "...ij,...j->...i", posterior.eigvecs, scaled, precision=_HIGHEST
+    )
     return posterior.mean + offset.astype(posterior.mean.dtype)
 
 
@@ -499,8 +517,12 @@ def kl_predictive(
     dtype = posterior.mean.dtype
     phi = phi.astype(dtype)
     noise_var = 1 / jnp.asarray(beta, dtype)
-    coords = jnp.einsum("...nd,...de->...ne", phi, posterior.eigvecs, precision=_HIGHEST)
-    var_post = noise_var + jnp.sum((coords * posterior.stddev[..., None, :]) ** 2, axis=-1)
+    coords = jnp.einsum(
+        "...nd,...de->...ne", phi, posterior.eigvecs, precision=_HIGHEST
+    )
+    var_post = noise_var + jnp.sum(
+        (coords * posterior.stddev[..., None, :]) ** 2, axis=-1
+    )
     var_prior = noise_var + jnp.asarray(sigma, dtype) ** 2 * jnp.sum(phi**2, axis=-1)
     shift = jnp.einsum(
         "...nd,...d->...n", phi, posterior.mean - prior_mean, precision=_HIGHEST

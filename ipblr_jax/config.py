@@ -39,8 +39,8 @@ class HParams(NamedTuple):
     sigma: jax.Array | float = 1.0
     beta: jax.Array | float = 1.0
     eps_start: jax.Array | float = 1.0
-    eps_end: jax.Array | float = 0.05
-    eps_decay_steps: jax.Array | float = 10_000.0
+    eps_end: jax.Array | float = 0.01
+    eps_decay_steps: jax.Array | float = 5_000.0
 
     def as_arrays(self) -> HParams:
         return HParams(*(jnp.asarray(v, jnp.float32) for v in self))
@@ -57,8 +57,13 @@ class HParams(NamedTuple):
             "eps_decay_steps": lambda v: v > 0,
         }
         allowed = {
-            "lr": "> 0", "sigma": "> 0", "beta": "> 0", "gamma": "in [0, 1]",
-            "eps_start": "in [0, 1]", "eps_end": "in [0, 1]", "eps_decay_steps": "> 0",
+            "lr": "> 0",
+            "sigma": "> 0",
+            "beta": "> 0",
+            "gamma": "in [0, 1]",
+            "eps_start": "in [0, 1]",
+            "eps_end": "in [0, 1]",
+            "eps_decay_steps": "> 0",
         }
         for name, value in self._asdict().items():
             if isinstance(value, (int, float)) and not rules[name](value):
@@ -114,7 +119,9 @@ class StaticConfig:
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
-            raise ValueError(f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}")
+            raise ValueError(
+                f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}"
+            )
         if self.agent in AGENT_HEAD:
             prior, rule = AGENT_HEAD[self.agent]
             object.__setattr__(self, "prior", self.prior or prior)
@@ -131,15 +138,23 @@ class StaticConfig:
                     f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}"
                 )
         positive = (
-            "max_steps_in_episode", "hidden", "feature_dim", "buffer_size", "batch_size",
-            "blr_size", "blr_every", "eval_episodes",
+            "max_steps_in_episode",
+            "hidden",
+            "feature_dim",
+            "buffer_size",
+            "batch_size",
+            "blr_size",
+            "blr_every",
+            "eval_episodes",
         )
         for name in positive:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if not isinstance(self.num_iters, int) or self.num_iters < 0:
-            raise ValueError(f"num_iters must be an integer >= 0, got {self.num_iters!r}")
+            raise ValueError(
+                f"num_iters must be an integer >= 0, got {self.num_iters!r}"
+            )
         if self.batch_size > self.buffer_size:
             raise ValueError(
                 f"batch_size ({self.batch_size}) must not exceed buffer_size "

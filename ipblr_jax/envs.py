@@ -17,7 +17,11 @@ from flax import struct
 from gymnax.environments import environment, spaces
 
 # The paper's names (Section 6.1) and its episode limits.
-ALIASES = {"CartPole": "CartPole-v1", "MountainCar": "MountainCar-v0", "Acrobot": "Acrobot-v1"}
+ALIASES = {
+    "CartPole": "CartPole-v1",
+    "MountainCar": "MountainCar-v0",
+    "Acrobot": "Acrobot-v1",
+}
 PAPER_MAX_STEPS = {"CartPole-v1": 1000, "MountainCar-v0": 1000, "Acrobot-v1": 500}
 
 

@@ -21,7 +21,9 @@ from ipblr_jax.train import Program, TrainState, build_program, point_sharding
 
 EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key
 
-_COMPILED: dict[tuple, object] = {}  # (static, chunk blocks, function, points) -> executable
+_COMPILED: dict[
+    tuple, object
+] = {}  # (static, chunk blocks, function, points) -> executable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +117,9 @@ class Run:
         """``[P_padded]`` stacked hyperparameters; point ``p = h * seeds + s``."""
         rows = [hp for hp in self.spec.hparams for _ in range(self.spec.seeds)]
         rows += [rows[0]] * (self.padded - len(rows))
-        stacked = HParams(*(np.asarray(col, np.float32) for col in zip(*rows)))
+        stacked = HParams(
+            *(np.asarray(col, np.float32) for col in zip(*rows, strict=True))
+        )
         return jax.device_put(stacked, self.sharding)
 
     def point_keys(self) -> jax.Array:
@@ -164,7 +168,9 @@ class Run:
             self.evaluate()
 
     def evaluate(self) -> None:
-        base = jax.random.fold_in(jax.random.key(self.spec.seed + EVAL_KEY_OFFSET), self.steps_done)
+        base = jax.random.fold_in(
+            jax.random.key(self.spec.seed + EVAL_KEY_OFFSET), self.steps_done
+        )
         keys = jax.device_put(jax.random.split(base, self.padded), self.sharding)
         returns = self._call("evaluate", self.state, keys)
         self.host.add_eval(self.steps_done, np.asarray(jax.device_get(returns)))
@@ -191,7 +197,9 @@ class Run:
             elapsed_s=self.run_s + self.compile_s,
         )
 
-    def run(self, on_chunk: Callable[[Run], None] | None = None) -> dict[str, np.ndarray]:
+    def run(
+        self, on_chunk: Callable[[Run], None] | None = None
+    ) -> dict[str, np.ndarray]:
         if self.state is None:
             self.start()
         while not self.finished:
@@ -214,14 +222,18 @@ class Run:
 
     def restore(self, data: dict[str, np.ndarray]) -> None:
         """Inverse of :meth:`snapshot`; ``ValueError`` when the shapes do not match."""
-        template = jax.eval_shape(self.program.init, self.point_hparams(), self.point_keys())
+        template = jax.eval_shape(
+            self.program.init, self.point_hparams(), self.point_keys()
+        )
         template = _unwrap_keys(template)
         leaves, treedef = jax.tree.flatten(template)
         saved = sorted(k for k in data if k.startswith("state/"))
         if len(saved) != len(leaves):
-            raise ValueError(f"checkpoint holds {len(saved)} state arrays, expected {len(leaves)}")
+            raise ValueError(
+                f"checkpoint holds {len(saved)} state arrays, expected {len(leaves)}"
+            )
         restored = []
-        for name, leaf in zip(saved, leaves):
+        for name, leaf in zip(saved, leaves, strict=True):
             value = np.asarray(data[name])
             if value.shape != leaf.shape or value.dtype != leaf.dtype:
                 raise ValueError(
@@ -245,7 +257,9 @@ class Run:
             k: (v.reshape(shape + v.shape[1:]) if k not in _SHARED else v)
             for k, v in out.items()
         }
-        failures = np.asarray(jax.device_get(self.state.blr_failures))[: self.num_points]
+        failures = np.asarray(jax.device_get(self.state.blr_failures))[
+            : self.num_points
+        ]
         out["blr_failures"] = failures.reshape(shape)
         return out
 
@@ -301,7 +315,9 @@ class _HostMetrics:
         self.eval_return: list[np.ndarray] = []
 
     def snapshot(self) -> dict[str, np.ndarray]:
-        flat = [row for p, eps in enumerate(self.episodes) for row in ((p, *e) for e in eps)]
+        flat = [
+            row for p, eps in enumerate(self.episodes) for row in ((p, *e) for e in eps)
+        ]
         episodes = np.asarray(flat, np.float64).reshape(-1, 4)
         out = {
             "episodes": episodes,
@@ -310,7 +326,8 @@ class _HostMetrics:
             "loss": _cat(self.loss, self.padded),
             "eval_return": (
                 np.stack(self.eval_return, axis=1)
-                if self.eval_return else np.zeros((self.padded, 0), np.float32)
+                if self.eval_return
+                else np.zeros((self.padded, 0), np.float32)
             ),
         }
         out.update({f"head/{k}": _cat(v, self.padded) for k, v in self.head.items()})
@@ -333,10 +350,13 @@ class _HostMetrics:
     def add_steps(self, steps, offset: int) -> None:
         """``steps``: StepMetrics with ``[P, K]`` fields, K steps from ``offset``."""
         done = np.asarray(steps.done)
-        for p, k in zip(*np.nonzero(done)):
+        for p, k in zip(*np.nonzero(done), strict=True):
             self.episodes[p].append(
-                (offset + int(k) + 1, float(steps.episode_return[p, k]),
-                 int(steps.episode_length[p, k]))
+                (
+                    offset + int(k) + 1,
+                    float(steps.episode_return[p, k]),
+                    int(steps.episode_length[p, k]),
+                )
             )
 
     def add_blocks(self, blocks, start_step: int, block_len: int) -> None:
@@ -344,7 +364,8 @@ class _HostMetrics:
         for b in range(num_blocks):
             offset = start_step + b * block_len
             self.block_step.append(offset)
-            self.add_steps(jax.tree.map(lambda x: x[:, b], blocks.steps), offset)
+            block = jax.tree.map(lambda x, b=b: x[:, b], blocks.steps)
+            self.add_steps(block, offset)
         for name, value in blocks.head._asdict().items():
             self.head.setdefault(name, []).append(np.asarray(value))
         self.loss.append(np.asarray(blocks.loss))
@@ -380,7 +401,8 @@ class _HostMetrics:
             "eval_step": np.asarray(self.eval_step, np.int64),
             "eval_return": (
                 np.stack(self.eval_return, axis=1)[:num_points]
-                if self.eval_return else np.zeros((num_points, 0), np.float32)
+                if self.eval_return
+                else np.zeros((num_points, 0), np.float32)
             ),
         }
         for name, values in self.head.items():

@@ -45,4 +45,6 @@ def td_targets(
     chex.assert_rank(next_q, 2)
     continues = 1 - jnp.asarray(terminated).astype(dtype)
     bootstrap = jnp.max(next_q.astype(dtype), axis=-1)
-    return jnp.asarray(reward, dtype) + jnp.asarray(gamma, dtype) * continues * bootstrap
+    return (
+        jnp.asarray(reward, dtype) + jnp.asarray(gamma, dtype) * continues * bootstrap
+    )

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 from typing import Any, NamedTuple
 
 import jax
@@ -83,7 +82,9 @@ class Env:
     def make(cls, static: StaticConfig) -> Env:
         env, params = make_env(static.env_id, static.max_steps_in_episode)
         obs_shape = env.observation_space(params).shape
-        return cls(env, params, int(np.prod(obs_shape)), int(env.action_space(params).n))
+        return cls(
+            env, params, int(np.prod(obs_shape)), int(env.action_space(params).n)
+        )
 
 
 def _flat_obs(obs: jax.Array) -> jax.Array:
@@ -93,7 +94,9 @@ def _flat_obs(obs: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------- per point
 
 
-def init_state(static: StaticConfig, env: Env, hp: HParams, key: jax.Array) -> TrainState:
+def init_state(
+    static: StaticConfig, env: Env, hp: HParams, key: jax.Array
+) -> TrainState:
     """A fresh state for one point; ``key`` is that point's seed key."""
     key, key_net, key_env = jax.random.split(key, 3)
     module = agents.network(static, env.num_actions)
@@ -150,16 +153,26 @@ def env_step(
     module = agents.network(static, env.num_actions)
     key, key_act, key_env, key_batch, key_loss = jax.random.split(state.key, 5)
     action = agents.act(
-        static, module, state.params, state.posterior, hp, state.step, key_act,
-        state.obs, env.num_actions,
+        static,
+        module,
+        state.params,
+        state.posterior,
+        hp,
+        state.step,
+        key_act,
+        state.obs,
+        env.num_actions,
     )
     obs, env_state, reward, terminated, truncated, info = env.env.step(
         key_env, state.env_state, action, env.params
     )
     # On truncation gymnax has already reset: bootstrap from the final observation.
     transition = Batch(
-        state.obs, action, jnp.asarray(reward, jnp.float32),
-        _flat_obs(info["final_observation"]), jnp.asarray(terminated, bool),
+        state.obs,
+        action,
+        jnp.asarray(reward, jnp.float32),
+        _flat_obs(info["final_observation"]),
+        jnp.asarray(terminated, bool),
     )
     buffer = _write(state.buffer, state.step % static.buffer_size, transition)
     step = state.step + 1
@@ -168,7 +181,13 @@ def env_step(
         filled = jnp.minimum(step, static.buffer_size)
         batch = _sample_minibatch(buffer, filled, key_batch, static.batch_size)
         loss, grads = jax.value_and_grad(agents.td_loss, argnums=2)(
-            static, module, params, state.target_params, state.posterior, hp, batch,
+            static,
+            module,
+            params,
+            state.target_params,
+            state.posterior,
+            hp,
+            batch,
             key_loss,
         )
         updates, opt_state = agents.optimizer(hp.lr).update(grads, opt_state, params)
@@ -212,11 +231,19 @@ def blr_step(
     batch = _sample_training_set(state.buffer, filled, key_sample, static.blr_size)
     module = agents.network(static, env.num_actions)
     posterior, beta, metrics = agents.head_update(
-        static, module, state.params, state.target_params, state.posterior, state.beta,
-        hp, batch,
+        static,
+        module,
+        state.params,
+        state.target_params,
+        state.posterior,
+        state.beta,
+        hp,
+        batch,
     )
     state = state._replace(
-        posterior=posterior, beta=beta, key=key,
+        posterior=posterior,
+        beta=beta,
+        key=key,
         blr_failures=state.blr_failures + metrics.failed,
     )
     return state, metrics
@@ -257,7 +284,9 @@ def evaluate(static: StaticConfig, env: Env, state: TrainState, key: jax.Array):
         def body(carry, _):
             key, obs, env_state, total, running = carry
             key, key_step = jax.random.split(key)
-            q = agents.greedy_q(static, module, state.params, state.posterior, _flat_obs(obs))
+            q = agents.greedy_q(
+                static, module, state.params, state.posterior, _flat_obs(obs)
+            )
             action = jnp.argmax(q).astype(jnp.int32)
             obs, env_state, reward, terminated, truncated, _ = env.env.step(
                 key_step, env_state, action, env.params

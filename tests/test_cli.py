@@ -334,3 +334,15 @@ def test_plan_benchmark_is_one_compiled_call():
         cli.plan_benchmark(with_args("feature_dim=[2,6]"))
     with pytest.raises(ValueError, match="unknown key 'out'"):
         cli.plan_benchmark(with_args("out=x"))
+
+
+def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
+    from experiments import table
+
+    out, _, _, _ = sweep_run
+    assert table.main([str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 + 2  # header, rule, one row per sweep point
+    assert all(line.count(" / ") == 2 * 1 for line in lines[2:])  # 2 seeds each
+    assert table.main([str(tmp_path)]) == 2
+    assert "no finished run" in capsys.readouterr().err

@@ -26,6 +26,13 @@ action = jnp.argmax(w @ phi[0])  # act greedily on the draw in state s_0
 """
 
 
+def test_readme_example_is_in_the_readme():
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    assert EXAMPLE in readme, "README example and tests/test_readme_example.py differ"
+
+
 def test_readme_example_runs_verbatim():
     namespace: dict = {}
     exec(compile(EXAMPLE, "README example", "exec"), namespace)

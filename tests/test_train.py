@@ -20,8 +20,15 @@ from ipblr_jax.train import build_program
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 TINY = dict(
-    hidden=16, feature_dim=8, buffer_size=512, batch_size=16, blr_size=64,
-    warmup=64, blr_every=64, eval_episodes=2, max_steps_in_episode=50,
+    hidden=16,
+    feature_dim=8,
+    buffer_size=512,
+    batch_size=16,
+    blr_size=64,
+    warmup=64,
+    blr_every=64,
+    eval_episodes=2,
+    max_steps_in_episode=50,
 )
 
 
@@ -29,8 +36,15 @@ def tiny(env_id="CartPole-v1", agent="ipblr", **changes) -> StaticConfig:
     return StaticConfig(env_id=env_id, agent=agent, **{**TINY, **changes})
 
 
-def run_tiny(static, hparams=(HParams(),), seeds=2, steps=320, **kwargs) -> Run:
-    run = Run(RunSpec(static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs))
+DEFAULT_HPARAMS = (HParams(),)
+
+
+def run_tiny(static, hparams=DEFAULT_HPARAMS, seeds=2, steps=320, **kwargs) -> Run:
+    run = Run(
+        RunSpec(
+            static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
+        )
+    )
     run.run()
     return run
 
@@ -42,8 +56,15 @@ def point_state(run: Run, point: int):
 # ----------------------------------------------------------------------------- probes
 
 PROBE = dict(
-    hidden=16, feature_dim=16, buffer_size=2000, batch_size=32, blr_size=200,
-    warmup=200, blr_every=200, eval_episodes=2, max_steps_in_episode=10,
+    hidden=16,
+    feature_dim=16,
+    buffer_size=2000,
+    batch_size=32,
+    blr_size=200,
+    warmup=200,
+    blr_every=200,
+    eval_episodes=2,
+    max_steps_in_episode=10,
 )
 
 
@@ -98,7 +119,9 @@ def test_different_seeds_differ(ipblr_runs):
     returns = metrics["episode_return"][0]
     assert not np.array_equal(returns[0], returns[1], equal_nan=True)
     assert not np.array_equal(metrics["beta"][0, 0], metrics["beta"][0, 1])
-    other = Run(RunSpec(static, (HParams(),), seeds=2, seed=1, steps=320, eval_every=10**9))
+    other = Run(
+        RunSpec(static, (HParams(),), seeds=2, seed=1, steps=320, eval_every=10**9)
+    )
     other.run()
     assert not np.array_equal(other.metrics()["beta"], metrics["beta"])
 
@@ -138,8 +161,12 @@ def test_truncation_bootstraps_from_final_observation():
     assert not buffer.terminated[:64].any()  # CartPole does not fall within 5 steps
     # within an episode, s_{t+1} is the next row's s_t; at a truncation it is the
     # final observation, not the reset one
-    np.testing.assert_array_equal(buffer.next_obs[:63][~boundary[:63]], buffer.obs[1:64][~boundary[:63]])
-    assert not np.allclose(buffer.next_obs[:63][boundary[:63]], buffer.obs[1:64][boundary[:63]])
+    np.testing.assert_array_equal(
+        buffer.next_obs[:63][~boundary[:63]], buffer.obs[1:64][~boundary[:63]]
+    )
+    assert not np.allclose(
+        buffer.next_obs[:63][boundary[:63]], buffer.obs[1:64][boundary[:63]]
+    )
     episodes = run.host.episodes[0]
     assert [length for _, _, length in episodes] == [5] * 12
 
@@ -166,15 +193,19 @@ from ipblr_jax.runner import Run, RunSpec
 assert jax.local_device_count() == 2
 static = StaticConfig(**json.loads({json.dumps(json.dumps(static.__dict__))}))
 run = Run(RunSpec(static, (HParams(),), seeds=2, steps=320, eval_every=10**9))
-np.savez({str(tmp_path / 'two.npz')!r}, **run.run())
+np.savez({str(tmp_path / "two.npz")!r}, **run.run())
 """
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    subprocess.run([sys.executable, "-c", script], check=True, env=env, cwd=ROOT, timeout=300)
+    subprocess.run(
+        [sys.executable, "-c", script], check=True, env=env, cwd=ROOT, timeout=300
+    )
     two = np.load(tmp_path / "two.npz")
     one = run.metrics()
     assert one.keys() == set(two.files)
     warm = one["episode_end_step"] <= static.warmup
-    np.testing.assert_array_equal(one["episode_return"][warm], two["episode_return"][warm])
+    np.testing.assert_array_equal(
+        one["episode_return"][warm], two["episode_return"][warm]
+    )
     np.testing.assert_allclose(one["loss"][..., 0], two["loss"][..., 0], rtol=1e-5)
     np.testing.assert_allclose(one["beta"][..., 0], two["beta"][..., 0], rtol=1e-4)
     for key in one:
@@ -187,8 +218,17 @@ np.savez({str(tmp_path / 'two.npz')!r}, **run.run())
 @pytest.mark.parametrize("agent", AGENTS)
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1"])
 def test_smoke_matrix(agent, env_id):
-    static = tiny(env_id, agent, feature_dim=4, hidden=8, buffer_size=256, blr_size=32,
-                  warmup=32, blr_every=32, batch_size=8)
+    static = tiny(
+        env_id,
+        agent,
+        feature_dim=4,
+        hidden=8,
+        buffer_size=256,
+        blr_size=32,
+        warmup=32,
+        blr_every=32,
+        batch_size=8,
+    )
     run = run_tiny(static, seeds=2, steps=96)
     metrics = run.metrics()
     assert metrics["loss"].shape == (1, 2, 2)
@@ -196,9 +236,66 @@ def test_smoke_matrix(agent, env_id):
     assert metrics["eval_return"].shape == (1, 2, 1)
     assert np.all(np.isfinite(metrics["eval_return"]))
     if static.is_blr:
-        for key in ("beta", "mse_prior", "mse_last", "trace", "kl_posterior_prior", "kl_predictive"):
+        for key in (
+            "beta",
+            "mse_prior",
+            "mse_last",
+            "trace",
+            "kl_posterior_prior",
+            "kl_predictive",
+        ):
             assert np.all(np.isfinite(metrics[key])), key
         assert metrics["blr_failures"].sum() == 0
     else:
         assert np.all(np.isnan(metrics["beta"]))
     json.dumps({k: v.tolist() for k, v in metrics.items()})  # plain arrays, no objects
+
+
+# ----------------------------------------------------------------------------- guards
+
+
+@pytest.mark.parametrize("feature_dim", [2, 512])
+@pytest.mark.parametrize(
+    "beta_rule, points",
+    [
+        ("paper", (HParams(sigma=1e-3), HParams(sigma=1e3))),
+        ("fixed", (HParams(beta=1e-3), HParams(beta=1e8))),
+    ],
+)
+def test_stress_settings_run_without_failure(feature_dim, beta_rule, points):
+    static = tiny(feature_dim=feature_dim, activation="tanh", beta_rule=beta_rule)
+    run = run_tiny(static, points, seeds=1, steps=256)
+    metrics = run.metrics()
+    assert metrics["blr_failures"].sum() == 0
+    for key in ("loss", "beta", "mse_last", "trace", "kl_posterior_prior"):
+        assert np.all(np.isfinite(metrics[key])), key
+
+
+def test_non_finite_blr_update_keeps_the_previous_posterior():
+    static = tiny(feature_dim=4)
+    module = agents.network(static, 2)
+    params = module.init(jax.random.key(0), jnp.zeros(4))
+    posterior = agents.initial_posterior(static, 2, 1.0)
+    posterior = posterior._replace(mean=posterior.mean + 0.5)
+    hp = HParams().as_arrays()
+    rows = static.blr_size
+    batch = agents.Batch(
+        obs=jnp.ones((rows, 4)),
+        action=jnp.arange(rows) % 2,
+        reward=jnp.full(rows, jnp.nan),  # a poisoned training set
+        next_obs=jnp.ones((rows, 4)),
+        terminated=jnp.zeros(rows, bool),
+    )
+    new, beta, metrics = agents.head_update(
+        static, module, params, params, posterior, jnp.float32(2.0), hp, batch
+    )
+    assert int(metrics.failed) == 1
+    assert float(beta) == 2.0
+    for kept, old in zip(new, posterior, strict=True):
+        np.testing.assert_array_equal(kept, old)
+    good = batch._replace(reward=jnp.ones(rows))
+    new, beta, metrics = agents.head_update(
+        static, module, params, params, posterior, jnp.float32(2.0), hp, good
+    )
+    assert int(metrics.failed) == 0
+    assert not np.array_equal(new.mean, posterior.mean)
