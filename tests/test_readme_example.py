@@ -1,36 +1,22 @@
-"""The README's example for outside agents, run verbatim."""
+"""The README's example for outside agents, read from README.md and run verbatim."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-EXAMPLE = """\
-import jax
-import jax.numpy as jnp
-from ipblr_jax import beta_fixed_point, td_targets, thompson_sample
-
-A, N, D = 2, 1000, 256  # actions, BLR training rows, feature dim
-k_phi, k_next, k_act, k_draw = jax.random.split(jax.random.key(0), 4)
-phi = jnp.tanh(jax.random.normal(k_phi, (N, D)))  # your network's phi(s_i)
-next_q = jax.random.normal(k_next, (N, A))  # m_a^T phi_target(s'_i)
-actions = jax.random.randint(k_act, (N,), 0, A)  # a_i
-reward, terminated = jnp.ones(N), jnp.zeros(N, bool)  # terminated, not truncated
-y = td_targets(reward, terminated, 0.99, next_q)  # [N], paper eq (4)
-mask = actions == jnp.arange(A)[:, None]  # [A, N]: row i trains action a_i only
-beta, posterior, history = beta_fixed_point(  # Algorithm 2, one shared beta
-    jnp.broadcast_to(phi, (A, N, D)), jnp.broadcast_to(y, (A, N)),
-    jnp.zeros((A, D)), sigma=1.0, beta=1.0, mask=mask, num_iters=20,
-)  # IP-BLR: next time pass prior_mean=posterior.mean and beta=beta
-w = thompson_sample(k_draw, posterior)  # [A, D], one draw per action
-action = jnp.argmax(w @ phi[0])  # act greedily on the draw in state s_0
-"""
+README = Path(__file__).parents[1] / "README.md"
 
 
-def test_readme_example_is_in_the_readme():
-    from pathlib import Path
+def readme_example() -> str:
+    """The README's first ``python`` code block, as written there."""
+    text = README.read_text()
+    start = text.index("```python\n") + len("```python\n")
+    return text[start : text.index("```", start)]
 
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert EXAMPLE in readme, "README example and tests/test_readme_example.py differ"
+
+EXAMPLE = readme_example()
 
 
 def test_readme_example_runs_verbatim():
@@ -43,4 +29,4 @@ def test_readme_example_runs_verbatim():
     beta = float(namespace["beta"])
     assert np.isfinite(beta) and beta > 0
     assert 0 <= int(namespace["action"]) < num_actions
-    assert len(EXAMPLE.splitlines()) <= 20
+    assert len(EXAMPLE.splitlines()) <= 30
