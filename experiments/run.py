@@ -136,8 +136,7 @@ class Trainer:
                 raise NonFiniteLoss(f"{problem}; checkpoint saved in {path}")
             self.progress.update(prefix, run)
             self.stop.check()
-        if not run.host.eval_step or run.host.eval_step[-1] != run.steps_done:
-            run.evaluate()
+        if run.finish():
             self.save(run, path, run_plan)
         self.progress.end()
         result = outputs.RunResult(

@@ -47,27 +47,14 @@ class HParams(NamedTuple):
 
     def validate(self) -> None:
         """``ValueError`` for impossible plain values (traced values are not read)."""
-        rules = {
-            "lr": lambda v: v > 0,
-            "sigma": lambda v: v > 0,
-            "beta": lambda v: v > 0,
-            "gamma": lambda v: 0 <= v <= 1,
-            "eps_start": lambda v: 0 <= v <= 1,
-            "eps_end": lambda v: 0 <= v <= 1,
-            "eps_decay_steps": lambda v: v > 0,
-        }
-        allowed = {
-            "lr": "> 0",
-            "sigma": "> 0",
-            "beta": "> 0",
-            "gamma": "in [0, 1]",
-            "eps_start": "in [0, 1]",
-            "eps_end": "in [0, 1]",
-            "eps_decay_steps": "> 0",
-        }
+        unit = {"gamma", "eps_start", "eps_end"}  # in [0, 1]; every other field > 0
         for name, value in self._asdict().items():
-            if isinstance(value, (int, float)) and not rules[name](value):
-                raise ValueError(f"{name} must be {allowed[name]}, got {value!r}")
+            if not isinstance(value, (int, float)):
+                continue
+            ok = 0 <= value <= 1 if name in unit else value > 0
+            if not ok:
+                allowed = "in [0, 1]" if name in unit else "> 0"
+                raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)

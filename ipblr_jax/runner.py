@@ -148,10 +148,6 @@ class Run:
     def start(self) -> None:
         hp = self.point_hparams()
         self.state = self._call("init", hp, self.point_keys())
-        # init leaves some leaves replicated (constants such as Adam's zero moments);
-        # put every leaf on the point sharding, as restore() does, so the chunk compiled
-        # from this state also accepts its own outputs when there are several devices.
-        self.state = jax.device_put(self.state, self.sharding)
         self.state, steps = self._call("warmup", hp, self.state)
         self.steps_done = self.spec.static.warmup
         self.host.add_steps(jax.device_get(steps), offset=0)
@@ -206,9 +202,15 @@ class Run:
             self.run_chunk()
             if on_chunk is not None:
                 on_chunk(self)
-        if not self.host.eval_step or self.host.eval_step[-1] != self.steps_done:
-            self.evaluate()
+        self.finish()
         return self.metrics()
+
+    def finish(self) -> bool:
+        """Evaluates at the final step unless that was just done; True if it ran."""
+        if self.host.eval_step and self.host.eval_step[-1] == self.steps_done:
+            return False
+        self.evaluate()
+        return True
 
     # -- checkpoints ----------------------------------------------------------
     def snapshot(self) -> dict[str, np.ndarray]:

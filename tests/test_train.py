@@ -128,8 +128,12 @@ def test_different_seeds_differ(ipblr_runs):
 
 def test_new_hyperparameters_do_not_recompile(ipblr_runs):
     _, _, static = ipblr_runs
+    first = ipblr_runs[0].metrics()
     run = run_tiny(static, (HParams(sigma=0.3, beta=5.0, lr=1e-3, gamma=0.9),))
     assert run.compile_s == 0.0, "a new hyperparameter value recompiled the program"
+    # and the new values reach the program: not a cached result of the old ones
+    assert not np.array_equal(run.metrics()["beta"], first["beta"])
+    assert not np.array_equal(run.metrics()["loss"], first["loss"])
 
 
 def test_sweep_is_one_call_with_points_in_order(ipblr_runs):
