@@ -1,23 +1,35 @@
-"""The four agents of one family, as pure per-seed functions (no vmap here).
+"""The four agents of one family: a frozen agent object per static config.
 
-``ipblr`` and ``bdqn`` are one BLR agent whose prior (``informative`` / ``zero``) and beta
-rule (``fixed`` / ``paper`` / ``mackay``) are config values; ``noisynet`` and ``dqn`` share
-the torso shape. The agent kind is static, so the Python ``if`` below picks code at trace
-time; nothing is chosen by ``lax.cond``.
+:func:`make_agent` is the one place that switches on the agent kind. It returns an
+object that holds the flax module, the number of actions and the head options, with
+pure per-point methods (no vmap here), e.g. ``agent.act(state, hp, step, key, obs)``.
+
+* :class:`BLRAgent` is ``ipblr`` and ``bdqn``: a torso with a per-action Bayesian linear
+  head whose prior (``informative`` / ``zero``) and beta rule (``fixed`` / ``paper`` /
+  ``mackay``) are options, Thompson sampling to act;
+* :class:`NoisyAgent` is ``noisynet``: factorised noisy layers, noise to act;
+* :class:`EpsilonGreedyAgent` is ``dqn``: a linear head, epsilon-greedy.
+
+The kind is static, so the choice of code happens at trace time; nothing is chosen by
+``lax.cond``.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import dataclasses
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
+from flax import linen as nn
 
 from ipblr_jax import blr
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.networks import NoisyQNetwork, QNetwork, Torso
 from ipblr_jax.targets import td_targets
+
+PyTree = Any
 
 
 class Batch(NamedTuple):
@@ -28,6 +40,23 @@ class Batch(NamedTuple):
     reward: jax.Array
     next_obs: jax.Array
     terminated: jax.Array
+
+
+class AgentState(NamedTuple):
+    """What an agent acts with: the trained agent a run folder keeps.
+
+    Attributes:
+        params: the online network's (or torso's) flax params.
+        target_params: the target network's, ``theta^-``.
+        posterior: the BLR head, ``[A, D]`` means and ``[A, D, D]`` covariances (the
+            prior ``N(0, sigma^2 I)`` for agents without a BLR head, never used).
+        beta: ``[]`` noise precision, warm-started across BLR updates.
+    """
+
+    params: PyTree
+    target_params: PyTree
+    posterior: blr.BLRPosterior
+    beta: jax.Array
 
 
 class HeadMetrics(NamedTuple):
@@ -43,43 +72,184 @@ class HeadMetrics(NamedTuple):
     failed: jax.Array  # 1 where a non-finite result was rejected
 
 
-def network(static: StaticConfig, num_actions: int):
-    """The flax module of the agent: the torso for BLR agents, else a Q-network."""
-    if static.is_blr:
-        return Torso(static.hidden, static.feature_dim, static.activation)
-    if static.agent == "noisynet":
-        return NoisyQNetwork(
-            static.hidden,
-            static.feature_dim,
-            static.activation,
-            num_actions,
-            static.noisy_sigma_0,
-        )
-    return QNetwork(static.hidden, static.feature_dim, static.activation, num_actions)
+def optimizer(learning_rate: jax.Array | float = 0.0) -> optax.GradientTransformation:
+    """Adam with its learning rate in its state (``optax.inject_hyperparams``).
 
-
-def optimizer(learning_rate) -> optax.GradientTransformation:
-    # The learning rate lives in the optimizer state, so it can be traced and vmapped.
+    ``init`` stores the rate given here and ``update`` reads it from the state, so the
+    rate is traced and vmapped, and one optimizer updates every sweep point.
+    """
     return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
 
 
-def initial_posterior(
-    static: StaticConfig, num_actions: int, sigma
-) -> blr.BLRPosterior:
-    """The prior ``N(0, sigma^2 I)`` per action, before any BLR update."""
-    shape = (num_actions, static.feature_dim)
-    eye = jnp.broadcast_to(jnp.eye(static.feature_dim), shape + (static.feature_dim,))
-    stddev = jnp.full(shape, sigma, jnp.float32)
-    return blr.BLRPosterior(
-        mean=jnp.zeros(shape), cov=eye * sigma**2, eigvecs=eye, stddev=stddev
-    )
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    """The shared part of the family: the module, ``A`` and the static options.
+
+    Subclasses give the Q-values and the exploration; the TD loss, the greedy policy
+    and the initial state are common.
+    """
+
+    static: StaticConfig
+    module: nn.Module
+    num_actions: int
+
+    def init(self, key: jax.Array, obs_dim: int, hp: HParams) -> AgentState:
+        """A fresh agent: new network params, the prior head, the initial beta."""
+        params = self.module.init(key, jnp.zeros((obs_dim,)))
+        return AgentState(
+            params=params,
+            target_params=params,
+            posterior=self.initial_posterior(hp.sigma),
+            beta=jnp.asarray(hp.beta, jnp.float32),
+        )
+
+    def init_optimizer(self, params: PyTree, hp: HParams) -> PyTree:
+        """Adam's state, holding the (traced) learning rate ``hp.lr``."""
+        return optimizer(hp.lr).init(params)
+
+    def initial_posterior(self, sigma) -> blr.BLRPosterior:
+        """The prior ``N(0, sigma^2 I)`` per action, before any BLR update."""
+        dim = self.static.feature_dim
+        shape = (self.num_actions, dim)
+        eye = jnp.broadcast_to(jnp.eye(dim), shape + (dim,))
+        stddev = jnp.full(shape, sigma, jnp.float32)
+        return blr.BLRPosterior(
+            mean=jnp.zeros(shape), cov=eye * sigma**2, eigvecs=eye, stddev=stddev
+        )
+
+    def q_values(self, params, posterior, obs, key=None) -> jax.Array:
+        """``[..., A]`` Q-values; ``key`` draws NoisyNet's noise (``None``: noise-free)."""
+        raise NotImplementedError
+
+    def greedy_q(self, state: AgentState, obs: jax.Array) -> jax.Array:
+        """Greedy values ``[..., A]``: the posterior mean head, or the noise-free net."""
+        return self.q_values(state.params, state.posterior, obs)
+
+    def act(self, state: AgentState, hp: HParams, step, key, obs) -> jax.Array:
+        """The exploration policy's action ``[]`` for one observation ``[obs]``."""
+        raise NotImplementedError
+
+    def td_loss(self, params, state: AgentState, hp: HParams, batch: Batch, key):
+        """Mean squared TD error (Algorithm 1 line 12, eq 4) of ``params`` on ``batch``.
+
+        The BLR head is held at the posterior mean; targets use ``theta^-``.
+        """
+        key_online, key_target = jax.random.split(key)
+        q_all = self.q_values(params, state.posterior, batch.obs, key_online)
+        q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
+        next_q = self.q_values(
+            state.target_params, state.posterior, batch.next_obs, key_target
+        )
+        target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
+        return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
+
+    def head_update(
+        self, state: AgentState, hp: HParams, batch: Batch
+    ) -> tuple[AgentState, HeadMetrics]:
+        """The BLR head update (Algorithm 1 line 16); a no-op without a BLR head."""
+        del hp, batch
+        nan = jnp.full((), jnp.nan, jnp.float32)
+        return state, HeadMetrics(*([nan] * 7), jnp.zeros((), jnp.int32))
 
 
-def greedy_q(static, module, params, posterior: blr.BLRPosterior, obs) -> jax.Array:
-    """Greedy values ``[..., A]``: the posterior mean head, or the noise-free network."""
-    if static.is_blr:
-        return module.apply(params, obs) @ posterior.mean.T
-    return module.apply(params, obs)
+@dataclasses.dataclass(frozen=True)
+class BLRAgent(Agent):
+    """``ipblr`` and ``bdqn``: the torso ``phi_theta`` and a per-action BLR head."""
+
+    def q_values(self, params, posterior, obs, key=None) -> jax.Array:
+        del key
+        return self.module.apply(params, obs) @ posterior.mean.T
+
+    def act(self, state, hp, step, key, obs) -> jax.Array:
+        # Algorithm 1 lines 6-7: a Thompson draw every step, greedy w.r.t. w_a^T phi(s).
+        del hp, step
+        w = blr.thompson_sample(key, state.posterior)
+        return jnp.argmax(w @ self.module.apply(state.params, obs)).astype(jnp.int32)
+
+    def head_update(self, state, hp, batch):
+        """Refit the head on a fresh training set ``batch`` (``[M, ...]``).
+
+        Targets are recomputed with the current mean and the target features, features
+        with the current torso. A non-finite result keeps the previous posterior and
+        beta and is counted in ``failed``.
+        """
+        static, posterior = self.static, state.posterior
+        phi = self.module.apply(state.params, batch.obs)  # [M, D]
+        next_q = self.q_values(state.target_params, posterior, batch.next_obs)
+        y = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)  # [M]
+        mask = jax.nn.one_hot(batch.action, self.num_actions, dtype=phi.dtype).T
+        phi_a = jnp.broadcast_to(phi, (self.num_actions,) + phi.shape)  # [A, M, D]
+        y_a = jnp.broadcast_to(y, mask.shape)  # [A, M]
+        prior_mean = (
+            posterior.mean
+            if static.prior == "informative"
+            else jnp.zeros_like(posterior.mean)
+        )
+        adaptive = static.beta_rule != "fixed"
+        new_beta, new_posterior, history = blr.beta_fixed_point(
+            phi_a,
+            y_a,
+            prior_mean,
+            hp.sigma,
+            state.beta if adaptive else hp.beta,
+            num_iters=static.num_iters if adaptive else 0,
+            rule=static.beta_rule if adaptive else "paper",
+            mask=mask,
+            beta_min=static.beta_min,
+            beta_max=static.beta_max,
+        )
+        kl_rows = blr.kl_predictive(
+            phi_a, new_posterior, prior_mean, hp.sigma, new_beta
+        )
+        leaves = (new_beta, *new_posterior)
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
+        metrics = HeadMetrics(
+            beta=new_beta,
+            mse_prior=history.prior_mse,
+            mse_first=history.mse[0],
+            mse_last=history.mse[-1],
+            trace=history.trace[-1],
+            kl_posterior_prior=jnp.sum(
+                blr.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)
+            ),
+            kl_predictive=jnp.sum(kl_rows * mask) / jnp.maximum(jnp.sum(mask), 1),
+            failed=(~finite).astype(jnp.int32),
+        )
+        keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+        state = state._replace(
+            posterior=jax.tree.map(keep, new_posterior, posterior),
+            beta=keep(new_beta, state.beta),
+        )
+        return state, metrics
+
+
+@dataclasses.dataclass(frozen=True)
+class NoisyAgent(Agent):
+    """``noisynet``: noise resampled every step to act, and apart for each loss net."""
+
+    def q_values(self, params, posterior, obs, key=None) -> jax.Array:
+        del posterior
+        return self.module.apply(params, obs, key)
+
+    def act(self, state, hp, step, key, obs) -> jax.Array:
+        del hp, step
+        return jnp.argmax(self.q_values(state.params, None, obs, key)).astype(jnp.int32)
+
+
+@dataclasses.dataclass(frozen=True)
+class EpsilonGreedyAgent(Agent):
+    """``dqn``: a linear head on the same torso, linearly decayed epsilon-greedy."""
+
+    def q_values(self, params, posterior, obs, key=None) -> jax.Array:
+        del posterior, key
+        return self.module.apply(params, obs)
+
+    def act(self, state, hp, step, key, obs) -> jax.Array:
+        key_explore, key_action = jax.random.split(key)
+        greedy = jnp.argmax(self.greedy_q(state, obs)).astype(jnp.int32)
+        random_action = jax.random.randint(key_action, (), 0, self.num_actions)
+        explore = jax.random.uniform(key_explore) < epsilon(hp, step)
+        return jnp.where(explore, random_action.astype(jnp.int32), greedy)
 
 
 def epsilon(hp: HParams, step) -> jax.Array:
@@ -88,108 +258,12 @@ def epsilon(hp: HParams, step) -> jax.Array:
     return hp.eps_end + (hp.eps_start - hp.eps_end) * frac
 
 
-def act(
-    static, module, params, posterior, hp, step, key, obs, num_actions
-) -> jax.Array:
-    """The exploration policy's action ``[]`` for one observation ``[obs]``."""
+def make_agent(static: StaticConfig, num_actions: int) -> Agent:
+    """The agent of ``static``: the one switch on the agent kind."""
+    width = (static.hidden, static.feature_dim, static.activation)
     if static.is_blr:
-        # Algorithm 1 lines 6-7: a Thompson draw every step, greedy w.r.t. w_a^T phi(s).
-        w = blr.thompson_sample(key, posterior)
-        return jnp.argmax(w @ module.apply(params, obs)).astype(jnp.int32)
+        return BLRAgent(static, Torso(*width), num_actions)
     if static.agent == "noisynet":
-        return jnp.argmax(module.apply(params, obs, key)).astype(jnp.int32)
-    key_explore, key_action = jax.random.split(key)
-    greedy = jnp.argmax(module.apply(params, obs)).astype(jnp.int32)
-    random_action = jax.random.randint(key_action, (), 0, num_actions, jnp.int32)
-    explore = jax.random.uniform(key_explore) < epsilon(hp, step)
-    return jnp.where(explore, random_action, greedy)
-
-
-def td_loss(static, module, params, target_params, posterior, hp, batch: Batch, key):
-    """Mean squared TD error on a minibatch; the BLR head is held at the posterior mean."""
-    if static.is_blr:
-        # Algorithm 1 line 12 and eq (4): w fixed at m, targets from m and theta^-.
-        q = jnp.sum(module.apply(params, batch.obs) * posterior.mean[batch.action], -1)
-        next_q = module.apply(target_params, batch.next_obs) @ posterior.mean.T
-    elif static.agent == "noisynet":
-        key_online, key_target = jax.random.split(key)
-        q_all = module.apply(params, batch.obs, key_online)
-        q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
-        next_q = module.apply(target_params, batch.next_obs, key_target)
-    else:
-        q = jnp.take_along_axis(
-            module.apply(params, batch.obs), batch.action[:, None], -1
-        )
-        q = q[:, 0]
-        next_q = module.apply(target_params, batch.next_obs)
-    target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
-    return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
-
-
-def head_update(
-    static: StaticConfig,
-    module,
-    params,
-    target_params,
-    posterior: blr.BLRPosterior,
-    beta,
-    hp: HParams,
-    batch: Batch,
-) -> tuple[blr.BLRPosterior, jax.Array, HeadMetrics]:
-    """Algorithm 1 line 16: refit the per-action BLR head on a fresh training set.
-
-    Targets are recomputed with the current mean and the target features, features with
-    the current torso. A non-finite result keeps the previous posterior and beta and is
-    counted in ``failed``.
-    """
-    num_actions = posterior.mean.shape[0]
-    phi = module.apply(params, batch.obs)  # [M, D]
-    next_q = module.apply(target_params, batch.next_obs) @ posterior.mean.T  # [M, A]
-    y = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
-    mask = jax.nn.one_hot(batch.action, num_actions, dtype=phi.dtype).T  # [A, M]
-    phi_a = jnp.broadcast_to(phi, (num_actions,) + phi.shape)
-    y_a = jnp.broadcast_to(y, mask.shape)
-    prior_mean = (
-        posterior.mean
-        if static.prior == "informative"
-        else jnp.zeros_like(posterior.mean)
-    )
-    adaptive = static.beta_rule != "fixed"
-    new_beta, new_posterior, history = blr.beta_fixed_point(
-        phi_a,
-        y_a,
-        prior_mean,
-        hp.sigma,
-        beta if adaptive else hp.beta,
-        num_iters=static.num_iters if adaptive else 0,
-        rule=static.beta_rule if adaptive else "paper",
-        mask=mask,
-        beta_min=static.beta_min,
-        beta_max=static.beta_max,
-    )
-    kl_rows = blr.kl_predictive(phi_a, new_posterior, prior_mean, hp.sigma, new_beta)
-    metrics = HeadMetrics(
-        beta=new_beta,
-        mse_prior=history.prior_mse,
-        mse_first=history.mse[0],
-        mse_last=history.mse[-1],
-        trace=history.trace[-1],
-        kl_posterior_prior=jnp.sum(
-            blr.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)
-        ),
-        kl_predictive=jnp.sum(kl_rows * mask) / jnp.maximum(jnp.sum(mask), 1),
-        failed=jnp.zeros((), jnp.int32),
-    )
-    finite = jnp.all(
-        jnp.array([jnp.all(jnp.isfinite(leaf)) for leaf in (new_beta, *new_posterior)])
-    )
-    posterior = jax.tree.map(
-        lambda n, o: jnp.where(finite, n, o), new_posterior, posterior
-    )
-    beta = jnp.where(finite, new_beta, beta)
-    return posterior, beta, metrics._replace(failed=(~finite).astype(jnp.int32))
-
-
-def no_head_metrics() -> HeadMetrics:
-    nan = jnp.full((), jnp.nan, jnp.float32)
-    return HeadMetrics(nan, nan, nan, nan, nan, nan, nan, jnp.zeros((), jnp.int32))
+        module = NoisyQNetwork(*width, num_actions, static.noisy_sigma_0)
+        return NoisyAgent(static, module, num_actions)
+    return EpsilonGreedyAgent(static, QNetwork(*width, num_actions), num_actions)

@@ -39,6 +39,8 @@ import numpy as np
 from jax import lax
 from jax.typing import ArrayLike
 
+from ipblr_jax.linalg import eigh
+
 BETA_MIN = 1e-6
 BETA_MAX = 1e8
 RULES = ("paper", "mackay")
@@ -51,32 +53,6 @@ _HIGHEST = lax.Precision.HIGHEST
 # put beta up to 45% and the training MSE up to 2x off the exact (float64) posterior.
 # At 4 * eps * max(lam) both are within about 2% there (tests/test_blr.py).
 _NULL_EIGVAL_FACTOR = 4
-
-
-def _serial_lapack() -> bool:
-    """True where batched LAPACK calls must run one at a time.
-
-    With several host devices (``--xla_force_host_platform_device_count``) a batched CPU
-    ``eigh`` (D >= 128) spreads its batch over the same thread pool that runs the
-    devices; once every thread runs a device, the call waits forever (seen with jaxlib
-    0.10.2 on 2 cores: 0% CPU, no progress). One matrix per call does not deadlock.
-    """
-    return jax.default_backend() == "cpu" and jax.local_device_count() > 1
-
-
-@jax.custom_batching.custom_vmap
-def _eigh(gram: jax.Array) -> tuple[jax.Array, jax.Array]:
-    eigvals, eigvecs = jnp.linalg.eigh(gram)
-    return eigvals, eigvecs
-
-
-@_eigh.def_vmap
-def _eigh_batched(axis_size, in_batched, gram):
-    del axis_size, in_batched
-    if _serial_lapack():
-        return lax.map(_eigh, gram), (True, True)
-    eigvals, eigvecs = jnp.linalg.eigh(gram)
-    return (eigvals, eigvecs), (True, True)
 
 
 class BLRPosterior(NamedTuple):
@@ -222,7 +198,7 @@ def _spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Arr
     phi = jnp.where(keep[:, None], phi, 0)
     y = jnp.where(keep, y, 0)
     gram = jnp.matmul(phi.T, phi, precision=_HIGHEST)
-    eigvals, eigvecs = _eigh(gram)
+    eigvals, eigvecs = eigh(gram)
     tol = _NULL_EIGVAL_FACTOR * jnp.finfo(phi.dtype).eps * jnp.max(eigvals)
     seen = eigvals > tol
     eigvals = jnp.where(seen, eigvals, 0)

@@ -3,6 +3,9 @@
 ``StaticConfig`` holds everything that sets a shape, a trip count or which code is
 compiled; it is hashable and keys the compile cache. ``HParams`` holds the scalars that
 can be traced, so a sweep over them (and the seeds) is one compiled, vmapped call.
+
+These classes are the one source of every default: the command line, its help text and
+the presets read their fields (and the ``Attributes:`` docs) from here.
 """
 
 from __future__ import annotations
@@ -13,11 +16,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ipblr_jax import blr, envs
+from ipblr_jax.networks import ACTIVATIONS
+
 AGENTS = ("ipblr", "bdqn", "noisynet", "dqn")
-BLR_AGENTS = ("ipblr", "bdqn")
 PRIORS = ("informative", "zero")
 BETA_RULES = ("fixed", "paper", "mackay")
-ACTIVATIONS = ("tanh", "relu")
 
 # What the agent name means for the BLR head (DESIGN.md section 1, the table).
 AGENT_HEAD = {"ipblr": ("informative", "paper"), "bdqn": ("zero", "fixed")}
@@ -28,10 +32,12 @@ class HParams(NamedTuple):
 
     Attributes:
         lr: Adam learning rate (paper: 3e-4).
-        gamma: discount (paper: 0.99).
-        sigma: BLR prior standard deviation, prior ``N(m_p, sigma^2 I)``.
-        beta: initial noise precision (adaptive rules) or the fixed one.
-        eps_start, eps_end, eps_decay_steps: dqn's linear epsilon schedule.
+        gamma: discount, in [0, 1] (paper: 0.99).
+        sigma: BLR prior standard deviation, prior N(m_p, sigma^2 I).
+        beta: BLR noise precision: the initial one (adaptive rules) or the fixed one.
+        eps_start: dqn: initial epsilon, in [0, 1].
+        eps_end: dqn: final epsilon, in [0, 1].
+        eps_decay_steps: dqn: env steps of the linear epsilon decay.
     """
 
     lr: jax.Array | float = 3e-4
@@ -62,31 +68,33 @@ class StaticConfig:
     """Everything that is compiled in. Frozen and hashable.
 
     Attributes:
-        env_id: gymnax id (or a probe env id).
-        max_steps_in_episode: the episode time limit (truncation, bootstrapped through).
-        agent: one of ``AGENTS``.
-        prior: BLR prior mean, ``informative`` (last posterior mean) or ``zero``;
-            ``None`` takes the agent's own (ipblr: informative, bdqn: zero). Always
-            ``None`` for noisynet and dqn, which have no BLR head.
-        beta_rule: ``fixed``, or Algorithm 2 with ``paper`` (eq 16) or ``mackay``;
-            ``None`` takes the agent's own (ipblr: paper, bdqn: fixed).
+        env_id: gymnax id, one of the paper's short names (CartPole, MountainCar,
+            Acrobot) or a probe env id.
+        max_steps_in_episode: episode time limit (truncation, bootstrapped through);
+            null takes the paper's limit where it gives one, else the env's own.
+        agent: the agent.
+        prior: BLR prior mean, informative (the last posterior mean) or zero; null
+            takes the agent's own. Always null for noisynet and dqn (no BLR head).
+        beta_rule: BLR noise precision rule, fixed, or Algorithm 2 with paper (eq 16)
+            or mackay; null takes the agent's own.
         hidden: torso hidden width (paper: 50).
-        feature_dim: ``D``, the torso's output width (paper: 256).
-        activation: the torso's last activation, ``tanh`` or ``relu``.
+        feature_dim: D, the torso's output width (paper: 256).
+        activation: the torso's last activation.
         buffer_size: replay buffer capacity (paper: 1e5).
         batch_size: minibatch of the per-step Adam update (paper: 64).
-        blr_size: ``M``, the BLR training set (paper: 1000).
-        num_iters: Algorithm 2 iterations (paper: 20).
-        blr_every: env steps between BLR updates (static schedule).
-        warmup: env steps that only fill the buffer before learning starts; the first
-            BLR update runs right after it.
-        eval_episodes: greedy evaluation episodes per evaluation.
+        blr_size: M, the BLR training set (paper: 1000).
+        num_iters: Algorithm 2 iterations, >= 0 (paper: 20).
+        blr_every: env steps between BLR updates (a static schedule).
+        warmup: env steps that only fill the buffer before learning; the first BLR
+            update runs right after it.
+        eval_episodes: greedy episodes per evaluation.
         noisy_sigma_0: NoisyNet's sigma_0 (Fortunato et al.: 0.5).
-        beta_min, beta_max: Algorithm 2's clipping range for beta.
+        beta_min: Algorithm 2's lower clip for beta.
+        beta_max: Algorithm 2's upper clip for beta.
     """
 
     env_id: str = "CartPole-v1"
-    max_steps_in_episode: int = 1000
+    max_steps_in_episode: int | None = None
     agent: str = "ipblr"
     prior: str | None = None
     beta_rule: str | None = None
@@ -101,24 +109,23 @@ class StaticConfig:
     warmup: int = 1000
     eval_episodes: int = 10
     noisy_sigma_0: float = 0.5
-    beta_min: float = 1e-6
-    beta_max: float = 1e8
+    beta_min: float = blr.BETA_MIN
+    beta_max: float = blr.BETA_MAX
 
     def __post_init__(self) -> None:
-        if self.agent not in AGENTS:
-            raise ValueError(
-                f"agent must be one of {', '.join(AGENTS)}, got {self.agent!r}"
-            )
+        resolve = _setter(self)
+        resolve("env_id", envs.resolve_env_id(self.env_id))
+        if self.max_steps_in_episode is None:
+            resolve("max_steps_in_episode", envs.default_max_steps(self.env_id))
+        choices = {"agent": AGENTS, "activation": tuple(ACTIVATIONS)}
         if self.agent in AGENT_HEAD:
             prior, rule = AGENT_HEAD[self.agent]
-            object.__setattr__(self, "prior", self.prior or prior)
-            object.__setattr__(self, "beta_rule", self.beta_rule or rule)
-        else:
-            object.__setattr__(self, "prior", None)
-            object.__setattr__(self, "beta_rule", None)
-        choices = {"activation": ACTIVATIONS}
-        if self.is_blr:
+            resolve("prior", self.prior or prior)
+            resolve("beta_rule", self.beta_rule or rule)
             choices.update(prior=PRIORS, beta_rule=BETA_RULES)
+        elif self.agent in AGENTS:
+            resolve("prior", None)
+            resolve("beta_rule", None)
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(
@@ -142,15 +149,12 @@ class StaticConfig:
             raise ValueError(
                 f"num_iters must be an integer >= 0, got {self.num_iters!r}"
             )
-        if self.batch_size > self.buffer_size:
-            raise ValueError(
-                f"batch_size ({self.batch_size}) must not exceed buffer_size "
-                f"({self.buffer_size})"
-            )
-        if self.blr_size > self.buffer_size:
-            raise ValueError(
-                f"blr_size ({self.blr_size}) must not exceed buffer_size ({self.buffer_size})"
-            )
+        for name in ("batch_size", "blr_size"):
+            if getattr(self, name) > self.buffer_size:
+                raise ValueError(
+                    f"{name} ({getattr(self, name)}) must not exceed buffer_size "
+                    f"({self.buffer_size})"
+                )
         needed = max(self.batch_size, self.blr_size if self.is_blr else 1)
         if not isinstance(self.warmup, int) or self.warmup < needed:
             raise ValueError(
@@ -166,7 +170,28 @@ class StaticConfig:
 
     @property
     def is_blr(self) -> bool:
-        return self.agent in BLR_AGENTS
+        return self.agent in AGENT_HEAD
 
     def replace(self, **changes) -> StaticConfig:
         return dataclasses.replace(self, **changes)
+
+
+def _setter(config):
+    """Sets the resolved fields of a frozen dataclass, in its ``__post_init__``."""
+    return lambda name, value: object.__setattr__(config, name, value)
+
+
+def field_docs(cls) -> dict[str, str]:
+    """Each field's text from a Google-style ``Attributes:`` docstring, on one line."""
+    docs: dict[str, str] = {}
+    name = None
+    lines = (cls.__doc__ or "").split("Attributes:", 1)[-1].splitlines()
+    for line in lines:
+        text = line.strip()
+        head, sep, rest = text.partition(": ")
+        if sep and line.startswith(" " * 8) and not line.startswith(" " * 12):
+            name = head
+            docs[name] = rest
+        elif text and name:
+            docs[name] += " " + text
+    return docs

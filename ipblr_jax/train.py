@@ -28,7 +28,7 @@ import optax
 from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ipblr_jax import agents, blr
+from ipblr_jax import agents
 from ipblr_jax.agents import Batch, HeadMetrics
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.envs import make_env
@@ -39,11 +39,8 @@ PyTree = Any
 class TrainState(NamedTuple):
     """One point's whole training state (a vmapped axis is added in front)."""
 
-    params: PyTree
-    target_params: PyTree
+    agent: agents.AgentState  # params, target params, posterior, beta
     opt_state: PyTree
-    posterior: blr.BLRPosterior  # [A, D], [A, D, D]
-    beta: jax.Array  # [] noise precision, warm-started across BLR updates
     buffer: Batch  # ring buffer, [buffer_size, ...]
     env_state: PyTree
     obs: jax.Array  # [obs_dim]
@@ -87,22 +84,30 @@ class Env:
         )
 
 
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """What one static config fixes at trace time: the config, the env, the agent."""
+
+    static: StaticConfig
+    env: Env
+    agent: agents.Agent
+
+    @classmethod
+    def make(cls, static: StaticConfig) -> Setup:
+        env = Env.make(static)
+        return cls(static, env, agents.make_agent(static, env.num_actions))
+
+
 def _flat_obs(obs: jax.Array) -> jax.Array:
     return jnp.reshape(obs, (-1,)).astype(jnp.float32)
 
 
-# --------------------------------------------------------------------- per point
-
-
-def init_state(
-    static: StaticConfig, env: Env, hp: HParams, key: jax.Array
-) -> TrainState:
+def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     """A fresh state for one point; ``key`` is that point's seed key."""
     key, key_net, key_env = jax.random.split(key, 3)
-    module = agents.network(static, env.num_actions)
-    params = module.init(key_net, jnp.zeros((env.obs_dim,)))
+    env, size = setup.env, setup.static.buffer_size
+    agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.env.reset(key_env, env.params)
-    size = static.buffer_size
     buffer = Batch(
         obs=jnp.zeros((size, env.obs_dim)),
         action=jnp.zeros((size,), jnp.int32),
@@ -111,11 +116,8 @@ def init_state(
         terminated=jnp.zeros((size,), bool),
     )
     return TrainState(
-        params=params,
-        target_params=params,
-        opt_state=agents.optimizer(hp.lr).init(params),
-        posterior=agents.initial_posterior(static, env.num_actions, hp.sigma),
-        beta=jnp.asarray(hp.beta, jnp.float32),
+        agent=agent_state,
+        opt_state=setup.agent.init_optimizer(agent_state.params, hp),
         buffer=buffer,
         env_state=env_state,
         obs=_flat_obs(obs),
@@ -146,23 +148,18 @@ def _sample_training_set(buffer: Batch, filled, key, size: int) -> Batch:
     return jax.tree.map(lambda b: b[index], buffer)
 
 
-def env_step(
-    static: StaticConfig, env: Env, hp: HParams, state: TrainState, learn: bool
+def train_step(
+    setup: Setup, hp: HParams, state: TrainState, learn: bool
 ) -> tuple[TrainState, StepMetrics]:
-    """One step of Algorithm 1 (lines 6-13 and 18) for one point."""
-    module = agents.network(static, env.num_actions)
+    """One step of Algorithm 1 (lines 6-13 and 18) for one point.
+
+    One action (a Thompson draw for the BLR agents), one env step, one ring-buffer
+    write and, when ``learn``, one Adam step on a minibatch; the target network is
+    copied at every episode end.
+    """
+    static, env, agent = setup.static, setup.env, setup.agent
     key, key_act, key_env, key_batch, key_loss = jax.random.split(state.key, 5)
-    action = agents.act(
-        static,
-        module,
-        state.params,
-        state.posterior,
-        hp,
-        state.step,
-        key_act,
-        state.obs,
-        env.num_actions,
-    )
+    action = agent.act(state.agent, hp, state.step, key_act, state.obs)
     obs, env_state, reward, terminated, truncated, info = env.env.step(
         key_env, state.env_state, action, env.params
     )
@@ -176,26 +173,19 @@ def env_step(
     )
     buffer = _write(state.buffer, state.step % static.buffer_size, transition)
     step = state.step + 1
-    params, opt_state, loss = state.params, state.opt_state, jnp.zeros(())
+    params, opt_state, loss = state.agent.params, state.opt_state, jnp.zeros(())
     if learn:
         filled = jnp.minimum(step, static.buffer_size)
         batch = _sample_minibatch(buffer, filled, key_batch, static.batch_size)
-        loss, grads = jax.value_and_grad(agents.td_loss, argnums=2)(
-            static,
-            module,
-            params,
-            state.target_params,
-            state.posterior,
-            hp,
-            batch,
-            key_loss,
+        loss, grads = jax.value_and_grad(agent.td_loss)(
+            params, state.agent, hp, batch, key_loss
         )
-        updates, opt_state = agents.optimizer(hp.lr).update(grads, opt_state, params)
+        updates, opt_state = agents.optimizer().update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
     done = jnp.logical_or(terminated, truncated)
     # Algorithm 1 line 18, per point: theta^- <- theta at every episode end.
     target_params = jax.tree.map(
-        lambda new, old: jnp.where(done, new, old), params, state.target_params
+        lambda new, old: jnp.where(done, new, old), params, state.agent.target_params
     )
     episode_return = state.episode_return + reward
     episode_length = state.episode_length + 1
@@ -206,8 +196,7 @@ def env_step(
         loss=loss,
     )
     state = state._replace(
-        params=params,
-        target_params=target_params,
+        agent=state.agent._replace(params=params, target_params=target_params),
         opt_state=opt_state,
         buffer=buffer,
         env_state=env_state,
@@ -221,61 +210,51 @@ def env_step(
 
 
 def blr_step(
-    static: StaticConfig, env: Env, hp: HParams, state: TrainState
+    setup: Setup, hp: HParams, state: TrainState
 ) -> tuple[TrainState, HeadMetrics]:
     """The BLR head update of one point (a no-op for noisynet and dqn)."""
-    if not static.is_blr:
-        return state, agents.no_head_metrics()
+    static = setup.static
+    if not static.is_blr:  # no head to refit, no training set to sample
+        return state, setup.agent.head_update(state.agent, hp, None)[1]
     key, key_sample = jax.random.split(state.key)
     filled = jnp.minimum(state.step, static.buffer_size)
     batch = _sample_training_set(state.buffer, filled, key_sample, static.blr_size)
-    module = agents.network(static, env.num_actions)
-    posterior, beta, metrics = agents.head_update(
-        static,
-        module,
-        state.params,
-        state.target_params,
-        state.posterior,
-        state.beta,
-        hp,
-        batch,
-    )
+    agent_state, metrics = setup.agent.head_update(state.agent, hp, batch)
     state = state._replace(
-        posterior=posterior,
-        beta=beta,
+        agent=agent_state,
         key=key,
         blr_failures=state.blr_failures + metrics.failed,
     )
     return state, metrics
 
 
-def warmup(static: StaticConfig, env: Env, hp: HParams, state: TrainState):
+def warmup(setup: Setup, hp: HParams, state: TrainState):
     """``static.warmup`` steps that fill the buffer, without learning."""
 
     def body(state, _):
-        return env_step(static, env, hp, state, learn=False)
+        return train_step(setup, hp, state, learn=False)
 
-    return lax.scan(body, state, length=static.warmup)
+    return lax.scan(body, state, length=setup.static.warmup)
 
 
-def chunk(static: StaticConfig, env: Env, chunk_blocks: int, hp: HParams, state):
+def chunk(setup: Setup, chunk_blocks: int, hp: HParams, state: TrainState):
     """``chunk_blocks`` blocks: each a BLR update, then ``blr_every`` learning steps."""
 
     def steps(state, _):
-        return env_step(static, env, hp, state, learn=True)
+        return train_step(setup, hp, state, learn=True)
 
     def block(state, _):
-        state, head = blr_step(static, env, hp, state)
-        state, step_metrics = lax.scan(steps, state, length=static.blr_every)
+        state, head = blr_step(setup, hp, state)
+        state, step_metrics = lax.scan(steps, state, length=setup.static.blr_every)
         return state, BlockMetrics(head, jnp.mean(step_metrics.loss), step_metrics)
 
     return lax.scan(block, state, length=chunk_blocks)
 
 
-def evaluate(static: StaticConfig, env: Env, state: TrainState, key: jax.Array):
+def evaluate(setup: Setup, agent_state: agents.AgentState, key: jax.Array):
     """Greedy returns ``[eval_episodes]``: posterior mean / noise-free net / epsilon 0."""
-    module = agents.network(static, env.num_actions)
-    keys = jax.random.split(key, static.eval_episodes)
+    env, agent = setup.env, setup.agent
+    keys = jax.random.split(key, setup.static.eval_episodes)
 
     def episode(key):
         key, key_reset = jax.random.split(key)
@@ -284,9 +263,7 @@ def evaluate(static: StaticConfig, env: Env, state: TrainState, key: jax.Array):
         def body(carry, _):
             key, obs, env_state, total, running = carry
             key, key_step = jax.random.split(key)
-            q = agents.greedy_q(
-                static, module, state.params, state.posterior, _flat_obs(obs)
-            )
+            q = agent.greedy_q(agent_state, _flat_obs(obs))
             action = jnp.argmax(q).astype(jnp.int32)
             obs, env_state, reward, terminated, truncated, _ = env.env.step(
                 key_step, env_state, action, env.params
@@ -296,13 +273,10 @@ def evaluate(static: StaticConfig, env: Env, state: TrainState, key: jax.Array):
             return (key, obs, env_state, total, running), None
 
         init = (key, obs, env_state, jnp.zeros(()), jnp.ones((), bool))
-        carry, _ = lax.scan(body, init, length=static.max_steps_in_episode)
+        carry, _ = lax.scan(body, init, length=setup.static.max_steps_in_episode)
         return carry[3]
 
     return jax.vmap(episode)(keys)
-
-
-# --------------------------------------------------------------------- compiled program
 
 
 class Program(NamedTuple):
@@ -312,7 +286,7 @@ class Program(NamedTuple):
     warmup: Any
     chunk: Any
     evaluate: Any
-    env: Env
+    setup: Setup
 
 
 def _point_mesh() -> Mesh:
@@ -320,7 +294,7 @@ def _point_mesh() -> Mesh:
 
 
 def _per_device(fn, num_args: int):
-    """``jit(shard_map(vmap(fn)))``: each device runs its own block of points.
+    """``shard_map(vmap(fn))``: each device runs its own block of points.
 
     The points never talk to each other, so ``shard_map`` states what automatic
     partitioning might miss: no collective, no resharding of the buffer, ever.
@@ -335,22 +309,20 @@ def _per_device(fn, num_args: int):
     )
 
 
-@functools.lru_cache(maxsize=16)
 def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
-    """Compiles lazily; cached per static config (and device count), so tests and
-    sweeps reuse it. Every function maps over the point axis, sharded over devices."""
-    env = Env.make(static)
+    """The program of one static config: every function maps over the point axis,
+    sharded over the local devices. Nothing compiles here; ``Run`` compiles each
+    function once per shape and keeps it in its cache."""
+    setup = Setup.make(static)
+    bind = functools.partial
     return Program(
-        init=jax.jit(_per_device(functools.partial(init_state, static, env), 2)),
-        warmup=jax.jit(
-            _per_device(functools.partial(warmup, static, env), 2), donate_argnums=1
-        ),
+        init=jax.jit(_per_device(bind(init_state, setup), 2)),
+        warmup=jax.jit(_per_device(bind(warmup, setup), 2), donate_argnums=1),
         chunk=jax.jit(
-            _per_device(functools.partial(chunk, static, env, chunk_blocks), 2),
-            donate_argnums=1,
+            _per_device(bind(chunk, setup, chunk_blocks), 2), donate_argnums=1
         ),
-        evaluate=jax.jit(_per_device(functools.partial(evaluate, static, env), 2)),
-        env=env,
+        evaluate=jax.jit(_per_device(bind(evaluate, setup), 2)),
+        setup=setup,
     )
 
 
@@ -359,3 +331,28 @@ def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
     mesh = _point_mesh()
     padded = -(-num_points // mesh.size) * mesh.size
     return NamedSharding(mesh, PartitionSpec("points")), padded
+
+
+def state_bytes_per_point(static: StaticConfig) -> dict[str, int]:
+    """Bytes of one point's training state, by part (traced only, nothing compiles).
+
+    Keys: ``buffer``, ``params`` (online and target), ``optimizer``, ``posterior``,
+    ``other`` (env state, keys, counters) and ``total``.
+    """
+    setup = Setup.make(static)
+    shapes = jax.eval_shape(
+        functools.partial(init_state, setup), HParams().as_arrays(), jax.random.key(0)
+    )
+
+    def size(tree) -> int:
+        return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
+
+    parts = {
+        "buffer": size(shapes.buffer),
+        "params": size((shapes.agent.params, shapes.agent.target_params)),
+        "optimizer": size(shapes.opt_state),
+        "posterior": size((shapes.agent.posterior, shapes.agent.beta)),
+    }
+    parts["other"] = size(shapes) - sum(parts.values())
+    parts["total"] = size(shapes)
+    return parts

@@ -1,0 +1,133 @@
+"""The host's record of a run: every chunk's metrics, gathered as plain NumPy.
+
+One representation, :meth:`History.arrays`, serves both the checkpoint (all padded
+points, every episode) and the results (the real points, the episode budget), and
+:meth:`History.from_arrays` reads a checkpoint's back.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+SHARED = ("block_step", "eval_step")  # one axis for every point
+
+
+class History:
+    """Per point: episodes as ``(end step, return, length)``; per block and evaluation:
+    the step and ``[P]`` arrays."""
+
+    def __init__(self, num_points: int):
+        self.num_points = num_points
+        self.episodes: list[list[tuple[int, float, int]]] = [
+            [] for _ in range(num_points)
+        ]
+        self.block_step: list[int] = []
+        self.head: dict[str, list[np.ndarray]] = {}  # name -> [P, blocks] per chunk
+        self.loss: list[np.ndarray] = []  # [P, blocks] per chunk
+        self.eval_step: list[int] = []
+        self.eval_return: list[np.ndarray] = []  # [P] per evaluation
+
+    def add_steps(self, steps, offset: int) -> None:
+        """``steps``: StepMetrics with ``[P, K]`` fields, K steps from ``offset``."""
+        done = np.asarray(steps.done)
+        for p, k in zip(*np.nonzero(done), strict=True):
+            self.episodes[p].append(
+                (
+                    offset + int(k) + 1,
+                    float(steps.episode_return[p, k]),
+                    int(steps.episode_length[p, k]),
+                )
+            )
+
+    def add_blocks(self, blocks, start_step: int, block_len: int) -> None:
+        """``blocks``: BlockMetrics with ``[P, B, ...]`` fields, from ``start_step``."""
+        for b in range(blocks.loss.shape[1]):
+            offset = start_step + b * block_len
+            self.block_step.append(offset)
+            self.add_steps(type(blocks.steps)(*(x[:, b] for x in blocks.steps)), offset)
+        for name, value in blocks.head._asdict().items():
+            self.head.setdefault(name, []).append(np.asarray(value))
+        self.loss.append(np.asarray(blocks.loss))
+
+    def add_eval(self, step: int, returns: np.ndarray) -> None:
+        """``returns``: ``[P, eval_episodes]``."""
+        self.eval_step.append(step)
+        self.eval_return.append(np.asarray(returns).mean(axis=-1))
+
+    def episode_counts(self) -> np.ndarray:
+        return np.array([len(e) for e in self.episodes])
+
+    def recent_return(self, num_points: int, window: int = 20) -> float:
+        recent = [r for e in self.episodes[:num_points] for _, r, _ in e[-window:]]
+        return float(np.mean(recent)) if recent else float("nan")
+
+    def last_losses(self) -> tuple[np.ndarray, list[int]]:
+        """The last chunk's mean TD loss per block ``[P, B]`` and its blocks' steps."""
+        loss = self.loss[-1]
+        return loss, self.block_step[-loss.shape[1] :]
+
+    def arrays(
+        self, num_points: int | None = None, episode_limit: int = 0
+    ) -> dict[str, np.ndarray]:
+        """Dense arrays with a leading ``[P]`` (all points unless ``num_points``);
+        episodes past ``episode_limit`` (if not 0) are left out, returns NaN-padded."""
+        num_points = self.num_points if num_points is None else num_points
+        episodes = [e[:episode_limit] if episode_limit else e for e in self.episodes]
+        episodes = episodes[:num_points]
+        longest = max((len(e) for e in episodes), default=0)
+        ep_return = np.full((num_points, longest), np.nan, np.float32)
+        ep_length = np.zeros((num_points, longest), np.int32)
+        ep_end = np.zeros((num_points, longest), np.int64)
+        for p, eps in enumerate(episodes):
+            for i, (end, ret, length) in enumerate(eps):
+                ep_end[p, i], ep_return[p, i], ep_length[p, i] = end, ret, length
+        out = {
+            "episode_return": ep_return,
+            "episode_length": ep_length,
+            "episode_end_step": ep_end,
+            "episode_count": np.array([len(e) for e in episodes], np.int32),
+            "block_step": np.asarray(self.block_step, np.int64),
+            "loss": _cat(self.loss, num_points),
+            "eval_step": np.asarray(self.eval_step, np.int64),
+            "eval_return": (
+                np.stack(self.eval_return, axis=1)[:num_points]
+                if self.eval_return
+                else np.zeros((num_points, 0), np.float32)
+            ),
+        }
+        for name, values in self.head.items():
+            out[name] = _cat(values, num_points)
+        return out
+
+    @classmethod
+    def from_arrays(
+        cls, num_points: int, data: Mapping[str, np.ndarray], head_names: Sequence[str]
+    ) -> History:
+        """The inverse of :meth:`arrays` over all points."""
+        history = cls(num_points)
+        counts = data["episode_count"]
+        for p in range(num_points):
+            history.episodes[p] = [
+                (int(end), float(ret), int(length))
+                for end, ret, length in zip(
+                    data["episode_end_step"][p, : counts[p]],
+                    data["episode_return"][p, : counts[p]],
+                    data["episode_length"][p, : counts[p]],
+                    strict=True,
+                )
+            ]
+        history.block_step = [int(v) for v in data["block_step"]]
+        history.eval_step = [int(v) for v in data["eval_step"]]
+        if data["loss"].shape[1]:
+            history.loss = [data["loss"]]
+            history.head = {name: [data[name]] for name in head_names}
+        history.eval_return = list(np.moveaxis(data["eval_return"], 1, 0))
+        return history
+
+
+def _cat(values: Sequence[np.ndarray], num_points: int) -> np.ndarray:
+    if not values:
+        return np.zeros((num_points, 0), np.float32)
+    return np.concatenate(values, axis=1)[:num_points]

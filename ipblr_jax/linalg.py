@@ -1,0 +1,36 @@
+"""``eigh`` that survives this machine's device topology (jax and numpy only).
+
+With several host devices (``--xla_force_host_platform_device_count``) a batched CPU
+``eigh`` (D >= 128) spreads its batch over the same thread pool that runs the devices;
+once every thread runs a device, the call waits forever (seen with jaxlib 0.10.2 on 2
+cores: 0% CPU, no progress). One matrix per call does not deadlock, so under ``vmap``
+on such a topology the batch runs through ``lax.map``. Everywhere else (one CPU device,
+GPUs) it is the ordinary batched ``jnp.linalg.eigh``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+
+def serial_lapack() -> bool:
+    """True where batched LAPACK calls must run one matrix at a time."""
+    return jax.default_backend() == "cpu" and jax.local_device_count() > 1
+
+
+@jax.custom_batching.custom_vmap
+def eigh(gram: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(eigvals [..., D], eigvecs [..., D, D])`` of a symmetric ``gram [..., D, D]``."""
+    eigvals, eigvecs = jnp.linalg.eigh(gram)
+    return eigvals, eigvecs
+
+
+@eigh.def_vmap
+def _eigh_batched(axis_size, in_batched, gram):
+    del axis_size, in_batched
+    if serial_lapack():
+        return lax.map(eigh, gram), (True, True)
+    eigvals, eigvecs = jnp.linalg.eigh(gram)
+    return (eigvals, eigvecs), (True, True)
