@@ -13,15 +13,47 @@ from __future__ import annotations
 
 import os
 
-if "XLA_FLAGS" not in os.environ:  # each CPU core a device, unless the user says else
+# Each CPU core a device, unless the user says else; only when run as a program.
+if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
 
-import json
-import resource
-import sys
-import time
+import json  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
 
-from experiments import cli
+from experiments import args, plan  # noqa: E402
+from ipblr_jax.config import AGENTS  # noqa: E402
+
+DEFAULT_STEPS = 20_000  # a benchmark's own budget: long enough to time, short to run
+KEYS = {
+    **{k: v for k, v in plan.KEYS.items() if k not in plan.OPTION_KEYS},
+    "floor": args.Key(
+        "floor",
+        args.RUN,
+        bool,
+        False,
+        "also time each agent's bare gradient step (no env, no buffer), on one "
+        "device and on all devices",
+    ),
+}
+
+
+def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool]:
+    """One run per agent (``agent=all``: every agent); ``ValueError`` on bad input."""
+    values = args.parse_words(argv, KEYS)
+    floor = values.pop("floor", False)
+    agents = values.pop("agent", "ipblr")
+    agents = AGENTS if agents == "all" else plan._as_tuple(agents)
+    for name in plan.STATIC_KEYS:
+        if isinstance(values.get(name), tuple) and len(values[name]) > 1:
+            raise ValueError(
+                f"{name} takes one value in a benchmark (one compiled call), got a list"
+            )
+    values.setdefault("steps", DEFAULT_STEPS)
+    values.setdefault("episodes", 0)
+    runs = [plan.build_runs({**values, "agent": agent})[1][0] for agent in agents]
+    return runs, floor
 
 
 def _peak_memory_mb() -> float:
@@ -33,13 +65,11 @@ def _peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # host, kB -> MB
 
 
-def time_run(plan) -> dict:
+def time_run(spec) -> dict:
     from ipblr_jax.runner import Run
 
-    run = Run(plan.spec)
-    run.start()
-    while not run.finished:
-        run.run_chunk()
+    run = Run(spec)
+    run.run()
     total = run.steps_done * run.num_points
     return {
         "steps_per_s": total / run.run_s,
@@ -59,37 +89,35 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
 
     from ipblr_jax import agents
     from ipblr_jax.config import HParams
-    from ipblr_jax.train import Env
+    from ipblr_jax.train import Setup
 
-    env = Env.make(static)
-    module = agents.network(static, env.num_actions)
+    setup = Setup.make(static)
+    agent, obs_dim, num_actions = setup.agent, setup.env.obs_dim, setup.env.num_actions
     hp = HParams().as_arrays()
 
     def one_seed(key):
         key_init, key_data = jax.random.split(key)
-        params = module.init(key_init, jnp.zeros((env.obs_dim,)))
-        tx = agents.optimizer(hp.lr)
-        posterior = agents.initial_posterior(static, env.num_actions, hp.sigma)
-        posterior = posterior._replace(mean=posterior.mean + 0.1)
-        pool = jax.random.normal(key_data, (1024, env.obs_dim))
+        state = agent.init(key_init, obs_dim, hp)
+        posterior = state.posterior._replace(mean=state.posterior.mean + 0.1)
+        state = state._replace(posterior=posterior)
+        tx = agents.optimizer()
+        pool = jax.random.normal(key_data, (1024, obs_dim))
 
         def step(carry, key):
             params, opt_state = carry
             index = jax.random.randint(key, (static.batch_size,), 0, 1024)
             batch = agents.Batch(
                 pool[index],
-                index % env.num_actions,
+                index % num_actions,
                 jnp.ones(static.batch_size),
                 pool[(index + 1) % 1024],
                 jnp.zeros(static.batch_size, bool),
             )
-            grads = jax.grad(agents.td_loss, argnums=2)(
-                static, module, params, params, posterior, hp, batch, key
-            )
+            grads = jax.grad(agent.td_loss)(params, state, hp, batch, key)
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), None
 
-        carry = (params, tx.init(params))
+        carry = (state.params, agent.init_optimizer(state.params, hp))
         carry, _ = jax.lax.scan(step, carry, jax.random.split(key, steps))
         return carry[0]
 
@@ -111,9 +139,7 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
         jax.block_until_ready(compiled(keys))
         run_s = time.perf_counter() - start
         results[label] = {
-            "steps_per_s": num_seeds
-            * steps
-            / run_s,  # the padded seeds are not counted
+            "steps_per_s": num_seeds * steps / run_s,  # padded seeds not counted
             "devices": len(devices),
             "compile_s": compile_s,
         }
@@ -121,47 +147,46 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    args = dict(a.split("=", 1) for a in argv if "=" in a)
-    floor = args.pop("floor", "false").lower() == "true"
-    agent = args.pop("agent", "ipblr")
-    names = ("ipblr", "bdqn", "noisynet", "dqn") if agent == "all" else (agent,)
-    args.setdefault("steps", "20000")
-    args.setdefault("episodes", "0")
+    try:
+        runs, floor = parse(argv)
+    except args.HelpRequested:
+        print(plan.help_text("experiments.bench", KEYS))
+        return 0
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     import jax
+
+    from ipblr_jax import resources
 
     report = {
         "device": str(jax.local_devices()[0].platform),
         "devices": jax.local_device_count(),
     }
-    for name in names:
-        try:
-            plan = cli.plan_benchmark(
-                [f"{k}={v}" for k, v in args.items()] + [f"agent={name}"]
-            )
-        except ValueError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
-        result = time_run(plan)
+    for run in runs:
+        name, spec = run.static.agent, run.spec
+        result = time_run(spec)
         result["peak_memory_mb"] = _peak_memory_mb()
+        estimate = resources.memory_estimate(spec)
+        result["state_mb"] = estimate["per_point"]["total"] * spec.num_points / 2**20
         report[name] = result
         print(
             f"{name:9s} {result['steps_per_s']:9.0f} env steps/s (summed over "
-            f"{plan.spec.seeds} seeds)   compile {result['compile_s']:5.1f} s   "
-            f"peak memory {result['peak_memory_mb']:.0f} MB",
+            f"{spec.seeds} seeds)   compile {result['compile_s']:5.1f} s   "
+            f"peak memory {result['peak_memory_mb']:.0f} MB (training state "
+            f"{result['state_mb']:.0f} MB)",
             flush=True,
         )
         if floor:
             # The same network, loss and batch as this agent, with no env and no buffer.
-            result["floor"] = time_floor(
-                plan.spec.static, plan.spec.seeds, plan.spec.total_steps
-            )
-            result["vs_floor"] = (
-                result["steps_per_s"] / result["floor"]["all_devices"]["steps_per_s"]
-            )
+            result["floor"] = time_floor(run.static, spec.seeds, spec.total_steps)
+            all_devices = result["floor"]["all_devices"]["steps_per_s"]
+            result["vs_floor"] = result["steps_per_s"] / all_devices
             for label, timing in result["floor"].items():
                 print(
                     f"  floor {label:11s} {timing['steps_per_s']:9.0f} grad steps/s "
-                    f"({timing['devices']} device(s)); agent at {result['steps_per_s'] / timing['steps_per_s']:.2f}x",
+                    f"({timing['devices']} device(s)); agent at "
+                    f"{result['steps_per_s'] / timing['steps_per_s']:.2f}x",
                     flush=True,
                 )
     if "ipblr" in report and "dqn" in report:

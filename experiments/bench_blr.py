@@ -14,6 +14,7 @@ The last line printed is JSON with every number.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import statistics
 import sys
@@ -23,37 +24,45 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import args
 from ipblr_jax import beta_fixed_point
 
 TARGET_RATIO = 1.3
-DEFAULTS = {
-    "seeds": 5,
-    "actions": 2,
-    "features": 256,
-    "rows": 1000,
-    "iters": 20,
-    "repeats": 20,
-    "warmup": 3,
-}
-MINIMUM = {"iters": 0}
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """The microbenchmark's sizes.
+
+    Attributes:
+        seeds: vmapped seeds (>= 1).
+        actions: A, regressions per seed (>= 1).
+        features: D, the feature dim (>= 1).
+        rows: M, the training rows (>= 1).
+        iters: Algorithm 2 iterations (>= 0).
+        repeats: timed calls of each function (>= 1).
+        warmup: untimed calls first (>= 1).
+    """
+
+    seeds: int = 5
+    actions: int = 2
+    features: int = 256
+    rows: int = 1000
+    iters: int = 20
+    repeats: int = 20
+    warmup: int = 3
+
+
+KEYS = {key.name: key for key in args.keys_of(BenchConfig, args.RUN)}
 
 
 def parse_args(argv: list[str]) -> dict[str, int]:
-    """``key=value`` pairs over :data:`DEFAULTS`; raises ValueError on bad input."""
-    config = dict(DEFAULTS)
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep or key not in DEFAULTS:
-            raise ValueError(
-                f"expected key=value with key in {sorted(DEFAULTS)}, got {arg!r}"
-            )
-        try:
-            number = int(value)
-        except ValueError:
-            raise ValueError(f"{key} must be an integer, got {value!r}") from None
-        if number < MINIMUM.get(key, 1):
-            raise ValueError(f"{key} must be >= {MINIMUM.get(key, 1)}, got {number}")
-        config[key] = number
+    """``key=value`` words over :class:`BenchConfig`; ``ValueError`` on bad input."""
+    config = dataclasses.asdict(BenchConfig(**args.parse_words(argv, KEYS)))
+    for key, number in config.items():
+        low = 0 if key == "iters" else 1
+        if number < low:
+            raise ValueError(f"{key} must be >= {low}, got {number}")
     return config
 
 
@@ -101,14 +110,14 @@ def time_calls(calls: dict, repeats: int, warmup: int) -> dict[str, list[float]]
     The calls take turns within every repeat, so that a change in the load of a shared
     machine hits all of them alike instead of biasing their ratio.
     """
-    for fn, args in calls.values():
+    for fn, call_args in calls.values():
         for _ in range(warmup):
-            jax.block_until_ready(fn(*args))
+            jax.block_until_ready(fn(*call_args))
     times = {name: [] for name in calls}
     for _ in range(repeats):
-        for name, (fn, args) in calls.items():
+        for name, (fn, call_args) in calls.items():
             start = time.perf_counter()
-            jax.block_until_ready(fn(*args))
+            jax.block_until_ready(fn(*call_args))
             times[name].append(time.perf_counter() - start)
     return times
 
@@ -125,6 +134,9 @@ LABELS = {
 def main(argv: list[str]) -> int:
     try:
         config = parse_args(argv)
+    except args.HelpRequested:
+        print(args.help_text("experiments.bench_blr", KEYS, intro=__doc__))
+        return 0
     except ValueError as error:
         print(f"bench_blr: {error}", file=sys.stderr)
         return 2

@@ -1,9 +1,11 @@
 """Train agents from the command line: ``python -m experiments.run key=value ...``.
 
-``--help`` lists every key. The runs checkpoint after the warm-up and after every chunk;
-rerunning the same command resumes an interrupted run, and prints the summary of a
-finished one. Exit codes: 0 done, 2 bad input, 3 non-finite loss, 130 interrupted
-(128 + the signal for SIGTERM).
+``main`` reads straight down: parse the words into a plan, check the resources, look
+at the output folder, open it, train each run, report. ``--help`` lists every key.
+The runs checkpoint after the warm-up and after every chunk; rerunning the same command
+resumes an interrupted run, and prints the summary of a finished one. Exit codes: 0
+done, 2 bad input, 3 non-finite loss, 128 + the signal when stopped (130 Ctrl-C, 143
+SIGTERM).
 """
 
 from __future__ import annotations
@@ -21,39 +23,26 @@ import signal  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import IO  # noqa: E402
 
-import numpy as np  # noqa: E402
-
-from experiments import cli, outputs  # noqa: E402
+from experiments import folder, plots, report  # noqa: E402
+from experiments.args import HelpRequested  # noqa: E402
+from experiments.plan import Plan, help_text, parse_plan  # noqa: E402
+from ipblr_jax import resources  # noqa: E402
+from ipblr_jax.runner import Callbacks, Interrupted, NonFiniteLoss, Run  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3
-EXIT_INTERRUPTED = 130
-
-
-class Interrupted(Exception):
-    """A stop was requested (Ctrl-C or SIGTERM) and the checkpoint is saved."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
 
 
 class UsageError(ValueError):
     """Input found bad only once training started (a checkpoint that does not fit)."""
 
 
-class NonFiniteLoss(Exception):
-    """Some point's loss is not finite; the message says where."""
-
-
 class StopRequests:
-    """SIGINT and SIGTERM set a flag, read between chunks, where a checkpoint is safe.
-
-    A compiled chunk cannot be interrupted anyway, and stopping halfway through the
-    host's bookkeeping would leave a donated, deleted state behind. A second signal
-    raises ``KeyboardInterrupt`` at once; the last checkpoint is kept.
-    """
+    """SIGINT and SIGTERM set a flag that the run polls, also while a compiled call
+    runs: the run stops within a fraction of a second, and the last checkpoint (of the
+    last finished chunk) is kept. A second signal raises ``KeyboardInterrupt``."""
 
     def __init__(self):
         self.signum: int | None = None
@@ -72,171 +61,176 @@ class StopRequests:
         if self.signum is not None:
             raise KeyboardInterrupt
         self.signum = signum
-        sys.stderr.write(
-            "\nstopping after this chunk to save a checkpoint (Ctrl-C again: stop now, "
-            "keeping the last checkpoint)\n"
+
+    def requested(self) -> bool:
+        return self.signum is not None
+
+
+class ProgressLine:
+    """A short progress line on ``stream``: rewritten in place on a terminal (``\\r``),
+    one plain line per chunk otherwise."""
+
+    def __init__(self, stream: IO[str] | None = None):
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.open = False
+
+    def update(self, prefix: str, run: Run) -> None:
+        p = run.progress()
+        per_point = p.steps_per_s / max(run.num_points, 1)
+        remaining = max(p.total_steps - p.steps, 0) / max(per_point, 1e-9)
+        episodes = run.spec.episodes
+        text = (
+            f"{prefix}step {p.steps}/{p.total_steps} | episodes {p.episodes_min}"
+            f"{f'/{episodes}' if episodes else ''} | return {p.recent_return:.1f} | "
+            f"{p.steps_per_s:.0f} steps/s | ETA {'<=' if episodes else ''}"
+            f"{_duration(remaining)}"
         )
-        sys.stderr.flush()
+        if self.tty:
+            self.stream.write("\r" + text + "\x1b[K")
+            self.open = True
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
 
-    def check(self) -> None:
-        if self.signum is not None:
-            raise Interrupted(self.signum)
+    def message(self, text: str) -> None:
+        self.end()
+        self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def end(self) -> None:
+        if self.open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.open = False
 
 
-class Trainer:
-    """Drives each run of a plan through its chunks, checkpointing after each."""
+class Checkpoints(Callbacks):
+    """The command line's hooks of :meth:`Run.run`: a checkpoint at every safe point
+    (the last without the replay buffer, unless ``keep_buffer``), progress, stops."""
 
-    def __init__(
-        self, plan: cli.Plan, progress: outputs.ProgressLine, stop: StopRequests
-    ):
-        self.plan = plan
-        self.progress = progress
-        self.stop = stop
+    def __init__(self, plan: Plan, index: int, progress: ProgressLine, stop):
+        self.plan, self.index = plan, index
+        self.path = folder.checkpoint_path(plan.out, index, len(plan.runs))
+        self.progress_line, self.stop = progress, stop
+        self.prefix = f"{plan.runs[index].label}: "
+        if len(plan.runs) > 1:
+            self.prefix = f"[{index + 1}/{len(plan.runs)}] {self.prefix}"
         self.last_saved: tuple[Path, int] | None = None
 
-    def train(self, index: int, resumable: bool) -> outputs.RunResult:
-        import jax
+    def save(self, run: Run) -> None:
+        keep = self.plan.options.keep_buffer or not run.complete
+        snapshot = run.snapshot(keep_buffer=keep)
+        folder.save_checkpoint(self.path, snapshot, self.plan.runs[self.index])
+        self.last_saved = (self.path, run.steps_done)
 
-        from ipblr_jax.runner import Run
+    def progress(self, run: Run) -> None:
+        self.progress_line.update(self.prefix, run)
 
-        run_plan = self.plan.runs[index]
-        num_runs = len(self.plan.runs)
-        path = outputs.checkpoint_path(self.plan.out, index, num_runs)
-        prefix = f"{run_plan.label}: "
-        if num_runs > 1:
-            prefix = f"[{index + 1}/{num_runs}] {prefix}"
-        run = Run(run_plan.spec)
-        if resumable:
-            try:
-                run.restore(outputs.load_checkpoint(path))
-            except ValueError as error:
-                raise UsageError(
-                    f"checkpoint {path} does not fit this run ({error}); pass "
-                    "resume=false to start over"
-                ) from None
-            align_chunks(run)
-            self.progress.message(
-                f"{prefix}resuming at step {run.steps_done} ({path.name})"
-            )
-        else:
-            devices = jax.local_devices()
-            self.progress.message(
-                f"{prefix}{run.num_points} points ({len(run_plan.hparams)} x "
-                f"{run_plan.spec.seeds} seeds) on {len(devices)} {devices[0].platform} "
-                f"device(s); compiling and warming up"
-            )
-            run.start()
-            self.save(run, path, run_plan)
-            self.stop.check()
-        while not run.finished:
-            run.run_chunk()
-            self.save(run, path, run_plan)
-            problem = nonfinite_loss(run, run_plan)
-            if problem:
-                raise NonFiniteLoss(f"{problem}; checkpoint saved in {path}")
-            self.progress.update(prefix, run)
-            self.stop.check()
-        if run.finish():
-            self.save(run, path, run_plan)
-        self.progress.end()
-        result = outputs.RunResult(
-            metrics=run.metrics(),
-            steps=run.steps_done,
-            compile_s=run.compile_s,
-            run_s=run.run_s,
-            steps_per_s=run.progress().steps_per_s,
+    def stop_requested(self) -> bool:
+        return self.stop.requested()
+
+
+def train(plan: Plan, index: int, resumable: bool, hooks: Checkpoints):
+    """One run of the plan, from its checkpoint if ``resumable``; its result."""
+    import jax
+
+    run_plan, message = plan.runs[index], hooks.progress_line.message
+    run = Run(run_plan.spec)
+    if resumable:
+        try:
+            run.restore(folder.load_checkpoint(hooks.path)[0])
+        except ValueError as error:
+            raise UsageError(
+                f"checkpoint {hooks.path} does not fit this run ({error}); pass "
+                "resume=false to start over"
+            ) from None
+        hooks.last_saved = (hooks.path, run.steps_done)
+        message(f"{hooks.prefix}resuming at step {run.steps_done} ({hooks.path.name})")
+    else:
+        devices = jax.local_devices()
+        message(
+            f"{hooks.prefix}{run.num_points} points ({len(run_plan.hparams)} x "
+            f"{run_plan.spec.seeds} seeds) on {len(devices)} {devices[0].platform} "
+            f"device(s); compiling and warming up"
         )
-        self.progress.message(
-            f"{prefix}done, {result.steps} steps, {result.steps_per_s:.0f} steps/s, "
-            f"compile {result.compile_s:.1f} s"
-        )
-        return result
-
-    def save(self, run, path: Path, run_plan: cli.RunPlan) -> None:
-        outputs.save_checkpoint(path, run.snapshot(), run_plan)
-        self.last_saved = (path, run.steps_done)
-
-
-def align_chunks(run) -> None:
-    """Count the restored chunks in this spec's chunk size.
-
-    The same unless the budget changed on resume: ``steps`` sets the chunk size, and
-    ``Run.finished`` counts chunks.
-    """
-    static = run.spec.static
-    blocks_done = (run.steps_done - static.warmup) // static.blr_every
-    run.chunks_done = blocks_done // run.spec.blocks_per_chunk
-
-
-def nonfinite_loss(run, run_plan: cli.RunPlan) -> str | None:
-    """Where the last chunk's loss first is NaN or inf, or ``None``."""
-    loss = np.asarray(run.host.loss[-1])[: run.num_points]  # [P, B]
-    bad = np.argwhere(~np.isfinite(loss))
-    if not bad.size:
-        return None
-    point, block = (int(v) for v in bad[0])
-    h, s = divmod(point, run_plan.spec.seeds)
-    step = run.host.block_step[-loss.shape[1] :][block]
-    hparams = " ".join(f"{k}={v:g}" for k, v in run_plan.hparams[h]._asdict().items())
-    return (
-        f"non-finite loss at env steps {step}-{step + run_plan.static.blr_every} of "
-        f"{run_plan.label}: seed index {s} (base seed {run_plan.spec.seed}), "
-        f"hyperparameter point {h} ({hparams})"
+    try:
+        metrics = run.run(hooks)
+    except NonFiniteLoss as error:
+        raise NonFiniteLoss(
+            f"{error} of {run_plan.label}; checkpoint saved in {hooks.path}"
+        ) from None
+    hooks.progress_line.end()
+    result = report.RunResult(
+        metrics=metrics,
+        steps=run.steps_done,
+        compile_s=run.compile_s,
+        run_s=run.run_s,
+        steps_per_s=run.progress().steps_per_s,
     )
+    message(
+        f"{hooks.prefix}done, {result.steps} steps, {result.steps_per_s:.0f} steps/s, "
+        f"compile {result.compile_s:.1f} s"
+    )
+    return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        plan = cli.parse_plan(argv)
-        state = outputs.inspect(plan)
-    except cli.HelpRequested:
-        print(cli.help_text())
+        plan = parse_plan(argv)
+        for run_plan in plan.runs:
+            resources.check_memory(run_plan.spec)
+        state = folder.inspect(plan)
+    except HelpRequested:
+        print(help_text())
         return 0
     except ValueError as error:
         return _fail(error, EXIT_USAGE)
     if state.finished_summary is not None:
         print(f"{plan.out} holds this finished run (overwrite=true reruns it):")
-        print(outputs.format_table(state.finished_summary))
+        print(report.format_table(state.finished_summary))
         return 0
     command = shlex.join(["python", "-m", "experiments.run", *argv])
-    progress = outputs.ProgressLine()
     try:
-        lock = outputs.prepare(plan, state, shlex.split(command))
+        lock = folder.prepare(plan, state, shlex.split(command))
     except ValueError as error:
         return _fail(error, EXIT_USAGE)
+    progress = ProgressLine()
+    hooks = None
     with lock, StopRequests() as stop:
-        trainer = Trainer(plan, progress, stop)
         try:
             progress.message(f"output: {plan.out}")
-            results = [
-                trainer.train(i, state.resumable[i]) for i in range(len(plan.runs))
-            ]
-            summary = outputs.write_results(plan, results)
+            results = []
+            for i in range(len(plan.runs)):
+                hooks = Checkpoints(plan, i, progress, stop)
+                results.append(train(plan, i, state.resumable[i], hooks))
+            summary = report.summarize(plan, results)
+            arrays = report.metrics_arrays(plan.runs, results)
+            curves = plots.plot_curves(plan.runs, results, title=plan.env_id)
+            folder.write_results(plan.out, arrays, curves, summary)
         except UsageError as error:
-            progress.end()
             return _fail(error, EXIT_USAGE)
         except NonFiniteLoss as error:
-            progress.end()
             return _fail(error, EXIT_NONFINITE)
-        except (Interrupted, KeyboardInterrupt) as error:
+        except (Interrupted, KeyboardInterrupt):
             progress.end()
-            signum = getattr(error, "signum", signal.SIGINT)
-            if trainer.last_saved is None:
+            if hooks is None or hooks.last_saved is None:
                 text = f"interrupted before the first checkpoint; to start: {command}"
             else:
-                path, step = trainer.last_saved
+                path, step = hooks.last_saved
                 text = (
                     f"interrupted, checkpoint of step {step} saved in {path}; to "
                     f"resume, run the same command: {command}"
                 )
             print(text, file=sys.stderr)
-            return 128 + signum
+            return 128 + (stop.signum or signal.SIGINT)
         except OSError as error:
-            progress.end()
             return _fail(error, 1)
+        finally:
+            progress.end()
     print(f"results in {plan.out}:")
-    print(outputs.format_table(summary))
+    print(report.format_table(summary))
     return 0
 
 
@@ -246,5 +240,19 @@ def _fail(error: BaseException, code: int) -> int:
     return code
 
 
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds}s"
+    if seconds < 3600:
+        return f"{seconds // 60}m{seconds % 60:02d}s"
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # A stopped run may leave a compiled call running on the device: leave at once
+    # rather than wait for it at interpreter exit (the checkpoint is already whole).
+    os._exit(code)

@@ -154,6 +154,7 @@ class Run:
         self.chunks_done = 0
         self.steps_done = 0
         self.state: TrainState | None = None
+        self.complete = False  # finished and evaluated: only the agents still matter
         self.history = History(self.padded)
         self._stop_requested = Callbacks().stop_requested
 
@@ -246,7 +247,8 @@ class Run:
 
     def run(self, callbacks: Callbacks | None = None) -> dict[str, np.ndarray]:
         """Warm up (unless resumed), run chunks until a budget is met, evaluate at the
-        end; returns :meth:`metrics`.
+        end; returns :meth:`metrics`. ``callbacks.save`` sees every safe point, the
+        last one with ``complete`` set.
 
         Raises:
             Interrupted: when ``callbacks.stop_requested()``; the last ``save`` holds.
@@ -262,7 +264,9 @@ class Run:
             self._saved(callbacks)
             self._check_finite()
             callbacks.progress(self)
-        if self.finish():
+        if not self.complete:
+            self.finish()
+            self.complete = True
             callbacks.save(self)
         return self.metrics()
 
@@ -335,6 +339,7 @@ class Run:
                     "it holds a finished run without its replay buffer, which cannot "
                     "train further (keep_buffer=true keeps the buffer)"
                 )
+            self.complete = True
             return
         template = jax.eval_shape(
             self.program.init, self.point_hparams(), self.point_keys()
@@ -384,10 +389,9 @@ def restore_tree(template, data, prefix: str):
     return jax.tree.unflatten(jax.tree.structure(template), leaves)
 
 
-def agent_states(static: StaticConfig, data, num_points: int) -> AgentState:
+def agent_states(setup: Setup, data, num_points: int) -> AgentState:
     """The trained agents ``[P, ...]`` in a snapshot's arrays (with or without the
-    buffer), as the agent methods take them."""
-    setup = Setup.make(static)
+    buffer), as ``setup.agent``'s methods take them."""
 
     def init(key, hp):
         return setup.agent.init(key, setup.env.obs_dim, hp)

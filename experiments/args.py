@@ -1,0 +1,200 @@
+"""``key=value`` words, read by OmegaConf against typed, documented keys.
+
+A key is a field of a config dataclass: its type, its default and its help text (the
+class's ``Attributes:`` docs) come from there. OmegaConf reads each value (ints, floats
+such as ``1e-3``, ``true``/``false``, strings, ``null``, lists ``[a,b]``) and converts
+it to the field's type; our rules come on top: one line per error naming the key, the
+bad value and what is allowed, integral floats (``1e5``) as integers, finite numbers
+only, no nested lists, and lists only where the key's group allows them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import textwrap
+import typing
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import yaml
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException, ValidationError
+
+from ipblr_jax import config as config_module
+from ipblr_jax.config import field_docs
+
+RUN, STATIC, HPARAM = "run", "static", "hparam"
+
+
+@dataclasses.dataclass(frozen=True)
+class Key:
+    """One command-line key: a field of a config dataclass."""
+
+    name: str
+    group: str  # RUN (one value), STATIC (a list: one run each), HPARAM (a sweep)
+    type: type  # int, float, bool or str
+    default: Any
+    help: str
+
+
+def keys_of(cls, group: str, skip: Sequence[str] = (), rename=None) -> list[Key]:
+    """The keys of a config class's fields, typed and documented by the class."""
+    hints = typing.get_type_hints(cls, vars(config_module))
+    docs = field_docs(cls)
+    defaults = (
+        cls._field_defaults
+        if hasattr(cls, "_field_defaults")
+        else {f.name: f.default for f in dataclasses.fields(cls)}
+    )
+    keys = []
+    for name, hint in hints.items():
+        if name in skip:
+            continue
+        kinds = typing.get_args(hint) or (hint,)
+        kind = next(t for t in (bool, int, float, str) if t in kinds)
+        keys.append(
+            Key((rename or {}).get(name, name), group, kind, defaults[name], docs[name])
+        )
+    return keys
+
+
+class HelpRequested(Exception):
+    """``--help`` or ``-h`` was given."""
+
+
+def parse_words(argv: Sequence[str], keys: Mapping[str, Key]) -> dict[str, Any]:
+    """``key=value`` words into values of each key's type; a list becomes a tuple."""
+    if any(word in ("-h", "--help") for word in argv):
+        raise HelpRequested
+    values: dict[str, Any] = {}
+    for word in argv:
+        name, sep, text = word.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(
+                f"expected key=value, got {word!r} (run with --help for keys)"
+            )
+        if name not in keys:
+            raise ValueError(_unknown_key(name, keys))
+        if name in values:
+            raise ValueError(f"{name} is given twice")
+        values[name] = _typed(keys[name], text)
+    return values
+
+
+def _typed(key: Key, text: str) -> Any:
+    """One key's value: OmegaConf reads and converts it; our checks come on top."""
+    name = key.name
+    try:
+        parsed = OmegaConf.from_dotlist([f"v={text}"])
+        value = OmegaConf.to_container(parsed, resolve=True)["v"]
+    except (OmegaConfBaseException, ValueError, yaml.YAMLError) as error:
+        raise ValueError(
+            f"{name}: cannot read {text!r} ({_first_line(error)})"
+        ) from None
+    items = value if isinstance(value, list) else [value]
+    if isinstance(value, list):
+        if key.group == RUN:
+            raise ValueError(
+                f"{name} takes one value, not a list {text}; lists are allowed on "
+                "hyperparameters (a sweep) and static fields (one run each)"
+            )
+        if not items or any(isinstance(item, (list, dict)) for item in items):
+            raise ValueError(f"{name}: a list must look like [a,b,c], got {text!r}")
+    schema = dataclasses.make_dataclass("Value", [("v", key.type | None)])
+    kind = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
+    converted = []
+    for item in items:
+        if key.type is int and isinstance(item, float) and item.is_integer():
+            item = int(item)  # 1e5 is an integer too, 1.5 is not
+        try:
+            merged = OmegaConf.merge(schema, {"v": item})
+            item = OmegaConf.to_container(merged)["v"]
+        except ValidationError:
+            shown = str(item) if isinstance(value, list) else text.strip()
+            raise ValueError(
+                f"{name} must be {kind[key.type]}, got {shown!r}"
+            ) from None
+        if item is None and key.default is not None:
+            raise ValueError(f"{name} has no value")
+        if key.type is float and item is not None and not abs(item) < float("inf"):
+            raise ValueError(f"{name} must be a finite number, got {text.strip()!r}")
+        converted.append(item)
+    unique = tuple(dict.fromkeys(converted))
+    return unique if isinstance(value, list) else unique[0]
+
+
+# Names a newcomer may try first, from other libraries and the paper's symbols.
+_SYNONYMS = {
+    "learning_rate": "lr",
+    "discount": "gamma",
+    "env_id": "env",
+    "num_seeds": "seeds",
+    "total_steps": "steps",
+    "num_episodes": "episodes",
+    "D": "feature_dim",
+    "M": "blr_size",
+    "output": "out",
+}
+
+
+def _unknown_key(name: str, keys: Mapping[str, Key]) -> str:
+    close = difflib.get_close_matches(name, list(keys), n=1, cutoff=0.6)
+    if not close and _SYNONYMS.get(name) in keys:
+        close = [_SYNONYMS[name]]
+    if close:
+        return (
+            f"unknown key {name!r}; did you mean {close[0]!r}? (--help lists every key)"
+        )
+    return f"unknown key {name!r}; allowed: {', '.join(keys)}"
+
+
+def fmt(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _first_line(error: BaseException) -> str:
+    lines = str(error).strip().splitlines()
+    return lines[0] if lines else type(error).__name__
+
+
+TITLES = {
+    RUN: "run keys (one value each)",
+    STATIC: "static fields (compiled in; a list makes one run per combination)",
+    HPARAM: "hyperparameters (traced; a list makes a sweep in one compiled call)",
+}
+
+
+def help_text(
+    program: str,
+    keys: Mapping[str, Key],
+    intro: str = "",
+    defaults: Mapping[str, str] | None = None,
+    notes: Sequence[str] = (),
+) -> str:
+    """Every key with its default and its meaning; ``defaults`` overrides the shown
+    default of a key (e.g. with each agent's own)."""
+    lines = [f"usage: python -m {program} key=value ...", ""]
+    lines += intro.strip().splitlines()
+    for group, title in TITLES.items():
+        group_keys = [key for key in keys.values() if key.group == group]
+        if group_keys:
+            lines += ["", f"{title}:"]
+        for key in group_keys:
+            setting = f"{key.name}={(defaults or {}).get(key.name, fmt(key.default))}"
+            wrapped = textwrap.wrap(key.help, 56) or [""]
+            if len(setting) > 28:  # a long default: the meaning on lines of its own
+                lines.append(f"  {setting}")
+                setting = ""
+            lines.append(f"  {setting:28s}  {wrapped[0]}")
+            lines += [f"  {'':28s}  {line}" for line in wrapped[1:]]
+    for note in notes:
+        lines += ["", *textwrap.wrap(note, 86)]
+    return "\n".join(lines)

@@ -1,0 +1,237 @@
+"""The output folder: what is in it, its lock, its checkpoints and its result files.
+
+Files in ``out``:
+
+* ``config.json``: the resolved config of every run, written when the command starts;
+* ``checkpoint.npz`` (one run) or ``checkpoint-run{i}.npz`` (several runs):
+  ``Run.snapshot()`` and the run's config, replaced atomically after the warm-up and
+  after every chunk; once the run is finished, without the replay buffer unless
+  ``keep_buffer=true`` (the trained agents stay: :mod:`experiments.trained`);
+* ``metrics.npz``, ``curves.png`` and then ``summary.json``, written once at the end,
+  each atomically. ``summary.json`` is written last: a folder with ``summary.json`` and
+  ``config.json`` holds a finished run, and an interrupted run never has one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import json
+import math
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from experiments.plan import Plan, RunPlan, comparable, describe_difference
+from ipblr_jax import checkpoint
+
+CONFIG = "config.json"
+SUMMARY = "summary.json"
+METRICS = "metrics.npz"
+CURVES = "curves.png"
+RESULT_FILES = (SUMMARY, METRICS, CURVES)  # summary first: it marks a finished run
+
+
+def checkpoint_path(out: Path, index: int, num_runs: int) -> Path:
+    return out / ("checkpoint.npz" if num_runs == 1 else f"checkpoint-run{index}.npz")
+
+
+@dataclasses.dataclass(frozen=True)
+class FolderState:
+    """What is in ``out`` for this plan, found before anything is written.
+
+    Attributes:
+        finished_summary: the summary of a finished run with the same config (then
+            there is nothing to do), else ``None``.
+        resumable: per run, whether a valid checkpoint of the same config is there.
+        start_over: whether earlier checkpoints and results must be deleted first.
+    """
+
+    finished_summary: dict | None
+    resumable: tuple[bool, ...]
+    start_over: bool
+
+
+def inspect(plan: Plan) -> FolderState:
+    """Read ``out``; ``ValueError`` (one line) if it holds what this plan can't use.
+
+    ``out`` must be a folder we may write, or one we may create. A finished run with
+    another config needs ``overwrite=true``; an unfinished one whose checkpoints hold
+    another config (the budget aside) needs ``resume=false``; a corrupt checkpoint is
+    named.
+    """
+    out, options = plan.out, plan.options
+    check_writable(out)
+    nothing = FolderState(None, (False,) * len(plan.runs), start_over=False)
+    if not out.exists():
+        return nothing
+    if options.overwrite:
+        return dataclasses.replace(nothing, start_over=True)
+    config = plan.config()
+    old_config = read_json(out / CONFIG) if (out / CONFIG).exists() else None
+    if old_config is not None and (out / SUMMARY).exists():
+        old = {k: old_config.get(k) for k in config}
+        if old == config:
+            return dataclasses.replace(
+                nothing, finished_summary=read_json(out / SUMMARY)
+            )
+        raise ValueError(
+            f"out {str(out)!r} holds a finished run with another config "
+            f"({describe_difference(old, config)}); pass overwrite=true to replace it, "
+            "or choose another out"
+        )
+    if not options.resume:
+        return dataclasses.replace(nothing, start_over=True)
+    if old_config is not None and any(out.glob("checkpoint*.npz")):
+        old = comparable({k: old_config.get(k) for k in config})
+        if old != comparable(config):
+            raise ValueError(
+                f"out {str(out)!r} holds an unfinished run with another config "
+                f"({describe_difference(old, comparable(config))}); pass resume=false "
+                "to start over, or choose another out"
+            )
+    resumable = []
+    for i, run in enumerate(plan.runs):
+        path = checkpoint_path(out, i, len(plan.runs))
+        if not path.exists():
+            resumable.append(False)
+            continue
+        saved = load_checkpoint(path)[1]
+        if comparable(saved) != comparable(run.config()):
+            difference = describe_difference(
+                comparable(saved), comparable(run.config())
+            )
+            raise ValueError(
+                f"checkpoint {path} holds another config ({difference}); "
+                "pass resume=false to start over, or choose another out"
+            )
+        resumable.append(True)
+    return FolderState(None, tuple(resumable), start_over=False)
+
+
+def check_writable(out: Path) -> None:
+    """``ValueError`` unless ``out`` is a writable folder or can be created as one."""
+    try:
+        if out.exists():
+            if not out.is_dir():
+                raise ValueError(f"out {str(out)!r} exists and is not a folder")
+            if not os.access(out, os.W_OK | os.X_OK):
+                raise ValueError(f"out {str(out)!r} is not writable")
+            return
+        parent = _first_missing(out).parent
+    except OSError as error:  # a name too long, a loop of links, ...
+        raise ValueError(f"out {str(out)!r} cannot be used: {error.strerror}") from None
+    if not parent.is_dir():
+        raise ValueError(
+            f"cannot create out {str(out)!r}: {str(parent)!r} is not a folder"
+        )
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(
+            f"cannot create out {str(out)!r}: {str(parent)!r} is not writable"
+        )
+
+
+def prepare(plan: Plan, state: FolderState, command: Sequence[str]) -> IO:
+    """Create and lock ``out``, delete what must go, and write ``config.json``.
+
+    Returns the open lock file: ``out`` is this process's until it is closed. Raises
+    ``ValueError`` (one line) if another process holds ``out`` or the system refuses
+    it; a folder this call created is then removed again.
+    """
+    out = plan.out
+    created = None if out.exists() else _first_missing(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = lock_folder(out)
+        for pattern in (CONFIG, *RESULT_FILES, "checkpoint*.npz"):
+            checkpoint.remove_stale_temporaries(out, pattern)
+        doomed = [out / name for name in RESULT_FILES]  # never a stale finished look
+        if state.start_over:
+            doomed += sorted(out.glob("checkpoint*.npz"))
+        for path in doomed:
+            path.unlink(missing_ok=True)
+        write_json(out / CONFIG, {"command": list(command), **plan.config()})
+    except (OSError, ValueError) as error:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        if isinstance(error, ValueError):
+            raise
+        raise ValueError(f"cannot write out {str(out)!r}: {error.strerror}") from None
+    return lock
+
+
+def _first_missing(path: Path) -> Path:
+    path = path.absolute()
+    while not path.parent.exists():
+        path = path.parent
+    return path
+
+
+def lock_folder(out: Path) -> IO:
+    """An exclusive lock on ``out/.lock``, so that two commands never share ``out``."""
+    lock = (out / ".lock").open("a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.close()
+        raise ValueError(
+            f"out {str(out)!r} is in use by another running command; wait for it, or "
+            "choose another out"
+        ) from None
+    return lock
+
+
+def save_checkpoint(
+    path: Path, snapshot: Mapping[str, np.ndarray], run: RunPlan
+) -> None:
+    checkpoint.save(path, {**snapshot, "config": np.array(json.dumps(run.config()))})
+
+
+def load_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """A checkpoint's arrays and the run config saved with it; ``ValueError`` naming
+    a missing, truncated or corrupt file."""
+    try:
+        data = checkpoint.load(path)
+    except checkpoint.CheckpointError as error:
+        raise ValueError(
+            f"{error}; delete it, or pass resume=false to start over"
+        ) from None
+    return data, json.loads(str(data.pop("config", "{}")))
+
+
+def write_json(path: Path, value: Any) -> None:
+    text = json.dumps(_jsonable(value), indent=2, allow_nan=False) + "\n"
+    checkpoint.atomic_write(path, lambda file: file.write(text.encode()))
+
+
+def read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path} cannot be read ({error}); move it away") from None
+
+
+def write_results(
+    out: Path, arrays: Mapping[str, np.ndarray], curves_png: bytes, summary: dict
+) -> None:
+    """``metrics.npz``, ``curves.png``, then ``summary.json`` (which marks the end)."""
+    checkpoint.atomic_write(out / METRICS, lambda file: np.savez(file, **arrays))
+    checkpoint.atomic_write(out / CURVES, lambda file: file.write(curves_png))
+    write_json(out / SUMMARY, summary)
+
+
+def _jsonable(value: Any) -> Any:
+    """NaN and inf become ``null``; NumPy scalars become Python ones."""
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

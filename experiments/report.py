@@ -1,0 +1,240 @@
+"""Results of finished runs: summary statistics, tables, and the metrics file's arrays.
+
+Intervals over seeds come from rliable (Agarwal et al., 2021): a stratified bootstrap
+(over seeds, the one task being the point) of the mean and of the interquartile mean
+(IQM), 95% percentile intervals. Intervals over fewer than :data:`ROUGH_BELOW` seeds
+are marked rough: they are printed with a ``~``, and ``rough`` is true in
+``summary.json``.
+
+``python -m experiments.report OUT [OUT ...]`` prints a Markdown table of finished run
+folders, one row per run or sweep point, with every seed's numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.plan import Plan, RunPlan
+
+FINAL_WINDOW = 100  # final_return: the mean of the last 100 training episodes
+BOOTSTRAP_REPS = 10_000
+ROUGH_BELOW = 10  # seeds
+
+
+@dataclasses.dataclass
+class RunResult:
+    """A finished run's metrics (leading ``[H, S]``) and timings."""
+
+    metrics: dict[str, np.ndarray]
+    steps: int
+    compile_s: float
+    run_s: float
+    steps_per_s: float
+
+
+def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
+    """Mean, std (ddof 1), IQM and their 95% stratified-bootstrap CIs over seeds
+    (rliable); NaNs are dropped, and ``rough`` says fewer than 10 seeds remain."""
+    x = np.asarray([v for v in values if v is not None], np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        empty = [None, None]
+        return dict(
+            mean=None, std=None, ci95=empty, iqm=None, iqm_ci95=empty, n=0, rough=True
+        )
+    point, (low, high) = _bootstrap(x[:, None], _mean_and_iqm, reps)
+    return {
+        "mean": float(point[0]),
+        "std": float(x.std(ddof=1)) if x.size > 1 else 0.0,
+        "ci95": [float(low[0]), float(high[0])],
+        "iqm": float(point[1]),
+        "iqm_ci95": [float(low[1]), float(high[1])],
+        "n": int(x.size),
+        "rough": bool(x.size < ROUGH_BELOW),
+    }
+
+
+def band(y: np.ndarray, reps: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """Pointwise 95% bootstrap band of the mean over seeds: ``y [X, S]`` -> two ``[X]``."""
+    _, (low, high) = _bootstrap(y.T, lambda scores: scores.mean(axis=0), reps)
+    return low, high
+
+
+def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
+    from rliable import metrics
+
+    return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores)])
+
+
+def _bootstrap(scores: np.ndarray, func, reps: int):
+    """rliable's stratified bootstrap of ``func`` over ``scores [runs, tasks]``."""
+    if scores.shape[0] < 2:  # one seed: nothing to resample
+        point = func(scores)
+        return point, (point, point)
+    from rliable import library
+
+    points, intervals = library.get_interval_estimates(
+        {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
+    )
+    return points["x"], (intervals["x"][0], intervals["x"][1])
+
+
+def final_return(returns: np.ndarray, count: int) -> float:
+    window = returns[: int(count)][-FINAL_WINDOW:]
+    return float(np.mean(window)) if window.size else math.nan
+
+
+def metrics_arrays(
+    runs: Sequence[RunPlan], results: Sequence[RunResult]
+) -> dict[str, np.ndarray]:
+    """One flat dict: each run's metrics, its ``hparams/<name>`` grid ``[H]`` and point
+    labels, prefixed ``run{i}/`` when there are several runs; ``labels`` ``[R]``."""
+    arrays: dict[str, np.ndarray] = {"labels": np.array([run.label for run in runs])}
+    for i, (run, result) in enumerate(zip(runs, results, strict=True)):
+        prefix = f"run{i}/" if len(runs) > 1 else ""
+        entries = dict(result.metrics)
+        for name in run.hparams[0]._fields:
+            values = [getattr(hp, name) for hp in run.hparams]
+            entries[f"hparams/{name}"] = np.array(values, np.float64)
+        entries["point_labels"] = np.array(run.point_labels())
+        arrays.update({prefix + k: np.asarray(v) for k, v in entries.items()})
+    return arrays
+
+
+def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
+    """Per seed and over seeds (mean, std, IQM, 95% CIs), for every point."""
+    points = []
+    runs = []
+    for i, (run, result) in enumerate(zip(plan.runs, results, strict=True)):
+        m = result.metrics
+        num_points, seeds = m["episode_count"].shape
+        runs.append(
+            {
+                "label": run.label,
+                "points": num_points,
+                "steps": result.steps,
+                "steps_per_s": result.steps_per_s,
+                "compile_s": result.compile_s,
+                "run_s": result.run_s,
+                "blr_failures": int(m["blr_failures"].sum()),
+            }
+        )
+        for h, label in enumerate(run.point_labels()):
+            has_eval = m["eval_return"].shape[-1] > 0
+            per_seed = {
+                "final_return": [
+                    final_return(m["episode_return"][h, s], m["episode_count"][h, s])
+                    for s in range(seeds)
+                ],
+                "eval_return": [
+                    float(m["eval_return"][h, s, -1]) if has_eval else math.nan
+                    for s in range(seeds)
+                ],
+                "episodes": [int(v) for v in m["episode_count"][h]],
+                "steps": [result.steps] * seeds,
+                "blr_failures": [int(v) for v in m["blr_failures"][h]],
+            }
+            point = {"label": label, "run": i, "point": h}
+            point["hparams"] = run.hparams[h]._asdict()
+            point["per_seed"] = per_seed
+            for name in ("final_return", "eval_return", "episodes", "steps"):
+                point[name] = interval(per_seed[name])
+            point["steps_per_s"] = result.steps_per_s  # of the whole compiled call
+            point["compile_s"] = result.compile_s
+            point["blr_failures"] = int(sum(per_seed["blr_failures"]))
+            points.append(point)
+    return {
+        "env_id": plan.env_id,
+        "out": str(plan.out),
+        "final_return_window": FINAL_WINDOW,
+        "blr_failures": sum(run["blr_failures"] for run in runs),
+        "runs": runs,
+        "points": points,
+    }
+
+
+def format_table(summary: Mapping[str, Any]) -> str:
+    """One row per run and sweep point; ``~`` marks a rough interval (< 10 seeds)."""
+    columns = (
+        f"{'final_return mean+-std [95% CI]':>36s} {'IQM':>8s} {'eval':>8s} "
+        f"{'episodes':>8s} {'steps':>9s} {'steps/s':>9s} {'compile':>8s} "
+        f"{'blr_fail':>8s}"
+    )
+    width = max([28] + [len(point["label"]) for point in summary["points"]])
+    header = f"{'point':{width}s} {columns}"
+    rows = [header, "-" * len(header)]
+    for point in summary["points"]:
+        final = point["final_return"]
+        if final["mean"] is None:
+            final_text, iqm = "n/a", "n/a"
+        else:
+            low, high = final["ci95"]
+            mark = "~" if final.get("rough") else ""
+            final_text = (
+                f"{final['mean']:.1f}+-{final['std']:.1f} {mark}[{low:.1f}, {high:.1f}]"
+            )
+            iqm = _num(final.get("iqm"))
+        rows.append(
+            f"{point['label']:{width}s} {final_text:>36s} {iqm:>8s} "
+            f"{_num(point['eval_return']['mean']):>8s} "
+            f"{_num(point['episodes']['mean'], 0):>8s} "
+            f"{_num(point['steps']['mean'], 0):>9s} {point['steps_per_s']:9.0f} "
+            f"{point['compile_s']:7.1f}s {point['blr_failures']:8d}"
+        )
+    if any(point["final_return"].get("rough") for point in summary["points"]):
+        rows.append(f"~ rough: an interval over fewer than {ROUGH_BELOW} seeds")
+    return "\n".join(rows)
+
+
+def _num(value: float | None, digits: int = 1) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+MARKDOWN_HEADER = (
+    "| env | run | final_return per seed | mean | eval_return per seed | mean "
+    "| steps/s |\n|---|---|---|---|---|---|---|"
+)
+
+
+def markdown_rows(summary: Mapping[str, Any]) -> list[str]:
+    """A finished folder's rows: every seed's final and eval return, and their means."""
+    lines = []
+    for point in summary["points"]:
+        per_seed = point["per_seed"]
+        final = " / ".join(f"{v:.0f}" for v in per_seed["final_return"])
+        evals = " / ".join(f"{v:.0f}" for v in per_seed["eval_return"])
+        lines.append(
+            f"| {summary['env_id']} | {point['label']} | {final} | "
+            f"{point['final_return']['mean']:.1f} | {evals} | "
+            f"{point['eval_return']['mean']:.1f} | {point['steps_per_s']:.0f} |"
+        )
+    return lines
+
+
+def main(argv: list[str]) -> int:
+    if not argv or any(word in ("-h", "--help") for word in argv):
+        print("usage: python -m experiments.report OUT [OUT ...]", file=sys.stderr)
+        return 0 if argv else 2
+    lines = [MARKDOWN_HEADER]
+    for name in argv:
+        path = Path(name) / "summary.json"
+        try:
+            lines += markdown_rows(json.loads(path.read_text()))
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            reason = "no summary.json" if not path.is_file() else type(error).__name__
+            print(f"error: {name} holds no finished run ({reason})", file=sys.stderr)
+            return 2
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

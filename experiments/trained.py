@@ -1,0 +1,95 @@
+"""Trained agents from a finished run folder: load them, then act with them.
+
+    from experiments.trained import load_agents
+
+    agents = load_agents("results/CartPole-v1-ipblr-1234abcd")  # one per point
+    action = agents[0].greedy(obs)  # posterior mean / noise-free net / epsilon 0
+    action = agents[0].explore(jax.random.key(0), obs)  # a Thompson draw for ipblr
+
+A run keeps its final agents in its checkpoint (params, target params, posterior and
+beta, ``[P, ...]``), with the replay buffer dropped at the end unless
+``keep_buffer=true``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from experiments import folder
+from experiments.plan import RunPlan
+from ipblr_jax.agents import Agent, AgentState
+from ipblr_jax.config import HParams
+from ipblr_jax.runner import agent_states
+from ipblr_jax.train import Setup
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedAgent:
+    """One point's final agent (a hyperparameter point and a seed) of a run folder.
+
+    Attributes:
+        label: the point's label, as in ``summary.json``.
+        seed_index: ``s`` of ``fold_in(key(seed), s)``.
+        hparams: the point's hyperparameters.
+        agent: the agent object (module, ``A``, head options).
+        state: its params, target params, posterior and beta.
+    """
+
+    label: str
+    seed_index: int
+    hparams: HParams
+    agent: Agent
+    state: AgentState
+
+    def q_values(self, obs: jax.Array) -> jax.Array:
+        """Greedy values ``[..., A]`` for observations ``[..., obs_dim]``."""
+        return self.agent.greedy_q(self.state, jnp.asarray(obs, jnp.float32))
+
+    def greedy(self, obs: jax.Array) -> jax.Array:
+        """The greedy action(s) ``[...]``: the posterior mean head for BLR agents."""
+        return jnp.argmax(self.q_values(obs), axis=-1).astype(jnp.int32)
+
+    def explore(self, key: jax.Array, obs: jax.Array, step: int | None = None):
+        """The exploration policy's action ``[]`` for one observation ``[obs_dim]``:
+        a Thompson draw (BLR agents), a noise draw (noisynet), or epsilon-greedy at
+        env step ``step`` (dqn; ``None``: the final epsilon)."""
+        hp = self.hparams.as_arrays()
+        step = hp.eps_decay_steps if step is None else step
+        obs = jnp.reshape(jnp.asarray(obs, jnp.float32), (-1,))
+        return self.agent.act(self.state, hp, step, key, obs)
+
+
+def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
+    """Every point's trained agent in a run folder, in ``summary.json``'s order.
+
+    Raises:
+        ValueError: when ``out`` holds no finished or checkpointed run.
+    """
+    out = Path(out)
+    config = (
+        folder.read_json(out / folder.CONFIG)
+        if (out / folder.CONFIG).exists()
+        else None
+    )
+    if config is None:
+        raise ValueError(f"{out} holds no run (no {folder.CONFIG})")
+    loaded = []
+    for i, run_config in enumerate(config["runs"]):
+        run = RunPlan.from_config(run_config)
+        path = folder.checkpoint_path(out, i, len(config["runs"]))
+        data, _ = folder.load_checkpoint(path)
+        setup = Setup.make(run.static)
+        stacked = agent_states(setup, data, run.spec.num_points)
+        labels = run.point_labels()
+        for p in range(run.spec.num_points):
+            h, s = divmod(p, run.spec.seeds)
+            state = jax.tree.map(lambda x, p=p: x[p], stacked)
+            loaded.append(
+                TrainedAgent(labels[h], s, run.hparams[h], setup.agent, state)
+            )
+    return loaded
