@@ -44,7 +44,7 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool]:
     values = args.parse_words(argv, KEYS)
     floor = values.pop("floor", False)
     agents = values.pop("agent", "ipblr")
-    agents = AGENTS if agents == "all" else plan._as_tuple(agents)
+    agents = AGENTS if agents == "all" else plan.as_tuple(agents)
     for name in plan.STATIC_KEYS:
         if isinstance(values.get(name), tuple) and len(values[name]) > 1:
             raise ValueError(

@@ -16,6 +16,7 @@ import dataclasses
 import json
 import math
 import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -81,9 +82,11 @@ def _bootstrap(scores: np.ndarray, func, reps: int):
         return point, (point, point)
     from rliable import library
 
-    points, intervals = library.get_interval_estimates(
-        {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
-    )
+    with warnings.catch_warnings():  # arch deprecates the RandomState rliable passes
+        warnings.simplefilter("ignore", FutureWarning)
+        points, intervals = library.get_interval_estimates(
+            {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
+        )
     return points["x"], (intervals["x"][0], intervals["x"][1])
 
 

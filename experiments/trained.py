@@ -38,6 +38,7 @@ class TrainedAgent:
         hparams: the point's hyperparameters.
         agent: the agent object (module, ``A``, head options).
         state: its params, target params, posterior and beta.
+        obs_dim: the flattened observation size it takes.
     """
 
     label: str
@@ -45,6 +46,7 @@ class TrainedAgent:
     hparams: HParams
     agent: Agent
     state: AgentState
+    obs_dim: int
 
     def q_values(self, obs: jax.Array) -> jax.Array:
         """Greedy values ``[..., A]`` for observations ``[..., obs_dim]``."""

@@ -14,11 +14,9 @@ from ipblr_jax.blr import (
     FixedPointHistory,
     beta_fixed_point,
     blr_update,
-    kl_posterior_prior,
-    kl_predictive,
     log_evidence,
-    thompson_sample,
 )
+from ipblr_jax.blr_posterior import kl_posterior_prior, kl_predictive, thompson_sample
 from ipblr_jax.targets import td_targets
 
 __all__ = [

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import optax
 from flax import linen as nn
 
-from ipblr_jax import blr
+from ipblr_jax import blr, blr_posterior
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.networks import NoisyQNetwork, QNetwork, Torso
 from ipblr_jax.targets import td_targets
@@ -163,7 +163,7 @@ class BLRAgent(Agent):
     def act(self, state, hp, step, key, obs) -> jax.Array:
         # Algorithm 1 lines 6-7: a Thompson draw every step, greedy w.r.t. w_a^T phi(s).
         del hp, step
-        w = blr.thompson_sample(key, state.posterior)
+        w = blr_posterior.thompson_sample(key, state.posterior)
         return jnp.argmax(w @ self.module.apply(state.params, obs)).astype(jnp.int32)
 
     def head_update(self, state, hp, batch):
@@ -198,7 +198,7 @@ class BLRAgent(Agent):
             beta_min=static.beta_min,
             beta_max=static.beta_max,
         )
-        kl_rows = blr.kl_predictive(
+        kl_rows = blr_posterior.kl_predictive(
             phi_a, new_posterior, prior_mean, hp.sigma, new_beta
         )
         leaves = (new_beta, *new_posterior)
@@ -210,7 +210,7 @@ class BLRAgent(Agent):
             mse_last=history.mse[-1],
             trace=history.trace[-1],
             kl_posterior_prior=jnp.sum(
-                blr.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)
+                blr_posterior.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)
             ),
             kl_predictive=jnp.sum(kl_rows * mask) / jnp.maximum(jnp.sum(mask), 1),
             failed=(~finite).astype(jnp.int32),

@@ -844,7 +844,8 @@ def test_kl_functions_check_their_arguments(rng):
 
 def test_importing_blr_pulls_in_neither_flax_nor_gymnax():
     code = (
-        "import sys, ipblr_jax.blr, ipblr_jax.targets, ipblr_jax; "
+        "import sys, ipblr_jax.blr, ipblr_jax.blr_posterior, ipblr_jax.linalg, "
+        "ipblr_jax.targets, ipblr_jax; "
         "bad = [m for m in ('flax', 'gymnax') if m in sys.modules]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli, outputs
+from experiments import bench, plan, plots, report
 from experiments import run as run_cli
 
 TINY = [
@@ -67,7 +67,7 @@ def with_args(*extra: str) -> list[str]:
 def test_help_lists_every_key(capsys):
     assert run_cli.main(["--help"]) == 0
     text = capsys.readouterr().out
-    for name in cli.KEYS:
+    for name in plan.KEYS:
         assert re.search(rf"^  {name}=", text, re.MULTILINE), name
     assert "seeds=5" in text and "chunk_blocks=5" in text and "resume=true" in text
     assert "sigma=1 (bdqn 0.1)" in text
@@ -75,36 +75,37 @@ def test_help_lists_every_key(capsys):
 
 
 def test_overrides_and_defaults():
-    plan = cli.parse_plan(with_args("lr=1e-3", "activation=relu", "out=x"))
-    (run,) = plan.runs
+    parsed = plan.parse_plan(with_args("lr=1e-3", "activation=relu", "out=x"))
+    (run,) = parsed.runs
     assert run.static.feature_dim == 16 and run.static.activation == "relu"
     assert run.static.env_id == "CartPole-v1" and run.hparams[0].lr == 1e-3
     assert run.spec.seeds == 2 and run.spec.steps == 1000 and run.spec.episodes == 0
     assert (run.spec.eval_every, run.spec.chunk_blocks) == (10_000, 5)
     assert run.static.prior == "informative" and run.static.beta_rule == "paper"
-    assert plan.out == Path("x") and plan.resume and not plan.overwrite
+    assert parsed.out == Path("x") and parsed.options.resume
+    assert not parsed.options.overwrite and not parsed.options.keep_buffer
 
     # The paper preset: 1000 episodes, steps = episodes * the env's episode limit.
-    (run,) = cli.parse_plan(["env=Acrobot"]).runs
+    (run,) = plan.parse_plan(["env=Acrobot"]).runs
     assert run.static.max_steps_in_episode == 500 and run.spec.seeds == 5
     assert (run.spec.episodes, run.spec.steps) == (1000, 500_000)
-    (run,) = cli.parse_plan(["episodes=20"]).runs
+    (run,) = plan.parse_plan(["episodes=20"]).runs
     assert (run.spec.episodes, run.spec.steps) == (20, 20_000)
-    assert cli.parse_plan(["buffer_size=1e5"]).runs[0].static.buffer_size == 100_000
+    assert plan.parse_plan(["buffer_size=1e5"]).runs[0].static.buffer_size == 100_000
 
 
 def test_each_agent_takes_its_own_defaults_unless_set():
-    ipblr, bdqn = cli.parse_plan(with_args("agent=[ipblr,bdqn]")).runs
+    ipblr, bdqn = plan.parse_plan(with_args("agent=[ipblr,bdqn]")).runs
     assert (ipblr.hparams[0].sigma, ipblr.hparams[0].beta) == (1.0, 1.0)
     assert (bdqn.hparams[0].sigma, bdqn.hparams[0].beta) == (0.1, 100.0)
     assert bdqn.static.prior == "zero" and bdqn.static.beta_rule == "fixed"
-    ipblr, bdqn = cli.parse_plan(with_args("agent=[ipblr,bdqn]", "sigma=0.5")).runs
+    ipblr, bdqn = plan.parse_plan(with_args("agent=[ipblr,bdqn]", "sigma=0.5")).runs
     assert ipblr.hparams[0].sigma == bdqn.hparams[0].sigma == 0.5
 
 
 def test_lists_make_sweeps_and_runs():
-    plan = cli.parse_plan(with_args("beta=[0.1,1]", "lr=[1e-3,3e-4]"))
-    (run,) = plan.runs  # one compiled call, H = 4, in the key table's order
+    parsed = plan.parse_plan(with_args("beta=[0.1,1]", "lr=[1e-3,3e-4]"))
+    (run,) = parsed.runs  # one compiled call, H = 4, in the key table's order
     assert [(hp.lr, hp.beta) for hp in run.hparams] == [
         (1e-3, 0.1),
         (1e-3, 1.0),
@@ -114,26 +115,26 @@ def test_lists_make_sweeps_and_runs():
     assert run.point_labels()[1] == "ipblr lr=0.001 beta=1"
     assert run.sweep == {"lr": (1e-3, 3e-4), "beta": (0.1, 1.0)}
 
-    plan = cli.parse_plan(with_args("feature_dim=[2,6]", "activation=[tanh,relu]"))
-    assert [r.label for r in plan.runs] == [
+    parsed = plan.parse_plan(with_args("feature_dim=[2,6]", "activation=[tanh,relu]"))
+    assert [r.label for r in parsed.runs] == [
         "ipblr feature_dim=2 activation=tanh",
         "ipblr feature_dim=2 activation=relu",
         "ipblr feature_dim=6 activation=tanh",
         "ipblr feature_dim=6 activation=relu",
     ]
     # dqn has no prior: one dqn run, not two identical ones.
-    plan = cli.parse_plan(with_args("agent=[ipblr,dqn]", "prior=[informative,zero]"))
-    assert [r.label for r in plan.runs] == [
+    parsed = plan.parse_plan(with_args("agent=[ipblr,dqn]", "prior=[informative,zero]"))
+    assert [r.label for r in parsed.runs] == [
         "ipblr prior=informative",
         "ipblr prior=zero",
         "dqn",
     ]
-    assert re.fullmatch(r"results/CartPole-v1-ipblr\+dqn-[0-9a-f]{8}", str(plan.out))
+    assert re.fullmatch(r"results/CartPole-v1-ipblr\+dqn-[0-9a-f]{8}", str(parsed.out))
 
 
 def test_default_out_hash_ignores_the_budget_only():
     def out(*extra):
-        return cli.parse_plan(with_args(*extra)).out
+        return plan.parse_plan(with_args(*extra)).out
 
     assert out("steps=1000") == out("steps=2000") == out("episodes=5")
     assert out("steps=1000") != out("feature_dim=8") != out("seed=1")
@@ -176,6 +177,13 @@ BAD_INPUTS = {
     "prior on dqn": (["agent=dqn", "prior=zero"], "prior applies to ipblr and bdqn"),
     "in one of the runs": (["agent=[ipblr,dqn]", "gamma=-1"], "ipblr: gamma must be"),
     "twice": (["lr=1", "lr=2"], "lr is given twice"),
+    "unreadable list": (["lr=[1,2"], "lr: cannot read '[1,2'"),
+    "nested list": (["lr=[1,[2]]"], "lr: a list must look like [a,b,c]"),
+    "empty value": (["seeds="], "seeds has no value"),
+    "too big for memory": (
+        ["seeds=1e5", "buffer_size=1e5"],
+        "this run needs about",
+    ),
 }
 
 
@@ -206,6 +214,38 @@ def test_unwritable_out(tmp_path, capsys):
         locked.mkdir(mode=0o500)
         assert run_cli.main(with_args(f"out={locked / 'out'}")) == 2
         assert "is not writable" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "out",
+    [
+        "/proc/forbidden/run",
+        "/dev/null/run",
+        "{tmp}/" + "a" * 300,
+        "{tmp}/x/" + "b" * 300,
+    ],
+)
+def test_strange_out_paths_are_one_line_and_leave_nothing(out, tmp_path, capsys):
+    out = out.format(tmp=tmp_path)
+    assert run_cli.main(with_args(f"out={out}")) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    assert "Traceback" not in err and list(tmp_path.iterdir()) == []
+    assert not os.path.exists("/proc/forbidden")
+
+
+def test_memory_estimate_counts_the_state():
+    from ipblr_jax import resources
+
+    (run,) = plan.parse_plan(with_args("seeds=3")).runs
+    estimate = resources.memory_estimate(run.spec)
+    parts = estimate["per_point"]
+    # buffer: 2000 rows of obs and next obs (4 floats each), action, reward, terminated
+    assert parts["buffer"] == 2000 * (4 * 4 * 2 + 4 + 4 + 1)
+    # posterior: mean and stddev [2, 16], cov and eigvecs [2, 16, 16], beta
+    assert parts["posterior"] == 4 * (2 * 16 * 2 + 2 * 16 * 16 * 2 + 1)
+    assert parts["total"] == sum(v for k, v in parts.items() if k != "total")
+    assert estimate["needed"] >= 3 * parts["total"]
 
 
 def test_bad_input_through_the_entry_point(tmp_path, tmp_path_factory):
@@ -254,7 +294,9 @@ def test_sweep_is_one_compiled_call_with_its_files(sweep_run):
     assert [p["hparams"]["beta"] for p in summary["points"]] == [0.1, 1.0]
     for point in summary["points"]:
         for name in ("final_return", "eval_return", "episodes", "steps"):
-            assert set(point[name]) == {"mean", "std", "ci95", "n"}, name
+            keys = {"mean", "std", "ci95", "iqm", "iqm_ci95", "n", "rough"}
+            assert set(point[name]) == keys, name
+            assert point[name]["rough"] and point[name]["n"] == 2
             assert len(point["per_seed"][name]) == 2
         assert point["steps_per_s"] > 0 and point["compile_s"] > 0
         assert point["steps"]["mean"] == 1000 and point["blr_failures"] == 0
@@ -304,15 +346,29 @@ def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
     assert (out / "checkpoint.npz").exists() and not (out / "summary.json").exists()
 
 
-def test_summary_statistics():
-    stats = outputs.aggregate([1.0, 2.0, 3.0, float("nan")])
-    assert stats["mean"] == 2.0 and stats["n"] == 3 and stats["std"] == 1.0
-    assert 1.0 <= stats["ci95"][0] < 2.0 < stats["ci95"][1] <= 3.0
-    assert outputs.aggregate([5.0])["ci95"] == [5.0, 5.0]
-    assert outputs.aggregate([float("nan")])["mean"] is None
+def test_summary_statistics_match_an_independent_bootstrap():
+    values = [1.0, 2.0, 3.0, 4.0, 10.0, float("nan")]
+    stats = report.interval(values)
+    assert stats["mean"] == 4.0 and stats["n"] == 5 and stats["rough"]
+    assert stats["std"] == np.std([1, 2, 3, 4, 10], ddof=1)
+    # IQM of 5 values: the mean of the middle 50% (rliable trims 25% each side)
+    assert stats["iqm"] == pytest.approx(np.mean([2.0, 3.0, 4.0]), abs=0.4)
+    # a plain NumPy percentile bootstrap of the mean agrees with rliable's
+    rng = np.random.default_rng(0)
+    x = np.array([1.0, 2.0, 3.0, 4.0, 10.0])
+    means = x[rng.integers(0, 5, size=(20_000, 5))].mean(axis=1)
     np.testing.assert_allclose(
-        outputs._moving_average(np.arange(4.0), 2), [0, 0.5, 1.5, 2.5]
+        stats["ci95"], np.percentile(means, [2.5, 97.5]), atol=0.15
     )
+    assert report.interval([5.0])["ci95"] == [5.0, 5.0]
+    assert report.interval([float("nan")])["mean"] is None
+    assert not report.interval(np.arange(10.0))["rough"]
+    np.testing.assert_allclose(
+        plots.moving_average(np.arange(4.0), 2), [0, 0.5, 1.5, 2.5]
+    )
+    low, high = report.band(np.stack([x, x + 1], axis=0))  # [X=2, S=5]
+    assert low.shape == high.shape == (2,) and np.all(high - low > 0)
+    np.testing.assert_allclose(high[1] - high[0], 1.0, atol=0.5)  # resampled apart
 
 
 def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
@@ -326,23 +382,28 @@ def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
     assert [p["hparams"]["beta"] for p in summary["points"]] == [0.5, 2.0]
 
 
-def test_plan_benchmark_is_one_compiled_call():
-    run = cli.plan_benchmark(with_args("beta=[0.1,1]", "steps=20000", "episodes=0"))
+def test_benchmark_plans_one_run_per_agent():
+    runs, floor = bench.parse(with_args("beta=[0.1,1]", "steps=20000", "episodes=0"))
+    (run,) = runs
     assert len(run.hparams) == 2 and run.spec.steps == 20_000 and run.spec.episodes == 0
-    assert run.spec_args["seeds"] == 2 and run.static.feature_dim == 16
+    assert run.spec.seeds == 2 and run.static.feature_dim == 16 and not floor
+    no_steps = [w for w in with_args("agent=all", "floor=true") if "steps=" not in w]
+    runs, floor = bench.parse(no_steps)
+    assert [r.static.agent for r in runs] == ["ipblr", "bdqn", "noisynet", "dqn"]
+    assert floor and runs[0].spec.steps == bench.DEFAULT_STEPS
     with pytest.raises(ValueError, match="feature_dim takes one value in a benchmark"):
-        cli.plan_benchmark(with_args("feature_dim=[2,6]"))
+        bench.parse(with_args("feature_dim=[2,6]"))
     with pytest.raises(ValueError, match="unknown key 'out'"):
-        cli.plan_benchmark(with_args("out=x"))
+        bench.parse(with_args("out=x"))
+    with pytest.raises(ValueError, match="floor must be true or false"):
+        bench.parse(with_args("floor=maybe"))
 
 
 def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
-    from experiments import table
-
     out, _, _, _ = sweep_run
-    assert table.main([str(out)]) == 0
+    assert report.main([str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 2 + 2  # header, rule, one row per sweep point
     assert all(line.count(" / ") == 2 * 1 for line in lines[2:])  # 2 seeds each
-    assert table.main([str(tmp_path)]) == 2
+    assert report.main([str(tmp_path)]) == 2
     assert "no finished run" in capsys.readouterr().err

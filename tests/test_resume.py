@@ -270,3 +270,86 @@ def test_several_runs_checkpoint_apart_and_finished_ones_are_kept(
     }
     assert_bitwise_equal(run0, expected)
     assert metrics["run1/eval_return"].shape[:2] == (2, 2)
+
+
+# A run whose chunks take seconds: 50 blocks of 200 steps each, 3 chunks.
+LONG_CHUNKS = with_args("chunk_blocks=50", f"steps={200 + 3 * 50 * 200}")
+
+
+def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
+    reference_out = tmp_path / "reference"
+    result = run_command([*LONG_CHUNKS, f"out={reference_out}"], env)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out"
+    args = [*LONG_CHUNKS, f"out={out}"]
+    process = start(args, env, tmp_path / "log")
+    wait_for_chunks(process, out / "checkpoint.npz", 1)
+    time.sleep(0.5)  # inside the second chunk
+    sent = time.monotonic()
+    process.send_signal(signal.SIGTERM)
+    returncode = process.wait(timeout=60)
+    elapsed = time.monotonic() - sent
+    stderr = (tmp_path / "log").read_text()
+    assert returncode == 128 + signal.SIGTERM, stderr
+    assert elapsed < 3.0, f"took {elapsed:.1f} s to stop"
+    with np.load(out / "checkpoint.npz") as data:
+        assert int(data["counters"][0]) == 1  # the chunk in flight was abandoned
+    assert "interrupted, checkpoint of step 10200 saved" in stderr
+    assert not any((out / name).exists() for name in RESULT_FILES)
+
+    result = run_command(args, env)
+    assert result.returncode == 0, result.stderr
+    assert "resuming at step 10200" in result.stderr
+    assert_bitwise_equal(load_metrics(out), load_metrics(reference_out))
+
+
+def test_a_finished_run_keeps_its_agents_not_its_buffer(reference, tmp_path, env):
+    from experiments.trained import load_agents
+
+    small = tmp_path / "small"
+    result = run_command([*RESUME, f"out={small}"], env)
+    assert result.returncode == 0, result.stderr
+    kept = tmp_path / "kept"
+    result = run_command([*RESUME, f"out={kept}", "keep_buffer=true"], env)
+    assert result.returncode == 0, result.stderr
+    small_names = set(checkpoint.load(small / "checkpoint.npz"))
+    kept_names = set(checkpoint.load(kept / "checkpoint.npz"))
+    assert not any(name.startswith("state/buffer/") for name in small_names)
+    assert {n for n in kept_names if not n.startswith("state/buffer/")} == small_names
+    assert (small / "checkpoint.npz").stat().st_size < (
+        kept / "checkpoint.npz"
+    ).stat().st_size / 2
+    assert_bitwise_equal(load_metrics(small), reference)  # keep_buffer changes nothing
+
+    agents = load_agents(small)
+    summary = json.loads((small / "summary.json").read_text())
+    labels = [p["label"] for p in summary["points"] for _ in range(2)]
+    assert [a.label for a in agents] == labels  # H = 2 points x 2 seeds
+    assert [a.seed_index for a in agents] == [0, 1, 0, 1]
+    assert [a.hparams.beta for a in agents] == [0.1, 0.1, 1.0, 1.0]
+    import jax
+
+    obs = np.zeros((3, 4), np.float32)
+    for agent in agents:
+        q = np.asarray(agent.q_values(obs))
+        assert q.shape == (3, 2) and np.all(np.isfinite(q))
+        np.testing.assert_array_equal(agent.greedy(obs), q.argmax(-1))
+        # the greedy head is the posterior mean: phi(s) @ m
+        phi = agent.agent.module.apply(agent.state.params, obs)
+        np.testing.assert_allclose(q, phi @ agent.state.posterior.mean.T, rtol=1e-5)
+        draws = {int(agent.explore(jax.random.key(k), obs[0])) for k in range(20)}
+        assert draws <= {0, 1}
+    # the README's example runs on this folder as written
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    start = readme.index("```python\nimport jax\nfrom experiments.trained")
+    block = readme[start + len("```python\n") : readme.index("```", start + 10)]
+    namespace = {"run_folder": str(small)}
+    exec(compile(block, "README trained-agent example", "exec"), namespace)
+    assert namespace["q"].shape == (3, 2) and namespace["greedy"].shape == (3,)
+    # the two seeds of a point are different agents
+    assert not np.array_equal(
+        agents[0].state.posterior.mean, agents[1].state.posterior.mean
+    )
+    # and the same agents as kept with the buffer
+    for a, b in zip(agents, load_agents(kept), strict=True):
+        np.testing.assert_array_equal(a.state.posterior.mean, b.state.posterior.mean)

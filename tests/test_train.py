@@ -15,7 +15,7 @@ import pytest
 from ipblr_jax import agents
 from ipblr_jax.config import AGENTS, HParams, StaticConfig
 from ipblr_jax.runner import Run, RunSpec
-from ipblr_jax.train import build_program
+from ipblr_jax.train import Setup, build_program
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -75,17 +75,17 @@ def test_probe_q_values(agent, env_id):
     static = StaticConfig(env_id=env_id, agent=agent, **PROBE)
     hp = HParams(lr=3e-3, gamma=gamma, eps_decay_steps=500.0)
     run = run_tiny(static, (hp,), seeds=2, steps=4000)
-    module = agents.network(static, 2)
+    agent = agents.make_agent(static, 2)
     length = 1 if env_id == "Probe-OneStep" else 2
     observations = jnp.eye(length)
     truth = gamma ** (length - 1 - np.arange(length))  # Q(s_k, .) for both actions
     for point in range(2):
-        state = point_state(run, point)
-        q = agents.greedy_q(static, module, state.params, state.posterior, observations)
+        state = point_state(run, point).agent
+        q = agent.greedy_q(state, observations)
         np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
         if agent == "ipblr":
             # the posterior predictive variance at the probe states shrinks from the prior's
-            phi = module.apply(state.params, observations)  # [S, D]
+            phi = agent.module.apply(state.params, observations)  # [S, D]
             prior_var = hp.sigma**2 * jnp.sum(phi**2, -1)
             post_var = jnp.einsum("sd,ade,se->as", phi, state.posterior.cov, phi)
             assert jnp.all(post_var < 1e-2 * prior_var)
@@ -111,8 +111,9 @@ def test_same_seed_is_bitwise_equal(ipblr_runs):
 def test_different_seeds_differ(ipblr_runs):
     run, _, static = ipblr_runs
     program = build_program(static, run.spec.blocks_per_chunk)
+    assert isinstance(program.setup, Setup)
     init = program.init(run.point_hparams(), run.point_keys())
-    kernels = [leaf for leaf in jax.tree.leaves(init.params) if leaf.ndim == 3]
+    kernels = [leaf for leaf in jax.tree.leaves(init.agent.params) if leaf.ndim == 3]
     assert len(kernels) == 2  # biases start at zero for every seed; kernels must not
     assert all(not np.array_equal(leaf[0], leaf[1]) for leaf in kernels)
     metrics = run.metrics()
@@ -171,7 +172,7 @@ def test_truncation_bootstraps_from_final_observation():
     assert not np.allclose(
         buffer.next_obs[:63][boundary[:63]], buffer.obs[1:64][boundary[:63]]
     )
-    episodes = run.host.episodes[0]
+    episodes = run.history.episodes[0]
     assert [length for _, _, length in episodes] == [5] * 12
 
 
@@ -277,11 +278,11 @@ def test_stress_settings_run_without_failure(feature_dim, beta_rule, points):
 
 def test_non_finite_blr_update_keeps_the_previous_posterior():
     static = tiny(feature_dim=4)
-    module = agents.network(static, 2)
-    params = module.init(jax.random.key(0), jnp.zeros(4))
-    posterior = agents.initial_posterior(static, 2, 1.0)
-    posterior = posterior._replace(mean=posterior.mean + 0.5)
+    agent = agents.make_agent(static, 2)
     hp = HParams().as_arrays()
+    state = agent.init(jax.random.key(0), 4, hp)
+    posterior = state.posterior._replace(mean=state.posterior.mean + 0.5)
+    state = state._replace(posterior=posterior, beta=jnp.float32(2.0))
     rows = static.blr_size
     batch = agents.Batch(
         obs=jnp.ones((rows, 4)),
@@ -290,16 +291,32 @@ def test_non_finite_blr_update_keeps_the_previous_posterior():
         next_obs=jnp.ones((rows, 4)),
         terminated=jnp.zeros(rows, bool),
     )
-    new, beta, metrics = agents.head_update(
-        static, module, params, params, posterior, jnp.float32(2.0), hp, batch
-    )
+    new, metrics = agent.head_update(state, hp, batch)
     assert int(metrics.failed) == 1
-    assert float(beta) == 2.0
-    for kept, old in zip(new, posterior, strict=True):
+    assert float(new.beta) == 2.0
+    for kept, old in zip(new.posterior, posterior, strict=True):
         np.testing.assert_array_equal(kept, old)
     good = batch._replace(reward=jnp.ones(rows))
-    new, beta, metrics = agents.head_update(
-        static, module, params, params, posterior, jnp.float32(2.0), hp, good
-    )
+    new, metrics = agent.head_update(state, hp, good)
     assert int(metrics.failed) == 0
-    assert not np.array_equal(new.mean, posterior.mean)
+    assert not np.array_equal(new.posterior.mean, posterior.mean)
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_make_agent_is_the_one_switch(agent):
+    """Each kind gets its head: the BLR agents' Q is phi @ mean (posterior-driven),
+    noisynet's depends on the noise key, dqn's on neither."""
+    static = tiny(agent=agent, feature_dim=4)
+    made = agents.make_agent(static, 2)
+    hp = HParams().as_arrays()
+    state = made.init(jax.random.key(1), 4, hp)
+    obs = jnp.linspace(-1, 1, 4)
+    shifted = state.posterior._replace(mean=state.posterior.mean + 1.0)
+    moved = made.q_values(state.params, shifted, obs)
+    same = made.q_values(state.params, state.posterior, obs)
+    assert moved.shape == (2,)
+    assert (not np.allclose(moved, same)) == static.is_blr
+    noisy = made.q_values(state.params, state.posterior, obs, jax.random.key(2))
+    assert (not np.allclose(noisy, same)) == (agent == "noisynet")
+    action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
+    assert action.dtype == jnp.int32 and 0 <= int(action) < 2
