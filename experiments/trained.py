@@ -73,13 +73,9 @@ def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
         ValueError: when ``out`` holds no finished or checkpointed run.
     """
     out = Path(out)
-    config = (
-        folder.read_json(out / folder.CONFIG)
-        if (out / folder.CONFIG).exists()
-        else None
-    )
-    if config is None:
+    if not (out / folder.CONFIG).is_file():
         raise ValueError(f"{out} holds no run (no {folder.CONFIG})")
+    config = folder.read_json(out / folder.CONFIG)
     loaded = []
     for i, run_config in enumerate(config["runs"]):
         run = RunPlan.from_config(run_config)
@@ -92,6 +88,8 @@ def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
             h, s = divmod(p, run.spec.seeds)
             state = jax.tree.map(lambda x, p=p: x[p], stacked)
             loaded.append(
-                TrainedAgent(labels[h], s, run.hparams[h], setup.agent, state)
+                TrainedAgent(
+                    labels[h], s, run.hparams[h], setup.agent, state, setup.env.obs_dim
+                )
             )
     return loaded
