@@ -1,15 +1,13 @@
 """Microbenchmark: one BLR update (Algorithm 2) against one bare Gram + eigh.
 
-Run as ``python -m experiments.bench_blr [key=value ...]``, e.g. ``seeds=5 repeats=20``.
-It times ``beta_fixed_point`` (``num_iters`` iterations, ``rule="paper"``) in the
+``python -m experiments.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point`` (``num_iters`` iterations, ``rule="paper"``) in the
 per-action layout, ``phi [A, M, D]`` with masks from random actions, vmapped over
 seeds, next to the floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same
 ``[M, D]`` features and their ``eigh``, also vmapped over the seeds. Both are jitted;
 compilation is excluded (warm-up calls, ``block_until_ready``, median of the repeats).
 The target is a ratio of at most 1.3: the iterations should cost O(M D) each, and the
-posterior covariance ``V diag(s^2) V^T`` one more ``D^3`` product per action.
-
-The last line printed is JSON with every number.
+posterior covariance ``V diag(s^2) V^T`` one more ``D^3`` product per action. The
+last line printed is JSON with every number.
 """
 
 from __future__ import annotations

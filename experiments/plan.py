@@ -264,12 +264,9 @@ def _run_label(combo: Mapping[str, Any], varying: Sequence[str]) -> str:
     return " ".join(parts)
 
 
-INTRO = """Trains agents; writes config.json, metrics.npz, summary.json, curves.png to
-out. Values: ints, floats (1e-3), true/false, strings, null, lists [a,b,c]. A list on
-a hyperparameter is a sweep, all points in ONE compiled call; a list on a static field
-makes one run per combination (each compiled apart), all in the same out. Rerunning the
-same command resumes an interrupted run from its last checkpoint, or prints the summary
-of a finished one.
+INTRO = """Trains agents; writes config.json, metrics.npz, summary.json and curves.png to
+out. Values: ints, floats (1e-3), true/false, strings, null, lists [a,b,c]. Rerunning
+the same command resumes an interrupted run, or prints a finished one's summary.
 
 examples:
   python -m experiments.run env=CartPole agent=[ipblr,bdqn,noisynet]

@@ -1,12 +1,5 @@
-"""Trained agents from a finished run folder: load them, then act with them.
-
-    from experiments.trained import load_agents
-
-    agents = load_agents("results/CartPole-v1-ipblr-1234abcd")  # one per point
-    action = agents[0].greedy(obs)  # posterior mean / noise-free net / epsilon 0
-    action = agents[0].explore(jax.random.key(0), obs)  # a Thompson draw for ipblr
-
-A run keeps its final agents in its checkpoint (params, target params, posterior and
+"""Trained agents from a finished run folder: load them, then act with them (the
+README's "Load a trained agent" shows how). A run keeps its final agents in its checkpoint (params, target params, posterior and
 beta, ``[P, ...]``), with the replay buffer dropped at the end unless
 ``keep_buffer=true``.
 """
