@@ -25,6 +25,7 @@ from ipblr_jax import config as config_module
 from ipblr_jax.config import field_docs
 
 RUN, STATIC, HPARAM = "run", "static", "hparam"
+_KINDS = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,11 +43,8 @@ def keys_of(cls, group: str, skip: Sequence[str] = (), rename=None) -> list[Key]
     """The keys of a config class's fields, typed and documented by the class."""
     hints = typing.get_type_hints(cls, vars(config_module))
     docs = field_docs(cls)
-    defaults = (
-        cls._field_defaults
-        if hasattr(cls, "_field_defaults")
-        else {f.name: f.default for f in dataclasses.fields(cls)}
-    )
+    defaults = getattr(cls, "_field_defaults", None)  # a NamedTuple's, else fields'
+    defaults = defaults or {f.name: f.default for f in dataclasses.fields(cls)}
     keys = []
     for name, hint in hints.items():
         if name in skip:
@@ -103,8 +101,7 @@ def _typed(key: Key, text: str) -> Any:
         if not items or any(isinstance(item, (list, dict)) for item in items):
             raise ValueError(f"{name}: a list must look like [a,b,c], got {text!r}")
     schema = dataclasses.make_dataclass("Value", [("v", key.type | None)])
-    kind = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
-    converted = []
+    kind, converted = _KINDS[key.type], []
     for item in items:
         if key.type is int and isinstance(item, float) and item.is_integer():
             item = int(item)  # 1e5 is an integer too, 1.5 is not
@@ -113,9 +110,7 @@ def _typed(key: Key, text: str) -> Any:
             item = OmegaConf.to_container(merged)["v"]
         except ValidationError:
             shown = str(item) if isinstance(value, list) else text.strip()
-            raise ValueError(
-                f"{name} must be {kind[key.type]}, got {shown!r}"
-            ) from None
+            raise ValueError(f"{name} must be {kind}, got {shown!r}") from None
         if item is None and key.default is not None:
             raise ValueError(f"{name} has no value")
         if key.type is float and item is not None and not abs(item) < float("inf"):

@@ -65,20 +65,6 @@ def _peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # host, kB -> MB
 
 
-def time_run(spec) -> dict:
-    from ipblr_jax.runner import Run
-
-    run = Run(spec)
-    run.run()
-    total = run.steps_done * run.num_points
-    return {
-        "steps_per_s": total / run.run_s,
-        "compile_s": run.compile_s,
-        "run_s": run.run_s,
-        "env_steps": total,
-    }
-
-
 def time_floor(static, num_seeds: int, steps: int) -> dict:
     """The bare per-step gradient step, one scan of ``steps``, on 1 and on all devices."""
     import jax
@@ -158,6 +144,7 @@ def main(argv: list[str]) -> int:
     import jax
 
     from ipblr_jax import resources
+    from ipblr_jax.runner import Run
 
     report = {
         "device": str(jax.local_devices()[0].platform),
@@ -165,7 +152,11 @@ def main(argv: list[str]) -> int:
     }
     for run in runs:
         name, spec = run.static.agent, run.spec
-        result = time_run(spec)
+        timed = Run(spec)
+        timed.run()
+        total = timed.steps_done * timed.num_points
+        result = {"steps_per_s": total / timed.run_s, "env_steps": total}
+        result.update(compile_s=timed.compile_s, run_s=timed.run_s)
         result["peak_memory_mb"] = _peak_memory_mb()
         estimate = resources.memory_estimate(spec)
         result["state_mb"] = estimate["per_point"]["total"] * spec.num_points / 2**20

@@ -1,8 +1,7 @@
 """``curves.png``: training return against episodes and against env steps.
 
-One line per run and sweep point: the mean over seeds of a trailing moving average, with
-a 95% stratified-bootstrap band (rliable, :func:`experiments.report.band`). A legend
-entry says ``(rough)`` when the band is over fewer than 10 seeds.
+One line per run and sweep point: the mean over seeds of a trailing moving average, a
+95% stratified-bootstrap band (rliable), and ``(rough)`` under 10 seeds.
 """
 
 from __future__ import annotations

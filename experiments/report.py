@@ -47,10 +47,8 @@ def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
     x = np.asarray([v for v in values if v is not None], np.float64)
     x = x[np.isfinite(x)]
     if x.size == 0:
-        empty = [None, None]
-        return dict(
-            mean=None, std=None, ci95=empty, iqm=None, iqm_ci95=empty, n=0, rough=True
-        )
+        none = dict(mean=None, std=None, ci95=[None] * 2, iqm=None, iqm_ci95=[None] * 2)
+        return none | {"n": 0, "rough": True}
     point, (low, high) = _bootstrap(x[:, None], _mean_and_iqm, reps)
     return {
         "mean": float(point[0]),
@@ -223,7 +221,7 @@ def markdown_rows(summary: Mapping[str, Any]) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    if not argv or any(word in ("-h", "--help") for word in argv):
+    if not argv or "-h" in argv or "--help" in argv:
         print("usage: python -m experiments.report OUT [OUT ...]", file=sys.stderr)
         return 0 if argv else 2
     lines = [MARKDOWN_HEADER]

@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import os
 
-# Before anything imports jax: each CPU core a device, so that Run shards the point axis
-# over them (harmless on GPU). A user's own XLA_FLAGS is left alone. Only when run as a
-# program, so that importing this module (tests) does not change the environment.
+# Before jax is imported: each CPU core a device, so that Run shards the points over
+# them. Only as a program, and a user's own XLA_FLAGS is left alone.
 if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
 
@@ -131,11 +130,11 @@ class Checkpoints(Callbacks):
         return self.stop.requested()
 
 
-def train(plan: Plan, index: int, resumable: bool, hooks: Checkpoints):
-    """One run of the plan, from its checkpoint if ``resumable``; its result."""
+def train(hooks: Checkpoints, resumable: bool) -> report.RunResult:
+    """The hooks' run of the plan, from its checkpoint if ``resumable``."""
     import jax
 
-    run_plan, message = plan.runs[index], hooks.progress_line.message
+    run_plan, message = hooks.plan.runs[hooks.index], hooks.progress_line.message
     run = Run(run_plan.spec)
     if resumable:
         try:
@@ -204,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             results = []
             for i in range(len(plan.runs)):
                 hooks = Checkpoints(plan, i, progress, stop)
-                results.append(train(plan, i, state.resumable[i], hooks))
+                results.append(train(hooks, state.resumable[i]))
             summary = report.summarize(plan, results)
             arrays = report.metrics_arrays(plan.runs, results)
             curves = plots.plot_curves(plan.runs, results, title=plan.env_id)

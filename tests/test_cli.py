@@ -353,12 +353,13 @@ def test_summary_statistics_match_an_independent_bootstrap():
     assert stats["std"] == np.std([1, 2, 3, 4, 10], ddof=1)
     # IQM of 5 values: the mean of the middle 50% (rliable trims 25% each side)
     assert stats["iqm"] == pytest.approx(np.mean([2.0, 3.0, 4.0]), abs=0.4)
-    # a plain NumPy percentile bootstrap of the mean agrees with rliable's
+    # a plain NumPy percentile bootstrap of the mean agrees with rliable's, to one
+    # step of the discrete bootstrap distribution (means of 5 values: multiples of 0.2)
     rng = np.random.default_rng(0)
     x = np.array([1.0, 2.0, 3.0, 4.0, 10.0])
     means = x[rng.integers(0, 5, size=(20_000, 5))].mean(axis=1)
     np.testing.assert_allclose(
-        stats["ci95"], np.percentile(means, [2.5, 97.5]), atol=0.15
+        stats["ci95"], np.percentile(means, [2.5, 97.5]), atol=0.21
     )
     assert report.interval([5.0])["ci95"] == [5.0, 5.0]
     assert report.interval([float("nan")])["mean"] is None
