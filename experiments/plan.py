@@ -203,7 +203,7 @@ def parse_plan(argv: Sequence[str]) -> Plan:
 def build_runs(values: Mapping[str, Any]) -> tuple[str, tuple[RunPlan, ...]]:
     """The env id and the validated runs of parsed ``values``."""
     env_id = envs.resolve_env_id(values.get("env", KEYS["env"].default))
-    envs.make_env(env_id, envs.default_max_steps(env_id))  # continuous actions fail
+    envs.make_env(env_id)  # continuous actions fail here
     static_lists = {
         name: as_tuple(values[name]) for name in STATIC_KEYS if name in values
     }

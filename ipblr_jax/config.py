@@ -72,6 +72,8 @@ class StaticConfig:
             Acrobot) or a probe env id.
         max_steps_in_episode: episode time limit (truncation, bootstrapped through);
             null takes the paper's limit where it gives one, else the env's own.
+        size: N of the envs built with a size (DeepSea: an N x N grid, N steps per
+            episode); null: the env's own. Only for those envs.
         agent: the agent.
         prior: BLR prior mean, informative (the last posterior mean) or zero; null
             takes the agent's own. Always null for noisynet and dqn (no BLR head).
@@ -95,6 +97,7 @@ class StaticConfig:
 
     env_id: str = "CartPole-v1"
     max_steps_in_episode: int | None = None
+    size: int | None = None
     agent: str = "ipblr"
     prior: str | None = None
     beta_rule: str | None = None
@@ -115,8 +118,10 @@ class StaticConfig:
     def __post_init__(self) -> None:
         resolve = _setter(self)
         resolve("env_id", envs.resolve_env_id(self.env_id))
+        resolve("size", envs.env_size(self.env_id, self.size))
         if self.max_steps_in_episode is None:
-            resolve("max_steps_in_episode", envs.default_max_steps(self.env_id))
+            limit = envs.default_max_steps(self.env_id, self.size)
+            resolve("max_steps_in_episode", limit)
         choices = {"agent": AGENTS, "activation": tuple(ACTIVATIONS)}
         if self.agent in AGENT_HEAD:
             prior, rule = AGENT_HEAD[self.agent]

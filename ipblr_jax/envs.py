@@ -21,7 +21,10 @@ ALIASES = {
     "CartPole": "CartPole-v1",
     "MountainCar": "MountainCar-v0",
     "Acrobot": "Acrobot-v1",
+    "DeepSea": "DeepSea-bsuite",
 }
+# Envs built with a size (gymnax's ``make(env_id, size=N)``), and the sizes allowed.
+SIZED = {"DeepSea-bsuite": range(2, 101)}
 PAPER_MAX_STEPS = {"CartPole-v1": 1000, "MountainCar-v0": 1000, "Acrobot-v1": 500}
 
 
@@ -106,14 +109,21 @@ def resolve_env_id(name: str) -> str:
     )
 
 
-def make_env(env_id: str, max_steps_in_episode: int) -> tuple[Any, Any]:
-    """The environment and its params with the episode limit set; checks discreteness."""
+def make_env(
+    env_id: str, max_steps_in_episode: int | None = None, size: int | None = None
+) -> tuple[Any, Any]:
+    """The environment and its params with the episode limit set (``None``: the env's
+    own); ``size`` for the envs in ``SIZED`` (``None``: the env's own). Checks that the
+    actions are discrete."""
     if env_id in PROBES:
         env = PROBES[env_id]()
         params = env.default_params
+    elif env_id in SIZED and size is not None:
+        env, params = gymnax.make(env_id, size=size)
     else:
         env, params = gymnax.make(env_id)
-    params = params.replace(max_steps_in_episode=max_steps_in_episode)
+    if max_steps_in_episode is not None:
+        params = params.replace(max_steps_in_episode=max_steps_in_episode)
     if not isinstance(env.action_space(params), spaces.Discrete):
         raise ValueError(
             f"env {env_id!r} has continuous actions; the agents here need discrete "
@@ -122,10 +132,28 @@ def make_env(env_id: str, max_steps_in_episode: int) -> tuple[Any, Any]:
     return env, params
 
 
-def default_max_steps(env_id: str) -> int:
+def env_size(env_id: str, size: int | None) -> int | None:
+    """The size of a sized env (``size``, or the env's own), checked; else ``None``,
+    and ``ValueError`` if a size is given to an env that takes none."""
+    if env_id not in SIZED:
+        if size is not None:
+            raise ValueError(
+                f"size applies to {', '.join(SIZED)} only, not to env {env_id!r}"
+            )
+        return None
+    if size is None:
+        return int(make_env(env_id)[0].size)
+    allowed = SIZED[env_id]
+    if not isinstance(size, int) or size not in allowed:
+        raise ValueError(
+            f"size of {env_id} must be an integer in [{allowed.start}, "
+            f"{allowed.stop - 1}], got {size!r}"
+        )
+    return size
+
+
+def default_max_steps(env_id: str, size: int | None = None) -> int:
     """The paper's episode limit where it gives one, else the env's own default."""
     if env_id in PAPER_MAX_STEPS:
         return PAPER_MAX_STEPS[env_id]
-    if env_id in PROBES:
-        return ProbeParams().max_steps_in_episode
-    return int(gymnax.make(env_id)[1].max_steps_in_episode)
+    return int(make_env(env_id, size=size)[1].max_steps_in_episode)

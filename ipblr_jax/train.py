@@ -77,7 +77,7 @@ class Env:
 
     @classmethod
     def make(cls, static: StaticConfig) -> Env:
-        env, params = make_env(static.env_id, static.max_steps_in_episode)
+        env, params = make_env(static.env_id, static.max_steps_in_episode, static.size)
         obs_shape = env.observation_space(params).shape
         return cls(
             env, params, int(np.prod(obs_shape)), int(env.action_space(params).n)
