@@ -69,7 +69,7 @@ class StaticConfig:
 
     Attributes:
         env_id: gymnax id, one of the paper's short names (CartPole, MountainCar,
-            Acrobot) or a probe env id.
+            Acrobot), DeepSea (bsuite's, with size) or a probe env id.
         max_steps_in_episode: episode time limit (truncation, bootstrapped through);
             null takes the paper's limit where it gives one, else the env's own.
         size: N of the envs built with a size (DeepSea: an N x N grid, N steps per
