@@ -188,11 +188,13 @@ class Run:
         # Dispatch is asynchronous: wait here in short sleeps rather than inside a
         # blocking call, so that signal handlers run and a stop is honoured at once.
         leaves = [x for x in jax.tree.leaves(out) if hasattr(x, "is_ready")]
+        delay = 0.001  # doubling up to POLL_S: short calls are not rounded up to it
         while not all(leaf.is_ready() for leaf in leaves):
             if self._stop_requested():
                 self.state = None  # donated to the abandoned call
                 raise Interrupted
-            time.sleep(POLL_S)
+            time.sleep(delay)
+            delay = min(2 * delay, POLL_S)
         self.run_s += time.perf_counter() - start
         return out
 
