@@ -272,8 +272,9 @@ def test_several_runs_checkpoint_apart_and_finished_ones_are_kept(
     assert metrics["run1/eval_return"].shape[:2] == (2, 2)
 
 
-# A run whose chunks take seconds: 50 blocks of 200 steps each, 3 chunks.
-LONG_CHUNKS = with_args("chunk_blocks=50", f"steps={200 + 3 * 50 * 200}")
+# A run whose chunks take seconds: 100 blocks of 200 steps each, 3 chunks. The signal
+# comes 0.2 s into the second chunk, so waiting for that chunk would save chunk 2.
+LONG_CHUNKS = with_args("chunk_blocks=100", f"steps={200 + 3 * 100 * 200}")
 
 
 def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
@@ -284,7 +285,7 @@ def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
     args = [*LONG_CHUNKS, f"out={out}"]
     process = start(args, env, tmp_path / "log")
     wait_for_chunks(process, out / "checkpoint.npz", 1)
-    time.sleep(0.5)  # inside the second chunk
+    time.sleep(0.2)  # inside the second chunk
     sent = time.monotonic()
     process.send_signal(signal.SIGTERM)
     returncode = process.wait(timeout=60)
@@ -294,12 +295,12 @@ def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
     assert elapsed < 3.0, f"took {elapsed:.1f} s to stop"
     with np.load(out / "checkpoint.npz") as data:
         assert int(data["counters"][0]) == 1  # the chunk in flight was abandoned
-    assert "interrupted, checkpoint of step 10200 saved" in stderr
+    assert "interrupted, checkpoint of step 20200 saved" in stderr
     assert not any((out / name).exists() for name in RESULT_FILES)
 
     result = run_command(args, env)
     assert result.returncode == 0, result.stderr
-    assert "resuming at step 10200" in result.stderr
+    assert "resuming at step 20200" in result.stderr
     assert_bitwise_equal(load_metrics(out), load_metrics(reference_out))
 
 
