@@ -144,10 +144,10 @@ class Agent:
         return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
 
     def head_update(
-        self, state: AgentState, hp: HParams, batch: Batch
+        self, state: AgentState, hp: HParams, batch: Batch, valid=None
     ) -> tuple[AgentState, HeadMetrics]:
         """The BLR head update (Algorithm 1 line 16); a no-op without a BLR head."""
-        del hp, batch
+        del hp, batch, valid
         nan = jnp.full((), jnp.nan, jnp.float32)
         return state, HeadMetrics(*([nan] * 7), jnp.zeros((), jnp.int32))
 
@@ -166,10 +166,10 @@ class BLRAgent(Agent):
         w = blr_posterior.thompson_sample(key, state.posterior)
         return jnp.argmax(w @ self.module.apply(state.params, obs)).astype(jnp.int32)
 
-    def head_update(self, state, hp, batch):
+    def head_update(self, state, hp, batch, valid=None):
         """Refit the head on a fresh training set ``batch`` (``[M, ...]``).
 
-        Targets are recomputed with the current mean and the target features, features
+        ``valid [M]`` (bool, optional) leaves rows out of the fit. Targets are recomputed with the current mean and the target features, features
         with the current torso. A non-finite result keeps the previous posterior and
         beta and is counted in ``failed``.
         """
@@ -178,6 +178,8 @@ class BLRAgent(Agent):
         next_q = self.q_values(state.target_params, posterior, batch.next_obs)
         y = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)  # [M]
         mask = jax.nn.one_hot(batch.action, self.num_actions, dtype=phi.dtype).T
+        if valid is not None:
+            mask = mask * jnp.asarray(valid, phi.dtype)  # [A, M]
         phi_a = jnp.broadcast_to(phi, (self.num_actions,) + phi.shape)  # [A, M, D]
         y_a = jnp.broadcast_to(y, mask.shape)  # [A, M]
         prior_mean = (

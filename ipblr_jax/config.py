@@ -84,11 +84,14 @@ class StaticConfig:
         activation: the torso's last activation.
         buffer_size: replay buffer capacity (paper: 1e5).
         batch_size: minibatch of the per-step Adam update (paper: 64).
-        blr_size: M, the BLR training set (paper: 1000).
+        blr_size: M, the BLR training set, drawn without replacement from the buffer
+            (paper: 1000); while the buffer holds fewer rows, all of them.
         num_iters: Algorithm 2 iterations, >= 0 (paper: 20).
         blr_every: env steps between BLR updates (a static schedule).
         warmup: env steps that only fill the buffer before learning; the first BLR
             update runs right after it.
+        target_period: env steps between target-network copies; null: a copy at every
+            episode end (the paper's rule, Algorithm 1 line 18).
         eval_episodes: greedy episodes per evaluation.
         noisy_sigma_0: NoisyNet's sigma_0 (Fortunato et al.: 0.5).
         beta_min: Algorithm 2's lower clip for beta.
@@ -110,6 +113,7 @@ class StaticConfig:
     num_iters: int = 20
     blr_every: int = 2000
     warmup: int = 1000
+    target_period: int | None = None
     eval_episodes: int = 10
     noisy_sigma_0: float = 0.5
     beta_min: float = blr.BETA_MIN
@@ -160,11 +164,16 @@ class StaticConfig:
                     f"{name} ({getattr(self, name)}) must not exceed buffer_size "
                     f"({self.buffer_size})"
                 )
-        needed = max(self.batch_size, self.blr_size if self.is_blr else 1)
-        if not isinstance(self.warmup, int) or self.warmup < needed:
+        if not isinstance(self.warmup, int) or self.warmup < self.batch_size:
             raise ValueError(
-                f"warmup must be an integer >= {needed} (the batch size"
-                f"{' and blr_size' if self.is_blr else ''}), got {self.warmup!r}"
+                f"warmup must be an integer >= {self.batch_size} (the batch size), "
+                f"got {self.warmup!r}"
+            )
+        if self.target_period is not None and (
+            not isinstance(self.target_period, int) or self.target_period < 1
+        ):
+            raise ValueError(
+                f"target_period must be an integer >= 1 or null, got {self.target_period!r}"
             )
         if not 0 < self.beta_min <= self.beta_max:
             raise ValueError(

@@ -139,13 +139,17 @@ def _sample_minibatch(buffer: Batch, filled, key, size: int) -> Batch:
     return jax.tree.map(lambda b: b[index], buffer)
 
 
-def _sample_training_set(buffer: Batch, filled, key, size: int) -> Batch:
-    """``size`` distinct transitions, uniform over the filled part of the buffer."""
+def _sample_training_set(
+    buffer: Batch, filled, key, size: int
+) -> tuple[Batch, jax.Array]:
+    """``size`` distinct transitions, uniform over the filled part of the buffer, and
+    ``valid [size]``: False on the rows drawn from the unfilled part, which only
+    happens while ``filled < size`` (the training set is then the whole filled part)."""
     capacity = buffer.reward.shape[0]
     noise = jax.random.uniform(key, (capacity,))
     noise = jnp.where(jnp.arange(capacity) < filled, noise, 2.0)
     _, index = lax.top_k(-noise, size)
-    return jax.tree.map(lambda b: b[index], buffer)
+    return jax.tree.map(lambda b: b[index], buffer), index < filled
 
 
 def train_step(
@@ -155,7 +159,8 @@ def train_step(
 
     One action (a Thompson draw for the BLR agents), one env step, one ring-buffer
     write and, when ``learn``, one Adam step on a minibatch; the target network is
-    copied at every episode end.
+    copied at every episode end (Algorithm 1 line 18), or every
+    ``static.target_period`` steps where that is set.
     """
     static, env, agent = setup.static, setup.env, setup.agent
     key, key_act, key_env, key_batch, key_loss = jax.random.split(state.key, 5)
@@ -184,8 +189,12 @@ def train_step(
         params = optax.apply_updates(params, updates)
     done = jnp.logical_or(terminated, truncated)
     # Algorithm 1 line 18, per point: theta^- <- theta at every episode end.
+    if static.target_period is None:
+        copy = done
+    else:
+        copy = step % static.target_period == 0
     target_params = jax.tree.map(
-        lambda new, old: jnp.where(done, new, old), params, state.agent.target_params
+        lambda new, old: jnp.where(copy, new, old), params, state.agent.target_params
     )
     episode_return = state.episode_return + reward
     episode_length = state.episode_length + 1
@@ -218,8 +227,10 @@ def blr_step(
         return state, setup.agent.head_update(state.agent, hp, None)[1]
     key, key_sample = jax.random.split(state.key)
     filled = jnp.minimum(state.step, static.buffer_size)
-    batch = _sample_training_set(state.buffer, filled, key_sample, static.blr_size)
-    agent_state, metrics = setup.agent.head_update(state.agent, hp, batch)
+    batch, valid = _sample_training_set(
+        state.buffer, filled, key_sample, static.blr_size
+    )
+    agent_state, metrics = setup.agent.head_update(state.agent, hp, batch, valid)
     state = state._replace(
         agent=agent_state,
         key=key,

@@ -320,3 +320,60 @@ def test_make_agent_is_the_one_switch(agent):
     assert (not np.allclose(noisy, same)) == (agent == "noisynet")
     action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
     assert action.dtype == jnp.int32 and 0 <= int(action) < 2
+
+
+def test_training_set_larger_than_the_filled_buffer_fits_only_filled_rows():
+    """blr_size > filled (the reference BDQN's 10 x M before the buffer holds it): the
+    unfilled rows are drawn but masked, so the fit equals the fit on the filled rows."""
+    from ipblr_jax.train import _sample_training_set
+
+    static = tiny(agent="bdqn", feature_dim=4, blr_size=32, buffer_size=64)
+    rng = np.random.default_rng(0)
+    filled = 20
+    buffer = agents.Batch(
+        obs=jnp.asarray(rng.normal(size=(64, 4)), jnp.float32),
+        action=jnp.asarray(rng.integers(0, 2, 64), jnp.int32),
+        reward=jnp.asarray(rng.normal(size=64), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(64, 4)), jnp.float32),
+        terminated=jnp.zeros(64, bool),
+    )
+    batch, valid = _sample_training_set(buffer, filled, jax.random.key(1), 32)
+    assert int(valid.sum()) == filled
+    np.testing.assert_array_equal(  # every filled row once, no unfilled row kept
+        np.sort(np.asarray(batch.reward)[np.asarray(valid)]),
+        np.sort(np.asarray(buffer.reward[:filled])),
+    )
+    agent = agents.make_agent(static, 2)
+    hp = HParams(sigma=1.0, beta=10.0).as_arrays()
+    state = agent.init(jax.random.key(0), 4, hp)
+    masked, _ = agent.head_update(state, hp, batch, valid)
+    exact, _ = agent.head_update(state, hp, jax.tree.map(lambda b: b[:filled], buffer))
+    for a, b in zip(masked.posterior, exact.posterior, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_target_period_copies_on_its_schedule_only():
+    """target_period=k: theta^- equals theta right after steps k, 2k, ... and lags
+    between them; null keeps the paper's copy at episode ends."""
+    static = tiny(agent="dqn", target_period=7, warmup=16, max_steps_in_episode=500)
+    setup = Setup.make(static)
+    hp = HParams(lr=1e-2).as_arrays()
+    from ipblr_jax.train import init_state, train_step
+
+    state = init_state(setup, hp, jax.random.key(0))
+    step = jax.jit(lambda s: train_step(setup, hp, s, learn=True))
+    copies = []
+    for t in range(1, 22):
+        state, _ = step(state)
+        same = all(
+            bool(jnp.array_equal(a, b))
+            for a, b in zip(
+                jax.tree.leaves(state.agent.params),
+                jax.tree.leaves(state.agent.target_params),
+                strict=True,
+            )
+        )
+        copies.append(t) if same else None
+    assert copies == [7, 14, 21]
+    with pytest.raises(ValueError, match="target_period must be an integer >= 1"):
+        tiny(target_period=0)
