@@ -26,7 +26,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from experiments.plan import Plan, RunPlan, comparable, describe_difference
+from experiments.plan import Plan, RunPlan, comparable, describe_difference, upgrade
 from ipblr_jax import checkpoint
 
 CONFIG = "config.json"
@@ -73,6 +73,7 @@ def inspect(plan: Plan) -> FolderState:
         return dataclasses.replace(nothing, start_over=True)
     config = plan.config()
     old_config = read_json(out / CONFIG) if (out / CONFIG).exists() else None
+    old_config = None if old_config is None else upgrade(old_config)
     if old_config is not None and (out / SUMMARY).exists():
         old = {k: old_config.get(k) for k in config}
         if old == config:
@@ -100,7 +101,7 @@ def inspect(plan: Plan) -> FolderState:
         if not path.exists():
             resumable.append(False)
             continue
-        saved = load_checkpoint(path)[1]
+        saved = upgrade(load_checkpoint(path)[1])
         if comparable(saved) != comparable(run.config()):
             difference = describe_difference(
                 comparable(saved), comparable(run.config())

@@ -158,6 +158,18 @@ def comparable(config: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in config.items() if k not in BUDGET_KEYS}
 
 
+def upgrade(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A config read back from disk, with the fields added since it was written set
+    to their defaults (each default keeps the behaviour from before the field), so an
+    older finished run or checkpoint still matches the plan that made it."""
+    try:
+        if "runs" in config:
+            return {**config, "runs": [upgrade(run) for run in config["runs"]]}
+        return {**config, **RunPlan.from_config(config).config()}
+    except (KeyError, TypeError, ValueError):  # not a config we can read: unchanged
+        return dict(config)
+
+
 def config_hash(config: Mapping[str, Any]) -> str:
     """8 hex digits of the SHA-256 of the config without its budget."""
     text = json.dumps(comparable(config), sort_keys=True)

@@ -1,0 +1,372 @@
+"""The paper's Section 6, one command per figure: ``python -m experiments.paper FIGURE``.
+
+A figure is a list of *cells*: one ``experiments.run`` command each, with its own
+folder ``ROOT/<figure>/<cell>``. The command runs the cells in order, each in its own
+process, and skips every cell whose folder already holds a finished run, so an
+interrupted figure goes on where it stopped (an interrupted cell resumes from its
+checkpoint). Cells that another figure already ran are not run twice: the report reads
+them from there (see ``SHARED_CELLS``).
+
+The protocol (the reproduction issue's fairness rules):
+
+* ``tuning``: base seed 0, 3 seeds, 300 episodes, 4 configurations per agent over its
+  own free hyperparameters, per env; the paper's value is kept where it gives one
+  (BDQN's beta = 100);
+* every other figure: base seed 10000 (never a tuning seed), 1000 episodes, each agent
+  at the configuration that won its tuning by ``final_return`` (read from the tuning
+  folders, never typed in).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from experiments import args, folder
+from experiments import plan as plan_module
+from experiments.args import RUN, Key, fmt
+from ipblr_jax.config import field_docs
+
+FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
+ENVS = ("Acrobot", "CartPole", "MountainCar")
+TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
+    "ipblr": {"sigma": (0.3, 1, 3, 10)},
+    "bdqn": {"sigma": (0.03, 0.1, 0.3, 1), "beta": (100,)},
+    "noisynet": {"noisy_sigma_0": (0.1, 0.25, 0.5, 1)},
+    "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
+}
+TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
+PROTOCOL = {
+    "tuning": {"seeds": 3, "seed": 0, "episodes": 300},
+    "report": {"seeds": 10, "seed": 10000, "episodes": 1000},
+    "fig3": {"seeds": 5, "seed": 10000, "episodes": 1000},
+}
+REFERENCE_ROWS = 10  # BDQN's reference form refits on 10 x M rows
+TARGET_PERIOD = 500  # the target-sensitivity rows' fixed target period (env steps)
+FIG3_ENVS = ("MountainCar", "CartPole")
+FIG3_DIMS = (2, 6, 128, 256)
+FIG3_ACTIVATIONS = ("tanh", "relu")
+FIG4A_BETAS = (0.1, 1, 100, 10000)
+ROOT = Path("results") / "paper"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One ``experiments.run`` command of a figure."""
+
+    figure: str
+    name: str  # the folder name under ROOT/<figure>
+    words: tuple[str, ...]  # experiments.run's key=value words, out= excluded
+
+    def out(self, root: Path) -> Path:
+        return root / self.figure / self.name
+
+    def command(self, root: Path) -> list[str]:
+        return [*self.words, f"out={self.out(root)}"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Options:
+    """The figure command's own keys (every other key goes to each cell's run).
+
+    Attributes:
+        root: where the figures' folders live.
+        envs: the envs to run (a subset of the figure's).
+        seeds: seeds per cell; null: the protocol's (tuning 3, fig3 5, others 10).
+        episodes: episodes per cell; null: the protocol's (tuning 300, others 1000).
+        dry_run: print the cells and their state, run nothing.
+    """
+
+    root: str = str(ROOT)
+    envs: tuple[str, ...] | None = None
+    seeds: int | None = None
+    episodes: int | None = None
+    dry_run: bool = False
+
+
+OPTION_KEYS = {
+    "root": Key("root", RUN, str, str(ROOT), ""),
+    "envs": Key("envs", plan_module.STATIC, str, None, ""),  # a list is allowed
+    "seeds": Key("seeds", RUN, int, None, ""),
+    "episodes": Key("episodes", RUN, int, None, ""),
+    "dry_run": Key("dry_run", RUN, bool, False, ""),
+}
+for _name, _help in field_docs(Options).items():
+    OPTION_KEYS[_name] = dataclasses.replace(OPTION_KEYS[_name], help=_help)
+# The cells' own keys are the figure's to set: passing one would break the protocol.
+RESERVED = ("env", "agent", "seed", "out", "resume", "overwrite", "steps")
+PASSED_KEYS = {
+    name: key for name, key in plan_module.KEYS.items() if name not in RESERVED
+}
+PASSED_KEYS.pop("seeds")
+PASSED_KEYS.pop("episodes")
+
+
+def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
+    """The tuned values of ``agent`` on ``env``: its tuning folder's point with the
+    highest mean ``final_return``, as ``{key: value}`` over ``TUNED_KEYS[agent]``."""
+    out = root / "tuning" / f"{env}-{agent}"
+    try:
+        summary = folder.read_json(out / folder.SUMMARY)
+        config = folder.read_json(out / folder.CONFIG)
+    except (OSError, ValueError):
+        raise ValueError(
+            f"no finished tuning run in {out}: run `python -m experiments.paper "
+            f"tuning root={root}` first"
+        ) from None
+    best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
+    run = config["runs"][best["run"]]
+    values = {}
+    for name in TUNED_KEYS[agent]:
+        source = best["hparams"] if name in best["hparams"] else run["static"]
+        values[name] = source[name]
+    return values
+
+
+def tuning_choices(root: Path, envs: Sequence[str]) -> dict[str, dict[str, dict]]:
+    """``{env: {agent: tuned values}}``."""
+    return {env: {a: tuned(root, env, a) for a in TUNING_GRID} for env in envs}
+
+
+def _words(values: Mapping[str, Any]) -> list[str]:
+    out = []
+    for name, value in values.items():
+        if isinstance(value, (list, tuple)) and len(value) == 1:
+            value = fmt(value[0])
+        elif isinstance(value, (list, tuple)):
+            value = "[" + ",".join(fmt(v) for v in value) + "]"
+        else:
+            value = fmt(value)
+        out.append(f"{name}={value}")
+    return out
+
+
+def _cell(figure, name, env, agent, protocol, **values) -> Cell:
+    words = _words({"env": env, "agent": agent, **values, **protocol})
+    return Cell(figure, name, tuple(words))
+
+
+def cells(figure: str, root: Path, envs: Sequence[str] | None = None) -> list[Cell]:
+    """The cells of ``figure``, in run order (env by env)."""
+    if figure not in FIGURES:
+        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
+    chosen_envs = FIG3_ENVS if figure == "fig3" else ("CartPole",)
+    if figure in ("tuning", "fig2", "ablation"):
+        chosen_envs = ENVS
+    if envs is not None:
+        unknown = [env for env in envs if env not in chosen_envs]
+        if unknown:
+            raise ValueError(
+                f"{figure} runs on {', '.join(chosen_envs)}; not on {', '.join(unknown)}"
+            )
+        chosen_envs = tuple(env for env in chosen_envs if env in envs)
+    if figure == "tuning":
+        protocol = PROTOCOL["tuning"]
+        return [
+            _cell(figure, f"{env}-{agent}", env, agent, protocol, **grid)
+            for env in chosen_envs
+            for agent, grid in TUNING_GRID.items()
+        ]
+    protocol = PROTOCOL["fig3" if figure == "fig3" else "report"]
+    out = []
+    for env in chosen_envs:
+        best = {agent: tuned(root, env, agent) for agent in TUNING_GRID}
+        sigma = best["ipblr"]["sigma"]
+        if figure == "fig2":
+            bdqn_sigmas = sorted({sigma, best["bdqn"]["sigma"]})  # paper form, tuned
+            out += [
+                _cell(figure, f"{env}-ipblr", env, "ipblr", protocol, sigma=sigma),
+                _cell(
+                    figure,
+                    f"{env}-bdqn",
+                    env,
+                    "bdqn",
+                    protocol,
+                    sigma=bdqn_sigmas if len(bdqn_sigmas) > 1 else sigma,
+                    beta=best["bdqn"]["beta"],
+                ),
+                _cell(
+                    figure,
+                    f"{env}-bdqn-reference",
+                    env,
+                    "bdqn",
+                    protocol,
+                    blr_size=REFERENCE_ROWS * 1000,
+                    **best["bdqn"],
+                ),
+                _cell(figure, f"{env}-noisynet", env, "noisynet", protocol, **best["noisynet"]),
+                _cell(figure, f"{env}-dqn", env, "dqn", protocol, **best["dqn"]),
+            ]
+        elif figure == "ablation":  # the other two corners are Figure 2's ipblr, bdqn
+            beta = best["bdqn"]["beta"]
+            out += [
+                _cell(figure, f"{env}-informative-fixed", env, "ipblr", protocol,
+                      sigma=sigma, beta_rule="fixed", beta=beta),
+                _cell(figure, f"{env}-zero-adaptive", env, "ipblr", protocol,
+                      sigma=sigma, prior="zero"),
+            ]
+        elif figure == "fig4a":  # beta 100 is the ablation's, adaptive Figure 2's
+            betas = [b for b in FIG4A_BETAS if b != best["bdqn"]["beta"]]
+            out.append(
+                _cell(figure, f"{env}-ipblr-fixed", env, "ipblr", protocol,
+                      sigma=sigma, beta_rule="fixed", beta=betas)
+            )
+        elif figure == "target":
+            out += [
+                _cell(figure, f"{env}-{agent}-period{TARGET_PERIOD}", env, agent,
+                      protocol, target_period=TARGET_PERIOD, **best[agent])
+                for agent in ("dqn", "noisynet")
+            ]
+        elif figure == "fig3":  # 256/tanh is Figure 2's ipblr (its first 5 seeds)
+            out += [
+                _cell(figure, f"{env}-ipblr-D{dim}-{act}", env, "ipblr", protocol,
+                      sigma=sigma, feature_dim=dim, activation=act)
+                for dim in FIG3_DIMS
+                for act in FIG3_ACTIVATIONS
+                if (dim, act) != (256, "tanh")
+            ]
+    return out
+
+
+def with_overrides(cell: Cell, overrides: Mapping[str, Any]) -> Cell:
+    """``cell`` with some words replaced or added (seeds, episodes, passed keys)."""
+    words = {w.partition("=")[0]: w for w in cell.words}
+    words.update({w.partition("=")[0]: w for w in _words(overrides)})
+    return dataclasses.replace(cell, words=tuple(words.values()))
+
+
+def parse(argv: Sequence[str]) -> tuple[str, Options, dict[str, Any], list[str]]:
+    """The figure, the options, the overrides and the passed words."""
+    if not argv or argv[0] in ("-h", "--help"):
+        raise args.HelpRequested
+    figure, rest = argv[0], list(argv[1:])
+    if figure not in FIGURES:
+        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
+    own = [w for w in rest if w.partition("=")[0].strip() in OPTION_KEYS]
+    passed = [w for w in rest if w not in own]
+    for word in passed:
+        name = word.partition("=")[0].strip()
+        if name in RESERVED:
+            raise ValueError(f"{name} is set by the figure ({figure}); it cannot be passed")
+    values = args.parse_words(own, OPTION_KEYS)
+    if "envs" in values:
+        values["envs"] = plan_module.as_tuple(values["envs"])
+    options = Options(**values)
+    args.parse_words(passed, PASSED_KEYS)  # the passed words must be run keys
+    overrides = {k: getattr(options, k) for k in ("seeds", "episodes")}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return figure, options, overrides, passed
+
+
+def plan_of(cell: Cell, root: Path, passed: Sequence[str]) -> plan_module.Plan:
+    """The validated plan of one cell (``ValueError`` naming the cell if it is bad)."""
+    try:
+        return plan_module.parse_plan([*cell.command(root), *passed])
+    except ValueError as error:
+        raise ValueError(f"{cell.figure}/{cell.name}: {error}") from None
+
+
+def status(plan: plan_module.Plan) -> str:
+    """``finished``, ``resumable``, ``new`` or why the folder cannot be used."""
+    try:
+        state = folder.inspect(plan)
+    except ValueError as error:
+        return f"unusable ({error})"
+    if state.finished_summary is not None:
+        return "finished"
+    return "resumable" if any(state.resumable) else "new"
+
+
+class _Forward:
+    """Forwards SIGTERM to the running cell, which checkpoints and exits 143."""
+
+    def __init__(self):
+        self.child: subprocess.Popen | None = None
+        self.stopped = False
+
+    def __enter__(self):
+        self.previous = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGTERM, self.previous)
+
+    def _handle(self, signum, frame):
+        self.stopped = True
+        if self.child is not None and self.child.poll() is None:
+            self.child.send_signal(signal.SIGTERM)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        figure, options, overrides, passed = parse(argv)
+        root = Path(options.root)
+        todo = [with_overrides(c, overrides) for c in cells(figure, root, options.envs)]
+        plans = [plan_of(cell, root, passed) for cell in todo]
+    except args.HelpRequested:
+        print(help_text())
+        return 0
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    states = [status(p) for p in plans]
+    bad = [(c, s) for c, s in zip(todo, states, strict=True) if s.startswith("unusable")]
+    if bad:
+        cell, state = bad[0]
+        print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
+        return 2
+    for cell, state in zip(todo, states, strict=True):
+        print(f"[{state}] python -m experiments.run {' '.join(cell.command(root))}")
+    if options.dry_run:
+        return 0
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    with _Forward() as forward:
+        for cell, state in zip(todo, states, strict=True):
+            if state == "finished" or forward.stopped:
+                continue
+            command = [sys.executable, "-m", "experiments.run", *cell.command(root), *passed]
+            print(f"== {cell.figure}/{cell.name}", flush=True)
+            forward.child = subprocess.Popen(command, env=env)
+            while True:
+                try:
+                    code = forward.child.wait()
+                    break
+                except KeyboardInterrupt:  # the cell got the Ctrl-C too: let it save
+                    forward.stopped = True
+            forward.child = None
+            if code != 0:
+                print(f"{cell.figure}/{cell.name} exited {code}; rerun to go on", file=sys.stderr)
+                return code
+    return 143 if forward.stopped else 0
+
+
+def help_text() -> str:
+    lines = [
+        "usage: python -m experiments.paper FIGURE [key=value ...]",
+        "",
+        f"FIGURE: one of {', '.join(FIGURES)} (run in this order: each figure after",
+        "tuning reads the tuned values from ROOT/tuning). Runs each cell of the figure",
+        "(one experiments.run command, folder ROOT/FIGURE/CELL) that is not finished.",
+        "",
+        "keys:",
+    ]
+    for key in OPTION_KEYS.values():
+        lines.append(f"  {key.name}: {key.help}")
+    lines += [
+        "",
+        "Every other key=value (an experiments.run key other than "
+        f"{', '.join(RESERVED)}) is passed to every cell, e.g. for a tiny test.",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
