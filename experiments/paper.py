@@ -153,8 +153,11 @@ def _cell(figure, name, env, agent, protocol, **values) -> Cell:
     return Cell(figure, name, tuple(words))
 
 
-def cells(figure: str, root: Path, envs: Sequence[str] | None = None) -> list[Cell]:
-    """The cells of ``figure``, in run order (env by env)."""
+def cells(
+    figure: str, root: Path, envs: Sequence[str] | None = None, blr_size: int = 1000
+) -> list[Cell]:
+    """The cells of ``figure``, in run order (env by env); ``blr_size`` is the M in
+    effect, of which the reference BDQN refits on ``REFERENCE_ROWS`` times."""
     if figure not in FIGURES:
         raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
     chosen_envs = FIG3_ENVS if figure == "fig3" else ("CartPole",)
@@ -198,7 +201,7 @@ def cells(figure: str, root: Path, envs: Sequence[str] | None = None) -> list[Ce
                     env,
                     "bdqn",
                     protocol,
-                    blr_size=REFERENCE_ROWS * 1000,
+                    blr_size=REFERENCE_ROWS * blr_size,
                     **best["bdqn"],
                 ),
                 _cell(figure, f"{env}-noisynet", env, "noisynet", protocol, **best["noisynet"]),
@@ -235,10 +238,15 @@ def cells(figure: str, root: Path, envs: Sequence[str] | None = None) -> list[Ce
     return out
 
 
-def with_overrides(cell: Cell, overrides: Mapping[str, Any]) -> Cell:
-    """``cell`` with some words replaced or added (seeds, episodes, passed keys)."""
+def with_overrides(
+    cell: Cell, overrides: Mapping[str, Any], passed: Sequence[str] = ()
+) -> Cell:
+    """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
+    ``passed`` words added where the cell does not set the key itself."""
     words = {w.partition("=")[0]: w for w in cell.words}
     words.update({w.partition("=")[0]: w for w in _words(overrides)})
+    for word in passed:
+        words.setdefault(word.partition("=")[0].strip(), word)
     return dataclasses.replace(cell, words=tuple(words.values()))
 
 
@@ -265,10 +273,10 @@ def parse(argv: Sequence[str]) -> tuple[str, Options, dict[str, Any], list[str]]
     return figure, options, overrides, passed
 
 
-def plan_of(cell: Cell, root: Path, passed: Sequence[str]) -> plan_module.Plan:
+def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
     """The validated plan of one cell (``ValueError`` naming the cell if it is bad)."""
     try:
-        return plan_module.parse_plan([*cell.command(root), *passed])
+        return plan_module.parse_plan(cell.command(root))
     except ValueError as error:
         raise ValueError(f"{cell.figure}/{cell.name}: {error}") from None
 
@@ -309,8 +317,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         figure, options, overrides, passed = parse(argv)
         root = Path(options.root)
-        todo = [with_overrides(c, overrides) for c in cells(figure, root, options.envs)]
-        plans = [plan_of(cell, root, passed) for cell in todo]
+        given = args.parse_words(passed, PASSED_KEYS)
+        m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
+        todo = [
+            with_overrides(c, overrides, passed)
+            for c in cells(figure, root, options.envs, blr_size=m)
+        ]
+        plans = [plan_of(cell, root) for cell in todo]
     except args.HelpRequested:
         print(help_text())
         return 0
@@ -332,7 +345,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for cell, state in zip(todo, states, strict=True):
             if state == "finished" or forward.stopped:
                 continue
-            command = [sys.executable, "-m", "experiments.run", *cell.command(root), *passed]
+            command = [sys.executable, "-m", "experiments.run", *cell.command(root)]
             print(f"== {cell.figure}/{cell.name}", flush=True)
             forward.child = subprocess.Popen(command, env=env)
             while True:
@@ -363,7 +376,8 @@ def help_text() -> str:
     lines += [
         "",
         "Every other key=value (an experiments.run key other than "
-        f"{', '.join(RESERVED)}) is passed to every cell, e.g. for a tiny test.",
+        f"{', '.join(RESERVED)}) is passed to every cell that does not set it itself,",
+        "e.g. for a tiny test; the reference BDQN refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)
 

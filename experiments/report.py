@@ -7,7 +7,9 @@ are marked rough: they are printed with a ``~``, and ``rough`` is true in
 ``summary.json``.
 
 ``python -m experiments.report OUT [OUT ...]`` prints a Markdown table of finished run
-folders, one row per run or sweep point, with every seed's numbers.
+folders, one row per run or sweep point, with every seed's numbers;
+``python -m experiments.report results/paper`` (a folder holding ``tuning/``) writes the
+reproduction report instead (:mod:`experiments.reproduction`).
 """
 
 from __future__ import annotations
@@ -224,6 +226,12 @@ def main(argv: list[str]) -> int:
     if not argv or "-h" in argv or "--help" in argv:
         print("usage: python -m experiments.report OUT [OUT ...]", file=sys.stderr)
         return 0 if argv else 2
+    if len(argv) == 1 and (Path(argv[0]) / "tuning").is_dir():  # a reproduction root
+        from experiments import reproduction
+
+        path = reproduction.write_report(Path(argv[0]))
+        print(f"wrote {path}")
+        return 0
     lines = [MARKDOWN_HEADER]
     for name in argv:
         path = Path(name) / "summary.json"

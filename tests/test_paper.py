@@ -1,0 +1,212 @@
+"""The figure commands (``experiments.paper``), the reproduction report and notebook,
+on a tiny CartPole fixture made by the commands themselves."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pytest
+
+from experiments import paper, reproduction
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURE = ROOT / "tests" / "fixtures" / "paper"
+sys.path.insert(0, str(ROOT / "tests"))
+from make_paper_fixture import SCALE, TINY  # noqa: E402
+
+
+def paper_command(figure: str, root: Path, *extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.paper", figure, f"root={root}", *extra],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+
+
+@pytest.fixture(scope="module")
+def paper_root(tmp_path_factory) -> Path:
+    """A copy of the committed fixture: every figure on CartPole, tiny, 2 seeds
+    (``python tests/make_paper_fixture.py`` makes it with the figure commands)."""
+    root = tmp_path_factory.mktemp("paper") / "paper"
+    shutil.copytree(FIXTURE, root)
+    return root
+
+
+def test_fixture_is_what_todays_commands_make(paper_root, capsys):
+    """Each fixture folder holds a finished run of exactly its cell's config."""
+    for figure in paper.FIGURES:
+        code = paper.main([figure, f"root={paper_root}", *SCALE, *TINY, "dry_run=true"])
+        out = capsys.readouterr().out
+        assert code == 0
+        lines = out.splitlines()
+        assert lines and all(line.startswith("[finished]") for line in lines), out
+
+
+def test_grid_follows_the_protocol(paper_root):
+    tuning = paper.cells("tuning", paper_root, ["CartPole"])
+    assert [c.name for c in tuning] == [f"CartPole-{a}" for a in paper.TUNING_GRID]
+    assert all("seed=0" in c.words and "episodes=300" in c.words for c in tuning)
+    fig2 = {c.name: c for c in paper.cells("fig2", paper_root, ["CartPole"], blr_size=32)}
+    assert list(fig2) == [
+        "CartPole-ipblr",
+        "CartPole-bdqn",
+        "CartPole-bdqn-reference",
+        "CartPole-noisynet",
+        "CartPole-dqn",
+    ]
+    for cell in fig2.values():  # reported seeds never overlap the tuning seeds
+        assert {"seed=10000", "seeds=10", "episodes=1000"} <= set(cell.words)
+
+    def best(agent, name):  # the winner, read independently of paper.tuned
+        out = paper_root / "tuning" / f"CartPole-{agent}"
+        summary = json.loads((out / "summary.json").read_text())
+        means = [p["final_return"]["mean"] for p in summary["points"]]
+        point = summary["points"][int(np.argmax(means))]
+        if name in point["hparams"]:
+            return point["hparams"][name]
+        config = json.loads((out / "config.json").read_text())
+        return config["runs"][point["run"]]["static"][name]
+
+    sigma = best("ipblr", "sigma")
+    assert f"sigma={sigma:g}" in fig2["CartPole-ipblr"].words
+    bdqn = sorted({sigma, best("bdqn", "sigma")})
+    listed = "sigma=[" + ",".join(f"{s:g}" for s in bdqn) + "]" if len(bdqn) > 1 else f"sigma={sigma:g}"
+    assert listed in fig2["CartPole-bdqn"].words  # the paper form and the tuned form
+    reference = fig2["CartPole-bdqn-reference"].words
+    assert "blr_size=320" in reference and f"sigma={best('bdqn', 'sigma'):g}" in reference
+    noisy = best("noisynet", "noisy_sigma_0")
+    assert f"noisy_sigma_0={noisy:g}" in fig2["CartPole-noisynet"].words
+    fig4a = paper.cells("fig4a", paper_root)
+    assert "beta=[0.1,1,10000]" in fig4a[0].words  # 100 is the ablation's cell
+    fig3 = paper.cells("fig3", paper_root, ["CartPole"])
+    assert len(fig3) == 7 and all("seeds=5" in c.words for c in fig3)
+    every = [c.out(paper_root) for f in paper.FIGURES for c in paper.cells(f, paper_root, ["CartPole"])]
+    assert len(every) == len(set(every))
+
+
+def test_cells_ran_at_their_seed_count_and_config(paper_root):
+    for figure in paper.FIGURES:
+        for cell in paper.cells(figure, paper_root, ["CartPole"], blr_size=32):
+            out = cell.out(paper_root)
+            summary = json.loads((out / "summary.json").read_text())
+            assert all(len(p["per_seed"]["final_return"]) == 2 for p in summary["points"])
+            config = json.loads((out / "config.json").read_text())
+            static = config["runs"][0]["static"]
+            assert static["hidden"] == 8 and static["max_steps_in_episode"] == 16
+            if cell.name.endswith("-reference"):
+                assert static["blr_size"] == 320  # 10 x the M in effect
+
+
+def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
+    """fig4a from scratch (one cell), then nothing to do, then one cell resumed."""
+    root = tmp_path / "paper"
+    shutil.copytree(paper_root, root)
+    shutil.rmtree(root / "fig4a")
+    ran = paper_command("fig4a", root, *SCALE, *TINY)
+    assert ran.returncode == 0, ran.stderr[-2000:]
+    assert ran.stdout.count("== ") == 1 and "[new]" in ran.stdout
+    reference = np.load(paper_root / "fig4a" / "CartPole-ipblr-fixed" / "metrics.npz")
+    fresh = np.load(root / "fig4a" / "CartPole-ipblr-fixed" / "metrics.npz")
+    np.testing.assert_array_equal(fresh["episode_return"], reference["episode_return"])
+    again = paper_command("fig4a", root, *SCALE, *TINY)
+    assert again.returncode == 0 and "== " not in again.stdout
+    assert again.stdout.startswith("[finished]")
+    (root / "fig4a" / "CartPole-ipblr-fixed" / "summary.json").unlink()
+    resumed = paper_command("fig4a", root, *SCALE, *TINY)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "[resumable]" in resumed.stdout and resumed.stdout.count("== ") == 1
+    assert (root / "fig4a" / "CartPole-ipblr-fixed" / "summary.json").is_file()
+
+
+@pytest.mark.parametrize(
+    "words, message",
+    [
+        (["fig9"], "unknown figure 'fig9'; one of: tuning, fig2"),
+        (["fig2", "agent=dqn"], "agent is set by the figure (fig2)"),
+        (["fig2", "envs=[Pong]"], "fig2 runs on Acrobot, CartPole, MountainCar; not on Pong"),
+        (["fig2", "sigmaa=1"], "unknown key 'sigmaa'"),
+        (["fig2"], "no finished tuning run in"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(words, message, tmp_path, capsys):
+    code = paper.main([*words, f"root={tmp_path}"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and message in err and len(err.splitlines()) == 1
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_report_on_the_fixture(paper_root, monkeypatch):
+    monkeypatch.setattr(reproduction, "REPS", 100)  # the statistics' code, fewer draws
+    path = reproduction.write_report(paper_root)
+    text = path.read_text()
+    for claim in ("(a)", "(b)", "(c)", "(d)", "(e)", "(f)"):
+        assert f"## {claim}" in text
+    verdicts = text.split("## Verdicts")[1]
+    rows = [line for line in verdicts.splitlines() if line.startswith("| (")]
+    assert len(rows) == 6
+    # CartPole alone: the claims over several envs stay pending
+    assert all("pending" in row for row in rows if row.startswith(("| (a)", "| (b)", "| (c)", "| (e)", "| (f)")))
+    for name in reproduction.FIGURE_TITLES:
+        assert (paper_root / "figures" / f"{name}.png").stat().st_size > 1000
+    assert "| CartPole | ipblr | 2 |" in text  # the series' seed count, from metrics
+
+
+def test_measures_against_a_hand_computation():
+    returns = np.stack([np.arange(300.0), np.r_[np.full(150, 10.0), np.full(150, 4.0)]])
+    series = reproduction.Series("x", "CartPole", "fig2", "x")
+    data = reproduction.Data(
+        series, returns, None, np.cumsum(np.ones_like(returns), axis=1), np.zeros(1), {}, 0.0
+    )
+    np.testing.assert_allclose(data.measure("final_return"), [249.5, 4.0])
+    np.testing.assert_allclose(data.measure("jumpstart"), [49.5, 10.0])
+    np.testing.assert_allclose(data.measure("auc"), [149.5, 7.0])
+    np.testing.assert_allclose(data.measure("degradation"), [0.0, 6.0])
+    np.testing.assert_allclose(data.measure("steps"), [300.0, 300.0])
+
+
+def test_comparison_outcomes():
+    high, low = np.arange(10.0) + 100, np.arange(10.0)
+    assert reproduction.compare(high, low)["outcome"] == "better"
+    assert reproduction.compare(low, high)["outcome"] == "worse"
+    assert reproduction.compare(low, high, lower_is_better=True)["outcome"] == "better"
+    assert reproduction.compare(low, low + 0.5)["outcome"] == "tie"
+    assert reproduction.pair_verdict(["better", "better"]) == "holds"
+    assert reproduction.pair_verdict(["better", "tie"]) == "partly"
+    assert reproduction.pair_verdict(["tie", "worse"]) == "does not hold"
+
+
+def _builder():
+    spec = importlib.util.spec_from_file_location(
+        "build_reproduction", ROOT / "notebooks" / "build_reproduction.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_notebook_draws_every_figure_from_the_fixture(paper_root):
+    """Executes the notebook on the fixture in a fresh kernel."""
+    builder = _builder()
+    stored = nbformat.read(ROOT / "notebooks" / "reproduction.ipynb", as_version=4)
+    assert [c.source for c in stored.cells] == [c.source for c in builder.build().cells], (
+        "notebook out of date: run python notebooks/build_reproduction.py"
+    )
+    nb = builder.execute(builder.build(), ROOT / "notebooks", results=paper_root)
+    text = "".join(
+        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs
+    )
+    for name in reproduction.FIGURE_TITLES:
+        assert f"DREW {name}" in text
+    images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
+    assert images == len(reproduction.FIGURE_TITLES)
+    assert os.environ.get("IPBLR_RESULTS") is None
