@@ -25,7 +25,8 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Mapping, Sequence
+import fnmatch
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,23 +78,28 @@ class Options:
     """The figure command's own keys (every other key goes to each cell's run).
 
     Attributes:
-        root: where the figures' folders live.
+        root: where the figures' folders live; null: the suite's (results/paper,
+            results/deepsea).
         envs: the envs to run (a subset of the figure's).
+        cells: run only the cells whose name matches one of these patterns
+            (fnmatch: * and ?).
         seeds: seeds per cell; null: the protocol's (tuning 3, fig3 5, others 10).
         episodes: episodes per cell; null: the protocol's (tuning 300, others 1000).
         dry_run: print the cells and their state, run nothing.
     """
 
-    root: str = str(ROOT)
+    root: str | None = None
     envs: tuple[str, ...] | None = None
+    cells: tuple[str, ...] | None = None
     seeds: int | None = None
     episodes: int | None = None
     dry_run: bool = False
 
 
 OPTION_KEYS = {
-    "root": Key("root", RUN, str, str(ROOT), ""),
+    "root": Key("root", RUN, str, None, ""),
     "envs": Key("envs", plan_module.STATIC, str, None, ""),  # a list is allowed
+    "cells": Key("cells", plan_module.STATIC, str, None, ""),
     "seeds": Key("seeds", RUN, int, None, ""),
     "episodes": Key("episodes", RUN, int, None, ""),
     "dry_run": Key("dry_run", RUN, bool, False, ""),
@@ -107,6 +113,16 @@ PASSED_KEYS = {
 }
 PASSED_KEYS.pop("seeds")
 PASSED_KEYS.pop("episodes")
+
+
+@dataclasses.dataclass(frozen=True)
+class Suite:
+    """A family of figures run by one command: ``python -m PROGRAM FIGURE``."""
+
+    program: str
+    figures: tuple[str, ...]
+    cells: Callable[..., list[Cell]]  # (figure, root, envs, blr_size) -> cells
+    root: Path
 
 
 def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
@@ -250,13 +266,18 @@ def with_overrides(
     return dataclasses.replace(cell, words=tuple(words.values()))
 
 
-def parse(argv: Sequence[str]) -> tuple[str, Options, dict[str, Any], list[str]]:
+def parse(
+    argv: Sequence[str], suite: Suite | None = None
+) -> tuple[str, Options, dict[str, Any], list[str]]:
     """The figure, the options, the overrides and the passed words."""
+    suite = suite or PAPER
     if not argv or argv[0] in ("-h", "--help"):
         raise args.HelpRequested
     figure, rest = argv[0], list(argv[1:])
-    if figure not in FIGURES:
-        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
+    if figure not in suite.figures:
+        raise ValueError(
+            f"unknown figure {figure!r}; one of: {', '.join(suite.figures)}"
+        )
     own = [w for w in rest if w.partition("=")[0].strip() in OPTION_KEYS]
     passed = [w for w in rest if w not in own]
     for word in passed:
@@ -264,8 +285,9 @@ def parse(argv: Sequence[str]) -> tuple[str, Options, dict[str, Any], list[str]]
         if name in RESERVED:
             raise ValueError(f"{name} is set by the figure ({figure}); it cannot be passed")
     values = args.parse_words(own, OPTION_KEYS)
-    if "envs" in values:
-        values["envs"] = plan_module.as_tuple(values["envs"])
+    for name in ("envs", "cells"):
+        if name in values:
+            values[name] = plan_module.as_tuple(values[name])
     options = Options(**values)
     args.parse_words(passed, PASSED_KEYS)  # the passed words must be run keys
     overrides = {k: getattr(options, k) for k in ("seeds", "episodes")}
@@ -312,20 +334,29 @@ class _Forward:
             self.child.send_signal(signal.SIGTERM)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
+    suite = suite or PAPER
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        figure, options, overrides, passed = parse(argv)
-        root = Path(options.root)
+        figure, options, overrides, passed = parse(argv, suite)
+        root = Path(options.root) if options.root is not None else suite.root
         given = args.parse_words(passed, PASSED_KEYS)
         m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
         todo = [
             with_overrides(c, overrides, passed)
-            for c in cells(figure, root, options.envs, blr_size=m)
+            for c in suite.cells(figure, root, options.envs, blr_size=m)
         ]
+        if options.cells is not None:
+            todo = [
+                c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
+            ]
+            if not todo:
+                raise ValueError(
+                    f"no cell of {figure} matches {', '.join(options.cells)}"
+                )
         plans = [plan_of(cell, root) for cell in todo]
     except args.HelpRequested:
-        print(help_text())
+        print(help_text(suite))
         return 0
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -361,11 +392,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 143 if forward.stopped else 0
 
 
-def help_text() -> str:
+def help_text(suite: Suite | None = None) -> str:
+    suite = suite or PAPER
     lines = [
-        "usage: python -m experiments.paper FIGURE [key=value ...]",
+        f"usage: python -m {suite.program} FIGURE [key=value ...]",
         "",
-        f"FIGURE: one of {', '.join(FIGURES)} (run in this order: each figure after",
+        f"FIGURE: one of {', '.join(suite.figures)} (run in this order: each figure after",
         "tuning reads the tuned values from ROOT/tuning). Runs each cell of the figure",
         "(one experiments.run command, folder ROOT/FIGURE/CELL) that is not finished.",
         "",
@@ -381,6 +413,8 @@ def help_text() -> str:
     ]
     return "\n".join(lines)
 
+
+PAPER = Suite("experiments.paper", FIGURES, cells, ROOT)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from experiments.plan import Plan, RunPlan
+from ipblr_jax.history import learning_time
 
 FINAL_WINDOW = 100  # final_return: the mean of the last 100 training episodes
 BOOTSTRAP_REPS = 10_000
@@ -142,6 +143,7 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
                     for s in range(seeds)
                 ],
                 "episodes": [int(v) for v in m["episode_count"][h]],
+                **_learning_times(run, m, h, seeds),
                 "steps": [result.steps] * seeds,
                 "blr_failures": [int(v) for v in m["blr_failures"][h]],
             }
@@ -162,6 +164,19 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
         "runs": runs,
         "points": points,
     }
+
+
+def _learning_times(run: RunPlan, m, h: int, seeds: int) -> dict:
+    """``learning_time`` per seed (None: not solved) when the run has a solve rule."""
+    if run.spec.solve_return is None:
+        return {}
+    times = [
+        learning_time(
+            m["episode_return"][h, s, : m["episode_count"][h, s]], run.spec.solve_return
+        )
+        for s in range(seeds)
+    ]
+    return {"learning_time": times}
 
 
 def format_table(summary: Mapping[str, Any]) -> str:

@@ -12,6 +12,21 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 SHARED = ("block_step", "eval_step")  # one axis for every point
+BAD_FRACTION = 0.9  # bsuite deep_sea: solved once fewer than 90% of episodes were bad
+
+
+def learning_time(
+    returns: Sequence[float], solve_return: float, bad_fraction: float = BAD_FRACTION
+) -> int | None:
+    """bsuite's deep_sea learning time: the first episode (1-based) at which the
+    fraction of the episodes so far whose return is below ``solve_return`` (the bad
+    ones) falls below ``bad_fraction``; ``None`` if that never happens."""
+    bad = np.asarray(returns, np.float64) < solve_return
+    if bad.size == 0:
+        return None
+    fraction = np.cumsum(bad) / np.arange(1, bad.size + 1)
+    hits = np.flatnonzero(fraction < bad_fraction)
+    return int(hits[0]) + 1 if hits.size else None
 
 
 class History:
@@ -58,6 +73,13 @@ class History:
 
     def episode_counts(self) -> np.ndarray:
         return np.array([len(e) for e in self.episodes])
+
+    def all_solved(self, num_points: int, solve_return: float) -> bool:
+        """Whether each of the first ``num_points`` points has a learning time."""
+        return all(
+            learning_time([r for _, r, _ in e], solve_return) is not None
+            for e in self.episodes[:num_points]
+        )
 
     def recent_return(self, num_points: int, window: int = 20) -> float:
         recent = [r for e in self.episodes[:num_points] for _, r, _ in e[-window:]]

@@ -46,6 +46,10 @@ class RunSpec:
             blocks); null: episodes * max_steps_in_episode.
         episodes: stop once every seed has finished this many episodes (0: no limit;
             the command line makes it 0 when only steps is given).
+        solve_return: stop (at a chunk end) once every seed has solved: the fraction
+            of its episodes so far with a return below solve_return fell under 0.9
+            (bsuite's deep_sea learning time; DeepSea: 0.5, the treasure); null: never
+            stop early.
         eval_every: greedy evaluation every this many env steps (at chunk ends).
         chunk_blocks: BLR blocks per jitted chunk, at most (a checkpoint each).
     """
@@ -56,6 +60,7 @@ class RunSpec:
     seed: int = 0
     steps: int | None = None
     episodes: int = 1000
+    solve_return: float | None = None
     eval_every: int = 10_000
     chunk_blocks: int = 5
 
@@ -78,6 +83,8 @@ class RunSpec:
                 f"steps must be >= warmup + blr_every = "
                 f"{self.static.warmup + self.static.blr_every}, got {self.steps}"
             )
+        if self.solve_return is not None and not math.isfinite(self.solve_return):
+            raise ValueError(f"solve_return must be finite, got {self.solve_return}")
         for hp in self.hparams:
             hp.validate()
 
@@ -232,6 +239,11 @@ class Run:
     def finished(self) -> bool:
         if self.chunks_done >= self.spec.num_chunks:
             return True
+        solve = self.spec.solve_return
+        if solve is not None and self.chunks_done and self.history.all_solved(
+            self.num_points, solve
+        ):
+            return True  # looked at chunk ends, after at least one chunk
         if self.spec.episodes:
             counts = self.history.episode_counts()[: self.num_points]
             return bool(np.all(counts >= self.spec.episodes))

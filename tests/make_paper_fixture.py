@@ -1,10 +1,12 @@
 """Makes ``tests/fixtures/paper``: every figure of ``experiments.paper`` on CartPole at
-a tiny size (2 seeds, 8 episodes of at most 16 steps, a tiny network), made by the
-figure commands themselves; only the small files of each run folder are kept.
+a tiny size (2 seeds, 8 episodes of at most 16 steps, a tiny network), and
+``tests/fixtures/deepsea``: ``experiments.deepsea`` tuning and the sizes 10 and 14
+(2 seeds, 40 episodes), made by the figure commands themselves; only the small files
+of each run folder are kept.
 
-Run from the repository root: ``python tests/make_paper_fixture.py`` (about 6 minutes
-on 2 cores). ``tests/test_paper.py`` reads the fixture, and checks that its configs
-are the ones today's commands would write.
+Run from the repository root: ``python tests/make_paper_fixture.py [paper|deepsea]``
+(about 6 and 4 minutes on 2 cores). ``tests/test_paper.py`` reads the fixtures, and
+checks that their configs are the ones today's commands would write.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FIXTURE = ROOT / "tests" / "fixtures" / "paper"
+FIXTURES = ROOT / "tests" / "fixtures"
 TINY = [
     "hidden=8",
     "feature_dim=8",
@@ -31,22 +33,33 @@ TINY = [
 ]
 SCALE = ["envs=[CartPole]", "seeds=2", "episodes=8"]
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
+DEEPSEA_SCALE = ["seeds=2", "episodes=40"]
+DEEPSEA_TINY = [w for w in TINY if not w.startswith("max_steps")]  # DeepSea: N steps
+DEEPSEA_RUNS = (("tuning",), ("sizes", "cells=[N10-*,N14-*]"))
 KEPT = ("config.json", "summary.json", "metrics.npz")
 
 
-def main() -> None:
+def make(name: str, program: str, runs, words) -> None:
+    fixture = FIXTURES / name
     with tempfile.TemporaryDirectory() as tmp:
-        for figure in FIGURES:
-            command = [sys.executable, "-m", "experiments.paper", figure, f"root={tmp}"]
-            subprocess.run([*command, *SCALE, *TINY], cwd=ROOT, check=True)
-        shutil.rmtree(FIXTURE, ignore_errors=True)
+        for run in runs:
+            command = [sys.executable, "-m", program, *run, f"root={tmp}"]
+            subprocess.run([*command, *words], cwd=ROOT, check=True)
+        shutil.rmtree(fixture, ignore_errors=True)
         for summary in sorted(Path(tmp).glob("*/*/summary.json")):
-            out = FIXTURE / summary.parent.relative_to(tmp)
+            out = fixture / summary.parent.relative_to(tmp)
             out.mkdir(parents=True)
-            for name in KEPT:
-                shutil.copy(summary.parent / name, out / name)
-    print(f"wrote {FIXTURE}")
+            for kept in KEPT:
+                shutil.copy(summary.parent / kept, out / kept)
+    print(f"wrote {fixture}")
+
+
+def main(which: str = "all") -> None:
+    if which in ("all", "paper"):
+        make("paper", "experiments.paper", [(f,) for f in FIGURES], [*SCALE, *TINY])
+    if which in ("all", "deepsea"):
+        make("deepsea", "experiments.deepsea", DEEPSEA_RUNS, [*DEEPSEA_SCALE, *DEEPSEA_TINY])
 
 
 if __name__ == "__main__":
-    main()
+    main(*sys.argv[1:])

@@ -112,3 +112,36 @@ def test_a_short_run_on_deepsea_flattens_the_grid():
     assert np.all((returns <= 0.99 + 1e-6) & (returns >= -0.01 - 1e-6))
     assert np.all(np.isfinite(metrics["loss"])) and metrics["blr_failures"].sum() == 0
     assert jnp.asarray(run.state.buffer.obs).shape[-1] == 16
+
+
+def test_learning_time_is_bsuites_rule_by_hand():
+    from ipblr_jax.history import learning_time
+
+    # bad fractions: 1, 1, 2/3 -> first below 0.9 at episode 3
+    assert learning_time([0, 0, 0.99, 0.99], 0.5) == 3
+    # 10 bad then good: fraction 10/11 = 0.909 >= 0.9, 10/12 = 0.833 < 0.9
+    assert learning_time([0] * 10 + [0.99] * 5, 0.5) == 12
+    assert learning_time([0] * 50, 0.5) is None
+    assert learning_time([], 0.5) is None
+
+
+PROBE = dict(
+    hidden=8, feature_dim=8, buffer_size=512, batch_size=16, blr_size=32,
+    warmup=32, blr_every=32, eval_episodes=1, max_steps_in_episode=4,
+)
+
+
+@pytest.mark.parametrize("solve_return, stops_early", [(0.5, True), (2.0, False)])
+def test_a_run_stops_once_every_seed_has_solved(solve_return, stops_early):
+    """Probe-OneStep pays 1 every episode: every seed solves at its first episode, so
+    the run stops at the first chunk end; a threshold no return reaches runs the
+    whole budget (4 chunks)."""
+    static = StaticConfig(env_id="Probe-OneStep", agent="dqn", **PROBE)
+    spec = RunSpec(static, (HParams(),), seeds=2, steps=32 * 21, episodes=0,
+                   solve_return=solve_return, eval_every=10**9, chunk_blocks=5)
+    assert spec.num_chunks == 4
+    run = Run(spec)
+    metrics = run.run()
+    first_chunk = static.warmup + 5 * static.blr_every
+    assert run.steps_done == (first_chunk if stops_early else spec.total_steps)
+    assert metrics["beta"].shape[:2] == (1, 2)

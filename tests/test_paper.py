@@ -210,3 +210,74 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root):
     images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
     assert images == len(reproduction.FIGURE_TITLES)
     assert os.environ.get("IPBLR_RESULTS") is None
+
+
+# --------------------------------------------------------------------------- DeepSea
+
+from experiments import deepsea  # noqa: E402
+from make_paper_fixture import DEEPSEA_RUNS, DEEPSEA_SCALE, DEEPSEA_TINY  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def deepsea_root(tmp_path_factory) -> Path:
+    """A copy of the committed DeepSea fixture: tuning, and N = 10, 14 (2 seeds)."""
+    root = tmp_path_factory.mktemp("deepsea") / "deepsea"
+    shutil.copytree(ROOT / "tests" / "fixtures" / "deepsea", root)
+    return root
+
+
+def test_deepsea_fixture_is_what_todays_commands_make(deepsea_root, capsys):
+    for run in DEEPSEA_RUNS:
+        words = [*run, f"root={deepsea_root}", *DEEPSEA_SCALE, *DEEPSEA_TINY, "dry_run=true"]
+        assert deepsea.main(words) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert lines and all(line.startswith("[finished]") for line in lines)
+
+
+def test_deepsea_grid_follows_the_protocol(deepsea_root):
+    sizes = deepsea.cells("sizes", deepsea_root)
+    assert [c.name for c in sizes][:4] == [f"N10-{a}" for a in deepsea.AGENTS]
+    assert len(sizes) == len(deepsea.SIZES) * len(deepsea.AGENTS)
+    for cell in sizes:
+        assert {"seeds=10", "seed=10000", "episodes=10000", "solve_return=0.5",
+                "buffer_size=10000", "env=DeepSea"} <= set(cell.words)
+    # the tuned point: the lowest mean learning time, unsolved seeds at budget + 1
+    out = deepsea_root / "tuning" / "N10-ipblr"
+    arrays = np.load(out / "metrics.npz")
+    summary = json.loads((out / "summary.json").read_text())
+    scores = []
+    for h in range(len(summary["points"])):
+        times = []
+        for s in range(2):
+            r = arrays["episode_return"][h, s, : arrays["episode_count"][h, s]]
+            bad = np.cumsum(r < 0.5) / np.arange(1, len(r) + 1)
+            hit = np.flatnonzero(bad < 0.9)
+            times.append(hit[0] + 1 if hit.size else 10001)
+        scores.append(np.mean(times))
+    sigma = summary["points"][int(np.argmin(scores))]["hparams"]["sigma"]
+    assert f"sigma={sigma:g}" in sizes[0].words
+
+
+def test_deepsea_report_on_the_fixture(deepsea_root):
+    assert deepsea.main(["report", f"root={deepsea_root}"]) == 0
+    text = (deepsea_root / "REPORT.md").read_text()
+    for agent in deepsea.AGENTS:
+        for size in (10, 14):
+            assert f"| {agent} | {size} | 2 |" in text
+    assert "Not finished yet: N20-ipblr" in text
+    assert (deepsea_root / "deepsea.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    "words, message",
+    [
+        (["sizes", "envs=[CartPole]"], "envs does not apply to DeepSea"),
+        (["tuning", "cells=[N99-*]"], "no cell of tuning matches N99-*"),
+        (["report", "seeds=3"], "report takes only root="),
+    ],
+)
+def test_deepsea_bad_input(words, message, tmp_path, capsys):
+    root = [] if words[0] == "report" else [f"root={tmp_path}"]
+    assert deepsea.main([*words, *root]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
