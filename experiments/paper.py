@@ -86,6 +86,9 @@ class Options:
         seeds: seeds per cell; null: the protocol's (tuning 3, fig3 5, others 10).
         episodes: episodes per cell; null: the protocol's (tuning 300, others 1000).
         dry_run: print the cells and their state, run nothing.
+        extend: instead of the cells, run as many more seeds (first_seed = the cell's
+            seed count, folder <cell>-more) for each cell whose series is in a tie of
+            claims (a)-(d) in the report: "20 seeds where the CI at 10 straddles".
     """
 
     root: str | None = None
@@ -94,6 +97,7 @@ class Options:
     seeds: int | None = None
     episodes: int | None = None
     dry_run: bool = False
+    extend: bool = False
 
 
 OPTION_KEYS = {
@@ -103,6 +107,7 @@ OPTION_KEYS = {
     "seeds": Key("seeds", RUN, int, None, ""),
     "episodes": Key("episodes", RUN, int, None, ""),
     "dry_run": Key("dry_run", RUN, bool, False, ""),
+    "extend": Key("extend", RUN, bool, False, ""),
 }
 for _name, _help in field_docs(Options).items():
     OPTION_KEYS[_name] = dataclasses.replace(OPTION_KEYS[_name], help=_help)
@@ -295,6 +300,21 @@ def parse(
     return figure, options, overrides, passed
 
 
+def extensions(todo: Sequence[Cell], root: Path) -> list[Cell]:
+    """The ``<cell>-more`` cells (the next seeds, same base seed) of the undecided
+    cells among ``todo``."""
+    from experiments import reproduction
+
+    flagged = reproduction.undecided(root)
+    out = []
+    for cell in todo:
+        if (cell.figure, cell.name) in flagged:
+            words = dict(w.partition("=")[::2] for w in cell.words)
+            more = with_overrides(cell, {"first_seed": int(words["seeds"])})
+            out.append(dataclasses.replace(more, name=cell.name + reproduction.EXTENSION))
+    return out
+
+
 def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
     """The validated plan of one cell (``ValueError`` naming the cell if it is bad)."""
     try:
@@ -354,6 +374,8 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
                 raise ValueError(
                     f"no cell of {figure} matches {', '.join(options.cells)}"
                 )
+        if options.extend:
+            todo = extensions(todo, root)
         plans = [plan_of(cell, root) for cell in todo]
     except args.HelpRequested:
         print(help_text(suite))

@@ -95,9 +95,10 @@ def _trailing(x: np.ndarray, window: int) -> np.ndarray:
     return (total[window:] - total[:-window]) / window
 
 
-def load(root: Path, series: Series) -> Data | None:
-    """The series' data, or ``None`` while its folder holds no finished run."""
-    out = root / series.figure / series.cell
+EXTENSION = "-more"  # the folder of a cell's extra seeds: <cell>-more
+
+
+def _load_folder(out: Path, series: Series) -> Data | None:
     try:
         summary = folder.read_json(out / folder.SUMMARY)
         arrays = dict(np.load(out / folder.METRICS))
@@ -117,20 +118,68 @@ def load(root: Path, series: Series) -> Data | None:
     h = point["point"]
     counts = arrays[prefix + "episode_count"][h]
     take = int(counts.min())  # every seed's first episodes (all, at the episode budget)
-    seeds = slice(None, series.seeds)
-    runs = summary["runs"]
     return Data(
         series=series,
-        returns=arrays[prefix + "episode_return"][h, seeds, :take].astype(np.float64),
-        lengths=arrays[prefix + "episode_length"][h, seeds, :take],
-        end_steps=arrays[prefix + "episode_end_step"][h, seeds, :take],
+        returns=arrays[prefix + "episode_return"][h, :, :take].astype(np.float64),
+        lengths=arrays[prefix + "episode_length"][h, :, :take],
+        end_steps=arrays[prefix + "episode_end_step"][h, :, :take],
         block_step=arrays[prefix + "block_step"],
         head={
-            k: arrays[prefix + k][h, seeds]
-            for k in ("beta", "mse_prior", "mse_first", "mse_last")
+            k: arrays[prefix + k][h] for k in ("beta", "mse_prior", "mse_first", "mse_last")
         },
-        wall_s=sum(r["compile_s"] + r["run_s"] for r in runs),
+        wall_s=sum(r["compile_s"] + r["run_s"] for r in summary["runs"]),
     )
+
+
+def load(root: Path, series: Series) -> Data | None:
+    """The series' data, or ``None`` while its folder holds no finished run; the extra
+    seeds of a finished ``<cell>-more`` folder (``experiments.paper ... extend=true``)
+    come after the cell's own."""
+    out = root / series.figure / series.cell
+    data = _load_folder(out, series)
+    more = _load_folder(out.with_name(out.name + EXTENSION), series)
+    if data is not None and more is not None:
+        episodes = min(data.returns.shape[1], more.returns.shape[1])
+        blocks = min(len(data.block_step), len(more.block_step))
+        data = Data(
+            series=series,
+            returns=np.concatenate([data.returns[:, :episodes], more.returns[:, :episodes]]),
+            lengths=np.concatenate([data.lengths[:, :episodes], more.lengths[:, :episodes]]),
+            end_steps=np.concatenate(
+                [data.end_steps[:, :episodes], more.end_steps[:, :episodes]]
+            ),
+            block_step=data.block_step[:blocks],
+            head={
+                k: np.concatenate([v[:, :blocks], more.head[k][:, :blocks]])
+                for k, v in data.head.items()
+            },
+            wall_s=data.wall_s + more.wall_s,
+        )
+    if data is not None and series.seeds is not None:
+        data = dataclasses.replace(
+            data,
+            returns=data.returns[: series.seeds],
+            lengths=data.lengths[: series.seeds],
+            end_steps=data.end_steps[: series.seeds],
+            head={k: v[: series.seeds] for k, v in data.head.items()},
+        )
+    return data
+
+
+def undecided(root: Path) -> set[tuple[str, str]]:
+    """``(figure, cell)`` of every series in a comparison of claims (a)-(d) whose CI
+    straddles 0.5 (a *tie*) at its seed count: the cells to give more seeds."""
+    all_series, data = load_all(root)
+    by_key = {key(s): s for items in all_series.values() for s in items}
+    rows = claim_a(data, all_series["fig2"])[0] + claim_b(data, all_series["fig2"])[0]
+    rows += claim_c(data, all_series["fig2"])[0] + claim_d(data, all_series["fig4a"])[0]
+    out = set()
+    for row in rows:
+        if row["outcome"] == "tie":
+            for name in (row["x"], row["y"]):
+                s = by_key[name]
+                out.add((s.figure, s.cell))
+    return out
 
 
 # --------------------------------------------------------------------------- series

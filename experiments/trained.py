@@ -82,7 +82,12 @@ def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
             state = jax.tree.map(lambda x, p=p: x[p], stacked)
             loaded.append(
                 TrainedAgent(
-                    labels[h], s, run.hparams[h], setup.agent, state, setup.env.obs_dim
+                    labels[h],
+                    run.spec.first_seed + s,
+                    run.hparams[h],
+                    setup.agent,
+                    state,
+                    setup.env.obs_dim,
                 )
             )
     return loaded

@@ -39,9 +39,11 @@ class RunSpec:
     Attributes:
         static: the compiled-in config.
         hparams: the H hyperparameter points (plain floats).
-        seeds: seeds per hyperparameter point; seed i uses fold_in(key(seed), i) at
-            every point.
+        seeds: seeds per hyperparameter point; seed i uses
+            fold_in(key(seed), first_seed + i) at every point.
         seed: base seed.
+        first_seed: index of the first seed, so that a run with first_seed=K adds
+            seeds K, K+1, ... to a K-seed run of the same base seed.
         steps: env-step budget per seed, warm-up included (rounded up to whole BLR
             blocks); null: episodes * max_steps_in_episode.
         episodes: stop once every seed has finished this many episodes (0: no limit;
@@ -58,6 +60,7 @@ class RunSpec:
     hparams: tuple[HParams, ...]
     seeds: int = 5
     seed: int = 0
+    first_seed: int = 0
     steps: int | None = None
     episodes: int = 1000
     solve_return: float | None = None
@@ -68,7 +71,7 @@ class RunSpec:
         if self.steps is None:
             steps = self.episodes * self.static.max_steps_in_episode
             object.__setattr__(self, "steps", steps)
-        for name, low in (("seeds", 1), ("seed", 0), ("episodes", 0)):
+        for name, low in (("seeds", 1), ("seed", 0), ("first_seed", 0), ("episodes", 0)):
             if getattr(self, name) < low:
                 raise ValueError(
                     f"{name} must be an integer >= {low}, got {getattr(self, name)}"
@@ -176,8 +179,8 @@ class Run:
 
     def point_keys(self) -> jax.Array:
         base = jax.random.key(self.spec.seed)
-        seed_index = np.arange(self.padded) % self.spec.seeds
-        seed_index[self.num_points :] = 0
+        seed_index = np.arange(self.padded) % self.spec.seeds + self.spec.first_seed
+        seed_index[self.num_points :] = self.spec.first_seed
         keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(seed_index))
         return jax.device_put(keys, self.sharding)
 
@@ -309,7 +312,8 @@ class Run:
         )
         raise NonFiniteLoss(
             f"non-finite loss at env steps {step}-{step + self.spec.static.blr_every}: "
-            f"seed index {s} (base seed {self.spec.seed}), hyperparameter point {h} "
+            f"seed index {self.spec.first_seed + s} (base seed {self.spec.seed}), "
+            f"hyperparameter point {h} "
             f"({hparams})"
         )
 

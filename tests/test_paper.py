@@ -3,6 +3,7 @@ on a tiny CartPole fixture made by the commands themselves."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -281,3 +282,20 @@ def test_deepsea_bad_input(words, message, tmp_path, capsys):
     assert deepsea.main([*words, *root]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
+    root = tmp_path / "paper"
+    shutil.copytree(paper_root, root)
+    series = reproduction.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
+    alone = reproduction.load(root, series)
+    shutil.copytree(root / "fig2" / "CartPole-ipblr", root / "fig2" / "CartPole-ipblr-more")
+    merged = reproduction.load(root, series)
+    assert (alone.seeds, merged.seeds) == (2, 4)
+    np.testing.assert_array_equal(merged.returns[:2], alone.returns)
+    capped = reproduction.load(root, dataclasses.replace(series, seeds=3))
+    assert capped.seeds == 3
+    cells = paper.extensions(paper.cells("fig2", root, ["CartPole"], blr_size=32), root)
+    for cell in cells:  # the next 10 seeds of the same base seed, in <cell>-more
+        assert cell.name.endswith("-more") and "first_seed=10" in cell.words
+        assert "seed=10000" in cell.words

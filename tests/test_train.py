@@ -377,3 +377,18 @@ def test_target_period_copies_on_its_schedule_only():
     assert copies == [7, 14, 21]
     with pytest.raises(ValueError, match="target_period must be an integer >= 1"):
         tiny(target_period=0)
+
+
+def test_first_seed_continues_the_seed_stream():
+    """A run with first_seed=1 and 1 seed is seed 1 of a 2-seed run, bit for bit."""
+    static = tiny()
+    both = run_tiny(static, seeds=2).metrics()
+    second = run_tiny(static, seeds=1, first_seed=1).metrics()
+    count = both["episode_count"][0, 1]
+    assert second["episode_count"][0, 0] == count
+    np.testing.assert_array_equal(
+        second["episode_return"][0, 0, :count], both["episode_return"][0, 1, :count]
+    )
+    first = both["episode_return"][0, 0, : both["episode_count"][0, 0]]
+    assert not np.array_equal(first[:count], second["episode_return"][0, 0, :count])
+    np.testing.assert_array_equal(second["beta"][0, 0], both["beta"][0, 1])
