@@ -380,7 +380,9 @@ def test_target_period_copies_on_its_schedule_only():
 
 
 def test_first_seed_continues_the_seed_stream():
-    """A run with first_seed=1 and 1 seed is seed 1 of a 2-seed run, bit for bit."""
+    """A run with first_seed=1 and 1 seed is seed 1 of a 2-seed run: the same episodes;
+    the BLR numbers to float32 rounding (XLA picks other kernels for another batch of
+    points, as for another device count)."""
     static = tiny()
     both = run_tiny(static, seeds=2).metrics()
     second = run_tiny(static, seeds=1, first_seed=1).metrics()
@@ -391,4 +393,4 @@ def test_first_seed_continues_the_seed_stream():
     )
     first = both["episode_return"][0, 0, : both["episode_count"][0, 0]]
     assert not np.array_equal(first[:count], second["episode_return"][0, 0, :count])
-    np.testing.assert_array_equal(second["beta"][0, 0], both["beta"][0, 1])
+    np.testing.assert_allclose(second["beta"][0, 0], both["beta"][0, 1], rtol=1e-5)
