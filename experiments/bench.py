@@ -148,6 +148,7 @@ def main(argv: list[str]) -> int:
 
     report = {
         "device": str(jax.local_devices()[0].platform),
+        "device_kind": str(jax.local_devices()[0].device_kind),
         "devices": jax.local_device_count(),
     }
     for run in runs:
