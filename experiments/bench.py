@@ -2,11 +2,15 @@
 
     python -m experiments.bench env=CartPole agent=ipblr seeds=5 steps=20000
     python -m experiments.bench env=CartPole agent=all seeds=5 steps=20000 floor=true
+    python -m experiments.bench env=CartPole agent=ipblr scale=true
 
 Prints one line per agent (env steps/s summed over seeds, compile seconds, peak memory)
 and, with ``floor=true``, the bare gradient step of that agent's network, loss and batch
 with no env and no buffer, vmapped over the same seeds, on one device and on all
-devices. The last line is JSON.
+devices. With ``scale=true``, each agent runs at 1, 2, 5, 10, 20, 50 and 100 points
+(seeds) instead, and a table gives steps/s, peak memory, the points per device and the
+bytes of one point's training state by part, up to the largest count that the memory
+check lets through. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import os
 if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
 
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
@@ -26,6 +31,7 @@ from experiments import args, plan  # noqa: E402
 from ipblr_jax.config import AGENTS  # noqa: E402
 
 DEFAULT_STEPS = 20_000  # a benchmark's own budget: long enough to time, short to run
+SCALE_POINTS = (1, 2, 5, 10, 20, 50, 100)
 KEYS = {
     **{k: v for k, v in plan.KEYS.items() if k not in plan.OPTION_KEYS},
     "floor": args.Key(
@@ -36,13 +42,25 @@ KEYS = {
         "also time each agent's bare gradient step (no env, no buffer), on one "
         "device and on all devices",
     ),
+    "scale": args.Key(
+        "scale",
+        args.RUN,
+        bool,
+        False,
+        f"time each agent at {', '.join(map(str, SCALE_POINTS))} points instead "
+        "(seeds is then ignored), with memory and bytes per point",
+    ),
 }
 
 
-def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool]:
-    """One run per agent (``agent=all``: every agent); ``ValueError`` on bad input."""
+def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, bool]:
+    """One run per agent (``agent=all``: every agent), floor, scale; ``ValueError``
+    on bad input."""
     values = args.parse_words(argv, KEYS)
     floor = values.pop("floor", False)
+    scale = values.pop("scale", False)
+    if floor and scale:
+        raise ValueError("floor and scale are two benchmarks: give one of them")
     agents = values.pop("agent", "ipblr")
     agents = AGENTS if agents == "all" else plan.as_tuple(agents)
     for name in plan.STATIC_KEYS:
@@ -53,7 +71,7 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool]:
     values.setdefault("steps", DEFAULT_STEPS)
     values.setdefault("episodes", 0)
     runs = [plan.build_runs({**values, "agent": agent})[1][0] for agent in agents]
-    return runs, floor
+    return runs, floor, scale
 
 
 def _peak_memory_mb() -> float:
@@ -134,7 +152,7 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
 
 def main(argv: list[str]) -> int:
     try:
-        runs, floor = parse(argv)
+        runs, floor, scale = parse(argv)
     except args.HelpRequested:
         print(plan.help_text("experiments.bench", KEYS))
         return 0
@@ -151,6 +169,10 @@ def main(argv: list[str]) -> int:
         "device_kind": str(jax.local_devices()[0].device_kind),
         "devices": jax.local_device_count(),
     }
+    if scale:
+        report["scale"] = {run.static.agent: scale_table(run.spec) for run in runs}
+        print(json.dumps(report))
+        return 0
     for run in runs:
         name, spec = run.static.agent, run.spec
         timed = Run(spec)
@@ -187,6 +209,49 @@ def main(argv: list[str]) -> int:
         )
     print(json.dumps(report))
     return 0
+
+
+def scale_table(spec) -> list[dict]:
+    """steps/s and memory of ``spec`` at each of :data:`SCALE_POINTS` seeds, printed
+    as a table, up to the largest count that the memory check lets through."""
+    import jax
+
+    from ipblr_jax import resources
+    from ipblr_jax.runner import Run
+    from ipblr_jax.train import state_bytes_per_point
+
+    parts = state_bytes_per_point(spec.static)
+    devices = jax.device_count()
+    print(
+        f"{spec.static.agent} on {spec.static.env_id}, {devices} device(s); one point's "
+        "state: " + ", ".join(f"{k} {v / 2**20:.2f} MB" for k, v in parts.items())
+    )
+    print(f"{'points':>6s} {'per device':>10s} {'steps/s':>9s} {'peak MB':>8s} {'state MB':>9s}")
+    rows = []
+    for points in SCALE_POINTS:
+        sized = dataclasses.replace(spec, seeds=points, hparams=spec.hparams[:1])
+        try:
+            resources.check_memory(sized)
+        except ValueError as error:
+            print(f"{points:6d} does not fit: {error}")
+            break
+        timed = Run(sized)
+        timed.run()
+        row = {
+            "points": points,
+            "points_per_device": -(-points // devices),
+            "steps_per_s": timed.steps_done * points / timed.run_s,
+            "peak_memory_mb": _peak_memory_mb(),
+            "state_mb": parts["total"] * points / 2**20,
+            "bytes_per_point": parts,
+        }
+        rows.append(row)
+        print(
+            f"{points:6d} {row['points_per_device']:10d} {row['steps_per_s']:9.0f} "
+            f"{row['peak_memory_mb']:8.0f} {row['state_mb']:9.1f}",
+            flush=True,
+        )
+    return rows
 
 
 if __name__ == "__main__":

@@ -384,12 +384,15 @@ def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
 
 
 def test_benchmark_plans_one_run_per_agent():
-    runs, floor = bench.parse(with_args("beta=[0.1,1]", "steps=20000", "episodes=0"))
+    runs, floor, scale = bench.parse(
+        with_args("beta=[0.1,1]", "steps=20000", "episodes=0")
+    )
     (run,) = runs
+    assert not scale
     assert len(run.hparams) == 2 and run.spec.steps == 20_000 and run.spec.episodes == 0
     assert run.spec.seeds == 2 and run.static.feature_dim == 16 and not floor
     no_steps = [w for w in with_args("agent=all", "floor=true") if "steps=" not in w]
-    runs, floor = bench.parse(no_steps)
+    runs, floor, _ = bench.parse(no_steps)
     assert [r.static.agent for r in runs] == ["ipblr", "bdqn", "noisynet", "dqn"]
     assert floor and runs[0].spec.steps == bench.DEFAULT_STEPS
     with pytest.raises(ValueError, match="feature_dim takes one value in a benchmark"):
@@ -398,6 +401,21 @@ def test_benchmark_plans_one_run_per_agent():
         bench.parse(with_args("out=x"))
     with pytest.raises(ValueError, match="floor must be true or false"):
         bench.parse(with_args("floor=maybe"))
+    with pytest.raises(ValueError, match="floor and scale are two benchmarks"):
+        bench.parse(with_args("floor=true", "scale=true"))
+
+
+def test_scaling_table_times_each_point_count(monkeypatch, capsys):
+    monkeypatch.setattr(bench, "SCALE_POINTS", (1, 3))
+    words = [w for w in with_args("scale=true", "steps=600") if not w.startswith("seeds")]
+    assert bench.main(words) == 0
+    report = json.loads(capsys.readouterr().out.splitlines()[-1])
+    rows = report["scale"]["ipblr"]
+    assert [r["points"] for r in rows] == [1, 3]
+    assert all(r["steps_per_s"] > 0 for r in rows)
+    parts = rows[0]["bytes_per_point"]
+    assert parts["total"] == sum(v for k, v in parts.items() if k != "total")
+    assert rows[1]["state_mb"] == pytest.approx(3 * rows[0]["state_mb"])
 
 
 def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
