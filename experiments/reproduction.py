@@ -543,7 +543,7 @@ def claim_a(data, fig2, seeds=None):
     pairs = [(f"{e}/ipblr", f"{e}/{b}") for e in paper.ENVS for b in baselines]
     rows = comparisons(data, pairs, "final_return", seeds)
     verdict = pair_verdict([r["outcome"] for r in rows])
-    if len(rows) < len(pairs) and verdict != "does not hold":
+    if len(rows) < len(pairs):  # a missing pair could still turn it
         verdict = "pending"
     return rows, verdict
 
@@ -556,7 +556,7 @@ def claim_b(data, fig2, seeds=None):
     verdicts = []
     for rows in (jump, degr):
         v = pair_verdict([r["outcome"] for r in rows])
-        verdicts.append("pending" if len(rows) < len(pairs) and v != "does not hold" else v)
+        verdicts.append("pending" if len(rows) < len(pairs) else v)
     return jump + degr, _combine(*verdicts), verdicts
 
 
