@@ -389,6 +389,8 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
         cell, state = bad[0]
         print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
         return 2
+    if options.extend and not todo:
+        print(f"{figure}: no cell is in a tie of claims (a)-(d); nothing to extend")
     for cell, state in zip(todo, states, strict=True):
         print(f"[{state}] python -m experiments.run {' '.join(cell.command(root))}")
     if options.dry_run:
