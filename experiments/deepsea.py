@@ -186,11 +186,20 @@ def prior_comparison(found) -> list[dict]:
 
 
 def plot(found, path: Path) -> None:
-    """Learning time against N (log y), per agent: median and 25-75% band over seeds,
-    unsolved seeds at the budget, with the 2^N line of dithering exploration."""
+    """Saves :func:`figure` to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    fig = figure(found)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def figure(found):
+    """Learning time against N (log y), per agent: median and 25-75% band over seeds,
+    unsolved seeds at the budget, with the 2^N line of dithering exploration."""
     from matplotlib import pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -219,8 +228,7 @@ def plot(found, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    return fig
 
 
 def write_report(root: Path) -> Path:

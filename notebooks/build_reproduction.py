@@ -5,7 +5,8 @@ Run from the repository root: ``python notebooks/build_reproduction.py``. The fi
 are the ones ``python -m experiments.report results/paper`` writes next to the report;
 the notebook draws them in place, from the same files, with the same functions
 (:mod:`experiments.reproduction`). Set ``IPBLR_RESULTS`` to draw another results root
-(the tests point it at a tiny fixture of the same format).
+(the tests point it at a tiny fixture of the same format), and ``IPBLR_DEEPSEA`` for
+the DeepSea results (``results/deepsea``).
 """
 
 from __future__ import annotations
@@ -53,6 +54,25 @@ FIGURES = {
 }
 
 
+DEEPSEA_TEXT = """\
+## DeepSea: learning time against the size N
+
+bsuite's deep_sea protocol (`python -m experiments.deepsea`): the episodes until fewer
+than 90% of the episodes so far missed the treasure, per agent, with the 2^N line of
+dithering exploration. The table and the verdict are in `results/deepsea/REPORT.md`."""
+
+DEEPSEA_CODE = """\
+from experiments import deepsea
+
+DEEPSEA = Path(os.environ.get("IPBLR_DEEPSEA", "../results/deepsea")).resolve()
+found = deepsea.results(DEEPSEA)
+print(f"{len(found)} finished (agent, size) cells under {DEEPSEA}")
+fig = deepsea.figure(found)
+print("DREW deepsea", len(fig.axes))
+plt.show()
+print("\\n".join(deepsea.table(found)))"""
+
+
 def build() -> nbformat.NotebookNode:
     nb = nbformat.v4.new_notebook()
     cells = [nbformat.v4.new_markdown_cell(INTRO), nbformat.v4.new_code_cell(SETUP)]
@@ -64,6 +84,8 @@ def build() -> nbformat.NotebookNode:
             "plt.show()"
         )
         cells.append(nbformat.v4.new_code_cell(code))
+    cells.append(nbformat.v4.new_markdown_cell(DEEPSEA_TEXT))
+    cells.append(nbformat.v4.new_code_cell(DEEPSEA_CODE))
     nb.cells = cells
     nb.metadata["kernelspec"] = {
         "name": KERNEL,
@@ -74,11 +96,18 @@ def build() -> nbformat.NotebookNode:
     return nb
 
 
-def execute(nb: nbformat.NotebookNode, cwd: Path, results: Path | None = None):
-    """Runs ``nb`` in a fresh kernel in ``cwd``, on ``results`` if given."""
-    previous = os.environ.get("IPBLR_RESULTS")
-    if results is not None:
-        os.environ["IPBLR_RESULTS"] = str(results)  # the kernel inherits it
+def execute(
+    nb: nbformat.NotebookNode,
+    cwd: Path,
+    results: Path | None = None,
+    deepsea: Path | None = None,
+):
+    """Runs ``nb`` in a fresh kernel in ``cwd``, on ``results`` and ``deepsea`` if
+    given (the kernel inherits the environment)."""
+    previous = {k: os.environ.get(k) for k in ("IPBLR_RESULTS", "IPBLR_DEEPSEA")}
+    for name, value in (("IPBLR_RESULTS", results), ("IPBLR_DEEPSEA", deepsea)):
+        if value is not None:
+            os.environ[name] = str(value)
     try:
         client = NotebookClient(
             nb,
@@ -88,10 +117,11 @@ def execute(nb: nbformat.NotebookNode, cwd: Path, results: Path | None = None):
         )
         client.execute()
     finally:
-        if previous is None:
-            os.environ.pop("IPBLR_RESULTS", None)
-        else:
-            os.environ["IPBLR_RESULTS"] = previous
+        for name, value in previous.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
     return nb
 
 

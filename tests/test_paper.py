@@ -195,21 +195,24 @@ def _builder():
     return module
 
 
-def test_notebook_draws_every_figure_from_the_fixture(paper_root):
-    """Executes the notebook on the fixture in a fresh kernel."""
+def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
+    """Executes the notebook on the fixtures in a fresh kernel."""
     builder = _builder()
     stored = nbformat.read(ROOT / "notebooks" / "reproduction.ipynb", as_version=4)
     assert [c.source for c in stored.cells] == [c.source for c in builder.build().cells], (
         "notebook out of date: run python notebooks/build_reproduction.py"
     )
-    nb = builder.execute(builder.build(), ROOT / "notebooks", results=paper_root)
+    nb = builder.execute(
+        builder.build(), ROOT / "notebooks", results=paper_root, deepsea=deepsea_root
+    )
     text = "".join(
         o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs
     )
-    for name in reproduction.FIGURE_TITLES:
+    for name in [*reproduction.FIGURE_TITLES, "deepsea"]:
         assert f"DREW {name}" in text
+    assert "8 finished (agent, size) cells" in text  # N = 10, 14 x 4 agents
     images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
-    assert images == len(reproduction.FIGURE_TITLES)
+    assert images == len(reproduction.FIGURE_TITLES) + 1
     assert os.environ.get("IPBLR_RESULTS") is None
 
 
@@ -299,3 +302,12 @@ def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
     for cell in cells:  # the next 10 seeds of the same base seed, in <cell>-more
         assert cell.name.endswith("-more") and "first_seed=10" in cell.words
         assert "seed=10000" in cell.words
+
+
+def test_readme_verdicts_are_the_reports():
+    """The README's verdict table is the committed report's, word for word."""
+    report = (ROOT / "results" / "paper" / "REPORT.md").read_text()
+    table = report.split("## Verdicts", 1)[1].strip()
+    readme = (ROOT / "README.md").read_text()
+    copied = readme.split("<!-- verdicts: copied from results/paper/REPORT.md -->", 1)[1]
+    assert copied.split("<!-- /verdicts -->", 1)[0].strip() == table
