@@ -226,7 +226,9 @@ def scale_table(spec) -> list[dict]:
         f"{spec.static.agent} on {spec.static.env_id}, {devices} device(s); one point's "
         "state: " + ", ".join(f"{k} {v / 2**20:.2f} MB" for k, v in parts.items())
     )
-    print(f"{'points':>6s} {'per device':>10s} {'steps/s':>9s} {'peak MB':>8s} {'state MB':>9s}")
+    print(
+        f"{'points':>6s} {'per device':>10s} {'steps/s':>9s} {'peak MB':>8s} {'state MB':>9s}"
+    )
     rows = []
     for points in SCALE_POINTS:
         sized = dataclasses.replace(spec, seeds=points, hparams=spec.hparams[:1])

@@ -57,11 +57,20 @@ def seed_learning_times(out: Path) -> list[dict]:
     arrays = np.load(out / folder.METRICS)
     points = []
     for point in summary["points"]:
-        prefix = f"run{point['run']}/" if f"run{point['run']}/episode_count" in arrays else ""
+        prefix = (
+            f"run{point['run']}/"
+            if f"run{point['run']}/episode_count" in arrays
+            else ""
+        )
         returns = arrays[prefix + "episode_return"][point["point"]]
         counts = arrays[prefix + "episode_count"][point["point"]]
-        times = [learning_time(r[:c], SOLVE_RETURN) for r, c in zip(returns, counts)]
-        points.append({**point, "learning_times": times, "episodes": [int(c) for c in counts]})
+        times = [
+            learning_time(r[:c], SOLVE_RETURN)
+            for r, c in zip(returns, counts, strict=True)
+        ]
+        points.append(
+            {**point, "learning_times": times, "episodes": [int(c) for c in counts]}
+        )
     return points
 
 
@@ -97,13 +106,28 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
     common = _common(figure)
     if figure == "tuning":
         return [
-            _cell(figure, f"N{TUNING_SIZE}-{agent}", "DeepSea", agent, common,
-                  size=TUNING_SIZE, **grid)
+            _cell(
+                figure,
+                f"N{TUNING_SIZE}-{agent}",
+                "DeepSea",
+                agent,
+                common,
+                size=TUNING_SIZE,
+                **grid,
+            )
             for agent, grid in paper.TUNING_GRID.items()
         ]
     best = {agent: tuned(root, agent) for agent in AGENTS}
     return [
-        _cell(figure, f"N{size}-{agent}", "DeepSea", agent, common, size=size, **best[agent])
+        _cell(
+            figure,
+            f"N{size}-{agent}",
+            "DeepSea",
+            agent,
+            common,
+            size=size,
+            **best[agent],
+        )
         for size in SIZES
         for agent in AGENTS
     ]
@@ -146,17 +170,23 @@ def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
         "median final beta | median final trace | median final KL(post, prior) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for (agent, size), r in sorted(found.items(), key=lambda kv: (AGENTS.index(kv[0][0]), kv[0][1])):
+    for (agent, size), r in sorted(
+        found.items(), key=lambda kv: (AGENTS.index(kv[0][0]), kv[0][1])
+    ):
         times = [t for t in r["times"] if t is not None]
         solved = f"{len(times)}/{len(r['times'])}"
         scored = [r["budget"] + 1 if t is None else t for t in r["times"]]
         median = np.median(scored)
         text = f"{median:.0f}" if median <= r["budget"] else f"> {r['budget']}"
         d = r["diagnostics"]
-        cols = [f"{d[k]:.3g}" if k in d else "-" for k in ("beta", "trace", "kl_posterior_prior")]
+        cols = [
+            f"{d[k]:.3g}" if k in d else "-"
+            for k in ("beta", "trace", "kl_posterior_prior")
+        ]
         lines.append(
             f"| {agent} | {size} | {len(r['times'])} | {solved} | {text} | {2**size:.3g} | "
-            + " | ".join(cols) + " |"
+            + " | ".join(cols)
+            + " |"
         )
     return lines
 
@@ -164,7 +194,8 @@ def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
 def reach(found: Mapping[tuple[str, int], dict], agent: str) -> int | None:
     """The largest size at which at least half of the agent's seeds solved."""
     sizes = [
-        size for (a, size), r in found.items()
+        size
+        for (a, size), r in found.items()
         if a == agent and sum(t is not None for t in r["times"]) * 2 >= len(r["times"])
     ]
     return max(sizes) if sizes else None
@@ -178,7 +209,9 @@ def prior_comparison(found) -> list[dict]:
     for size in SIZES:
         if ("ipblr", size) in found and ("bdqn", size) in found:
             x, y = (
-                np.array([r["budget"] + 1 if t is None else t for t in r["times"]], float)
+                np.array(
+                    [r["budget"] + 1 if t is None else t for t in r["times"]], float
+                )
                 for r in (found[("ipblr", size)], found[("bdqn", size)])
             )
             rows.append({"size": size, **compare(x, y, lower_is_better=True)})
@@ -208,20 +241,29 @@ def figure(found):
         if not sizes:
             continue
         scored = [
-            [found[(agent, s)]["budget"] if t is None else t for t in found[(agent, s)]["times"]]
+            [
+                found[(agent, s)]["budget"] if t is None else t
+                for t in found[(agent, s)]["times"]
+            ]
             for s in sizes
         ]
         median = [np.median(v) for v in scored]
         (line,) = ax.plot(sizes, median, marker="o", label=agent)
         ax.fill_between(
-            sizes, [np.percentile(v, 25) for v in scored], [np.percentile(v, 75) for v in scored],
-            color=line.get_color(), alpha=0.2, lw=0,
+            sizes,
+            [np.percentile(v, 25) for v in scored],
+            [np.percentile(v, 75) for v in scored],
+            color=line.get_color(),
+            alpha=0.2,
+            lw=0,
         )
     grid = np.arange(min(SIZES), max(SIZES) + 1)
     ax.plot(grid, 2.0**grid, "k--", alpha=0.4, label="2^N")
     ax.axhline(EPISODES, color="gray", lw=0.8, label="budget (unsolved)")
     ax.set(
-        yscale="log", ylim=(1, EPISODES * 3), xlabel="DeepSea size N",
+        yscale="log",
+        ylim=(1, EPISODES * 3),
+        xlabel="DeepSea size N",
         ylabel=f"episodes until < {BAD_FRACTION:.0%} bad episodes",
         title="DeepSea learning time (median, 25-75% over seeds)",
     )
@@ -273,8 +315,10 @@ def write_report(root: Path) -> Path:
         ]
         outcomes = [r["outcome"] for r in rows]
         verdict = (
-            "helps" if outcomes.count("better") > outcomes.count("worse")
-            else "hurts" if outcomes.count("worse") > outcomes.count("better")
+            "helps"
+            if outcomes.count("better") > outcomes.count("worse")
+            else "hurts"
+            if outcomes.count("worse") > outcomes.count("better")
             else "makes no measurable difference"
         )
         lines += [

@@ -20,12 +20,11 @@ The protocol (the reproduction issue's fairness rules):
 from __future__ import annotations
 
 import dataclasses
-import json
+import fnmatch
 import os
 import signal
 import subprocess
 import sys
-import fnmatch
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -225,33 +224,78 @@ def cells(
                     blr_size=REFERENCE_ROWS * blr_size,
                     **best["bdqn"],
                 ),
-                _cell(figure, f"{env}-noisynet", env, "noisynet", protocol, **best["noisynet"]),
+                _cell(
+                    figure,
+                    f"{env}-noisynet",
+                    env,
+                    "noisynet",
+                    protocol,
+                    **best["noisynet"],
+                ),
                 _cell(figure, f"{env}-dqn", env, "dqn", protocol, **best["dqn"]),
             ]
         elif figure == "ablation":  # the other two corners are Figure 2's ipblr, bdqn
             beta = best["bdqn"]["beta"]
             out += [
-                _cell(figure, f"{env}-informative-fixed", env, "ipblr", protocol,
-                      sigma=sigma, beta_rule="fixed", beta=beta),
-                _cell(figure, f"{env}-zero-adaptive", env, "ipblr", protocol,
-                      sigma=sigma, prior="zero"),
+                _cell(
+                    figure,
+                    f"{env}-informative-fixed",
+                    env,
+                    "ipblr",
+                    protocol,
+                    sigma=sigma,
+                    beta_rule="fixed",
+                    beta=beta,
+                ),
+                _cell(
+                    figure,
+                    f"{env}-zero-adaptive",
+                    env,
+                    "ipblr",
+                    protocol,
+                    sigma=sigma,
+                    prior="zero",
+                ),
             ]
         elif figure == "fig4a":  # beta 100 is the ablation's, adaptive Figure 2's
             betas = [b for b in FIG4A_BETAS if b != best["bdqn"]["beta"]]
             out.append(
-                _cell(figure, f"{env}-ipblr-fixed", env, "ipblr", protocol,
-                      sigma=sigma, beta_rule="fixed", beta=betas)
+                _cell(
+                    figure,
+                    f"{env}-ipblr-fixed",
+                    env,
+                    "ipblr",
+                    protocol,
+                    sigma=sigma,
+                    beta_rule="fixed",
+                    beta=betas,
+                )
             )
         elif figure == "target":
             out += [
-                _cell(figure, f"{env}-{agent}-period{TARGET_PERIOD}", env, agent,
-                      protocol, target_period=TARGET_PERIOD, **best[agent])
+                _cell(
+                    figure,
+                    f"{env}-{agent}-period{TARGET_PERIOD}",
+                    env,
+                    agent,
+                    protocol,
+                    target_period=TARGET_PERIOD,
+                    **best[agent],
+                )
                 for agent in ("dqn", "noisynet")
             ]
         elif figure == "fig3":  # 256/tanh is Figure 2's ipblr (its first 5 seeds)
             out += [
-                _cell(figure, f"{env}-ipblr-D{dim}-{act}", env, "ipblr", protocol,
-                      sigma=sigma, feature_dim=dim, activation=act)
+                _cell(
+                    figure,
+                    f"{env}-ipblr-D{dim}-{act}",
+                    env,
+                    "ipblr",
+                    protocol,
+                    sigma=sigma,
+                    feature_dim=dim,
+                    activation=act,
+                )
                 for dim in FIG3_DIMS
                 for act in FIG3_ACTIVATIONS
                 if (dim, act) != (256, "tanh")
@@ -288,7 +332,9 @@ def parse(
     for word in passed:
         name = word.partition("=")[0].strip()
         if name in RESERVED:
-            raise ValueError(f"{name} is set by the figure ({figure}); it cannot be passed")
+            raise ValueError(
+                f"{name} is set by the figure ({figure}); it cannot be passed"
+            )
     values = args.parse_words(own, OPTION_KEYS)
     for name in ("envs", "cells"):
         if name in values:
@@ -311,7 +357,9 @@ def extensions(todo: Sequence[Cell], root: Path) -> list[Cell]:
         if (cell.figure, cell.name) in flagged:
             words = dict(w.partition("=")[::2] for w in cell.words)
             more = with_overrides(cell, {"first_seed": int(words["seeds"])})
-            out.append(dataclasses.replace(more, name=cell.name + reproduction.EXTENSION))
+            out.append(
+                dataclasses.replace(more, name=cell.name + reproduction.EXTENSION)
+            )
     return out
 
 
@@ -368,7 +416,9 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
         ]
         if options.cells is not None:
             todo = [
-                c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
+                c
+                for c in todo
+                if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
             ]
             if not todo:
                 raise ValueError(
@@ -384,7 +434,9 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     states = [status(p) for p in plans]
-    bad = [(c, s) for c, s in zip(todo, states, strict=True) if s.startswith("unusable")]
+    bad = [
+        (c, s) for c, s in zip(todo, states, strict=True) if s.startswith("unusable")
+    ]
     if bad:
         cell, state = bad[0]
         print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
@@ -411,7 +463,10 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
                     forward.stopped = True
             forward.child = None
             if code != 0:
-                print(f"{cell.figure}/{cell.name} exited {code}; rerun to go on", file=sys.stderr)
+                print(
+                    f"{cell.figure}/{cell.name} exited {code}; rerun to go on",
+                    file=sys.stderr,
+                )
                 return code
     return 143 if forward.stopped else 0
 

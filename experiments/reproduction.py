@@ -24,9 +24,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -114,7 +113,9 @@ def _load_folder(out: Path, series: Series) -> Data | None:
             f"{out}: {len(matches)} points match {dict(series.select)} (expected 1)"
         )
     point = matches[0]
-    prefix = f"run{point['run']}/" if f"run{point['run']}/episode_count" in arrays else ""
+    prefix = (
+        f"run{point['run']}/" if f"run{point['run']}/episode_count" in arrays else ""
+    )
     h = point["point"]
     counts = arrays[prefix + "episode_count"][h]
     take = int(counts.min())  # every seed's first episodes (all, at the episode budget)
@@ -125,7 +126,8 @@ def _load_folder(out: Path, series: Series) -> Data | None:
         end_steps=arrays[prefix + "episode_end_step"][h, :, :take],
         block_step=arrays[prefix + "block_step"],
         head={
-            k: arrays[prefix + k][h] for k in ("beta", "mse_prior", "mse_first", "mse_last")
+            k: arrays[prefix + k][h]
+            for k in ("beta", "mse_prior", "mse_first", "mse_last")
         },
         wall_s=sum(r["compile_s"] + r["run_s"] for r in summary["runs"]),
     )
@@ -143,8 +145,12 @@ def load(root: Path, series: Series) -> Data | None:
         blocks = min(len(data.block_step), len(more.block_step))
         data = Data(
             series=series,
-            returns=np.concatenate([data.returns[:, :episodes], more.returns[:, :episodes]]),
-            lengths=np.concatenate([data.lengths[:, :episodes], more.lengths[:, :episodes]]),
+            returns=np.concatenate(
+                [data.returns[:, :episodes], more.returns[:, :episodes]]
+            ),
+            lengths=np.concatenate(
+                [data.lengths[:, :episodes], more.lengths[:, :episodes]]
+            ),
             end_steps=np.concatenate(
                 [data.end_steps[:, :episodes], more.end_steps[:, :episodes]]
             ),
@@ -187,7 +193,9 @@ def undecided(root: Path) -> set[tuple[str, str]]:
 
 def series_of(root: Path, envs: Sequence[str] = paper.ENVS) -> dict[str, list[Series]]:
     """Every figure's series, with the tuned values read from the tuning folders."""
-    out: dict[str, list[Series]] = {k: [] for k in ("fig2", "ablation", "fig4a", "target", "fig3")}
+    out: dict[str, list[Series]] = {
+        k: [] for k in ("fig2", "ablation", "fig4a", "target", "fig3")
+    }
     for env in envs:
         try:
             best = {agent: paper.tuned(root, env, agent) for agent in paper.TUNING_GRID}
@@ -220,7 +228,10 @@ def series_of(root: Path, envs: Sequence[str] = paper.ENVS) -> dict[str, list[Se
                     s = dataclasses.replace(fixed, name=f"ipblr beta={beta:g}")
                 else:
                     s = Series(
-                        f"ipblr beta={beta:g}", env, "fig4a", f"{env}-ipblr-fixed",
+                        f"ipblr beta={beta:g}",
+                        env,
+                        "fig4a",
+                        f"{env}-ipblr-fixed",
                         {"beta": beta},
                     )
                 out["fig4a"].append(s)
@@ -230,8 +241,15 @@ def series_of(root: Path, envs: Sequence[str] = paper.ENVS) -> dict[str, list[Se
             for agent in ("dqn", "noisynet"):
                 period = f"{env}-{agent}-period{paper.TARGET_PERIOD}"
                 out["target"] += [
-                    Series(f"{agent}, copy at episode ends", env, "fig2", f"{env}-{agent}"),
-                    Series(f"{agent}, copy every {paper.TARGET_PERIOD} steps", env, "target", period),
+                    Series(
+                        f"{agent}, copy at episode ends", env, "fig2", f"{env}-{agent}"
+                    ),
+                    Series(
+                        f"{agent}, copy every {paper.TARGET_PERIOD} steps",
+                        env,
+                        "target",
+                        period,
+                    ),
                 ]
         if env in paper.FIG3_ENVS:
             for dim in paper.FIG3_DIMS:
@@ -239,7 +257,9 @@ def series_of(root: Path, envs: Sequence[str] = paper.ENVS) -> dict[str, list[Se
                     name = f"D={dim} {act}"
                     if (dim, act) == (256, "tanh"):
                         seeds = paper.PROTOCOL["fig3"]["seeds"]
-                        out["fig3"].append(dataclasses.replace(ipblr, name=name, seeds=seeds))
+                        out["fig3"].append(
+                            dataclasses.replace(ipblr, name=name, seeds=seeds)
+                        )
                     else:
                         cell = f"{env}-ipblr-D{dim}-{act}"
                         out["fig3"].append(Series(name, env, "fig3", cell))
@@ -304,7 +324,9 @@ def normalised_aggregate(
     }
 
 
-def random_policy_return(env_id: str, max_steps: int, episodes=RANDOM_EPISODES) -> float:
+def random_policy_return(
+    env_id: str, max_steps: int, episodes=RANDOM_EPISODES
+) -> float:
     """Mean return of the uniform random policy (fixed key), on device."""
     import jax
     import jax.numpy as jnp
@@ -403,11 +425,21 @@ def plot_curves(ax, items: Sequence[Data], smooth: int = 20, by: str = "episode"
         else:
             last = int(data.end_steps[:, -1].min())
             x = np.linspace(int(data.end_steps[:, 0].max()), last, 200)
-            y = np.stack([np.interp(x, e, s) for e, s in zip(data.end_steps, smoothed)])
+            y = np.stack(
+                [
+                    np.interp(x, e, s)
+                    for e, s in zip(data.end_steps, smoothed, strict=True)
+                ]
+            )
         low, high = _band(y)
-        (line,) = ax.plot(x, y.mean(axis=0), lw=1.3, label=f"{data.series.name} (n={data.seeds})")
+        (line,) = ax.plot(
+            x, y.mean(axis=0), lw=1.3, label=f"{data.series.name} (n={data.seeds})"
+        )
         ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15, lw=0)
-    ax.set(xlabel="episode" if by == "episode" else "env steps", ylabel=f"return ({smooth}-episode mean)")
+    ax.set(
+        xlabel="episode" if by == "episode" else "env steps",
+        ylabel=f"return ({smooth}-episode mean)",
+    )
     ax.grid(alpha=0.3)
 
 
@@ -419,7 +451,9 @@ def figure_curves(
 
     envs = list(dict.fromkeys(s.env for s in series))
     cols = 2 if both_axes else 1
-    fig, axes = plt.subplots(len(envs), cols, figsize=(6 * cols, 3.6 * len(envs)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(envs), cols, figsize=(6 * cols, 3.6 * len(envs)), squeeze=False
+    )
     for row, env in enumerate(envs):
         items = [data[key(s)] for s in series if s.env == env and key(s) in data]
         for col, by in enumerate(("episode", "step")[:cols]):
@@ -437,8 +471,10 @@ def figure_fig3(data: Mapping[str, Data], series: Sequence[Series]):
     from matplotlib import pyplot as plt
 
     envs = list(dict.fromkeys(s.env for s in series))
-    fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(6 * max(len(envs), 1), 4), squeeze=False)
-    for ax, env in zip(axes[0], envs):
+    fig, axes = plt.subplots(
+        1, max(len(envs), 1), figsize=(6 * max(len(envs), 1), 4), squeeze=False
+    )
+    for ax, env in zip(axes[0], envs, strict=False):
         for act in paper.FIG3_ACTIVATIONS:
             dims, means, lows, highs = [], [], [], []
             for dim in paper.FIG3_DIMS:
@@ -452,7 +488,9 @@ def figure_fig3(data: Mapping[str, Data], series: Sequence[Series]):
             if dims:
                 err = [np.subtract(means, lows), np.subtract(highs, means)]
                 ax.errorbar(dims, means, yerr=err, marker="o", capsize=3, label=act)
-        ax.set(xscale="log", xlabel="feature dim (Omega)", ylabel="final_return", title=env)
+        ax.set(
+            xscale="log", xlabel="feature dim (Omega)", ylabel="final_return", title=env
+        )
         ax.grid(alpha=0.3)
         if ax.lines:
             ax.legend(fontsize="small")
@@ -466,19 +504,38 @@ def figure_head(data: Mapping[str, Data], series: Sequence[Series]):
     from matplotlib import pyplot as plt
 
     items = [data[key(s)] for s in series if s.name == "ipblr" and key(s) in data]
-    fig, axes = plt.subplots(2, max(len(items), 1), figsize=(5 * max(len(items), 1), 7), squeeze=False)
+    fig, axes = plt.subplots(
+        2, max(len(items), 1), figsize=(5 * max(len(items), 1), 7), squeeze=False
+    )
     for col, d in enumerate(items):
         x = d.block_step[: d.head["beta"].shape[1]]
         beta = d.head["beta"]
         axes[0, col].plot(x, np.median(beta, axis=0), color="k", label="median")
         axes[0, col].fill_between(
-            x, np.percentile(beta, 25, axis=0), np.percentile(beta, 75, axis=0),
-            alpha=0.25, color="k", lw=0, label="25-75%",
+            x,
+            np.percentile(beta, 25, axis=0),
+            np.percentile(beta, 75, axis=0),
+            alpha=0.25,
+            color="k",
+            lw=0,
+            label="25-75%",
         )
-        axes[0, col].set(yscale="log", xlabel="env steps", ylabel="beta", title=f"{d.series.env}: beta (4b)")
+        axes[0, col].set(
+            yscale="log",
+            xlabel="env steps",
+            ylabel="beta",
+            title=f"{d.series.env}: beta (4b)",
+        )
         for name in ("mse_prior", "mse_first", "mse_last"):
-            axes[1, col].plot(x, np.median(d.head[name], axis=0), label=name.removeprefix("mse_"))
-        axes[1, col].set(yscale="log", xlabel="env steps", ylabel="MSE (median over seeds)", title=f"{d.series.env}: MSE (4c)")
+            axes[1, col].plot(
+                x, np.median(d.head[name], axis=0), label=name.removeprefix("mse_")
+            )
+        axes[1, col].set(
+            yscale="log",
+            xlabel="env steps",
+            ylabel="MSE (median over seeds)",
+            title=f"{d.series.env}: MSE (4c)",
+        )
         for ax in axes[:, col]:
             ax.grid(alpha=0.3)
             if ax.lines:
@@ -500,14 +557,20 @@ def _fmt_iv(values: np.ndarray) -> str:
     )
 
 
-def measures_table(data: Mapping[str, Data], series: Sequence[Series], measures) -> list[str]:
+def measures_table(
+    data: Mapping[str, Data], series: Sequence[Series], measures
+) -> list[str]:
     """Mean [95% CI] | IQM [95% CI] of each measure, one row per series."""
-    head = "| env | series | n | " + " | ".join(f"{m} mean [CI] | IQM [CI]" for m in measures)
+    head = "| env | series | n | " + " | ".join(
+        f"{m} mean [CI] | IQM [CI]" for m in measures
+    )
     lines = [head, "|" + "---|" * (3 + 2 * len(measures))]
     for s in series:
         d = data.get(key(s))
         if d is None:
-            lines.append(f"| {s.env} | {s.name} | missing: `{s.figure}/{s.cell}` not finished |")
+            lines.append(
+                f"| {s.env} | {s.name} | missing: `{s.figure}/{s.cell}` not finished |"
+            )
             continue
         cells = " | ".join(_fmt_iv(d.measure(m)) for m in measures)
         lines.append(f"| {s.env} | {s.name} | {d.seeds} | {cells} |")
@@ -515,7 +578,10 @@ def measures_table(data: Mapping[str, Data], series: Sequence[Series], measures)
 
 
 def comparison_table(rows: Sequence[Mapping]) -> list[str]:
-    lines = ["| X | Y | measure | P(X better than Y) [95% CI] | outcome |", "|---|---|---|---|---|"]
+    lines = [
+        "| X | Y | measure | P(X better than Y) [95% CI] | outcome |",
+        "|---|---|---|---|---|",
+    ]
     for r in rows:
         lines.append(
             f"| {r['x']} | {r['y']} | {r['measure']} | {r['poi']:.2f} "
@@ -539,7 +605,9 @@ def _expected(series: Sequence[Series], names: Sequence[str]) -> int:
 
 
 def claim_a(data, fig2, seeds=None):
-    baselines = [n for n in ("bdqn paper", "bdqn tuned", "bdqn reference", "noisynet", "dqn")]
+    baselines = [
+        n for n in ("bdqn paper", "bdqn tuned", "bdqn reference", "noisynet", "dqn")
+    ]
     pairs = [(f"{e}/ipblr", f"{e}/{b}") for e in paper.ENVS for b in baselines]
     rows = comparisons(data, pairs, "final_return", seeds)
     verdict = pair_verdict([r["outcome"] for r in rows])
@@ -568,7 +636,13 @@ def claim_c(data, fig2, seeds=None):
     if len(tuned) < len(paper.ENVS):
         return rows, "pending"
     better, worse = tuned.count("better"), tuned.count("worse")
-    verdict = "holds" if better >= 2 and worse == 0 else "does not hold" if better == 0 else "partly"
+    verdict = (
+        "holds"
+        if better >= 2 and worse == 0
+        else "does not hold"
+        if better == 0
+        else "partly"
+    )
     return rows, verdict
 
 
@@ -580,10 +654,14 @@ def claim_d(data, fig4a, seeds=None):
     stable = pair_verdict([r["outcome"] for r in stab])
     if len(stab) < len(fixed):
         stable = "pending"
-    pairs = [(f"{e}/informative, fixed beta", f"{e}/zero, fixed beta") for e in paper.ENVS]
+    pairs = [
+        (f"{e}/informative, fixed beta", f"{e}/zero, fixed beta") for e in paper.ENVS
+    ]
     speed = comparisons(data, pairs, "auc", seeds)
     cart = [r["outcome"] for r in speed if r["x"].startswith("CartPole/")]
-    faster = ("holds" if cart[0] == "better" else "does not hold") if cart else "pending"
+    faster = (
+        ("holds" if cart[0] == "better" else "does not hold") if cart else "pending"
+    )
     return stab + final + speed, _combine(stable, faster), [stable, faster]
 
 
@@ -621,13 +699,17 @@ def _spread_difference(tanh: Sequence[np.ndarray], relu: Sequence[np.ndarray]):
 
     def spread(groups, resample):
         means = [
-            (g[rng.integers(0, len(g), len(g))] if resample else g).mean() for g in groups
+            (g[rng.integers(0, len(g), len(g))] if resample else g).mean()
+            for g in groups
         ]
         return max(means) - min(means)
 
     point = spread(tanh, False) - spread(relu, False)
     boot = [spread(tanh, True) - spread(relu, True) for _ in range(REPS)]
-    return float(point), [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))]
+    return float(point), [
+        float(np.percentile(boot, 2.5)),
+        float(np.percentile(boot, 97.5)),
+    ]
 
 
 def claim_f(data, fig2, seeds=None):
@@ -639,19 +721,37 @@ def claim_f(data, fig2, seeds=None):
         beta = d.head["beta"][:seeds]
         ratio = beta.max(axis=1) / beta.min(axis=1)
         b = len(d.block_step)
-        at = {f: float(np.median(beta[:, max(int(f * b) - 1, 0)])) for f in (0.1, 0.5, 1.0)}
+        at = {
+            f: float(np.median(beta[:, max(int(f * b) - 1, 0)]))
+            for f in (0.1, 0.5, 1.0)
+        }
         beta_rows.append({"env": env, "ratio": float(np.median(ratio)), "at": at})
-        for name, start in (("first -> last", "mse_first"), ("prior -> last", "mse_prior")):
-            logs = np.log(d.head["mse_last"][:seeds] / d.head[start][:seeds]).mean(axis=1)
+        for name, start in (
+            ("first -> last", "mse_first"),
+            ("prior -> last", "mse_prior"),
+        ):
+            logs = np.log(d.head["mse_last"][:seeds] / d.head[start][:seeds]).mean(
+                axis=1
+            )
             iv = interval(logs, reps=REPS)
-            outcome = "better" if iv["ci95"][1] < 0 else "worse" if iv["ci95"][0] > 0 else "tie"
+            outcome = (
+                "better"
+                if iv["ci95"][1] < 0
+                else "worse"
+                if iv["ci95"][0] > 0
+                else "tie"
+            )
             mse_rows.append({"env": env, "step": name, **iv, "outcome": outcome})
     if len(beta_rows) < len(paper.ENVS):
         return beta_rows, mse_rows, "pending", ["pending", "pending"]
-    dynamic = "holds" if all(r["ratio"] >= 2 for r in beta_rows) else (
-        "does not hold" if all(r["ratio"] < 2 for r in beta_rows) else "partly"
+    dynamic = (
+        "holds"
+        if all(r["ratio"] >= 2 for r in beta_rows)
+        else ("does not hold" if all(r["ratio"] < 2 for r in beta_rows) else "partly")
     )
-    reduces = pair_verdict([r["outcome"] for r in mse_rows if r["step"] == "first -> last"])
+    reduces = pair_verdict(
+        [r["outcome"] for r in mse_rows if r["step"] == "first -> last"]
+    )
     return beta_rows, mse_rows, _combine(dynamic, reduces), [dynamic, reduces]
 
 
@@ -713,12 +813,18 @@ def _normalisers(root: Path, data) -> dict[str, tuple[float, float]]:
         config = folder.read_json(root / "fig2" / f"{env}-ipblr" / folder.CONFIG)
         static = config["runs"][0]["static"]
         limit = static["max_steps_in_episode"]
-        out[env] = (random_policy_return(static["env_id"], limit), env_maximum(static["env_id"], limit))
+        out[env] = (
+            random_policy_return(static["env_id"], limit),
+            env_maximum(static["env_id"], limit),
+        )
     return out
 
 
 def _wall_times(root: Path) -> list[str]:
-    lines = ["| figure | cells finished | wall time (compile + run, this machine) |", "|---|---|---|"]
+    lines = [
+        "| figure | cells finished | wall time (compile + run, this machine) |",
+        "|---|---|---|",
+    ]
     for figure in paper.FIGURES:
         cells = []
         for env in paper.ENVS:  # the envs whose tuning is there
@@ -732,12 +838,17 @@ def _wall_times(root: Path) -> list[str]:
             for c in done
             for r in folder.read_json(c.out(root) / folder.SUMMARY)["runs"]
         )
-        lines.append(f"| {figure} | {len(done)} / {len(cells)} | {seconds / 60:.0f} min |")
+        lines.append(
+            f"| {figure} | {len(done)} / {len(cells)} | {seconds / 60:.0f} min |"
+        )
     return lines
 
 
 def _tuning_table(root: Path) -> list[str]:
-    lines = ["| env | agent | configurations (final_return mean over 3 tuning seeds) | chosen |", "|---|---|---|---|"]
+    lines = [
+        "| env | agent | configurations (final_return mean over 3 tuning seeds) | chosen |",
+        "|---|---|---|---|",
+    ]
     for env in paper.ENVS:
         for agent in paper.TUNING_GRID:
             out = root / "tuning" / f"{env}-{agent}"
@@ -825,7 +936,10 @@ def build_report(root: Path) -> str:
 
     def record(claim: str, full: str, five: str):
         verdicts.append((claim, full, five))
-        return [f"**Verdict: {full}** (the first {FIRST_SEEDS} seeds alone: {five}).", ""]
+        return [
+            f"**Verdict: {full}** (the first {FIRST_SEEDS} seeds alone: {five}).",
+            "",
+        ]
 
     # (a)
     rows, verdict = claim_a(data, fig2)
@@ -840,7 +954,11 @@ def build_report(root: Path) -> str:
     ]
     agg_lines = []
     for name in dict.fromkeys(s.name for s in fig2):
-        scores = {e: data[f"{e}/{name}"].measure("final_return") for e in norm if f"{e}/{name}" in data}
+        scores = {
+            e: data[f"{e}/{name}"].measure("final_return")
+            for e in norm
+            if f"{e}/{name}" in data
+        }
         if len(scores) == len(paper.ENVS):
             a = normalised_aggregate(scores, norm)
             agg_lines.append(
@@ -924,8 +1042,15 @@ def build_report(root: Path) -> str:
             "final_return",
         )
     if abl_rows:
-        L += ["Which component matters (final_return):", "", *comparison_table(abl_rows), ""]
-    L += record("(d) adaptive beta stabler; informative prior faster at beta 100", verdict, five)
+        L += [
+            "Which component matters (final_return):",
+            "",
+            *comparison_table(abl_rows),
+            "",
+        ]
+    L += record(
+        "(d) adaptive beta stabler; informative prior faster at beta 100", verdict, five
+    )
 
     # (e)
     rows, spreads, verdict, parts = claim_e(data, fig3)
@@ -943,7 +1068,10 @@ def build_report(root: Path) -> str:
         "",
         "| env | spread(tanh) - spread(relu) of mean final_return [95% CI] | relu less sensitive |",
         "|---|---|---|",
-        *[f"| {r['env']} | {r['diff']:.1f} [{r['ci'][0]:.1f}, {r['ci'][1]:.1f}] | {r['outcome']} |" for r in spreads],
+        *[
+            f"| {r['env']} | {r['diff']:.1f} [{r['ci'][0]:.1f}, {r['ci'][1]:.1f}] | {r['outcome']} |"
+            for r in spreads
+        ],
         "",
         f"Dim matters: {parts[0]}; ReLU less sensitive: {parts[1]}. Figure 3 runs 5 seeds",
         "(the 256/tanh cell is Figure 2's ipblr, its first 5 seeds), so the 5-seed verdict",
@@ -990,7 +1118,7 @@ def build_report(root: Path) -> str:
         "",
         "## Where our reading of the paper could change a verdict",
         "",
-        "See the README's \"Deviations from the paper\". The ones that bear on the claims:",
+        'See the README\'s "Deviations from the paper". The ones that bear on the claims:',
         "- eq (16) is read with the predictive covariance at the training inputs; another",
         "  reading moves the adaptive beta, so (d) and (f) depend on it;",
         "- the head is refit every 2000 env steps on M = 1000 uniform rows (Algorithm 1",

@@ -71,7 +71,12 @@ class RunSpec:
         if self.steps is None:
             steps = self.episodes * self.static.max_steps_in_episode
             object.__setattr__(self, "steps", steps)
-        for name, low in (("seeds", 1), ("seed", 0), ("first_seed", 0), ("episodes", 0)):
+        for name, low in (
+            ("seeds", 1),
+            ("seed", 0),
+            ("first_seed", 0),
+            ("episodes", 0),
+        ):
             if getattr(self, name) < low:
                 raise ValueError(
                     f"{name} must be an integer >= {low}, got {getattr(self, name)}"
@@ -243,8 +248,10 @@ class Run:
         if self.chunks_done >= self.spec.num_chunks:
             return True
         solve = self.spec.solve_return
-        if solve is not None and self.chunks_done and self.history.all_solved(
-            self.num_points, solve
+        if (
+            solve is not None
+            and self.chunks_done
+            and self.history.all_solved(self.num_points, solve)
         ):
             return True  # looked at chunk ends, after at least one chunk
         if self.spec.episodes:

@@ -58,7 +58,12 @@ def main(which: str = "all") -> None:
     if which in ("all", "paper"):
         make("paper", "experiments.paper", [(f,) for f in FIGURES], [*SCALE, *TINY])
     if which in ("all", "deepsea"):
-        make("deepsea", "experiments.deepsea", DEEPSEA_RUNS, [*DEEPSEA_SCALE, *DEEPSEA_TINY])
+        make(
+            "deepsea",
+            "experiments.deepsea",
+            DEEPSEA_RUNS,
+            [*DEEPSEA_SCALE, *DEEPSEA_TINY],
+        )
 
 
 if __name__ == "__main__":

@@ -407,7 +407,9 @@ def test_benchmark_plans_one_run_per_agent():
 
 def test_scaling_table_times_each_point_count(monkeypatch, capsys):
     monkeypatch.setattr(bench, "SCALE_POINTS", (1, 3))
-    words = [w for w in with_args("scale=true", "steps=600") if not w.startswith("seeds")]
+    words = [
+        w for w in with_args("scale=true", "steps=600") if not w.startswith("seeds")
+    ]
     assert bench.main(words) == 0
     report = json.loads(capsys.readouterr().out.splitlines()[-1])
     rows = report["scale"]["ipblr"]

@@ -126,8 +126,15 @@ def test_learning_time_is_bsuites_rule_by_hand():
 
 
 PROBE = dict(
-    hidden=8, feature_dim=8, buffer_size=512, batch_size=16, blr_size=32,
-    warmup=32, blr_every=32, eval_episodes=1, max_steps_in_episode=4,
+    hidden=8,
+    feature_dim=8,
+    buffer_size=512,
+    batch_size=16,
+    blr_size=32,
+    warmup=32,
+    blr_every=32,
+    eval_episodes=1,
+    max_steps_in_episode=4,
 )
 
 
@@ -137,8 +144,16 @@ def test_a_run_stops_once_every_seed_has_solved(solve_return, stops_early):
     the run stops at the first chunk end; a threshold no return reaches runs the
     whole budget (4 chunks)."""
     static = StaticConfig(env_id="Probe-OneStep", agent="dqn", **PROBE)
-    spec = RunSpec(static, (HParams(),), seeds=2, steps=32 * 21, episodes=0,
-                   solve_return=solve_return, eval_every=10**9, chunk_blocks=5)
+    spec = RunSpec(
+        static,
+        (HParams(),),
+        seeds=2,
+        steps=32 * 21,
+        episodes=0,
+        solve_return=solve_return,
+        eval_every=10**9,
+        chunk_blocks=5,
+    )
     assert spec.num_chunks == 4
     run = Run(spec)
     metrics = run.run()

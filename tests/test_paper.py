@@ -57,7 +57,9 @@ def test_grid_follows_the_protocol(paper_root):
     tuning = paper.cells("tuning", paper_root, ["CartPole"])
     assert [c.name for c in tuning] == [f"CartPole-{a}" for a in paper.TUNING_GRID]
     assert all("seed=0" in c.words and "episodes=300" in c.words for c in tuning)
-    fig2 = {c.name: c for c in paper.cells("fig2", paper_root, ["CartPole"], blr_size=32)}
+    fig2 = {
+        c.name: c for c in paper.cells("fig2", paper_root, ["CartPole"], blr_size=32)
+    }
     assert list(fig2) == [
         "CartPole-ipblr",
         "CartPole-bdqn",
@@ -81,17 +83,27 @@ def test_grid_follows_the_protocol(paper_root):
     sigma = best("ipblr", "sigma")
     assert f"sigma={sigma:g}" in fig2["CartPole-ipblr"].words
     bdqn = sorted({sigma, best("bdqn", "sigma")})
-    listed = "sigma=[" + ",".join(f"{s:g}" for s in bdqn) + "]" if len(bdqn) > 1 else f"sigma={sigma:g}"
+    listed = (
+        "sigma=[" + ",".join(f"{s:g}" for s in bdqn) + "]"
+        if len(bdqn) > 1
+        else f"sigma={sigma:g}"
+    )
     assert listed in fig2["CartPole-bdqn"].words  # the paper form and the tuned form
     reference = fig2["CartPole-bdqn-reference"].words
-    assert "blr_size=320" in reference and f"sigma={best('bdqn', 'sigma'):g}" in reference
+    assert (
+        "blr_size=320" in reference and f"sigma={best('bdqn', 'sigma'):g}" in reference
+    )
     noisy = best("noisynet", "noisy_sigma_0")
     assert f"noisy_sigma_0={noisy:g}" in fig2["CartPole-noisynet"].words
     fig4a = paper.cells("fig4a", paper_root)
     assert "beta=[0.1,1,10000]" in fig4a[0].words  # 100 is the ablation's cell
     fig3 = paper.cells("fig3", paper_root, ["CartPole"])
     assert len(fig3) == 7 and all("seeds=5" in c.words for c in fig3)
-    every = [c.out(paper_root) for f in paper.FIGURES for c in paper.cells(f, paper_root, ["CartPole"])]
+    every = [
+        c.out(paper_root)
+        for f in paper.FIGURES
+        for c in paper.cells(f, paper_root, ["CartPole"])
+    ]
     assert len(every) == len(set(every))
 
 
@@ -100,7 +112,9 @@ def test_cells_ran_at_their_seed_count_and_config(paper_root):
         for cell in paper.cells(figure, paper_root, ["CartPole"], blr_size=32):
             out = cell.out(paper_root)
             summary = json.loads((out / "summary.json").read_text())
-            assert all(len(p["per_seed"]["final_return"]) == 2 for p in summary["points"])
+            assert all(
+                len(p["per_seed"]["final_return"]) == 2 for p in summary["points"]
+            )
             config = json.loads((out / "config.json").read_text())
             static = config["runs"][0]["static"]
             assert static["hidden"] == 8 and static["max_steps_in_episode"] == 16
@@ -134,7 +148,10 @@ def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
     [
         (["fig9"], "unknown figure 'fig9'; one of: tuning, fig2"),
         (["fig2", "agent=dqn"], "agent is set by the figure (fig2)"),
-        (["fig2", "envs=[Pong]"], "fig2 runs on Acrobot, CartPole, MountainCar; not on Pong"),
+        (
+            ["fig2", "envs=[Pong]"],
+            "fig2 runs on Acrobot, CartPole, MountainCar; not on Pong",
+        ),
         (["fig2", "sigmaa=1"], "unknown key 'sigmaa'"),
         (["fig2"], "no finished tuning run in"),
     ],
@@ -156,7 +173,11 @@ def test_report_on_the_fixture(paper_root, monkeypatch):
     rows = [line for line in verdicts.splitlines() if line.startswith("| (")]
     assert len(rows) == 6
     # CartPole alone: the claims over several envs stay pending
-    assert all("pending" in row for row in rows if row.startswith(("| (a)", "| (b)", "| (c)", "| (e)", "| (f)")))
+    assert all(
+        "pending" in row
+        for row in rows
+        if row.startswith(("| (a)", "| (b)", "| (c)", "| (e)", "| (f)"))
+    )
     for name in reproduction.FIGURE_TITLES:
         assert (paper_root / "figures" / f"{name}.png").stat().st_size > 1000
     assert "| CartPole | ipblr | 2 |" in text  # the series' seed count, from metrics
@@ -166,7 +187,13 @@ def test_measures_against_a_hand_computation():
     returns = np.stack([np.arange(300.0), np.r_[np.full(150, 10.0), np.full(150, 4.0)]])
     series = reproduction.Series("x", "CartPole", "fig2", "x")
     data = reproduction.Data(
-        series, returns, None, np.cumsum(np.ones_like(returns), axis=1), np.zeros(1), {}, 0.0
+        series,
+        returns,
+        None,
+        np.cumsum(np.ones_like(returns), axis=1),
+        np.zeros(1),
+        {},
+        0.0,
     )
     np.testing.assert_allclose(data.measure("final_return"), [249.5, 4.0])
     np.testing.assert_allclose(data.measure("jumpstart"), [49.5, 10.0])
@@ -199,9 +226,9 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
     """Executes the notebook on the fixtures in a fresh kernel."""
     builder = _builder()
     stored = nbformat.read(ROOT / "notebooks" / "reproduction.ipynb", as_version=4)
-    assert [c.source for c in stored.cells] == [c.source for c in builder.build().cells], (
-        "notebook out of date: run python notebooks/build_reproduction.py"
-    )
+    assert [c.source for c in stored.cells] == [
+        c.source for c in builder.build().cells
+    ], "notebook out of date: run python notebooks/build_reproduction.py"
     nb = builder.execute(
         builder.build(), ROOT / "notebooks", results=paper_root, deepsea=deepsea_root
     )
@@ -211,15 +238,18 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
     for name in [*reproduction.FIGURE_TITLES, "deepsea"]:
         assert f"DREW {name}" in text
     assert "8 finished (agent, size) cells" in text  # N = 10, 14 x 4 agents
-    images = sum("image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", []))
+    images = sum(
+        "image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", [])
+    )
     assert images == len(reproduction.FIGURE_TITLES) + 1
     assert os.environ.get("IPBLR_RESULTS") is None
 
 
 # --------------------------------------------------------------------------- DeepSea
 
-from experiments import deepsea  # noqa: E402
 from make_paper_fixture import DEEPSEA_RUNS, DEEPSEA_SCALE, DEEPSEA_TINY  # noqa: E402
+
+from experiments import deepsea  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +262,13 @@ def deepsea_root(tmp_path_factory) -> Path:
 
 def test_deepsea_fixture_is_what_todays_commands_make(deepsea_root, capsys):
     for run in DEEPSEA_RUNS:
-        words = [*run, f"root={deepsea_root}", *DEEPSEA_SCALE, *DEEPSEA_TINY, "dry_run=true"]
+        words = [
+            *run,
+            f"root={deepsea_root}",
+            *DEEPSEA_SCALE,
+            *DEEPSEA_TINY,
+            "dry_run=true",
+        ]
         assert deepsea.main(words) == 0
         lines = capsys.readouterr().out.splitlines()
         assert lines and all(line.startswith("[finished]") for line in lines)
@@ -243,8 +279,14 @@ def test_deepsea_grid_follows_the_protocol(deepsea_root):
     assert [c.name for c in sizes][:4] == [f"N10-{a}" for a in deepsea.AGENTS]
     assert len(sizes) == len(deepsea.SIZES) * len(deepsea.AGENTS)
     for cell in sizes:
-        assert {"seeds=10", "seed=10000", "episodes=10000", "solve_return=0.5",
-                "buffer_size=10000", "env=DeepSea"} <= set(cell.words)
+        assert {
+            "seeds=10",
+            "seed=10000",
+            "episodes=10000",
+            "solve_return=0.5",
+            "buffer_size=10000",
+            "env=DeepSea",
+        } <= set(cell.words)
     # the tuned point: the lowest mean learning time, unsolved seeds at budget + 1
     out = deepsea_root / "tuning" / "N10-ipblr"
     arrays = np.load(out / "metrics.npz")
@@ -292,7 +334,9 @@ def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
     shutil.copytree(paper_root, root)
     series = reproduction.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
     alone = reproduction.load(root, series)
-    shutil.copytree(root / "fig2" / "CartPole-ipblr", root / "fig2" / "CartPole-ipblr-more")
+    shutil.copytree(
+        root / "fig2" / "CartPole-ipblr", root / "fig2" / "CartPole-ipblr-more"
+    )
     merged = reproduction.load(root, series)
     assert (alone.seeds, merged.seeds) == (2, 4)
     np.testing.assert_array_equal(merged.returns[:2], alone.returns)
@@ -309,5 +353,7 @@ def test_readme_verdicts_are_the_reports():
     report = (ROOT / "results" / "paper" / "REPORT.md").read_text()
     table = report.split("## Verdicts", 1)[1].strip()
     readme = (ROOT / "README.md").read_text()
-    copied = readme.split("<!-- verdicts: copied from results/paper/REPORT.md -->", 1)[1]
+    copied = readme.split("<!-- verdicts: copied from results/paper/REPORT.md -->", 1)[
+        1
+    ]
     assert copied.split("<!-- /verdicts -->", 1)[0].strip() == table
