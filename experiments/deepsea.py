@@ -91,11 +91,7 @@ def tuned(root: Path, agent: str, episodes: int = EPISODES) -> dict[str, float]:
             f"tuning root={root}` first"
         ) from None
     best = min(points, key=lambda p: _score(p["learning_times"], episodes))
-    run = config["runs"][best["run"]]
-    return {
-        name: best["hparams"][name] if name in best["hparams"] else run["static"][name]
-        for name in paper.TUNED_KEYS[agent]
-    }
+    return paper.point_values(best, config, agent)
 
 
 def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell]:

@@ -142,12 +142,19 @@ def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
             f"tuning root={root}` first"
         ) from None
     best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
-    run = config["runs"][best["run"]]
-    values = {}
-    for name in TUNED_KEYS[agent]:
-        source = best["hparams"] if name in best["hparams"] else run["static"]
-        values[name] = source[name]
-    return values
+    return point_values(best, config, agent)
+
+
+def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
+    """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
+    hyperparameters or, for a static key, from its run's config."""
+    run = config["runs"][point["run"]]
+    return {
+        name: point["hparams"][name]
+        if name in point["hparams"]
+        else run["static"][name]
+        for name in TUNED_KEYS[agent]
+    }
 
 
 def tuning_choices(root: Path, envs: Sequence[str]) -> dict[str, dict[str, dict]]:
