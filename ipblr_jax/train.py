@@ -188,7 +188,8 @@ def train_step(
         updates, opt_state = agents.optimizer().update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
     done = jnp.logical_or(terminated, truncated)
-    # Algorithm 1 line 18, per point: theta^- <- theta at every episode end.
+    # Algorithm 1 line 18, per point: theta^- <- theta at every episode end (or on
+    # the static target_period schedule).
     if static.target_period is None:
         copy = done
     else:

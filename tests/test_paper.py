@@ -357,3 +357,18 @@ def test_readme_verdicts_are_the_reports():
         1
     ]
     assert copied.split("<!-- /verdicts -->", 1)[0].strip() == table
+
+
+def test_deepsea_tuning_picks_the_lowest_mean_learning_time(tmp_path, monkeypatch):
+    """The fixture's tiny seeds never solve (all tie), so the pick is pinned here on
+    hand-made learning times: unsolved seeds count as the budget + 1."""
+    out = tmp_path / "tuning" / "N10-ipblr"
+    out.mkdir(parents=True)
+    (out / "config.json").write_text(json.dumps({"runs": [{"static": {}}]}))
+    points = [  # means: 5001 (one unsolved: 10001), 3000, 3500
+        {"run": 0, "hparams": {"sigma": 0.3}, "learning_times": [1, None]},
+        {"run": 0, "hparams": {"sigma": 1.0}, "learning_times": [2000, 4000]},
+        {"run": 0, "hparams": {"sigma": 3.0}, "learning_times": [3000, 4000]},
+    ]
+    monkeypatch.setattr(deepsea, "seed_learning_times", lambda _: points)
+    assert deepsea.tuned(tmp_path, "ipblr", episodes=10000) == {"sigma": 1.0}
