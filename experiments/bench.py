@@ -33,7 +33,11 @@ from ipblr_jax.config import AGENTS  # noqa: E402
 DEFAULT_STEPS = 20_000  # a benchmark's own budget: long enough to time, short to run
 SCALE_POINTS = (1, 2, 5, 10, 20, 50, 100)
 KEYS = {
-    **{k: v for k, v in plan.KEYS.items() if k not in plan.OPTION_KEYS},
+    **{
+        k: v
+        for k, v in plan.KEYS.items()
+        if k not in plan.OPTION_KEYS + plan.PROCESS_KEYS
+    },
     "floor": args.Key(
         "floor",
         args.RUN,

@@ -7,8 +7,14 @@ Files in ``out``:
   ``Run.snapshot()`` and the run's config, replaced atomically after the warm-up and
   after every chunk; once the run is finished, without the replay buffer unless
   ``keep_buffer=true`` (the trained agents stay: :mod:`experiments.trained`);
-* ``metrics.npz``, ``curves.png`` and then ``summary.json``, written once at the end,
-  each atomically. ``summary.json`` is written last: a folder with ``summary.json`` and
+* with ``K > 1`` processes (``jax.distributed``), each process ``I`` saves its own
+  points instead, in ``checkpoint[-run{i}].p{I}of{K}.step{N}.npz`` at env step ``N``.
+  It deletes its older files only once every process has saved step ``N`` (a barrier),
+  so the newest step that every process holds is always whole: a resume takes that
+  one. A finished run's agents are gathered into ``checkpoint[-run{i}].npz`` by
+  process 0, as with one process;
+* ``metrics.npz``, ``curves.png`` and then ``summary.json``, written once at the end
+  by process 0, each atomically. ``summary.json`` is written last: a folder with ``summary.json`` and
   ``config.json`` holds a finished run, and an interrupted run never has one.
 """
 
@@ -19,6 +25,7 @@ import fcntl
 import json
 import math
 import os
+import re
 import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -40,6 +47,42 @@ def checkpoint_path(out: Path, index: int, num_runs: int) -> Path:
     return out / ("checkpoint.npz" if num_runs == 1 else f"checkpoint-run{index}.npz")
 
 
+_SHARD = re.compile(r"\.p(\d+)of(\d+)\.step(\d+)\.npz$")
+
+
+def shard_path(
+    out: Path, index: int, num_runs: int, process: int, processes: int, step: int
+) -> Path:
+    """Process ``process`` of ``processes``'s checkpoint of run ``index`` at ``step``."""
+    stem = checkpoint_path(out, index, num_runs).stem
+    return out / f"{stem}.p{process}of{processes}.step{step}.npz"
+
+
+def shard_files(
+    out: Path, index: int, num_runs: int
+) -> dict[tuple[int, int, int], Path]:
+    """Every per-process checkpoint of run ``index``: ``(process, processes, step)``
+    to its path."""
+    stem = checkpoint_path(out, index, num_runs).stem
+    found = {}
+    for path in out.glob(f"{stem}.p*of*.step*.npz"):
+        match = _SHARD.search(path.name)
+        if match and path.name[: match.start()] == stem:
+            found[tuple(int(v) for v in match.groups())] = path
+    return found
+
+
+def own_shards(
+    out: Path, index: int, num_runs: int, process: int, processes: int
+) -> dict[int, Path]:
+    """This process's checkpoints of run ``index``, by step."""
+    return {
+        step: path
+        for (p, k, step), path in shard_files(out, index, num_runs).items()
+        if (p, k) == (process, processes)
+    }
+
+
 @dataclasses.dataclass(frozen=True)
 class FolderState:
     """What is in ``out`` for this plan, found before anything is written.
@@ -56,13 +99,15 @@ class FolderState:
     start_over: bool
 
 
-def inspect(plan: Plan) -> FolderState:
+def inspect(plan: Plan, processes: int = 1) -> FolderState:
     """Read ``out``; ``ValueError`` (one line) if it holds what this plan can't use.
 
     ``out`` must be a folder we may write, or one we may create. A finished run with
     another config needs ``overwrite=true``; an unfinished one whose checkpoints hold
-    another config (the budget aside) needs ``resume=false``; a corrupt checkpoint is
-    named.
+    another config (the budget aside), or were saved by another number of
+    ``processes``, needs ``resume=false``; a corrupt checkpoint is named. With several
+    processes, process 0 calls this and looks at its own checkpoints; ``resumable``
+    then says only that it has one (the processes agree on the step later).
     """
     out, options = plan.out, plan.options
     check_writable(out)
@@ -97,8 +142,8 @@ def inspect(plan: Plan) -> FolderState:
             )
     resumable = []
     for i, run in enumerate(plan.runs):
-        path = checkpoint_path(out, i, len(plan.runs))
-        if not path.exists():
+        path = _layout_checkpoint(out, i, len(plan.runs), processes)
+        if path is None:
             resumable.append(False)
             continue
         saved = upgrade(load_checkpoint(path)[1])
@@ -112,6 +157,41 @@ def inspect(plan: Plan) -> FolderState:
             )
         resumable.append(True)
     return FolderState(None, tuple(resumable), start_over=False)
+
+
+def newest_common_step(steps_by_process) -> int | None:
+    """The newest step whose checkpoint every process holds (``None``: none is).
+
+    By the save rule (older files go only after a barrier), that step is whole: a
+    step some process lacks was being saved when the run stopped.
+    """
+    common = set.intersection(*(set(steps) for steps in steps_by_process))
+    return max(common) if common else None
+
+
+def _layout_checkpoint(
+    out: Path, index: int, num_runs: int, processes: int
+) -> Path | None:
+    """The newest checkpoint of run ``index`` that process 0 of ``processes`` would
+    resume from; ``ValueError`` if the checkpoints there were saved by another number
+    of processes. The plain checkpoint is a finished run's agents when several
+    processes wrote it (they never keep the buffer); a 1-process checkpoint with its
+    buffer is refused later, by its layout."""
+    plain = checkpoint_path(out, index, num_runs)
+    layouts = {k for (_, k, _) in shard_files(out, index, num_runs)}
+    if plain.exists() and processes == 1:
+        layouts.add(1)
+    others = sorted(layouts - {processes})
+    if others:
+        raise ValueError(
+            f"out {str(out)!r} holds checkpoints saved by {others[0]} process(es), and "
+            f"this command runs {processes}: rerun it with num_processes={others[0]} "
+            "to resume, or pass resume=false to start over"
+        )
+    if plain.exists() or processes == 1:
+        return plain if plain.exists() else None
+    steps = own_shards(out, index, num_runs, 0, processes)
+    return steps[max(steps)] if steps else None
 
 
 def check_writable(out: Path) -> None:

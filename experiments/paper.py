@@ -112,8 +112,10 @@ for _name, _help in field_docs(Options).items():
     OPTION_KEYS[_name] = dataclasses.replace(OPTION_KEYS[_name], help=_help)
 # The cells' own keys are the figure's to set: passing one would break the protocol.
 RESERVED = ("env", "agent", "seed", "out", "resume", "overwrite", "steps")
-PASSED_KEYS = {
-    name: key for name, key in plan_module.KEYS.items() if name not in RESERVED
+PASSED_KEYS = {  # one process per cell: jax.distributed's keys are not passed
+    name: key
+    for name, key in plan_module.KEYS.items()
+    if name not in RESERVED + plan_module.PROCESS_KEYS
 }
 PASSED_KEYS.pop("seeds")
 PASSED_KEYS.pop("episodes")

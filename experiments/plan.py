@@ -37,6 +37,7 @@ from experiments.args import (
 from ipblr_jax import config as config_module
 from ipblr_jax import envs
 from ipblr_jax.config import AGENT_HEAD, HParams, StaticConfig
+from ipblr_jax.distributed import Processes
 from ipblr_jax.runner import RunSpec
 
 BUDGET_KEYS = ("steps", "episodes")  # may change when a run is resumed
@@ -76,6 +77,7 @@ _ALL_KEYS = (
     [k for k in keys_of(StaticConfig, RUN, rename={"env_id": "env"}) if k.name == "env"]
     + keys_of(RunSpec, RUN, skip=("static", "hparams"))
     + keys_of(Options, RUN)
+    + keys_of(Processes, RUN)
     + keys_of(StaticConfig, STATIC, skip=("env_id",))
     + keys_of(HParams, HPARAM)
 )
@@ -83,6 +85,7 @@ KEYS: dict[str, Key] = {key.name: key for key in _ALL_KEYS}
 STATIC_KEYS = tuple(k.name for k in _ALL_KEYS if k.group == STATIC)
 HPARAM_KEYS = tuple(k.name for k in _ALL_KEYS if k.group == HPARAM)
 OPTION_KEYS = tuple(f.name for f in dataclasses.fields(Options))
+PROCESS_KEYS = tuple(f.name for f in dataclasses.fields(Processes))
 SPEC_KEYS = tuple(k.name for k in keys_of(RunSpec, RUN, skip=("static", "hparams")))
 
 
@@ -146,6 +149,7 @@ class Plan:
     env_id: str
     out: Path
     options: Options
+    processes: Processes = Processes()
 
     def config(self) -> dict[str, Any]:
         return {"env_id": self.env_id, "runs": [run.config() for run in self.runs]}
@@ -205,11 +209,17 @@ def parse_plan(argv: Sequence[str]) -> Plan:
     values = parse_words(argv, KEYS)
     env_id, runs = build_runs(values)
     options = Options(**{k: values[k] for k in OPTION_KEYS if k in values})
+    processes = Processes(**{k: values[k] for k in PROCESS_KEYS if k in values})
+    if processes.requested and options.keep_buffer:
+        raise ValueError(
+            "keep_buffer=true needs one process: a run over several processes keeps "
+            "only its trained agents when it finishes"
+        )
     agents = "+".join(dict.fromkeys(run.static.agent for run in runs))
     config = {"env_id": env_id, "runs": [run.config() for run in runs]}
     default_out = RESULTS / f"{env_id}-{agents}-{config_hash(config)}"
     out = Path(options.out) if options.out is not None else default_out
-    return Plan(runs=runs, env_id=env_id, out=out, options=options)
+    return Plan(runs=runs, env_id=env_id, out=out, options=options, processes=processes)
 
 
 def build_runs(values: Mapping[str, Any]) -> tuple[str, tuple[RunPlan, ...]]:
@@ -285,8 +295,9 @@ examples:
   python -m experiments.run env=Acrobot beta_rule=fixed beta=[0.1,1,100]"""
 
 EXIT_CODES = (
-    "exit codes: 0 done, 2 bad input, 3 non-finite loss (checkpoint kept), 130 Ctrl-C, "
-    "143 SIGTERM (the last checkpoint kept: rerun the same command to resume)."
+    "exit codes: 0 done, 2 bad input, 3 non-finite loss (checkpoint kept), 4 another "
+    "process of a multi-process run lost (checkpoints kept), 130 Ctrl-C, 143 SIGTERM "
+    "(the last checkpoint kept: rerun the same command to resume)."
 )
 
 

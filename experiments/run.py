@@ -4,8 +4,8 @@
 at the output folder, open it, train each run, report. ``--help`` lists every key.
 The runs checkpoint after the warm-up and after every chunk; rerunning the same command
 resumes an interrupted run, and prints the summary of a finished one. Exit codes: 0
-done, 2 bad input, 3 non-finite loss, 128 + the signal when stopped (130 Ctrl-C, 143
-SIGTERM).
+done, 2 bad input, 3 non-finite loss, 4 another process of a multi-process run lost,
+128 + the signal when stopped (130 Ctrl-C, 143 SIGTERM).
 """
 
 from __future__ import annotations
@@ -17,12 +17,27 @@ import os
 if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
 
+import sys  # noqa: E402
+
+from ipblr_jax import distributed  # noqa: E402  (imports jax only, not gymnax)
+
+# jax.distributed starts before gymnax is imported: importing gymnax starts XLA.
+if __name__ == "__main__" and not {"-h", "--help"} & set(sys.argv[1:]):
+    try:
+        distributed.initialize(distributed.Processes.from_words(sys.argv[1:]))
+    except ValueError as _error:
+        print(f"error: {_error}", file=sys.stderr)
+        sys.exit(2)
+
+import contextlib  # noqa: E402
 import shlex  # noqa: E402
 import signal  # noqa: E402
-import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import IO  # noqa: E402
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from experiments import folder, plots, report  # noqa: E402
 from experiments.args import HelpRequested  # noqa: E402
@@ -32,6 +47,7 @@ from ipblr_jax.runner import Callbacks, Interrupted, NonFiniteLoss, Run  # noqa:
 
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3
+EXIT_PEER_LOST = 4
 
 
 class UsageError(ValueError):
@@ -106,10 +122,16 @@ class ProgressLine:
 
 class Checkpoints(Callbacks):
     """The command line's hooks of :meth:`Run.run`: a checkpoint at every safe point
-    (the last without the replay buffer, unless ``keep_buffer``), progress, stops."""
+    (the last without the replay buffer, unless ``keep_buffer``), progress, stops.
+
+    With several processes each saves its own points at every safe point but the
+    last (:mod:`experiments.folder`); the last gathers the agents into the plain
+    checkpoint, which process 0 writes.
+    """
 
     def __init__(self, plan: Plan, index: int, progress: ProgressLine, stop):
         self.plan, self.index = plan, index
+        self.process, self.processes = jax.process_index(), jax.process_count()
         self.path = folder.checkpoint_path(plan.out, index, len(plan.runs))
         self.progress_line, self.stop = progress, stop
         self.prefix = f"{plan.runs[index].label}: "
@@ -118,10 +140,43 @@ class Checkpoints(Callbacks):
         self.last_saved: tuple[Path, int] | None = None
 
     def save(self, run: Run) -> None:
+        if self.processes > 1:
+            self._save_shard(run)
+            return
         keep = self.plan.options.keep_buffer or not run.complete
         snapshot = run.snapshot(keep_buffer=keep)
         folder.save_checkpoint(self.path, snapshot, self.plan.runs[self.index])
         self.last_saved = (self.path, run.steps_done)
+
+    def own_shards(self) -> dict[int, Path]:
+        return folder.own_shards(
+            self.plan.out, self.index, len(self.plan.runs), self.process, self.processes
+        )
+
+    def _save_shard(self, run: Run) -> None:
+        run_plan, step = self.plan.runs[self.index], run.steps_done
+        if run.complete:
+            snapshot = run.snapshot(keep_buffer=False, gather=True)  # every process
+            if distributed.is_lead():
+                folder.save_checkpoint(self.path, snapshot, run_plan)
+            path, keep = self.path, set()
+        else:
+            path = folder.shard_path(
+                self.plan.out,
+                self.index,
+                len(self.plan.runs),
+                self.process,
+                self.processes,
+                step,
+            )
+            folder.save_checkpoint(path, run.snapshot(), run_plan)
+            keep = {step}
+        # Older files go only once every process holds this step (folder's rule).
+        distributed.barrier(f"checkpoint run {self.index} step {step} {run.complete}")
+        for old_step, old in self.own_shards().items():
+            if old_step not in keep:
+                old.unlink(missing_ok=True)
+        self.last_saved = (path, step)
 
     def progress(self, run: Run) -> None:
         self.progress_line.update(self.prefix, run)
@@ -130,28 +185,54 @@ class Checkpoints(Callbacks):
         return self.stop.requested()
 
 
+def resume_path(hooks: Checkpoints, resumable: bool) -> Path | None:
+    """The checkpoint this process resumes from, if any.
+
+    One process: the plain checkpoint, if ``resumable``. Several: the plain one if
+    there (a finished run's agents), else this process's file of the newest step that
+    every process holds; its files of other steps are deleted (a step that not every
+    process reached is not whole).
+    """
+    if hooks.processes == 1:
+        return hooks.path if resumable else None
+    if distributed.any_process(hooks.path.exists()):
+        return hooks.path
+    mine = hooks.own_shards()
+    newest = np.full(8, -1, np.int64)  # a few steps are at most ever there
+    steps = sorted(mine)[-len(newest) :]
+    newest[: len(steps)] = steps
+    everyone = distributed.all_values(newest)
+    step = folder.newest_common_step(row[row >= 0].tolist() for row in everyone)
+    for old_step, old in mine.items():
+        if old_step != step:
+            old.unlink(missing_ok=True)
+    return None if step is None else mine[step]
+
+
 def train(hooks: Checkpoints, resumable: bool) -> report.RunResult:
     """The hooks' run of the plan, from its checkpoint if ``resumable``."""
-    import jax
-
     run_plan, message = hooks.plan.runs[hooks.index], hooks.progress_line.message
     run = Run(run_plan.spec)
-    if resumable:
+    path = resume_path(hooks, resumable)
+    if path is not None:
         try:
-            run.restore(folder.load_checkpoint(hooks.path)[0])
+            run.restore(folder.load_checkpoint(path)[0])
         except ValueError as error:
             raise UsageError(
-                f"checkpoint {hooks.path} does not fit this run ({error}); pass "
+                f"checkpoint {path} does not fit this run ({error}); pass "
                 "resume=false to start over"
             ) from None
-        hooks.last_saved = (hooks.path, run.steps_done)
-        message(f"{hooks.prefix}resuming at step {run.steps_done} ({hooks.path.name})")
+        hooks.last_saved = (path, run.steps_done)
+        message(f"{hooks.prefix}resuming at step {run.steps_done} ({path.name})")
     else:
-        devices = jax.local_devices()
+        devices = jax.devices()
+        processes = (
+            f" of {jax.process_count()} processes" if jax.process_count() > 1 else ""
+        )
         message(
             f"{hooks.prefix}{run.num_points} points ({len(run_plan.hparams)} x "
             f"{run_plan.spec.seeds} seeds) on {len(devices)} {devices[0].platform} "
-            f"device(s); compiling and warming up"
+            f"device(s){processes}; compiling and warming up"
         )
     try:
         metrics = run.run(hooks)
@@ -174,28 +255,58 @@ def train(hooks: Checkpoints, resumable: bool) -> report.RunResult:
     return result
 
 
+EXIT_FINISHED = -1  # process 0 found the run finished: every process exits 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         plan = parse_plan(argv)
+        if plan.processes.requested and not jax.distributed.is_initialized():
+            raise ValueError(
+                "coordinator, num_processes, process_id and distributed work only "
+                "with python -m experiments.run (jax.distributed starts before "
+                "anything else)"
+            )
         for run_plan in plan.runs:
             resources.check_memory(run_plan.spec)
-        state = folder.inspect(plan)
     except HelpRequested:
         print(help_text())
         return 0
     except ValueError as error:
         return _fail(error, EXIT_USAGE)
-    if state.finished_summary is not None:
-        print(f"{plan.out} holds this finished run (overwrite=true reruns it):")
-        print(report.format_table(state.finished_summary))
-        return 0
     command = shlex.join(["python", "-m", "experiments.run", *argv])
+    # Process 0 reads and prepares out; every process then goes on, or stops, with it.
+    lock, state, code = contextlib.nullcontext(), None, 0
+    if distributed.is_lead():
+        try:
+            state = folder.inspect(plan, jax.process_count())
+            if state.finished_summary is not None:
+                print(f"{plan.out} holds this finished run (overwrite=true reruns it):")
+                print(report.format_table(state.finished_summary))
+                code = EXIT_FINISHED
+            else:
+                lock = folder.prepare(plan, state, shlex.split(command))
+        except ValueError as error:
+            code = _fail(error, EXIT_USAGE)
     try:
-        lock = folder.prepare(plan, state, shlex.split(command))
-    except ValueError as error:
-        return _fail(error, EXIT_USAGE)
-    progress = ProgressLine()
+        code = distributed.from_lead(code)
+        if code:
+            return max(code, 0)
+        shared = not distributed.any_process(not (plan.out / folder.CONFIG).exists())
+    except distributed.PeerLost as error:
+        return _fail(error, EXIT_PEER_LOST)
+    if not shared:
+        with lock:
+            return _fail(
+                ValueError(
+                    f"out {str(plan.out)!r} is not the same folder on every process: "
+                    "several processes need out on a filesystem they all share"
+                ),
+                EXIT_USAGE,
+            )
+    resumable = state.resumable if state is not None else (False,) * len(plan.runs)
+    progress = ProgressLine(None if distributed.is_lead() else open(os.devnull, "w"))
     hooks = None
     with lock, StopRequests() as stop:
         try:
@@ -203,15 +314,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             results = []
             for i in range(len(plan.runs)):
                 hooks = Checkpoints(plan, i, progress, stop)
-                results.append(train(hooks, state.resumable[i]))
-            summary = report.summarize(plan, results)
-            arrays = report.metrics_arrays(plan.runs, results)
-            curves = plots.plot_curves(plan.runs, results, title=plan.env_id)
-            folder.write_results(plan.out, arrays, curves, summary)
+                results.append(train(hooks, resumable[i]))
+            if distributed.is_lead():
+                summary = report.summarize(plan, results)
+                arrays = report.metrics_arrays(plan.runs, results)
+                curves = plots.plot_curves(plan.runs, results, title=plan.env_id)
+                folder.write_results(plan.out, arrays, curves, summary)
         except UsageError as error:
             return _fail(error, EXIT_USAGE)
         except NonFiniteLoss as error:
             return _fail(error, EXIT_NONFINITE)
+        except distributed.PeerLost as error:
+            return _fail(
+                distributed.PeerLost(
+                    f"{error}; the checkpoints are kept: rerun every process with "
+                    "the same command to resume"
+                ),
+                EXIT_PEER_LOST,
+            )
         except (Interrupted, KeyboardInterrupt):
             progress.end()
             if hooks is None or hooks.last_saved is None:
@@ -222,12 +342,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"interrupted, checkpoint of step {step} saved in {path}; to "
                     f"resume, run the same command: {command}"
                 )
-            print(text, file=sys.stderr)
+            if distributed.is_lead() or stop.signum is not None:
+                print(text, file=sys.stderr)
             return 128 + (stop.signum or signal.SIGINT)
         except OSError as error:
             return _fail(error, 1)
         finally:
             progress.end()
+    if not distributed.is_lead():
+        return 0
     print(f"results in {plan.out}:")
     print(report.format_table(summary))
     return 0

@@ -20,13 +20,15 @@ MEMORY_FACTOR = 4.0
 def memory_estimate(spec) -> dict:
     """What a run needs in device memory, from its config, before anything compiles.
 
-    Per point: the training state by part (:func:`ipblr_jax.train.state_bytes_per_point`)
-    times :data:`MEMORY_FACTOR`, times the points per device; on CPU the devices share
-    the host's memory, so all points count against what the host has available.
+        Per point: the training state by part (:func:`ipblr_jax.train.state_bytes_per_point`)
+        times :data:`MEMORY_FACTOR`, times the points per device; on CPU the devices share
+        the host's memory, so all of this process's points count against what the host has
+    available.
     """
     per_point = state_bytes_per_point(spec.static)
     devices = jax.local_devices()
-    per_device = -(-spec.num_points // len(devices))
+    # The points are sharded over the devices of every process (jax.distributed).
+    per_device = -(-spec.num_points // jax.device_count())
     needed = per_point["total"] * MEMORY_FACTOR * per_device
     platform = devices[0].platform
     if platform == "cpu":

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ipblr_jax import distributed
 from ipblr_jax.agents import AgentState, HeadMetrics
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.history import SHARED, History
@@ -180,14 +181,22 @@ class Run:
         stacked = HParams(
             *(np.asarray(col, np.float32) for col in zip(*rows, strict=True))
         )
-        return jax.device_put(stacked, self.sharding)
+        return jax.tree.map(
+            lambda col: distributed.global_array(col, self.sharding), stacked
+        )
 
     def point_keys(self) -> jax.Array:
         base = jax.random.key(self.spec.seed)
         seed_index = np.arange(self.padded) % self.spec.seeds + self.spec.first_seed
         seed_index[self.num_points :] = self.spec.first_seed
         keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(seed_index))
-        return jax.device_put(keys, self.sharding)
+        return self._global_keys(keys)
+
+    def _global_keys(self, keys: jax.Array) -> jax.Array:
+        """Typed keys ``[P_padded]`` computed on this host, sharded over the points."""
+        data = np.asarray(jax.random.key_data(keys))
+        # The default key implementation, as jax.random.key makes every key here.
+        return jax.random.wrap_key_data(distributed.global_array(data, self.sharding))
 
     def _call(self, name: str, *args):
         # Compiled ahead of time, so that compile time is measured apart from run time,
@@ -204,8 +213,11 @@ class Run:
         # blocking call, so that signal handlers run and a stop is honoured at once.
         leaves = [x for x in jax.tree.leaves(out) if hasattr(x, "is_ready")]
         delay = 0.001  # doubling up to POLL_S: short calls are not rounded up to it
+        # With several processes a call is never abandoned: a stop waits for the
+        # chunk's end, where every process agrees on it (``_saved``).
+        alone = jax.process_count() == 1
         while not all(leaf.is_ready() for leaf in leaves):
-            if self._stop_requested():
+            if alone and self._stop_requested():
                 self.state = None  # donated to the abandoned call
                 raise Interrupted
             time.sleep(delay)
@@ -219,12 +231,12 @@ class Run:
         self.state = self._call("init", hp, self.point_keys())
         self.state, steps = self._call("warmup", hp, self.state)
         self.steps_done = self.spec.static.warmup
-        self.history.add_steps(jax.device_get(steps), offset=0)
+        self.history.add_steps(distributed.to_host(steps), offset=0)
 
     def run_chunk(self) -> None:
         start_step = self.steps_done
         self.state, blocks = self._call("chunk", self.point_hparams(), self.state)
-        blocks = jax.device_get(blocks)
+        blocks = distributed.to_host(blocks)
         self.history.add_blocks(blocks, start_step, self.spec.static.blr_every)
         self.chunks_done += 1
         self.steps_done += self.spec.blocks_per_chunk * self.spec.static.blr_every
@@ -235,9 +247,9 @@ class Run:
         base = jax.random.fold_in(
             jax.random.key(self.spec.seed + EVAL_KEY_OFFSET), self.steps_done
         )
-        keys = jax.device_put(jax.random.split(base, self.padded), self.sharding)
+        keys = self._global_keys(jax.random.split(base, self.padded))
         returns = self._call("evaluate", self.state.agent, keys)
-        self.history.add_eval(self.steps_done, np.asarray(jax.device_get(returns)))
+        self.history.add_eval(self.steps_done, np.asarray(distributed.to_host(returns)))
 
     @property
     def started(self) -> bool:
@@ -296,7 +308,10 @@ class Run:
 
     def _saved(self, callbacks: Callbacks) -> None:
         callbacks.save(self)
-        if callbacks.stop_requested():
+        stop = callbacks.stop_requested()
+        if jax.process_count() > 1:
+            stop = distributed.any_process(stop)  # every process stops here, or none
+        if stop:
             raise Interrupted
 
     def finish(self) -> bool:
@@ -324,18 +339,28 @@ class Run:
             f"({hparams})"
         )
 
-    def snapshot(self, keep_buffer: bool = True) -> dict[str, np.ndarray]:
+    def snapshot(
+        self, keep_buffer: bool = True, gather: bool = False
+    ) -> dict[str, np.ndarray]:
         """The run as flat, named NumPy arrays: device state, history, counters.
 
         ``keep_buffer=False`` leaves the replay buffer out (a finished run's agents are
         all that is kept; such a snapshot cannot train further).
+
+        With several processes, each holds its own rows of the device state (the
+        entry ``layout``: process, processes, first and end row), or with ``gather``
+        (every process must call it then) all rows. One process: all rows.
         """
-        named = _named_leaves(jax.device_get(self.state), "state")
-        out = {
-            name: np.asarray(jax.random.key_data(x) if _is_key(x) else x)
-            for name, x in named.items()
-            if keep_buffer or not name.startswith("state/buffer/")
-        }
+        out = {}
+        for name, x in _named_leaves(self.state, "state").items():
+            if not keep_buffer and name.startswith("state/buffer/"):
+                continue
+            x = jax.random.key_data(x) if _is_key(x) else x
+            out[name] = np.asarray(
+                distributed.to_host(x) if gather else distributed.local_part(x)
+            )
+        if jax.process_count() > 1 and not gather:
+            out["layout"] = self._layout()
         out.update({f"history/{k}": v for k, v in self.history.arrays().items()})
         out["counters"] = np.array([self.chunks_done, self.steps_done], np.int64)
         out["seconds"] = np.array([self.compile_s, self.run_s], np.float64)
@@ -369,8 +394,43 @@ class Run:
         template = jax.eval_shape(
             self.program.init, self.point_hparams(), self.point_keys()
         )
-        self.state = jax.device_put(
-            restore_tree(template, data, "state"), self.sharding
+        if jax.process_count() == 1 and "layout" not in data:
+            self.state = jax.device_put(
+                restore_tree(template, data, "state"), self.sharding
+            )
+            return
+        self._check_layout(data.get("layout"))
+        rows = distributed.local_rows(self.sharding, self.padded)
+        local = restore_tree(template, data, "state", rows.stop - rows.start, False)
+
+        def to_global(leaf, value):
+            array = distributed.from_local(
+                value, self.sharding, (self.padded, *value.shape[1:])
+            )
+            if _is_key(leaf):
+                return jax.random.wrap_key_data(array)
+            return array
+
+        self.state = jax.tree.map(to_global, template, local)
+
+    def _layout(self) -> np.ndarray:
+        rows = distributed.local_rows(self.sharding, self.padded)
+        return np.array(
+            [jax.process_index(), jax.process_count(), rows.start, rows.stop], np.int64
+        )
+
+    def _check_layout(self, saved) -> None:
+        here = self._layout()
+        if saved is not None and np.array_equal(np.asarray(saved), here):
+            return
+        process, processes, start, stop = (
+            (0, 1, 0, self.padded) if saved is None else (int(v) for v in saved)
+        )
+        raise ValueError(
+            f"it was saved by process {process} of {processes}, holding points "
+            f"{start}-{stop - 1}, and this is process {here[0]} of {here[1]}, holding "
+            f"points {here[2]}-{here[3] - 1}: resume with the same processes and "
+            "devices per process"
         )
 
     def metrics(self) -> dict[str, np.ndarray]:
@@ -396,21 +456,28 @@ def _named_leaves(tree, prefix: str) -> dict:
     }
 
 
-def restore_tree(template, data, prefix: str):
+def restore_tree(template, data, prefix: str, rows: int | None = None, wrap=True):
     """Rebuild a pytree shaped like ``template`` (from ``eval_shape``) from named
-    arrays; ``ValueError`` naming the first missing or mismatched entry."""
+    arrays; ``ValueError`` naming the first missing or mismatched entry.
+
+    ``rows``: the entries hold only that many rows of the leading axis (one process's
+    points). ``wrap=False`` leaves PRNG keys as their raw key data.
+    """
     leaves = []
     for name, leaf in _named_leaves(template, prefix).items():
         if name not in data:
             raise ValueError(f"it has no entry {name}")
         value = np.asarray(data[name])
         want = jax.eval_shape(jax.random.key_data, leaf) if _is_key(leaf) else leaf
-        if value.shape != want.shape or value.dtype != want.dtype:
+        shape = tuple(want.shape) if rows is None else (rows, *want.shape[1:])
+        if value.shape != shape or value.dtype != want.dtype:
             raise ValueError(
                 f"its entry {name} is {value.dtype}{list(value.shape)}, expected "
-                f"{want.dtype}{list(want.shape)}"
+                f"{want.dtype}{list(shape)}"
             )
-        leaves.append(jax.random.wrap_key_data(value) if _is_key(leaf) else value)
+        if _is_key(leaf) and wrap:
+            value = jax.random.wrap_key_data(value)
+        leaves.append(value)
     return jax.tree.unflatten(jax.tree.structure(template), leaves)
 
 

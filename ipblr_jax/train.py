@@ -1,7 +1,8 @@
 """The training program: Algorithm 1 as one jitted ``lax.scan``, vmapped over points.
 
 A *point* is one (hyperparameter point, seed) pair; ``P = H * S`` points run in one
-compiled call, sharded over every local device along the point axis.
+compiled call, sharded along the point axis over every device (of every process,
+under ``jax.distributed``: :mod:`ipblr_jax.distributed`).
 
 Loop shape (DESIGN.md section 2):
 
@@ -302,7 +303,9 @@ class Program(NamedTuple):
 
 
 def _point_mesh() -> Mesh:
-    return Mesh(np.asarray(jax.local_devices()), ("points",))
+    # All devices of all processes (jax.distributed), ordered by process: each
+    # process holds one contiguous block of points. With one process: its devices.
+    return Mesh(np.asarray(jax.devices()), ("points",))
 
 
 def _per_device(fn, num_args: int):
@@ -323,7 +326,7 @@ def _per_device(fn, num_args: int):
 
 def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
     """The program of one static config: every function maps over the point axis,
-    sharded over the local devices. Nothing compiles here; ``Run`` compiles each
+    sharded over every device (of every process). Nothing compiles here; ``Run`` compiles each
     function once per shape and keeps it in its cache."""
     setup = Setup.make(static)
     bind = functools.partial
@@ -339,7 +342,7 @@ def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
 
 
 def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
-    """The sharding of the point axis over all local devices, and the padded size."""
+    """The sharding of the point axis over all devices, and the padded size."""
     mesh = _point_mesh()
     padded = -(-num_points // mesh.size) * mesh.size
     return NamedSharding(mesh, PartitionSpec("points")), padded
