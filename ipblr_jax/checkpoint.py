@@ -1,12 +1,14 @@
 """Checkpoint files: a flat dict of NumPy arrays, written atomically, with a checksum.
 
-Why not orbax: the state of a run is one single-host pytree of arrays (``Run.snapshot``
-flattens it to a dict of NumPy arrays). An uncompressed ``.npz`` holds that bit for bit,
-is small and readable with NumPy alone, and a SHA-256 over its entries together with a
-write to a temporary file, ``fsync`` and ``os.replace`` in the same folder make it
-crash-safe: a reader sees the old file or the new one, never a mix, and a truncated or
-corrupt file is detected rather than loaded. Orbax's asynchronous, multi-host and
-sharded-array machinery would add a dependency and buy nothing here.
+Why not orbax: the state a process saves is a pytree of arrays on its own host
+(``Run.snapshot`` flattens it to a dict of NumPy arrays; with several processes each
+saves its own points, see :mod:`experiments.folder`). An uncompressed ``.npz`` holds
+that bit for bit, is small and readable with NumPy alone, and a SHA-256 over its
+entries together with a write to a temporary file, ``fsync`` and ``os.replace`` in the
+same folder make it crash-safe: a reader sees the old file or the new one, never a mix,
+and a truncated or corrupt file is detected rather than loaded. Orbax's asynchronous,
+multi-host and sharded-array machinery would write the same per-process shards with a
+new dependency; it buys nothing here.
 
 The checksum is stored inside the file, as the entry ``CHECKSUM_KEY``, computed over
 every other entry's name, dtype, shape and bytes in sorted order.
