@@ -3,6 +3,7 @@
     python -m experiments.bench env=CartPole agent=ipblr seeds=5 steps=20000
     python -m experiments.bench env=CartPole agent=all seeds=5 steps=20000 floor=true
     python -m experiments.bench env=CartPole agent=ipblr scale=true
+    python -m experiments.bench env=CartPole agent=[ipblr,dqn] profile=true
 
 Prints one line per agent (env steps/s summed over seeds, compile seconds, peak memory)
 and, with ``floor=true``, the bare gradient step of that agent's network, loss and batch
@@ -10,7 +11,9 @@ with no env and no buffer, vmapped over the same seeds, on one device and on all
 devices. With ``scale=true``, each agent runs at 1, 2, 5, 10, 20, 50 and 100 points
 (seeds) instead, and a table gives steps/s, peak memory, the points per device and the
 bytes of one point's training state by part, up to the largest count that the memory
-check lets through. The last line is JSON.
+check lets through. With ``profile=true``, XLA's op timings of a few traced chunks are
+added up by the source function of each op (:mod:`experiments.profile`). The last line
+is JSON.
 """
 
 from __future__ import annotations
@@ -54,17 +57,26 @@ KEYS = {
         f"time each agent at {', '.join(map(str, SCALE_POINTS))} points instead "
         "(seeds is then ignored), with memory and bytes per point",
     ),
+    "profile": args.Key(
+        "profile",
+        args.RUN,
+        bool,
+        False,
+        "instead, trace one BLR block and add up XLA's op times by the source function "
+        "of each op",
+    ),
 }
 
 
-def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, bool]:
-    """One run per agent (``agent=all``: every agent), floor, scale; ``ValueError``
-    on bad input."""
+def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, str | None]:
+    """One run per agent (``agent=all``: every agent), floor, and the other mode
+    (``scale``, ``profile`` or ``None``); ``ValueError`` on bad input."""
     values = args.parse_words(argv, KEYS)
     floor = values.pop("floor", False)
     scale = values.pop("scale", False)
-    if floor and scale:
-        raise ValueError("floor and scale are two benchmarks: give one of them")
+    profile = values.pop("profile", False)
+    if floor + scale + profile > 1:
+        raise ValueError("floor, scale and profile are three benchmarks: give one")
     agents = values.pop("agent", "ipblr")
     agents = AGENTS if agents == "all" else plan.as_tuple(agents)
     for name in plan.STATIC_KEYS:
@@ -75,7 +87,7 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, bool]:
     values.setdefault("steps", DEFAULT_STEPS)
     values.setdefault("episodes", 0)
     runs = [plan.build_runs({**values, "agent": agent})[1][0] for agent in agents]
-    return runs, floor, scale
+    return runs, floor, "scale" if scale else "profile" if profile else None
 
 
 def _peak_memory_mb() -> float:
@@ -156,7 +168,7 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
 
 def main(argv: list[str]) -> int:
     try:
-        runs, floor, scale = parse(argv)
+        runs, floor, mode = parse(argv)
     except args.HelpRequested:
         print(plan.help_text("experiments.bench", KEYS))
         return 0
@@ -173,8 +185,14 @@ def main(argv: list[str]) -> int:
         "device_kind": str(jax.local_devices()[0].device_kind),
         "devices": jax.local_device_count(),
     }
-    if scale:
+    if mode == "scale":
         report["scale"] = {run.static.agent: scale_table(run.spec) for run in runs}
+        print(json.dumps(report))
+        return 0
+    if mode == "profile":
+        from experiments.profile import profile_run
+
+        report["profile"] = {run.static.agent: profile_run(run.spec) for run in runs}
         print(json.dumps(report))
         return 0
     for run in runs:
