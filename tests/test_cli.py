@@ -384,11 +384,11 @@ def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
 
 
 def test_benchmark_plans_one_run_per_agent():
-    runs, floor, scale = bench.parse(
+    runs, floor, mode = bench.parse(
         with_args("beta=[0.1,1]", "steps=20000", "episodes=0")
     )
     (run,) = runs
-    assert not scale
+    assert mode is None
     assert len(run.hparams) == 2 and run.spec.steps == 20_000 and run.spec.episodes == 0
     assert run.spec.seeds == 2 and run.static.feature_dim == 16 and not floor
     no_steps = [w for w in with_args("agent=all", "floor=true") if "steps=" not in w]
@@ -401,8 +401,10 @@ def test_benchmark_plans_one_run_per_agent():
         bench.parse(with_args("out=x"))
     with pytest.raises(ValueError, match="floor must be true or false"):
         bench.parse(with_args("floor=maybe"))
-    with pytest.raises(ValueError, match="floor and scale are two benchmarks"):
-        bench.parse(with_args("floor=true", "scale=true"))
+    assert bench.parse(with_args("profile=true"))[2] == "profile"
+    for pair in (("floor=true", "scale=true"), ("scale=true", "profile=true")):
+        with pytest.raises(ValueError, match="floor, scale and profile are three"):
+            bench.parse(with_args(*pair))
 
 
 def test_scaling_table_times_each_point_count(monkeypatch, capsys):
