@@ -132,14 +132,6 @@ def initialize(processes: Processes) -> None:
         ) from None
 
 
-def process_index() -> int:
-    return jax.process_index()
-
-
-def process_count() -> int:
-    return jax.process_count()
-
-
 def is_lead() -> bool:
     """Process 0: the one that writes the output folder's shared files."""
     return jax.process_index() == 0
