@@ -394,12 +394,9 @@ class Run:
         template = jax.eval_shape(
             self.program.init, self.point_hparams(), self.point_keys()
         )
-        if jax.process_count() == 1 and "layout" not in data:
-            self.state = jax.device_put(
-                restore_tree(template, data, "state"), self.sharding
-            )
-            return
-        self._check_layout(data.get("layout"))
+        if jax.process_count() > 1 or "layout" in data:
+            self._check_layout(data.get("layout"))
+        # One path for any layout: with one process, this process's rows are all rows.
         rows = distributed.local_rows(self.sharding, self.padded)
         local = restore_tree(template, data, "state", rows.stop - rows.start, False)
 
