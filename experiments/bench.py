@@ -29,6 +29,7 @@ import json  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 from experiments import args, plan  # noqa: E402
 from ipblr_jax.config import AGENTS  # noqa: E402
@@ -90,12 +91,34 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, str | None]:
     return runs, floor, "scale" if scale else "profile" if profile else None
 
 
+_STATUS, _CLEAR_REFS = Path("/proc/self/status"), Path("/proc/self/clear_refs")
+
+
+def _reset_peak_memory() -> None:
+    """Restarts the host's peak-RSS count (Linux: ``5 > /proc/self/clear_refs``), so
+    that each run of a table reports its own peak; elsewhere the peak stays the
+    process's. An accelerator's ``peak_bytes_in_use`` cannot be reset."""
+    try:
+        _CLEAR_REFS.write_text("5")
+    except OSError:
+        pass
+
+
 def _peak_memory_mb() -> float:
+    """The device's peak bytes in use where it reports them (accelerators), else the
+    host's peak RSS since :func:`_reset_peak_memory` (``VmHWM``; ``ru_maxrss``, the
+    whole process's, where ``/proc`` is missing)."""
     import jax
 
     stats = jax.local_devices()[0].memory_stats() or {}
     if "peak_bytes_in_use" in stats:  # accelerators report their own
         return stats["peak_bytes_in_use"] / 2**20
+    try:
+        for line in _STATUS.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024  # kB -> MB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # host, kB -> MB
 
 
@@ -197,6 +220,7 @@ def main(argv: list[str]) -> int:
         return 0
     for run in runs:
         name, spec = run.static.agent, run.spec
+        _reset_peak_memory()
         timed = Run(spec)
         timed.run()
         total = timed.steps_done * timed.num_points
@@ -259,6 +283,7 @@ def scale_table(spec) -> list[dict]:
         except ValueError as error:
             print(f"{points:6d} does not fit: {error}")
             break
+        _reset_peak_memory()
         timed = Run(sized)
         timed.run()
         row = {
