@@ -422,6 +422,16 @@ def test_scaling_table_times_each_point_count(monkeypatch, capsys):
     assert rows[1]["state_mb"] == pytest.approx(3 * rows[0]["state_mb"])
 
 
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="Linux only")
+def test_peak_memory_is_each_runs_own():
+    """A big array freed before the reset does not count in the next run's peak."""
+    big = np.ones(200 * 2**20 // 8)  # 200 MB, touched
+    with_big = bench._peak_memory_mb()
+    del big
+    bench._reset_peak_memory()
+    assert bench._peak_memory_mb() < with_big - 150
+
+
 def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
     out, _, _, _ = sweep_run
     assert report.main([str(out)]) == 0
