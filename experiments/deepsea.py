@@ -47,6 +47,7 @@ def _common(figure: str) -> dict:
         "episodes": EPISODES,
         "solve_return": SOLVE_RETURN,
         "buffer_size": BUFFER_SIZE,
+        "nonfinite": "record",  # a diverged seed counts as unsolved; the rest run on
     }
 
 

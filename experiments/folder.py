@@ -300,7 +300,9 @@ def write_results(
     out: Path, arrays: Mapping[str, np.ndarray], curves_png: bytes, summary: dict
 ) -> None:
     """``metrics.npz``, ``curves.png``, then ``summary.json`` (which marks the end)."""
-    checkpoint.atomic_write(out / METRICS, lambda file: np.savez_compressed(file, **arrays))
+    checkpoint.atomic_write(
+        out / METRICS, lambda file: np.savez_compressed(file, **arrays)
+    )
     checkpoint.atomic_write(out / CURVES, lambda file: file.write(curves_png))
     write_json(out / SUMMARY, summary)
 

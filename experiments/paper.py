@@ -278,6 +278,9 @@ def cells(
                     sigma=sigma,
                     beta_rule="fixed",
                     beta=betas,
+                    # An extreme fixed beta may diverge: that seed is the finding,
+                    # recorded (summary: diverged_step), not a reason to stop the cell.
+                    nonfinite="record",
                 )
             )
         elif figure == "target":

@@ -38,9 +38,10 @@ from ipblr_jax import config as config_module
 from ipblr_jax import envs
 from ipblr_jax.config import AGENT_HEAD, HParams, StaticConfig
 from ipblr_jax.distributed import Processes
-from ipblr_jax.runner import RunSpec
+from ipblr_jax.runner import NONFINITE, RunSpec
 
-BUDGET_KEYS = ("steps", "episodes")  # may change when a run is resumed
+# May change when a run is resumed: the budget, and whether a diverged point stops it.
+BUDGET_KEYS = ("steps", "episodes", "nonfinite")
 RESULTS = Path("results")
 
 # The values the paper leaves open, where an agent's differ from HParams' defaults
@@ -52,6 +53,7 @@ CHOICES = {
     "prior": config_module.PRIORS,
     "beta_rule": config_module.BETA_RULES,
     "activation": tuple(config_module.ACTIVATIONS),
+    "nonfinite": NONFINITE,
 }
 
 

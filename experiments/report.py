@@ -146,6 +146,7 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
                 **_learning_times(run, m, h, seeds),
                 "steps": [result.steps] * seeds,
                 "blr_failures": [int(v) for v in m["blr_failures"][h]],
+                "diverged_step": diverged_steps(m["loss"][h], m["block_step"]),
             }
             point = {"label": label, "run": i, "point": h}
             point["hparams"] = run.hparams[h]._asdict()
@@ -155,6 +156,7 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
             point["steps_per_s"] = result.steps_per_s  # of the whole compiled call
             point["compile_s"] = result.compile_s
             point["blr_failures"] = int(sum(per_seed["blr_failures"]))
+            point["diverged"] = sum(v is not None for v in per_seed["diverged_step"])
             points.append(point)
     return {
         "env_id": plan.env_id,
@@ -164,6 +166,14 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
         "runs": runs,
         "points": points,
     }
+
+
+def diverged_steps(loss: np.ndarray, block_step: np.ndarray) -> list[int | None]:
+    """Per seed (``loss [S, B]``), the env step of the first block whose mean TD loss
+    is not finite (``None``: it stayed finite). Under ``nonfinite=stop`` a run ends at
+    such a block; under ``record`` that seed ran on with a NaN network."""
+    bad = ~np.isfinite(loss)
+    return [int(block_step[row.argmax()]) if row.any() else None for row in bad]
 
 
 def _learning_times(run: RunPlan, m, h: int, seeds: int) -> dict:
@@ -207,6 +217,14 @@ def format_table(summary: Mapping[str, Any]) -> str:
             f"{_num(point['steps']['mean'], 0):>9s} {point['steps_per_s']:9.0f} "
             f"{point['compile_s']:7.1f}s {point['blr_failures']:8d}"
         )
+    for point in summary["points"]:
+        if point.get("diverged"):
+            steps = [v for v in point["per_seed"]["diverged_step"] if v is not None]
+            rows.append(
+                f"! {point['label']}: {point['diverged']} seed(s) diverged (a non-finite "
+                f"TD loss, first at env step {min(steps)}); they ran on with a NaN "
+                "network"
+            )
     if any(point["final_return"].get("rough") for point in summary["points"]):
         rows.append(f"~ rough: an interval over fewer than {ROUGH_BELOW} seeds")
     return "\n".join(rows)

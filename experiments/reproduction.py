@@ -31,7 +31,7 @@ import numpy as np
 
 from experiments import folder, paper
 from experiments.plots import moving_average
-from experiments.report import interval
+from experiments.report import diverged_steps, interval
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 FIRST_SEEDS = 5  # the paper's seed count: what 5 seeds alone would have said
@@ -64,6 +64,7 @@ class Data:
     block_step: np.ndarray  # [B]
     head: dict[str, np.ndarray]  # beta, mse_prior, mse_first, mse_last: [S, B]
     wall_s: float  # the whole folder's compile + run time (all its points)
+    diverged_step: np.ndarray  # [S] first env step of a non-finite TD loss, -1: none
 
     @property
     def seeds(self) -> int:
@@ -130,6 +131,15 @@ def _load_folder(out: Path, series: Series) -> Data | None:
             for k in ("beta", "mse_prior", "mse_first", "mse_last")
         },
         wall_s=sum(r["compile_s"] + r["run_s"] for r in summary["runs"]),
+        diverged_step=np.array(
+            [
+                -1 if v is None else v
+                for v in diverged_steps(
+                    arrays[prefix + "loss"][h], arrays[prefix + "block_step"]
+                )
+            ],
+            np.int64,
+        ),
     )
 
 
@@ -160,6 +170,7 @@ def load(root: Path, series: Series) -> Data | None:
                 for k, v in data.head.items()
             },
             wall_s=data.wall_s + more.wall_s,
+            diverged_step=np.concatenate([data.diverged_step, more.diverged_step]),
         )
     if data is not None and series.seeds is not None:
         data = dataclasses.replace(
@@ -168,6 +179,7 @@ def load(root: Path, series: Series) -> Data | None:
             lengths=data.lengths[: series.seeds],
             end_steps=data.end_steps[: series.seeds],
             head={k: v[: series.seeds] for k, v in data.head.items()},
+            diverged_step=data.diverged_step[: series.seeds],
         )
     return data
 
@@ -574,6 +586,20 @@ def measures_table(
             continue
         cells = " | ".join(_fmt_iv(d.measure(m)) for m in measures)
         lines.append(f"| {s.env} | {s.name} | {d.seeds} | {cells} |")
+    notes = [
+        f"{s.env}/{s.name}: {int((d.diverged_step >= 0).sum())} of {d.seeds} seeds "
+        f"(first at env step {int(d.diverged_step[d.diverged_step >= 0].min()):,})"
+        for s in series
+        if (d := data.get(key(s))) is not None and (d.diverged_step >= 0).any()
+    ]
+    if notes:
+        lines += [
+            "",
+            "Diverged (a non-finite TD loss; such a seed runs on with a NaN network, "
+            "which acts as action 0, and its returns count as they come): "
+            + "; ".join(notes)
+            + ".",
+        ]
     return lines
 
 

@@ -33,6 +33,9 @@ EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's ke
 POLL_S = 0.02  # how often a stop request is looked at while a compiled call runs
 
 
+NONFINITE = ("stop", "record")  # RunSpec.nonfinite
+
+
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
     """One compiled sweep: ``H`` hyperparameter points times ``seeds`` seeds.
@@ -55,6 +58,10 @@ class RunSpec:
             stop early.
         eval_every: greedy evaluation every this many env steps (at chunk ends).
         chunk_blocks: BLR blocks per jitted chunk, at most (a checkpoint each).
+        nonfinite: what a point's non-finite TD loss does: stop (the run stops after
+            that chunk's checkpoint) or record (the point runs on, its network NaN:
+            it then acts as argmax of NaN, action 0; the summary gives each seed's
+            first such block as diverged_step). The other points are never touched.
     """
 
     static: StaticConfig
@@ -67,6 +74,7 @@ class RunSpec:
     solve_return: float | None = None
     eval_every: int = 10_000
     chunk_blocks: int = 5
+    nonfinite: str = "stop"
 
     def __post_init__(self) -> None:
         if self.steps is None:
@@ -91,6 +99,10 @@ class RunSpec:
             raise ValueError(
                 f"steps must be >= warmup + blr_every = "
                 f"{self.static.warmup + self.static.blr_every}, got {self.steps}"
+            )
+        if self.nonfinite not in NONFINITE:
+            raise ValueError(
+                f"nonfinite must be one of {', '.join(NONFINITE)}, got {self.nonfinite!r}"
             )
         if self.solve_return is not None and not math.isfinite(self.solve_return):
             raise ValueError(f"solve_return must be finite, got {self.solve_return}")
@@ -322,6 +334,8 @@ class Run:
         return True
 
     def _check_finite(self) -> None:
+        if self.spec.nonfinite == "record":
+            return  # the summary reads each point's losses (diverged_step)
         loss, block_steps = self.history.last_losses()
         bad = np.argwhere(~np.isfinite(loss[: self.num_points]))
         if not bad.size:

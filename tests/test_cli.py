@@ -345,6 +345,29 @@ def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
     assert "seed index 0" in line and "hyperparameter point 1 (lr=1e+30" in line
     assert (out / "checkpoint.npz").exists() and not (out / "summary.json").exists()
 
+    # nonfinite=record resumes that checkpoint (it only decides whether a run stops)
+    # and runs the diverged point on to the budget; the summary says where it diverged.
+    assert run_cli.main([*args, "nonfinite=record"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    healthy, diverged = summary["points"]
+    assert (
+        healthy["diverged"] == 0 and healthy["per_seed"]["diverged_step"] == [None] * 2
+    )
+    steps = diverged["per_seed"]["diverged_step"]
+    assert steps[0] == 200  # the seed the stop named, at the block it named
+    assert diverged["diverged"] == sum(v is not None for v in steps) >= 1
+    metrics = np.load(out / "metrics.npz")
+    assert np.isfinite(metrics["loss"][0]).all() and metrics["block_step"][-1] == 800
+    assert not np.isfinite(metrics["loss"][1, 0, 1:]).any()  # NaN ever after
+    for returns, count in zip(
+        metrics["episode_return"][1], metrics["episode_count"][1], strict=True
+    ):
+        assert count > 0 and np.isfinite(returns[:count]).all()
+    with pytest.raises(
+        ValueError, match="nonfinite must be one of stop, record, got 'x'"
+    ):
+        plan.parse_plan(with_args("nonfinite=x"))
+
 
 def test_summary_statistics_match_an_independent_bootstrap():
     values = [1.0, 2.0, 3.0, 4.0, 10.0, float("nan")]

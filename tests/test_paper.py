@@ -194,12 +194,36 @@ def test_measures_against_a_hand_computation():
         np.zeros(1),
         {},
         0.0,
+        np.array([-1, -1]),
     )
     np.testing.assert_allclose(data.measure("final_return"), [249.5, 4.0])
     np.testing.assert_allclose(data.measure("jumpstart"), [49.5, 10.0])
     np.testing.assert_allclose(data.measure("auc"), [149.5, 7.0])
     np.testing.assert_allclose(data.measure("degradation"), [0.0, 6.0])
     np.testing.assert_allclose(data.measure("steps"), [300.0, 300.0])
+
+
+def test_tables_name_the_diverged_seeds():
+    returns = np.tile(np.arange(200.0), (3, 1))
+    ends = np.cumsum(np.ones_like(returns), axis=1)
+
+    def data(name, diverged):
+        series = reproduction.Series(name, "CartPole", "fig4a", name)
+        d = reproduction.Data(
+            series, returns, None, ends, np.zeros(1), {}, 0.0, diverged
+        )
+        return series, d
+
+    (a, da), (b, db) = (
+        data("calm", np.array([-1, -1, -1])),
+        data("wild", np.array([-1, 313000, 40000])),
+    )
+    lines = reproduction.measures_table(
+        {reproduction.key(a): da, reproduction.key(b): db}, [a, b], ["final_return"]
+    )
+    (note,) = [line for line in lines if line.startswith("Diverged")]
+    assert "CartPole/wild: 2 of 3 seeds (first at env step 40,000)" in note
+    assert "calm" not in note
 
 
 def test_comparison_outcomes():
