@@ -345,6 +345,29 @@ def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
     assert "seed index 0" in line and "hyperparameter point 1 (lr=1e+30" in line
     assert (out / "checkpoint.npz").exists() and not (out / "summary.json").exists()
 
+    # nonfinite=record resumes that checkpoint (it only decides whether a run stops)
+    # and runs the diverged point on to the budget; the summary says where it diverged.
+    assert run_cli.main([*args, "nonfinite=record"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    healthy, diverged = summary["points"]
+    assert (
+        healthy["diverged"] == 0 and healthy["per_seed"]["diverged_step"] == [None] * 2
+    )
+    steps = diverged["per_seed"]["diverged_step"]
+    assert steps[0] == 200  # the seed the stop named, at the block it named
+    assert diverged["diverged"] == sum(v is not None for v in steps) >= 1
+    metrics = np.load(out / "metrics.npz")
+    assert np.isfinite(metrics["loss"][0]).all() and metrics["block_step"][-1] == 800
+    assert not np.isfinite(metrics["loss"][1, 0, 1:]).any()  # NaN ever after
+    for returns, count in zip(
+        metrics["episode_return"][1], metrics["episode_count"][1], strict=True
+    ):
+        assert count > 0 and np.isfinite(returns[:count]).all()
+    with pytest.raises(
+        ValueError, match="nonfinite must be one of stop, record, got 'x'"
+    ):
+        plan.parse_plan(with_args("nonfinite=x"))
+
 
 def test_summary_statistics_match_an_independent_bootstrap():
     values = [1.0, 2.0, 3.0, 4.0, 10.0, float("nan")]
@@ -420,6 +443,16 @@ def test_scaling_table_times_each_point_count(monkeypatch, capsys):
     parts = rows[0]["bytes_per_point"]
     assert parts["total"] == sum(v for k, v in parts.items() if k != "total")
     assert rows[1]["state_mb"] == pytest.approx(3 * rows[0]["state_mb"])
+
+
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="Linux only")
+def test_peak_memory_is_each_runs_own():
+    """A big array freed before the reset does not count in the next run's peak."""
+    big = np.ones(200 * 2**20 // 8)  # 200 MB, touched
+    with_big = bench._peak_memory_mb()
+    del big
+    bench._reset_peak_memory()
+    assert bench._peak_memory_mb() < with_big - 150
 
 
 def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
