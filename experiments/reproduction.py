@@ -596,7 +596,7 @@ def measures_table(
         lines += [
             "",
             "Diverged (a non-finite TD loss; such a seed runs on with a NaN network, "
-            "which acts as action 0, and its returns count as they come): "
+            "whose greedy action is action 0, and its returns count as they come): "
             + "; ".join(notes)
             + ".",
         ]
@@ -1155,7 +1155,7 @@ def build_report(root: Path) -> str:
         "  could pick other values, which matters most where a comparison is a *tie*;",
         "- everything runs in float32: a seed whose TD loss overflowed (listed under a",
         "  table as diverged) might have run longer in float64. A diverged seed runs on",
-        "  acting as action 0, and its returns count in every measure, as a collapse.",
+        "  greedy on a NaN network (action 0), and its returns count in every measure.",
         "",
         "## Verdicts",
         "",

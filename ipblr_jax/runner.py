@@ -60,8 +60,8 @@ class RunSpec:
         chunk_blocks: BLR blocks per jitted chunk, at most (a checkpoint each).
         nonfinite: what a point's non-finite TD loss does: stop (the run stops after
             that chunk's checkpoint) or record (the point runs on, its network NaN:
-            it then acts as argmax of NaN, action 0; the summary gives each seed's
-            first such block as diverged_step). The other points are never touched.
+            its greedy action is then argmax of NaN, action 0; the summary gives each
+            seed's first such block as diverged_step). The other points are never touched.
     """
 
     static: StaticConfig
