@@ -14,6 +14,7 @@ reproduction report instead (:mod:`experiments.reproduction`).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -76,6 +77,19 @@ def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
     return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores)])
 
 
+@contextlib.contextmanager
+def seeded_numpy(seed: int = 0):
+    """NumPy's global RNG seeded for the block, then restored: rliable's
+    StratifiedBootstrap draws its indices from ``np.random`` and ignores the
+    ``random_state`` it is given, so without this every report's CIs would differ."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def _bootstrap(scores: np.ndarray, func, reps: int):
     """rliable's stratified bootstrap of ``func`` over ``scores [runs, tasks]``."""
     if scores.shape[0] < 2:  # one seed: nothing to resample
@@ -83,7 +97,7 @@ def _bootstrap(scores: np.ndarray, func, reps: int):
         return point, (point, point)
     from rliable import library
 
-    with warnings.catch_warnings():  # arch deprecates the RandomState rliable passes
+    with warnings.catch_warnings(), seeded_numpy():  # arch deprecates RandomState
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = library.get_interval_estimates(
             {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)

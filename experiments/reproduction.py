@@ -31,7 +31,7 @@ import numpy as np
 
 from experiments import folder, paper
 from experiments.plots import moving_average
-from experiments.report import diverged_steps, interval
+from experiments.report import diverged_steps, interval, seeded_numpy
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 FIRST_SEEDS = 5  # the paper's seed count: what 5 seeds alone would have said
@@ -287,7 +287,7 @@ def compare(x: np.ndarray, y: np.ndarray, lower_is_better: bool = False) -> dict
 
     if lower_is_better:
         x, y = -x, -y
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), seeded_numpy():
         warnings.simplefilter("ignore", FutureWarning)
         point, ci = library.get_interval_estimates(
             {"pair": (x[:, None], y[:, None])},
@@ -322,7 +322,7 @@ def normalised_aggregate(
     def both(x):
         return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), seeded_numpy():
         warnings.simplefilter("ignore", FutureWarning)
         point, ci = library.get_interval_estimates(
             {"x": table}, both, reps=REPS, random_state=np.random.RandomState(0)

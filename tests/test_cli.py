@@ -369,6 +369,14 @@ def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
         plan.parse_plan(with_args("nonfinite=x"))
 
 
+def test_bootstrap_intervals_are_the_same_every_time():
+    values = list(np.arange(10.0) ** 1.5)
+    np.random.seed(5)
+    outside = np.random.get_state()[1].copy()
+    assert report.interval(values) == report.interval(values)
+    np.testing.assert_array_equal(np.random.get_state()[1], outside)  # restored
+
+
 def test_summary_statistics_match_an_independent_bootstrap():
     values = [1.0, 2.0, 3.0, 4.0, 10.0, float("nan")]
     stats = report.interval(values)
