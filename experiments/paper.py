@@ -87,7 +87,9 @@ class Options:
         dry_run: print the cells and their state, run nothing.
         extend: instead of the cells, run as many more seeds (first_seed = the cell's
             seed count, folder <cell>-more) for each cell whose series is in a tie of
-            claims (a)-(d) in the report: "20 seeds where the CI at 10 straddles".
+            claims (a)-(d) in the report ("20 seeds where the CI at 10 straddles"),
+            and for every Figure 3 cell of an env where claim (e) is a tie ("10 where
+            a verdict is borderline").
     """
 
     root: str | None = None
@@ -454,7 +456,7 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
         print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
         return 2
     if options.extend and not todo:
-        print(f"{figure}: no cell is in a tie of claims (a)-(d); nothing to extend")
+        print(f"{figure}: no cell is in a tie of claims (a)-(e); nothing to extend")
     for cell, state in zip(todo, states, strict=True):
         print(f"[{state}] python -m experiments.run {' '.join(cell.command(root))}")
     if options.dry_run:

@@ -185,8 +185,12 @@ def load(root: Path, series: Series) -> Data | None:
 
 
 def undecided(root: Path) -> set[tuple[str, str]]:
-    """``(figure, cell)`` of every series in a comparison of claims (a)-(d) whose CI
-    straddles 0.5 (a *tie*) at its seed count: the cells to give more seeds."""
+    """The cells to give more seeds, as ``(figure, cell)``: those of every series in a
+    comparison of claims (a)-(d) whose CI straddles 0.5 (a *tie*) at its seed count,
+    and every Figure 3 cell of an env where a comparison of claim (e) (best against
+    worst dim, or tanh's spread against relu's) is a tie: "10 where a verdict is
+    borderline". The Figure 3 series that is Figure 2's ipblr run is not flagged: it
+    has its seeds already."""
     all_series, data = load_all(root)
     by_key = {key(s): s for items in all_series.values() for s in items}
     rows = claim_a(data, all_series["fig2"])[0] + claim_b(data, all_series["fig2"])[0]
@@ -197,10 +201,26 @@ def undecided(root: Path) -> set[tuple[str, str]]:
             for name in (row["x"], row["y"]):
                 s = by_key[name]
                 out.add((s.figure, s.cell))
+    dims, spreads, _, _ = claim_e(data, all_series["fig3"])
+    borderline = {row["x"].split("/")[0] for row in dims if row["outcome"] == "tie"}
+    borderline |= {row["env"] for row in spreads if row["outcome"] == "tie"}
+    out |= {
+        (s.figure, s.cell)
+        for s in all_series["fig3"]
+        if s.env in borderline and s.figure == "fig3"
+    }
     return out
 
 
 # --------------------------------------------------------------------------- series
+
+
+def fig3_seeds(root: Path, env: str) -> int:
+    """The seed count of ``env``'s Figure 3 cells: the protocol's, doubled once their
+    ``<cell>-more`` extension (``experiments.paper fig3 extend=true``) has finished."""
+    seeds = paper.PROTOCOL["fig3"]["seeds"]
+    more = root / "fig3" / f"{env}-ipblr-D{paper.FIG3_DIMS[0]}-tanh{EXTENSION}"
+    return 2 * seeds if (more / folder.SUMMARY).is_file() else seeds
 
 
 def series_of(root: Path, envs: Sequence[str] = paper.ENVS) -> dict[str, list[Series]]:
@@ -267,8 +287,8 @@ def series_of(root: Path, envs: Sequence[str] = paper.ENVS) -> dict[str, list[Se
             for dim in paper.FIG3_DIMS:
                 for act in paper.FIG3_ACTIVATIONS:
                     name = f"D={dim} {act}"
-                    if (dim, act) == (256, "tanh"):
-                        seeds = paper.PROTOCOL["fig3"]["seeds"]
+                    if (dim, act) == (256, "tanh"):  # as many seeds as the others
+                        seeds = fig3_seeds(root, env)
                         out["fig3"].append(
                             dataclasses.replace(ipblr, name=name, seeds=seeds)
                         )
@@ -1081,6 +1101,8 @@ def build_report(root: Path) -> str:
     # (e)
     rows, spreads, verdict, parts = claim_e(data, fig3)
     _, _, five, _ = claim_e(data, fig3, FIRST_SEEDS)
+    fig3_counts = {env: fig3_seeds(root, env) for env in paper.FIG3_ENVS}
+    base = paper.PROTOCOL["fig3"]["seeds"]
     L += [
         "## (e) The feature dim matters, ReLU less than Tanh",
         "",
@@ -1099,9 +1121,11 @@ def build_report(root: Path) -> str:
             for r in spreads
         ],
         "",
-        f"Dim matters: {parts[0]}; ReLU less sensitive: {parts[1]}. Figure 3 runs 5 seeds",
-        "(the 256/tanh cell is Figure 2's ipblr, its first 5 seeds), so the 5-seed verdict",
-        "is the full one.",
+        f"Dim matters: {parts[0]}; ReLU less sensitive: {parts[1]}. Figure 3 runs "
+        f"{base} seeds a cell, and {2 * base} in an env where a comparison "
+        f"at {base} was a tie (`python -m experiments.paper fig3 extend=true`): "
+        + ", ".join(f"{env} {n}" for env, n in fig3_counts.items())
+        + ". The 256/tanh cell is Figure 2's ipblr run, its first seeds as many.",
         "",
     ]
     L += record("(e) feature dim matters, ReLU less sensitive", verdict, five)

@@ -366,10 +366,41 @@ def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
     np.testing.assert_array_equal(merged.returns[:2], alone.returns)
     capped = reproduction.load(root, dataclasses.replace(series, seeds=3))
     assert capped.seeds == 3
-    cells = paper.extensions(paper.cells("fig2", root, ["CartPole"], blr_size=32), root)
-    for cell in cells:  # the next 10 seeds of the same base seed, in <cell>-more
-        assert cell.name.endswith("-more") and "first_seed=10" in cell.words
-        assert "seed=10000" in cell.words
+
+
+def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root, monkeypatch):
+    flagged = {("fig2", "CartPole-ipblr"), ("fig3", "CartPole-ipblr-D2-tanh")}
+    monkeypatch.setattr(reproduction, "undecided", lambda root: flagged)
+    for figure, first in (("fig2", 10), ("fig3", 5)):
+        todo = paper.cells(figure, paper_root, ["CartPole"], blr_size=32)
+        (cell,) = paper.extensions(todo, paper_root)
+        # the next seeds (as many again) of the same base seed, in <cell>-more
+        assert (figure, cell.name.removesuffix("-more")) in flagged
+        assert cell.name.endswith("-more") and f"first_seed={first}" in cell.words
+        assert f"seeds={first}" in cell.words and "seed=10000" in cell.words
+
+
+def test_a_tie_in_claim_e_flags_its_envs_figure3_cells(paper_root, monkeypatch):
+    """Claims (a)-(d) tie nowhere here; claim (e)'s best-against-worst comparison
+    ties on CartPole, so every CartPole Figure 3 cell but Figure 2's run is flagged."""
+    series = reproduction.series_of(paper_root)
+    monkeypatch.setattr(reproduction, "load_all", lambda root: (series, {}))
+    for name in ("claim_a", "claim_b", "claim_c", "claim_d"):
+        monkeypatch.setattr(reproduction, name, lambda data, s: ([], None))
+    tie = {"x": "CartPole/D=2 tanh", "y": "CartPole/D=6 tanh", "outcome": "tie"}
+    claim = [[tie], [], None, None]
+    monkeypatch.setattr(reproduction, "claim_e", lambda data, s: claim)
+    expected = {
+        ("fig3", f"CartPole-ipblr-D{d}-{a}")
+        for d in paper.FIG3_DIMS
+        for a in paper.FIG3_ACTIVATIONS
+        if (d, a) != (256, "tanh")
+    }
+    assert reproduction.undecided(paper_root) == expected
+    tie["outcome"] = "better"
+    assert reproduction.undecided(paper_root) == set()
+    claim[1] = [{"env": "CartPole", "outcome": "tie"}]  # the spread comparison
+    assert reproduction.undecided(paper_root) == expected
 
 
 def test_readme_verdicts_are_the_reports():
@@ -396,3 +427,23 @@ def test_deepsea_tuning_picks_the_lowest_mean_learning_time(tmp_path, monkeypatc
     ]
     monkeypatch.setattr(deepsea, "seed_learning_times", lambda _: points)
     assert deepsea.tuned(tmp_path, "ipblr", episodes=10000) == {"sigma": 1.0}
+
+
+def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
+    """The 256/tanh series (Figure 2's ipblr run) takes as many seeds as the other
+    Figure 3 cells: 5, and 10 once their extension has finished."""
+    root = tmp_path / "paper"
+    shutil.copytree(paper_root, root)
+
+    def reused():
+        (s,) = [
+            s
+            for s in reproduction.series_of(root)["fig3"]
+            if s.env == "CartPole" and s.figure == "fig2"
+        ]
+        return s.seeds
+
+    assert reused() == 5
+    cell = root / "fig3" / "CartPole-ipblr-D2-tanh"
+    shutil.copytree(cell, cell.with_name(cell.name + "-more"))
+    assert reused() == 10
