@@ -1,7 +1,8 @@
 """Deep exploration on DeepSea (bsuite's ``deep_sea`` protocol), for every agent.
 
     python -m experiments.deepsea tuning     # N = 10, 4 configs per agent, base seed 0, 3 seeds
-    python -m experiments.deepsea sizes      # N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds
+    python -m experiments.deepsea sizes      # N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30)
+    python -m experiments.deepsea sizes extend=true  # the next 5 seeds at N >= 30
     python -m experiments.deepsea report     # results/deepsea/REPORT.md and deepsea.png
 
 The figures are run like ``experiments.paper``'s (one ``experiments.run`` command per
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import folder, paper
-from experiments.paper import Cell, Suite, _cell
+from experiments.paper import EXTENSION, Cell, Suite, _cell
 from ipblr_jax.history import BAD_FRACTION, learning_time
 
 ROOT = Path("results") / "deepsea"
@@ -39,6 +40,11 @@ PROTOCOL = {
     "tuning": {"seeds": 3, "seed": 0},
     "sizes": {"seeds": 10, "seed": 10000},
 }
+# The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
+# 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;
+# `sizes extend=true` adds the next 5 (folder <cell>-more), as the budget allows.
+LARGE_SIZE = 30
+LARGE_SEEDS = 5
 
 
 def _common(figure: str) -> dict:
@@ -121,7 +127,7 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
             f"N{size}-{agent}",
             "DeepSea",
             agent,
-            common,
+            {**common, **({"seeds": LARGE_SEEDS} if size >= LARGE_SIZE else {})},
             size=size,
             **best[agent],
         )
@@ -130,7 +136,27 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
     ]
 
 
-DEEPSEA = Suite("experiments.deepsea", FIGURES, cells, ROOT)
+def short_of_seeds(root: Path) -> set[tuple[str, str]]:
+    """The sizes cells run at fewer seeds than the protocol's 10 (N >= 30): those
+    whose ``<cell>-more`` folder ``sizes extend=true`` runs (a finished one is
+    skipped)."""
+    del root
+    return {
+        ("sizes", f"N{size}-{agent}")
+        for size in SIZES
+        for agent in AGENTS
+        if size >= LARGE_SIZE
+    }
+
+
+DEEPSEA = Suite(
+    "experiments.deepsea",
+    FIGURES,
+    cells,
+    ROOT,
+    short_of_seeds,
+    f"run at fewer than {PROTOCOL['sizes']['seeds']} seeds",
+)
 
 
 # --------------------------------------------------------------------------- analysis
@@ -144,17 +170,25 @@ def results(root: Path) -> dict[tuple[str, int], dict]:
             path = root / "sizes" / f"N{size}-{agent}"
             if not (path / folder.SUMMARY).is_file():
                 continue
-            (point,) = seed_learning_times(path)
+            more = path.with_name(path.name + EXTENSION)
+            parts = [path] + [more] * (more / folder.SUMMARY).is_file()
+            points = [seed_learning_times(p)[0] for p in parts]
             config = folder.read_json(path / folder.CONFIG)["runs"][0]
-            arrays = np.load(path / folder.METRICS)
-            diagnostics = {}
-            for name in ("beta", "trace", "kl_posterior_prior"):
-                values = arrays[name][0]  # [S, B]
-                if values.size and np.isfinite(values).any():
-                    diagnostics[name] = float(np.nanmedian(values[:, -1]))
+            finals = {}  # [S] per diagnostic: each seed's value at its last block
+            for p in parts:
+                arrays = np.load(p / folder.METRICS)
+                for name in ("beta", "trace", "kl_posterior_prior"):
+                    values = arrays[name][0]  # [S, B]
+                    if values.size:
+                        finals.setdefault(name, []).append(values[:, -1])
+            diagnostics = {
+                name: float(np.nanmedian(np.concatenate(v)))
+                for name, v in finals.items()
+                if np.isfinite(np.concatenate(v)).any()
+            }
             out[(agent, size)] = {
-                "times": point["learning_times"],
-                "episodes": point["episodes"],
+                "times": [t for p in points for t in p["learning_times"]],
+                "episodes": [e for p in points for e in p["episodes"]],
                 "budget": config["episodes"],
                 "diagnostics": diagnostics,
             }
@@ -281,7 +315,12 @@ def write_report(root: Path) -> Path:
         f"{', '.join(map(str, SIZES))}, {EPISODES} episodes per size; learning time = the",
         f"first episode at which under {BAD_FRACTION:.0%} of the episodes so far missed the",
         "treasure; tuned on N = 10 with base seed 0 (3 seeds, 4 configs per agent, by mean",
-        "learning time), reported with base seed 10000.",
+        f"learning time), reported with base seed {PROTOCOL['sizes']['seed']}: "
+        f"{PROTOCOL['sizes']['seeds']} seeds a cell, but at N >= {LARGE_SIZE} "
+        f"{LARGE_SEEDS} first",
+        f"(the CPU budget), and {PROTOCOL['sizes']['seeds']} once "
+        "`python -m experiments.deepsea sizes extend=true` has run the next "
+        f"{LARGE_SEEDS}: the table's seeds column says which.",
         "",
         "![learning time against N](deepsea.png)",
         "",

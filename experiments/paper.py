@@ -55,6 +55,7 @@ FIG3_DIMS = (2, 6, 128, 256)
 FIG3_ACTIVATIONS = ("tanh", "relu")
 FIG4A_BETAS = (0.1, 1, 100, 10000)
 ROOT = Path("results") / "paper"
+EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +132,9 @@ class Suite:
     figures: tuple[str, ...]
     cells: Callable[..., list[Cell]]  # (figure, root, envs, blr_size) -> cells
     root: Path
+    # root -> the (figure, cell) pairs that extend=true gives their next seeds
+    flagged: Callable[[Path], set[tuple[str, str]]]
+    flagged_doc: str  # what those are, for the message when there are none
 
 
 def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
@@ -360,20 +364,25 @@ def parse(
     return figure, options, overrides, passed
 
 
-def extensions(todo: Sequence[Cell], root: Path) -> list[Cell]:
-    """The ``<cell>-more`` cells (the next seeds, same base seed) of the undecided
-    cells among ``todo``."""
+def undecided(root: Path) -> set[tuple[str, str]]:
+    """The paper's cells in a tie (:func:`experiments.reproduction.undecided`)."""
     from experiments import reproduction
 
-    flagged = reproduction.undecided(root)
+    return reproduction.undecided(root)
+
+
+def extensions(
+    todo: Sequence[Cell], root: Path, flagged: set[tuple[str, str]] | None = None
+) -> list[Cell]:
+    """The ``<cell>-more`` cells (the next seeds, as many again, same base seed) of
+    the ``flagged`` cells among ``todo`` (default: the paper's undecided ones)."""
+    flagged = undecided(root) if flagged is None else flagged
     out = []
     for cell in todo:
         if (cell.figure, cell.name) in flagged:
             words = dict(w.partition("=")[::2] for w in cell.words)
             more = with_overrides(cell, {"first_seed": int(words["seeds"])})
-            out.append(
-                dataclasses.replace(more, name=cell.name + reproduction.EXTENSION)
-            )
+            out.append(dataclasses.replace(more, name=cell.name + EXTENSION))
     return out
 
 
@@ -439,7 +448,7 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
                     f"no cell of {figure} matches {', '.join(options.cells)}"
                 )
         if options.extend:
-            todo = extensions(todo, root)
+            todo = extensions(todo, root, suite.flagged(root))
         plans = [plan_of(cell, root) for cell in todo]
     except args.HelpRequested:
         print(help_text(suite))
@@ -456,7 +465,7 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
         print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
         return 2
     if options.extend and not todo:
-        print(f"{figure}: no cell is in a tie of claims (a)-(e); nothing to extend")
+        print(f"{figure}: no cell is {suite.flagged_doc}; nothing to extend")
     for cell, state in zip(todo, states, strict=True):
         print(f"[{state}] python -m experiments.run {' '.join(cell.command(root))}")
     if options.dry_run:
@@ -507,7 +516,14 @@ def help_text(suite: Suite | None = None) -> str:
     return "\n".join(lines)
 
 
-PAPER = Suite("experiments.paper", FIGURES, cells, ROOT)
+PAPER = Suite(
+    "experiments.paper",
+    FIGURES,
+    cells,
+    ROOT,
+    lambda root: undecided(root),  # looked up at call time (tests replace it)
+    "in a tie of claims (a)-(e)",
+)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -95,7 +95,7 @@ def _trailing(x: np.ndarray, window: int) -> np.ndarray:
     return (total[window:] - total[:-window]) / window
 
 
-EXTENSION = "-more"  # the folder of a cell's extra seeds: <cell>-more
+EXTENSION = paper.EXTENSION
 
 
 def _load_folder(out: Path, series: Series) -> Data | None:

@@ -303,8 +303,9 @@ def test_deepsea_grid_follows_the_protocol(deepsea_root):
     assert [c.name for c in sizes][:4] == [f"N10-{a}" for a in deepsea.AGENTS]
     assert len(sizes) == len(deepsea.SIZES) * len(deepsea.AGENTS)
     for cell in sizes:
+        size = int(cell.name[1:].split("-")[0])
+        assert f"seeds={10 if size < 30 else 5}" in cell.words  # the CPU budget
         assert {
-            "seeds=10",
             "seed=10000",
             "episodes=10000",
             "solve_return=0.5",
@@ -326,6 +327,31 @@ def test_deepsea_grid_follows_the_protocol(deepsea_root):
         scores.append(np.mean(times))
     sigma = summary["points"][int(np.argmin(scores))]["hparams"]["sigma"]
     assert f"sigma={sigma:g}" in sizes[0].words
+
+
+def test_deepsea_extend_runs_seeds_5_to_9_at_large_sizes(deepsea_root, capsys):
+    words = ["sizes", f"root={deepsea_root}", "extend=true", "dry_run=true"]
+    assert deepsea.main(words) == 0
+    lines = capsys.readouterr().out.splitlines()
+    names = [line.split("out=")[-1].rsplit("/", 1)[-1] for line in lines]
+    expected = [f"N{n}-{a}-more" for n in (30, 40, 50) for a in deepsea.AGENTS]
+    assert names == expected
+    assert all("seeds=5 " in line and "first_seed=5 " in line for line in lines)
+    assert deepsea.main(["tuning", *words[1:]]) == 0  # no tuning cell is flagged
+    assert "nothing to extend" in capsys.readouterr().out
+
+
+def test_deepsea_results_append_the_extra_seeds(deepsea_root, tmp_path):
+    root = tmp_path / "deepsea"
+    shutil.copytree(deepsea_root, root)
+    alone = deepsea.results(root)[("ipblr", 14)]
+    cell = root / "sizes" / "N14-ipblr"
+    shutil.copytree(cell, cell.with_name(cell.name + "-more"))
+    merged = deepsea.results(root)[("ipblr", 14)]
+    assert merged["times"] == alone["times"] * 2
+    assert merged["episodes"] == alone["episodes"] * 2
+    assert merged["diagnostics"] == alone["diagnostics"]  # the same seeds twice
+    assert "| ipblr | 14 | 4 |" in "\n".join(deepsea.table({("ipblr", 14): merged}))
 
 
 def test_deepsea_report_on_the_fixture(deepsea_root):
