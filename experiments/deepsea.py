@@ -186,7 +186,13 @@ def results(root: Path) -> dict[tuple[str, int], dict]:
                 for name, v in finals.items()
                 if np.isfinite(np.concatenate(v)).any()
             }
+            wall = sum(
+                r["compile_s"] + r["run_s"]
+                for p in parts
+                for r in folder.read_json(p / folder.SUMMARY)["runs"]
+            )
             out[(agent, size)] = {
+                "wall_s": wall,
                 "times": [t for p in points for t in p["learning_times"]],
                 "episodes": [e for p in points for e in p["episodes"]],
                 "budget": config["episodes"],
@@ -198,8 +204,9 @@ def results(root: Path) -> dict[tuple[str, int], dict]:
 def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
     lines = [
         "| agent | N | seeds | solved | median learning time (episodes) | 2^N | "
-        "median final beta | median final trace | median final KL(post, prior) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "median final beta | median final trace | median final KL(post, prior) | "
+        "wall time |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (agent, size), r in sorted(
         found.items(), key=lambda kv: (AGENTS.index(kv[0][0]), kv[0][1])
@@ -217,7 +224,7 @@ def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
         lines.append(
             f"| {agent} | {size} | {len(r['times'])} | {solved} | {text} | {2**size:.3g} | "
             + " | ".join(cols)
-            + " |"
+            + f" | {r['wall_s'] / 60:.0f} min |"
         )
     return lines
 
@@ -304,6 +311,38 @@ def figure(found):
     return fig
 
 
+VERDICT = "## Verdict"  # the README copies the report from this heading on
+
+
+def tuning_table(root: Path) -> list[str]:
+    """Per agent, every tuning configuration's mean learning time (unsolved seeds
+    at the budget + 1) and the one the sizes figure uses."""
+    lines = [
+        "| agent | configurations (mean learning time over 3 tuning seeds) | chosen |",
+        "|---|---|---|",
+    ]
+    for agent in AGENTS:
+        out = root / "tuning" / f"N{TUNING_SIZE}-{agent}"
+        try:
+            points = seed_learning_times(out)
+            config = folder.read_json(out / folder.CONFIG)
+        except (OSError, ValueError):
+            lines.append(f"| {agent} | not run yet | - |")
+            continue
+        budget = EPISODES  # as :func:`tuned` scores them
+
+        def name(point, config=config, agent=agent):
+            values = paper.point_values(point, config, agent)
+            return ", ".join(f"{k}={v:g}" for k, v in values.items())
+
+        cells = [
+            f"{name(p)}: {_score(p['learning_times'], budget):.0f}" for p in points
+        ]
+        best = min(points, key=lambda p: _score(p["learning_times"], budget))
+        lines.append(f"| {agent} | {'; '.join(cells)} | {name(best)} |")
+    return lines
+
+
 def write_report(root: Path) -> Path:
     found = results(root)
     plot(found, root / "deepsea.png")
@@ -322,9 +361,21 @@ def write_report(root: Path) -> Path:
         "`python -m experiments.deepsea sizes extend=true` has run the next "
         f"{LARGE_SEEDS}: the table's seeds column says which.",
         "",
+        "## Tuning (N = 10, base seed 0)",
+        "",
+        *tuning_table(root),
+        "",
+        "## Sizes",
+        "",
         "![learning time against N](deepsea.png)",
         "",
         *table(found),
+        "",
+        "Learning time counts unsolved seeds at the budget + 1 in the median; beta, "
+        "trace (of the posterior covariance, summed over actions) and KL are each "
+        "seed's values at its last BLR refit, and `-` where the agent has none.",
+        "",
+        VERDICT,
         "",
     ]
     for agent in AGENTS:
@@ -334,6 +385,22 @@ def write_report(root: Path) -> Path:
             lines.append(
                 f"- {agent}: run at N = {', '.join(map(str, sizes))}; solved by at least "
                 f"half its seeds up to N = {got if got is not None else 'none'}."
+            )
+    for agent in ("ipblr", "bdqn"):  # what the posterior did as N grew
+        sizes = sorted(
+            s for a, s in found if a == agent and found[(a, s)]["diagnostics"]
+        )
+        if len(sizes) >= 2:
+            first, last = (
+                found[(agent, s)]["diagnostics"] for s in (sizes[0], sizes[-1])
+            )
+            lines.append(
+                f"- {agent}'s posterior at its last refit, N = {sizes[0]} -> "
+                f"{sizes[-1]} (medians over seeds): beta {first.get('beta', np.nan):.3g}"
+                f" -> {last.get('beta', np.nan):.3g}, trace "
+                f"{first.get('trace', np.nan):.3g} -> {last.get('trace', np.nan):.3g}, "
+                f"KL(posterior, prior) {first.get('kl_posterior_prior', np.nan):.3g} -> "
+                f"{last.get('kl_posterior_prior', np.nan):.3g}."
             )
     rows = prior_comparison(found)
     if rows:

@@ -429,15 +429,21 @@ def test_a_tie_in_claim_e_flags_its_envs_figure3_cells(paper_root, monkeypatch):
     assert reproduction.undecided(paper_root) == expected
 
 
-def test_readme_verdicts_are_the_reports():
-    """The README's verdict table is the committed report's, word for word."""
-    report = (ROOT / "results" / "paper" / "REPORT.md").read_text()
-    table = report.split("## Verdicts", 1)[1].strip()
+@pytest.mark.parametrize(
+    "marker, report, heading",
+    [
+        ("verdicts", "results/paper/REPORT.md", "## Verdicts"),
+        ("deepsea", "results/deepsea/REPORT.md", "## Verdict"),
+    ],
+)
+def test_readme_verdicts_are_the_reports(marker, report, heading):
+    """The README's copies (``python -m experiments.readme``) are the committed
+    reports' verdict sections, word for word."""
+    text = (ROOT / report).read_text().split(f"\n{heading}\n", 1)[1]
+    text = text.split("\n## ", 1)[0].strip()
     readme = (ROOT / "README.md").read_text()
-    copied = readme.split("<!-- verdicts: copied from results/paper/REPORT.md -->", 1)[
-        1
-    ]
-    assert copied.split("<!-- /verdicts -->", 1)[0].strip() == table
+    copied = readme.split(f"<!-- {marker}: copied from {report} -->\n", 1)[1]
+    assert copied.split(f"\n<!-- /{marker} -->", 1)[0].strip() == text
 
 
 def test_deepsea_tuning_picks_the_lowest_mean_learning_time(tmp_path, monkeypatch):

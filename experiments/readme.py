@@ -1,0 +1,68 @@
+"""Copies the generated results into the README, between its markers:
+
+    python -m experiments.readme
+
+- ``<!-- verdicts: ... -->``: the verdict table of ``results/paper/REPORT.md``
+  (``python -m experiments.report results/paper`` writes it);
+- ``<!-- deepsea: ... -->``: the verdict section of ``results/deepsea/REPORT.md``
+  (``python -m experiments.deepsea report`` writes it).
+
+A test checks that the README holds the reports' text word for word.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+README = Path("README.md")
+BLOCKS = {  # marker -> (report, the heading from which on it is copied)
+    "verdicts": (Path("results/paper/REPORT.md"), "## Verdicts"),
+    "deepsea": (Path("results/deepsea/REPORT.md"), "## Verdict"),
+}
+
+
+def section(report: str, heading: str) -> str:
+    """The text of ``report`` after the line ``heading``, to the next ``## `` heading."""
+    lines = report.splitlines()
+    start = lines.index(heading) + 1
+    end = next(
+        (i for i in range(start, len(lines)) if lines[i].startswith("## ")),
+        len(lines),
+    )
+    return "\n".join(lines[start:end]).strip()
+
+
+def block(readme: str, marker: str) -> str:
+    """The text between ``<!-- marker: ... -->`` and ``<!-- /marker -->``."""
+    match = re.search(
+        rf"<!-- {marker}:[^>]*-->\n(.*?)\n<!-- /{marker} -->", readme, re.S
+    )
+    if match is None:
+        raise ValueError(f"README.md has no <!-- {marker}: --> ... <!-- /{marker} -->")
+    return match.group(1).strip()
+
+
+def main() -> int:
+    try:
+        readme = README.read_text()
+        for marker, (report, heading) in BLOCKS.items():
+            text = section(report.read_text(), heading)
+            block(readme, marker)  # the markers must be there
+            readme = re.sub(
+                rf"(<!-- {marker}:[^>]*-->\n).*?(\n<!-- /{marker} -->)",
+                lambda m, text=text: m.group(1) + text + m.group(2),
+                readme,
+                flags=re.S,
+            )
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    README.write_text(readme)
+    print(f"copied {', '.join(BLOCKS)} into {README}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
