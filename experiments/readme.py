@@ -36,9 +36,7 @@ def section(report: str, heading: str) -> str:
 
 def block(readme: str, marker: str) -> str:
     """The text between ``<!-- marker: ... -->`` and ``<!-- /marker -->``."""
-    match = re.search(
-        rf"<!-- {marker}:[^>]*-->\n(.*?)\n<!-- /{marker} -->", readme, re.S
-    )
+    match = re.search(rf"<!-- {marker}:[^>]*-->\n(.*?)<!-- /{marker} -->", readme, re.S)
     if match is None:
         raise ValueError(f"README.md has no <!-- {marker}: --> ... <!-- /{marker} -->")
     return match.group(1).strip()
@@ -51,8 +49,8 @@ def main() -> int:
             text = section(report.read_text(), heading)
             block(readme, marker)  # the markers must be there
             readme = re.sub(
-                rf"(<!-- {marker}:[^>]*-->\n).*?(\n<!-- /{marker} -->)",
-                lambda m, text=text: m.group(1) + text + m.group(2),
+                rf"(<!-- {marker}:[^>]*-->\n).*?(<!-- /{marker} -->)",
+                lambda m, text=text: m.group(1) + text + "\n" + m.group(2),
                 readme,
                 flags=re.S,
             )
