@@ -87,10 +87,11 @@ class Options:
         episodes: episodes per cell; null: the protocol's (tuning 300, others 1000).
         dry_run: print the cells and their state, run nothing.
         extend: instead of the cells, run as many more seeds (first_seed = the cell's
-            seed count, folder <cell>-more) for each cell whose series is in a tie of
-            claims (a)-(d) in the report ("20 seeds where the CI at 10 straddles"),
-            and for every Figure 3 cell of an env where claim (e) is a tie ("10 where
-            a verdict is borderline").
+            seed count, folder <cell>-more) for each flagged cell. experiments.paper
+            flags the cells whose series is in a tie of claims (a)-(d) in the report
+            ("20 seeds where the CI at 10 straddles") and every Figure 3 cell of an
+            env where claim (e) is a tie ("10 where a verdict is borderline");
+            experiments.deepsea flags the sizes cells at N >= 30 (5 seeds first).
     """
 
     root: str | None = None
