@@ -868,9 +868,21 @@ def _normalisers(root: Path, data) -> dict[str, tuple[float, float]]:
 
 def _wall_times(root: Path) -> list[str]:
     lines = [
-        "| figure | cells finished | wall time (compile + run, this machine) |",
-        "|---|---|---|",
+        "| figure | cells finished | wall time (compile + run, this machine) | "
+        "extra-seed cells finished (`extend=true`) | their wall time |",
+        "|---|---|---|---|---|",
     ]
+
+    def minutes(outs):
+        return (
+            sum(
+                r["compile_s"] + r["run_s"]
+                for out in outs
+                for r in folder.read_json(out / folder.SUMMARY)["runs"]
+            )
+            / 60
+        )
+
     for figure in paper.FIGURES:
         cells = []
         for env in paper.ENVS:  # the envs whose tuning is there
@@ -878,14 +890,13 @@ def _wall_times(root: Path) -> list[str]:
                 cells += paper.cells(figure, root, [env])
             except ValueError:
                 continue
-        done = [c for c in cells if (c.out(root) / folder.SUMMARY).is_file()]
-        seconds = sum(
-            r["compile_s"] + r["run_s"]
-            for c in done
-            for r in folder.read_json(c.out(root) / folder.SUMMARY)["runs"]
-        )
+        outs = [c.out(root) for c in cells]
+        done = [o for o in outs if (o / folder.SUMMARY).is_file()]
+        more = [o.with_name(o.name + EXTENSION) for o in outs]
+        more = [o for o in more if (o / folder.SUMMARY).is_file()]
         lines.append(
-            f"| {figure} | {len(done)} / {len(cells)} | {seconds / 60:.0f} min |"
+            f"| {figure} | {len(done)} / {len(cells)} | {minutes(done):.0f} min | "
+            f"{len(more)} | {minutes(more):.0f} min |"
         )
     return lines
 

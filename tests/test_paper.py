@@ -479,3 +479,14 @@ def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
     cell = root / "fig3" / "CartPole-ipblr-D2-tanh"
     shutil.copytree(cell, cell.with_name(cell.name + "-more"))
     assert reused() == 10
+
+
+def test_wall_times_count_the_extra_seed_cells(paper_root, tmp_path):
+    root = tmp_path / "paper"
+    shutil.copytree(paper_root, root)
+    (row,) = [r for r in reproduction._wall_times(root) if r.startswith("| fig2 |")]
+    assert row.endswith("| 0 | 0 min |")
+    cell = root / "fig2" / "CartPole-ipblr"
+    shutil.copytree(cell, cell.with_name(cell.name + "-more"))
+    (row,) = [r for r in reproduction._wall_times(root) if r.startswith("| fig2 |")]
+    assert row.endswith("| 1 | 0 min |")
