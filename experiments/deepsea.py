@@ -187,9 +187,7 @@ def results(root: Path) -> dict[tuple[str, int], dict]:
                 if np.isfinite(np.concatenate(v)).any()
             }
             wall = sum(
-                r["compile_s"] + r["run_s"]
-                for p in parts
-                for r in folder.read_json(p / folder.SUMMARY)["runs"]
+                folder.wall_seconds(folder.read_json(p / folder.SUMMARY)) for p in parts
             )
             out[(agent, size)] = {
                 "wall_s": wall,

@@ -296,6 +296,11 @@ def read_json(path: Path) -> dict:
         raise ValueError(f"{path} cannot be read ({error}); move it away") from None
 
 
+def wall_seconds(summary: Mapping[str, Any]) -> float:
+    """A finished folder's wall time: compile + run seconds summed over its runs."""
+    return sum(r["compile_s"] + r["run_s"] for r in summary["runs"])
+
+
 def write_results(
     out: Path, arrays: Mapping[str, np.ndarray], curves_png: bytes, summary: dict
 ) -> None:

@@ -34,12 +34,18 @@ def section(report: str, heading: str) -> str:
     return "\n".join(lines[start:end]).strip()
 
 
+def _pattern(marker: str) -> re.Pattern:
+    """``<!-- marker: ... -->`` (group 1, with its newline), the text (group 2), and
+    ``<!-- /marker -->`` (group 3)."""
+    return re.compile(rf"(<!-- {marker}:[^>]*-->\n)(.*?)(<!-- /{marker} -->)", re.S)
+
+
 def block(readme: str, marker: str) -> str:
     """The text between ``<!-- marker: ... -->`` and ``<!-- /marker -->``."""
-    match = re.search(rf"<!-- {marker}:[^>]*-->\n(.*?)<!-- /{marker} -->", readme, re.S)
+    match = _pattern(marker).search(readme)
     if match is None:
         raise ValueError(f"README.md has no <!-- {marker}: --> ... <!-- /{marker} -->")
-    return match.group(1).strip()
+    return match.group(2).strip()
 
 
 def main() -> int:
@@ -48,11 +54,8 @@ def main() -> int:
         for marker, (report, heading) in BLOCKS.items():
             text = section(report.read_text(), heading)
             block(readme, marker)  # the markers must be there
-            readme = re.sub(
-                rf"(<!-- {marker}:[^>]*-->\n).*?(<!-- /{marker} -->)",
-                lambda m, text=text: m.group(1) + text + "\n" + m.group(2),
-                readme,
-                flags=re.S,
+            readme = _pattern(marker).sub(
+                lambda m, text=text: m.group(1) + text + "\n" + m.group(3), readme
             )
     except (OSError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)

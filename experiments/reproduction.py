@@ -130,7 +130,7 @@ def _load_folder(out: Path, series: Series) -> Data | None:
             k: arrays[prefix + k][h]
             for k in ("beta", "mse_prior", "mse_first", "mse_last")
         },
-        wall_s=sum(r["compile_s"] + r["run_s"] for r in summary["runs"]),
+        wall_s=folder.wall_seconds(summary),
         diverged_step=np.array(
             [
                 -1 if v is None else v
@@ -875,11 +875,7 @@ def _wall_times(root: Path) -> list[str]:
 
     def minutes(outs):
         return (
-            sum(
-                r["compile_s"] + r["run_s"]
-                for out in outs
-                for r in folder.read_json(out / folder.SUMMARY)["runs"]
-            )
+            sum(folder.wall_seconds(folder.read_json(o / folder.SUMMARY)) for o in outs)
             / 60
         )
 
