@@ -3,7 +3,8 @@
     python -m experiments.deepsea tuning     # N = 10, 4 configs per agent, base seed 0, 3 seeds
     python -m experiments.deepsea sizes      # N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30)
     python -m experiments.deepsea sizes extend=true  # the next 5 seeds at N >= 30
-    python -m experiments.deepsea report     # results/deepsea/REPORT.md and deepsea.png
+    python -m experiments.deepsea prior      # N in {10, 14, 20}: each beta rule with the other prior
+    python -m experiments.deepsea report     # REPORT.md, deepsea.png, deepsea_posterior.png
 
 The figures are run like ``experiments.paper``'s (one ``experiments.run`` command per
 cell, finished cells skipped, interrupted ones resumed; ``cells=[N10-*]`` narrows).
@@ -19,6 +20,7 @@ capacity of 10,000 (a 1e5 buffer of 2500-wide observations would be 2 GB per see
 from __future__ import annotations
 
 import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -29,7 +31,7 @@ from experiments.paper import EXTENSION, Cell, Suite, _cell
 from ipblr_jax.history import BAD_FRACTION, learning_time
 
 ROOT = Path("results") / "deepsea"
-FIGURES = ("tuning", "sizes")
+FIGURES = ("tuning", "sizes", "prior")
 AGENTS = tuple(paper.TUNING_GRID)
 SIZES = (10, 14, 20, 30, 40, 50)
 TUNING_SIZE = 10
@@ -39,12 +41,29 @@ BUFFER_SIZE = 10_000
 PROTOCOL = {
     "tuning": {"seeds": 3, "seed": 0},
     "sizes": {"seeds": 10, "seed": 10000},
+    "prior": {"seeds": 10, "seed": 10000},
 }
 # The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
 # 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;
 # `sizes extend=true` adds the next 5 (folder <cell>-more), as the budget allows.
 LARGE_SIZE = 30
 LARGE_SEEDS = 5
+# The prior figure separates ipblr's two differences from bdqn, the informative prior
+# and the adaptive beta: with the sizes cells (ipblr = informative + adaptive, bdqn =
+# zero + fixed) its two cells make the 2 x 2 at each of these sizes. Each takes the
+# tuned values of the agent it shares the beta rule with, so within a beta rule only
+# the prior differs.
+PRIOR_SIZES = (10, 14, 20)
+PRIOR_CELLS = {  # cell suffix -> (agent, the run keys that swap its prior)
+    "informative-fixed": ("bdqn", {"prior": "informative"}),
+    "zero-adaptive": ("ipblr", {"prior": "zero"}),
+}
+FACTORIAL = {  # (prior, beta rule) -> (figure, cell suffix)
+    ("informative", "adaptive"): ("sizes", "ipblr"),
+    ("zero", "adaptive"): ("prior", "zero-adaptive"),
+    ("informative", "fixed"): ("prior", "informative-fixed"),
+    ("zero", "fixed"): ("sizes", "bdqn"),
+}
 
 
 def _common(figure: str) -> dict:
@@ -121,6 +140,21 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
             for agent, grid in paper.TUNING_GRID.items()
         ]
     best = {agent: tuned(root, agent) for agent in AGENTS}
+    if figure == "prior":
+        return [
+            _cell(
+                figure,
+                f"N{size}-{suffix}",
+                "DeepSea",
+                agent,
+                common,
+                size=size,
+                **best[agent],
+                **swap,
+            )
+            for size in PRIOR_SIZES
+            for suffix, (agent, swap) in PRIOR_CELLS.items()
+        ]
     return [
         _cell(
             figure,
@@ -162,41 +196,79 @@ DEEPSEA = Suite(
 # --------------------------------------------------------------------------- analysis
 
 
+def read_cell(path: Path) -> dict | None:
+    """A finished cell with its ``<cell>-more`` seeds, if any: ``{times, episodes,
+    budget, wall_s, diagnostics, curves, beta_max}``, or None when not finished.
+
+    ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
+    KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median
+    over seeds of beta and trace at each refit, over the refits every part ran."""
+    if not (path / folder.SUMMARY).is_file():
+        return None
+    more = path.with_name(path.name + EXTENSION)
+    parts = [path] + [more] * (more / folder.SUMMARY).is_file()
+    points = [seed_learning_times(p)[0] for p in parts]
+    config = folder.read_json(path / folder.CONFIG)["runs"][0]
+    arrays = [np.load(p / folder.METRICS) for p in parts]
+    finals, curves = {}, {}
+    blocks = min(len(a["block_step"]) for a in arrays)
+    for name in ("beta", "trace", "kl_posterior_prior"):
+        values = [a[name][0] for a in arrays]  # [S, B] per part
+        if not all(v.size for v in values):
+            continue
+        last = np.concatenate([v[:, -1] for v in values])
+        if np.isfinite(last).any():
+            finals[name] = float(np.nanmedian(last))
+        with warnings.catch_warnings():  # a refit at which every seed is non-finite
+            warnings.simplefilter("ignore", RuntimeWarning)
+            stacked = np.concatenate([v[:, :blocks] for v in values])
+            curves[name] = np.nanmedian(stacked, 0)
+    if curves:
+        curves["block_step"] = arrays[0]["block_step"][:blocks]
+    return {
+        "wall_s": sum(
+            folder.wall_seconds(folder.read_json(p / folder.SUMMARY)) for p in parts
+        ),
+        "times": [t for p in points for t in p["learning_times"]],
+        "episodes": [e for p in points for e in p["episodes"]],
+        "budget": config["episodes"],
+        "diagnostics": finals,
+        "curves": curves,
+        "beta_max": config["static"].get("beta_max"),
+    }
+
+
 def results(root: Path) -> dict[tuple[str, int], dict]:
-    """``{(agent, size): {times, episodes, budget, diagnostics}}`` of finished cells."""
+    """``{(agent, size): read_cell(...)}`` of the finished sizes cells."""
     out = {}
     for size in SIZES:
         for agent in AGENTS:
-            path = root / "sizes" / f"N{size}-{agent}"
-            if not (path / folder.SUMMARY).is_file():
-                continue
-            more = path.with_name(path.name + EXTENSION)
-            parts = [path] + [more] * (more / folder.SUMMARY).is_file()
-            points = [seed_learning_times(p)[0] for p in parts]
-            config = folder.read_json(path / folder.CONFIG)["runs"][0]
-            finals = {}  # [S] per diagnostic: each seed's value at its last block
-            for p in parts:
-                arrays = np.load(p / folder.METRICS)
-                for name in ("beta", "trace", "kl_posterior_prior"):
-                    values = arrays[name][0]  # [S, B]
-                    if values.size:
-                        finals.setdefault(name, []).append(values[:, -1])
-            diagnostics = {
-                name: float(np.nanmedian(np.concatenate(v)))
-                for name, v in finals.items()
-                if np.isfinite(np.concatenate(v)).any()
-            }
-            wall = sum(
-                folder.wall_seconds(folder.read_json(p / folder.SUMMARY)) for p in parts
-            )
-            out[(agent, size)] = {
-                "wall_s": wall,
-                "times": [t for p in points for t in p["learning_times"]],
-                "episodes": [e for p in points for e in p["episodes"]],
-                "budget": config["episodes"],
-                "diagnostics": diagnostics,
-            }
+            found = read_cell(root / "sizes" / f"N{size}-{agent}")
+            if found is not None:
+                out[(agent, size)] = found
     return out
+
+
+def factorial(root: Path) -> dict[tuple[str, str, int], dict]:
+    """``{(prior, beta rule, size): read_cell(...)}``: the prior figure's cells with
+    the sizes cells they pair with, at ``PRIOR_SIZES``."""
+    out = {}
+    for size in PRIOR_SIZES:
+        for (prior, rule), (figure, suffix) in FACTORIAL.items():
+            found = read_cell(root / figure / f"N{size}-{suffix}")
+            if found is not None:
+                out[(prior, rule, size)] = found
+    return out
+
+
+def cap_step(cell: Mapping) -> int | None:
+    """The first refit's env step at which the median beta over seeds is at the
+    run's ``beta_max`` (to float32 rounding), or None if it never gets there."""
+    beta, cap = cell["curves"].get("beta"), cell["beta_max"]
+    if beta is None or cap is None:
+        return None
+    hit = np.flatnonzero(beta >= np.float32(cap) * (1 - 1e-6))
+    return int(cell["curves"]["block_step"][hit[0]]) if hit.size else None
 
 
 def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
@@ -237,31 +309,49 @@ def reach(found: Mapping[tuple[str, int], dict], agent: str) -> int | None:
     return max(sizes) if sizes else None
 
 
-def prior_comparison(found) -> list[dict]:
-    """ipblr against bdqn per size: P(ipblr learns sooner), unsolved = budget + 1."""
+def _scored(cell: Mapping) -> np.ndarray:
+    """``[S]`` learning times, an unsolved seed at the budget + 1."""
+    return np.array(
+        [cell["budget"] + 1 if t is None else t for t in cell["times"]], float
+    )
+
+
+def sooner(x: Mapping, y: Mapping) -> dict:
+    """P(cell ``x``'s seeds learn sooner than ``y``'s) [95% CI] and the outcome."""
     from experiments.reproduction import compare
 
-    rows = []
-    for size in SIZES:
-        if ("ipblr", size) in found and ("bdqn", size) in found:
-            x, y = (
-                np.array(
-                    [r["budget"] + 1 if t is None else t for t in r["times"]], float
-                )
-                for r in (found[("ipblr", size)], found[("bdqn", size)])
-            )
-            rows.append({"size": size, **compare(x, y, lower_is_better=True)})
-    return rows
+    return compare(_scored(x), _scored(y), lower_is_better=True)
 
 
-def plot(found, path: Path) -> None:
-    """Saves :func:`figure` to ``path``."""
+def prior_comparison(found) -> list[dict]:
+    """ipblr against bdqn per size: P(ipblr learns sooner), unsolved = budget + 1."""
+    return [
+        {"size": size, **sooner(found[("ipblr", size)], found[("bdqn", size)])}
+        for size in SIZES
+        if ("ipblr", size) in found and ("bdqn", size) in found
+    ]
+
+
+def prior_effect(cells) -> list[dict]:
+    """Per beta rule and size of :func:`factorial`: P(the informative prior learns
+    sooner than the zero prior), the beta rule held."""
+    return [
+        {"rule": rule, "size": size, **sooner(cells[i], cells[z])}
+        for rule in ("fixed", "adaptive")
+        for size in PRIOR_SIZES
+        if (i := ("informative", rule, size)) in cells
+        and (z := ("zero", rule, size)) in cells
+    ]
+
+
+def plot(make, path: Path, *args) -> None:
+    """Saves the figure ``make(*args)`` draws (off screen) to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    fig = figure(found)
+    fig = make(*args)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -309,6 +399,61 @@ def figure(found):
     return fig
 
 
+def posterior_figure(found, cells):
+    """Median beta and posterior trace over seeds against env steps: the BLR agents
+    of the sizes figure (colour: N) and the prior figure's cells (N <= 20)."""
+    from matplotlib import pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    colours = dict(
+        zip(SIZES, plt.cm.viridis(np.linspace(0, 0.9, len(SIZES))), strict=True)
+    )
+    series = [
+        (f"{agent} (N = {size})", found[(agent, size)], size, style)
+        for agent, style in (("ipblr", "-"), ("bdqn", "--"))
+        for size in SIZES
+        if (agent, size) in found
+    ] + [
+        (
+            f"{prior} prior, {rule} beta (N = {size})",
+            cells[(prior, rule, size)],
+            size,
+            ":",
+        )
+        for prior, rule in (("zero", "adaptive"), ("informative", "fixed"))
+        for size in PRIOR_SIZES
+        if (prior, rule, size) in cells
+    ]
+    for label, cell, size, style in series:
+        curves = cell["curves"]
+        if "beta" not in curves:
+            continue
+        for ax, name in zip(axes, ("beta", "trace"), strict=True):
+            ax.plot(
+                curves["block_step"],
+                curves[name],
+                style,
+                color=colours[size],
+                label=label if ax is axes[0] else None,
+            )
+    caps = {c["beta_max"] for _, c, _, _ in series if c["beta_max"]}
+    for cap in caps:
+        axes[0].axhline(cap, color="red", lw=0.8, alpha=0.5)
+    axes[0].set(yscale="log", xlabel="env step", ylabel="beta (median over seeds)")
+    axes[1].set(
+        yscale="log", xlabel="env step", ylabel="posterior trace (median over seeds)"
+    )
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="x-small", ncol=2)
+    fig.suptitle(
+        "DeepSea: the BLR posterior at each refit (-: ipblr, --: bdqn, "
+        ":: the prior figure; red: beta_max)"
+    )
+    fig.tight_layout()
+    return fig
+
+
 VERDICT = "## Verdict"  # the README copies the report from this heading on
 
 
@@ -341,9 +486,56 @@ def tuning_table(root: Path) -> list[str]:
     return lines
 
 
+def _tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
+    """``better``, ``worse`` or no measurable difference, by the count of better
+    against worse comparisons, with the counts."""
+    outcomes = [r["outcome"] for r in rows]
+    n_better, n_worse = outcomes.count("better"), outcomes.count("worse")
+    word = (
+        better
+        if n_better > n_worse
+        else worse
+        if n_worse > n_better
+        else "no measurable difference"
+    )
+    return (
+        f"{word} ({n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
+        f"of {len(outcomes)} comparisons)"
+    )
+
+
+def factorial_table(cells: Mapping[tuple[str, str, int], dict]) -> list[str]:
+    lines = [
+        "| N | prior | beta rule | cell | seeds | solved | median learning time | "
+        "median final beta | median final trace |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for size in PRIOR_SIZES:
+        for (prior, rule), (figure, suffix) in FACTORIAL.items():
+            name = f"{figure}/N{size}-{suffix}"
+            r = cells.get((prior, rule, size))
+            if r is None:
+                lines.append(
+                    f"| {size} | {prior} | {rule} | {name} | not run yet |||||"
+                )
+                continue
+            solved = sum(t is not None for t in r["times"])
+            median = np.median(_scored(r))
+            text = f"{median:.0f}" if median <= r["budget"] else f"> {r['budget']}"
+            d = r["diagnostics"]
+            lines.append(
+                f"| {size} | {prior} | {rule} | {name} | {len(r['times'])} | "
+                f"{solved}/{len(r['times'])} | {text} | {d.get('beta', np.nan):.3g} | "
+                f"{d.get('trace', np.nan):.3g} |"
+            )
+    return lines
+
+
 def write_report(root: Path) -> Path:
     found = results(root)
-    plot(found, root / "deepsea.png")
+    cells = factorial(root)
+    plot(figure, root / "deepsea.png", found)
+    plot(posterior_figure, root / "deepsea_posterior.png", found, cells)
     lines = [
         "# DeepSea: how far each agent gets",
         "",
@@ -373,6 +565,18 @@ def write_report(root: Path) -> Path:
         "trace (of the posterior covariance, summed over actions) and KL are each "
         "seed's values at its last BLR refit, and `-` where the agent has none.",
         "",
+        f"## The prior and the beta rule (N = {', '.join(map(str, PRIOR_SIZES))})",
+        "",
+        "ipblr differs from bdqn in two ways: the informative prior and the adaptive "
+        "beta. `python -m experiments.deepsea prior` runs the other two corners, "
+        "each with the tuned values of the agent whose beta rule it keeps (fixed: "
+        "bdqn's sigma and beta; adaptive: ipblr's sigma), so that within a beta rule "
+        "only the prior differs.",
+        "",
+        "![the BLR posterior at each refit](deepsea_posterior.png)",
+        "",
+        *factorial_table(cells),
+        "",
         VERDICT,
         "",
     ]
@@ -400,11 +604,27 @@ def write_report(root: Path) -> Path:
                 f"KL(posterior, prior) {first.get('kl_posterior_prior', np.nan):.3g} -> "
                 f"{last.get('kl_posterior_prior', np.nan):.3g}."
             )
+    capped = [
+        (size, cap_step(found[("ipblr", size)]))
+        for size in SIZES
+        if ("ipblr", size) in found
+    ]
+    if capped:
+        cap = found[("ipblr", capped[0][0])]["beta_max"]
+        lines.append(
+            f"- ipblr's adaptive beta (median over seeds) reaches its cap beta_max = "
+            f"{cap:.3g} at env step "
+            + ", ".join(
+                f"{'never' if step is None else f'{step:,}'} (N = {size})"
+                for size, step in capped
+            )
+            + "."
+        )
     rows = prior_comparison(found)
     if rows:
         lines += [
             "",
-            "Informative prior (ipblr) against the zero prior (bdqn), learning time:",
+            "ipblr against bdqn (the prior and the beta rule together), learning time:",
             "",
             "| N | P(ipblr learns sooner) [95% CI] | outcome |",
             "|---|---|---|",
@@ -414,19 +634,28 @@ def write_report(root: Path) -> Path:
                 for r in rows
             ],
         ]
-        outcomes = [r["outcome"] for r in rows]
-        verdict = (
-            "helps"
-            if outcomes.count("better") > outcomes.count("worse")
-            else "hurts"
-            if outcomes.count("worse") > outcomes.count("better")
-            else "makes no measurable difference"
-        )
+    effect = prior_effect(cells)
+    if effect:
         lines += [
             "",
-            f"**Verdict so far: the informative prior {verdict}** at the sizes run "
-            f"({outcomes.count('better')} better, {outcomes.count('worse')} worse, "
-            f"{outcomes.count('tie')} tie).",
+            "The prior alone (the beta rule held), learning time:",
+            "",
+            "| beta rule | N | P(informative learns sooner than zero) [95% CI] | outcome |",
+            "|---|---|---|---|",
+            *[
+                f"| {r['rule']} | {r['size']} | {r['poi']:.2f} "
+                f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
+                for r in effect
+            ],
+        ]
+    if rows:
+        verdict = _tally(rows, "ipblr learns sooner", "ipblr learns later")
+        lines += ["", f"**ipblr against bdqn: {verdict}.**"]
+    if effect:
+        verdict = _tally(effect, "it helps", "it hurts")
+        lines += [
+            "",
+            f"**The informative prior alone, the beta rule held: {verdict}.**",
         ]
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:

@@ -72,6 +72,20 @@ print("DREW deepsea", len(fig.axes))
 plt.show()
 print("\\n".join(deepsea.table(found)))"""
 
+DEEPSEA_POSTERIOR_TEXT = """\
+## DeepSea: the BLR posterior, and the prior against the beta rule
+
+Median beta and posterior trace over seeds at each refit, for ipblr, bdqn and the two
+cells of `python -m experiments.deepsea prior` (the informative prior with bdqn's fixed
+beta, the zero prior with ipblr's adaptive beta), then their 2 x 2 table."""
+
+DEEPSEA_POSTERIOR_CODE = """\
+cells = deepsea.factorial(DEEPSEA)
+fig = deepsea.posterior_figure(found, cells)
+print("DREW deepsea_posterior", len(fig.axes))
+plt.show()
+print("\\n".join(deepsea.factorial_table(cells)))"""
+
 
 def build() -> nbformat.NotebookNode:
     nb = nbformat.v4.new_notebook()
@@ -86,6 +100,8 @@ def build() -> nbformat.NotebookNode:
         cells.append(nbformat.v4.new_code_cell(code))
     cells.append(nbformat.v4.new_markdown_cell(DEEPSEA_TEXT))
     cells.append(nbformat.v4.new_code_cell(DEEPSEA_CODE))
+    cells.append(nbformat.v4.new_markdown_cell(DEEPSEA_POSTERIOR_TEXT))
+    cells.append(nbformat.v4.new_code_cell(DEEPSEA_POSTERIOR_CODE))
     nb.cells = cells
     nb.metadata["kernelspec"] = {
         "name": KERNEL,

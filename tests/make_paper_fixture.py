@@ -1,8 +1,8 @@
 """Makes ``tests/fixtures/paper``: every figure of ``experiments.paper`` on CartPole at
 a tiny size (2 seeds, 8 episodes of at most 16 steps, a tiny network), and
-``tests/fixtures/deepsea``: ``experiments.deepsea`` tuning and the sizes 10 and 14
-(2 seeds, 40 episodes), made by the figure commands themselves; only the small files
-of each run folder are kept.
+``tests/fixtures/deepsea``: ``experiments.deepsea`` tuning, the sizes 10 and 14 and
+the prior figure's N = 10 (2 seeds, 40 episodes), made by the figure commands
+themselves; only the small files of each run folder are kept.
 
 Run from the repository root: ``python tests/make_paper_fixture.py [paper|deepsea]``
 (about 6 and 4 minutes on 2 cores). ``tests/test_paper.py`` reads the fixtures, and
@@ -35,7 +35,11 @@ SCALE = ["envs=[CartPole]", "seeds=2", "episodes=8"]
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
 DEEPSEA_SCALE = ["seeds=2", "episodes=40"]
 DEEPSEA_TINY = [w for w in TINY if not w.startswith("max_steps")]  # DeepSea: N steps
-DEEPSEA_RUNS = (("tuning",), ("sizes", "cells=[N10-*,N14-*]"))
+DEEPSEA_RUNS = (
+    ("tuning",),
+    ("sizes", "cells=[N10-*,N14-*]"),
+    ("prior", "cells=[N10-*]"),
+)
 KEPT = ("config.json", "summary.json", "metrics.npz")
 
 

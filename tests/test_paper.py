@@ -259,13 +259,14 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
     text = "".join(
         o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs
     )
-    for name in [*reproduction.FIGURE_TITLES, "deepsea"]:
+    for name in [*reproduction.FIGURE_TITLES, "deepsea", "deepsea_posterior"]:
         assert f"DREW {name}" in text
     assert "8 finished (agent, size) cells" in text  # N = 10, 14 x 4 agents
+    assert "| 10 | zero | adaptive | prior/N10-zero-adaptive | 2 |" in text
     images = sum(
         "image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", [])
     )
-    assert images == len(reproduction.FIGURE_TITLES) + 1
+    assert images == len(reproduction.FIGURE_TITLES) + 2
     assert os.environ.get("IPBLR_RESULTS") is None
 
 
@@ -329,6 +330,39 @@ def test_deepsea_grid_follows_the_protocol(deepsea_root):
     assert f"sigma={sigma:g}" in sizes[0].words
 
 
+def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
+    """Each prior cell is its beta rule's sizes cell with the other prior."""
+    sizes = {c.name: c.words for c in deepsea.cells("sizes", deepsea_root)}
+    prior = {c.name: c.words for c in deepsea.cells("prior", deepsea_root)}
+    assert list(prior) == [
+        f"N{n}-{s}"
+        for n in (10, 14, 20)
+        for s in ("informative-fixed", "zero-adaptive")
+    ]
+    for n in (10, 14, 20):
+        for suffix, agent, was, now in (
+            ("informative-fixed", "bdqn", None, "prior=informative"),
+            ("zero-adaptive", "ipblr", None, "prior=zero"),
+        ):
+            words = set(prior[f"N{n}-{suffix}"])
+            assert words - {now} == set(sizes[f"N{n}-{agent}"]) - {was}
+            assert "seeds=10" in words and "seed=10000" in words
+
+
+def test_cap_step_is_the_first_refit_at_beta_max():
+    cell = {
+        "beta_max": 1e8,
+        "curves": {
+            "block_step": np.array([1000, 3000, 5000, 7000]),
+            "beta": np.array([2e5, 9.9e7, 1e8, 1e8], np.float32),
+        },
+    }
+    assert deepsea.cap_step(cell) == 5000
+    cell["curves"]["beta"] = np.array([2e5, 9.9e7, 5e7, 1e7], np.float32)
+    assert deepsea.cap_step(cell) is None
+    assert deepsea.cap_step({"beta_max": 1e8, "curves": {}}) is None  # dqn, noisynet
+
+
 def test_deepsea_extend_runs_seeds_5_to_9_at_large_sizes(deepsea_root, capsys):
     words = ["sizes", f"root={deepsea_root}", "extend=true", "dry_run=true"]
     assert deepsea.main(words) == 0
@@ -361,7 +395,18 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         for size in (10, 14):
             assert f"| {agent} | {size} | 2 |" in text
     assert "Not finished yet: N20-ipblr" in text
-    assert (deepsea_root / "deepsea.png").stat().st_size > 1000
+    for name in ("deepsea.png", "deepsea_posterior.png"):
+        assert (deepsea_root / name).stat().st_size > 1000
+    for corner in (
+        "| 10 | informative | adaptive | sizes/N10-ipblr | 2 |",
+        "| 10 | zero | adaptive | prior/N10-zero-adaptive | 2 |",
+        "| 10 | informative | fixed | prior/N10-informative-fixed | 2 |",
+        "| 10 | zero | fixed | sizes/N10-bdqn | 2 |",
+        "| 14 | zero | adaptive | prior/N14-zero-adaptive | not run yet |",
+    ):
+        assert corner in text
+    assert "| fixed | 10 |" in text and "| adaptive | 10 |" in text
+    assert "**The informative prior alone, the beta rule held:" in text
 
 
 @pytest.mark.parametrize(
