@@ -271,6 +271,15 @@ def cap_step(cell: Mapping) -> int | None:
     return int(cell["curves"]["block_step"][hit[0]]) if hit.size else None
 
 
+def _solved_and_median(cell: Mapping) -> tuple[str, str]:
+    """``"solved/seeds"`` and the median learning time (unsolved at the budget + 1:
+    ``> budget`` when the median is unsolved)."""
+    solved = sum(t is not None for t in cell["times"])
+    median = np.median(_scored(cell))
+    text = f"{median:.0f}" if median <= cell["budget"] else f"> {cell['budget']}"
+    return f"{solved}/{len(cell['times'])}", text
+
+
 def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
     lines = [
         "| agent | N | seeds | solved | median learning time (episodes) | 2^N | "
@@ -281,11 +290,7 @@ def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
     for (agent, size), r in sorted(
         found.items(), key=lambda kv: (AGENTS.index(kv[0][0]), kv[0][1])
     ):
-        times = [t for t in r["times"] if t is not None]
-        solved = f"{len(times)}/{len(r['times'])}"
-        scored = [r["budget"] + 1 if t is None else t for t in r["times"]]
-        median = np.median(scored)
-        text = f"{median:.0f}" if median <= r["budget"] else f"> {r['budget']}"
+        solved, text = _solved_and_median(r)
         d = r["diagnostics"]
         cols = [
             f"{d[k]:.3g}" if k in d else "-"
@@ -519,13 +524,11 @@ def factorial_table(cells: Mapping[tuple[str, str, int], dict]) -> list[str]:
                     f"| {size} | {prior} | {rule} | {name} | not run yet |||||"
                 )
                 continue
-            solved = sum(t is not None for t in r["times"])
-            median = np.median(_scored(r))
-            text = f"{median:.0f}" if median <= r["budget"] else f"> {r['budget']}"
+            solved, text = _solved_and_median(r)
             d = r["diagnostics"]
             lines.append(
                 f"| {size} | {prior} | {rule} | {name} | {len(r['times'])} | "
-                f"{solved}/{len(r['times'])} | {text} | {d.get('beta', np.nan):.3g} | "
+                f"{solved} | {text} | {d.get('beta', np.nan):.3g} | "
                 f"{d.get('trace', np.nan):.3g} |"
             )
     return lines
