@@ -607,22 +607,29 @@ def write_report(root: Path) -> Path:
                 f"KL(posterior, prior) {first.get('kl_posterior_prior', np.nan):.3g} -> "
                 f"{last.get('kl_posterior_prior', np.nan):.3g}."
             )
-    capped = [
-        (size, cap_step(found[("ipblr", size)]))
-        for size in SIZES
-        if ("ipblr", size) in found
-    ]
-    if capped:
-        cap = found[("ipblr", capped[0][0])]["beta_max"]
-        lines.append(
-            f"- ipblr's adaptive beta (median over seeds) reaches its cap beta_max = "
-            f"{cap:.3g} at env step "
-            + ", ".join(
-                f"{'never' if step is None else f'{step:,}'} (N = {size})"
-                for size, step in capped
+    adaptive = {  # the cells with the adaptive beta, by size
+        "ipblr's adaptive beta": {
+            size: found[("ipblr", size)] for size in SIZES if ("ipblr", size) in found
+        },
+        "The adaptive beta with the zero prior": {
+            size: cells[k]
+            for size in PRIOR_SIZES
+            if (k := ("zero", "adaptive", size)) in cells
+        },
+    }
+    for what, by_size in adaptive.items():
+        if by_size:
+            cap = next(iter(by_size.values()))["beta_max"]
+            steps = "; ".join(
+                f"never at N = {size}"
+                if (step := cap_step(c)) is None
+                else f"at env step {step:,} at N = {size}"
+                for size, c in by_size.items()
             )
-            + "."
-        )
+            lines.append(
+                f"- {what} (median over seeds) reaches its cap beta_max = {cap:.3g}: "
+                f"{steps}."
+            )
     rows = prior_comparison(found)
     if rows:
         lines += [

@@ -407,6 +407,8 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         assert corner in text
     assert "| fixed | 10 |" in text and "| adaptive | 10 |" in text
     assert "**The informative prior alone, the beta rule held:" in text
+    for what in ("ipblr's adaptive beta", "The adaptive beta with the zero prior"):
+        assert f"- {what} (median over seeds) reaches its cap beta_max = 1e+08: " in text
 
 
 @pytest.mark.parametrize(
