@@ -321,11 +321,19 @@ def _scored(cell: Mapping) -> np.ndarray:
     )
 
 
+NEITHER = "neither solves"  # the outcome when no seed of either cell solved
+
+
 def sooner(x: Mapping, y: Mapping) -> dict:
-    """P(cell ``x``'s seeds learn sooner than ``y``'s) [95% CI] and the outcome."""
+    """P(cell ``x``'s seeds learn sooner than ``y``'s) [95% CI] and the outcome:
+    better, worse, tie, or ``NEITHER`` when no seed of either solved (no evidence
+    either way, as the P of 0.5 [0.5, 0.5] there would hide)."""
     from experiments.reproduction import compare
 
-    return compare(_scored(x), _scored(y), lower_is_better=True)
+    out = compare(_scored(x), _scored(y), lower_is_better=True)
+    if all(t is None for t in [*x["times"], *y["times"]]):
+        out["outcome"] = NEITHER
+    return out
 
 
 def prior_comparison(found) -> list[dict]:
@@ -503,9 +511,11 @@ def _tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
         if n_worse > n_better
         else "no measurable difference"
     )
+    neither = outcomes.count(NEITHER)
     return (
         f"{word} ({n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
-        f"of {len(outcomes)} comparisons)"
+        f"of {len(outcomes) - neither} comparisons where a seed solved; in "
+        f"{neither} more neither solves)"
     )
 
 
@@ -591,6 +601,13 @@ def write_report(root: Path) -> Path:
                 f"- {agent}: run at N = {', '.join(map(str, sizes))}; solved by at least "
                 f"half its seeds up to N = {got if got is not None else 'none'}."
             )
+    reached = [r for a in AGENTS if (r := reach(found, a)) is not None]
+    if found:
+        lines.append(
+            "- **The largest size that any agent solves on at least half its seeds: "
+            + (f"N = {max(reached)}" if reached else "none")
+            + f"** (of N = {', '.join(map(str, sorted({s for _, s in found})))} run)."
+        )
     for agent in ("ipblr", "bdqn"):  # what the posterior did as N grew
         sizes = sorted(
             s for a, s in found if a == agent and found[(a, s)]["diagnostics"]

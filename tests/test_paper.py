@@ -363,6 +363,18 @@ def test_cap_step_is_the_first_refit_at_beta_max():
     assert deepsea.cap_step({"beta_max": 1e8, "curves": {}}) is None  # dqn, noisynet
 
 
+def test_two_cells_that_never_solve_are_no_evidence():
+    never = {"times": [None] * 5, "budget": 100}
+    once = {"times": [None] * 4 + [7], "budget": 100}
+    assert deepsea.sooner(never, dict(never))["outcome"] == deepsea.NEITHER
+    assert deepsea.sooner(once, never)["outcome"] in ("better", "tie")
+    rows = [{"outcome": deepsea.NEITHER}, {"outcome": "better"}, {"outcome": "tie"}]
+    assert deepsea._tally(rows, "helps", "hurts") == (
+        "helps (1 better, 0 worse, 1 tied, of 2 comparisons "
+        "where a seed solved; in 1 more neither solves)"
+    )
+
+
 def test_deepsea_extend_runs_seeds_5_to_9_at_large_sizes(deepsea_root, capsys):
     words = ["sizes", f"root={deepsea_root}", "extend=true", "dry_run=true"]
     assert deepsea.main(words) == 0
@@ -407,8 +419,11 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         assert corner in text
     assert "| fixed | 10 |" in text and "| adaptive | 10 |" in text
     assert "**The informative prior alone, the beta rule held:" in text
+    assert "- **The largest size that any agent solves on at least half its" in text
     for what in ("ipblr's adaptive beta", "The adaptive beta with the zero prior"):
-        assert f"- {what} (median over seeds) reaches its cap beta_max = 1e+08: " in text
+        assert (
+            f"- {what} (median over seeds) reaches its cap beta_max = 1e+08: " in text
+        )
 
 
 @pytest.mark.parametrize(
