@@ -336,8 +336,9 @@ def sooner(x: Mapping, y: Mapping) -> dict:
     return out
 
 
-def prior_comparison(found) -> list[dict]:
-    """ipblr against bdqn per size: P(ipblr learns sooner), unsolved = budget + 1."""
+def agent_comparison(found) -> list[dict]:
+    """ipblr against bdqn per size (the prior and the beta rule together): P(ipblr
+    learns sooner), unsolved = budget + 1."""
     return [
         {"size": size, **sooner(found[("ipblr", size)], found[("bdqn", size)])}
         for size in SIZES
@@ -414,7 +415,7 @@ def figure(found):
 
 def posterior_figure(found, cells):
     """Median beta and posterior trace over seeds against env steps: the BLR agents
-    of the sizes figure (colour: N) and the prior figure's cells (N <= 20)."""
+    of the sizes figure (colour: N) and the prior figure's cells (``PRIOR_SIZES``)."""
     from matplotlib import pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
@@ -647,7 +648,7 @@ def write_report(root: Path) -> Path:
                 f"- {what} (median over seeds) reaches its cap beta_max = {cap:.3g}: "
                 f"{steps}."
             )
-    rows = prior_comparison(found)
+    rows = agent_comparison(found)
     if rows:
         lines += [
             "",

@@ -340,12 +340,13 @@ def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
         for s in ("informative-fixed", "zero-adaptive")
     ]
     for n in (10, 14, 20):
-        for suffix, agent, was, now in (
-            ("informative-fixed", "bdqn", None, "prior=informative"),
-            ("zero-adaptive", "ipblr", None, "prior=zero"),
+        for suffix, agent, now in (
+            ("informative-fixed", "bdqn", "prior=informative"),
+            ("zero-adaptive", "ipblr", "prior=zero"),
         ):
             words = set(prior[f"N{n}-{suffix}"])
-            assert words - {now} == set(sizes[f"N{n}-{agent}"]) - {was}
+            assert now in words
+            assert words - {now} == set(sizes[f"N{n}-{agent}"])
             assert "seeds=10" in words and "seed=10000" in words
 
 
