@@ -22,6 +22,7 @@ from ipblr_jax.networks import ACTIVATIONS
 AGENTS = ("ipblr", "bdqn", "noisynet", "dqn")
 PRIORS = ("informative", "zero")
 BETA_RULES = ("fixed", "paper", "mackay")
+DRAWS = ("step", "episode")
 
 # What the agent name means for the BLR head (DESIGN.md section 1, the table).
 AGENT_HEAD = {"ipblr": ("informative", "paper"), "bdqn": ("zero", "fixed")}
@@ -96,6 +97,10 @@ class StaticConfig:
         noisy_sigma_0: NoisyNet's sigma_0 (Fortunato et al.: 0.5).
         beta_min: Algorithm 2's lower clip for beta.
         beta_max: Algorithm 2's upper clip for beta.
+        draw: how long the exploration noise is held: step (a new Thompson draw, or
+            NoisyNet noise, every env step: Algorithm 1) or episode (one standard
+            normal draw held for the episode, mapped through the current posterior).
+            Not for dqn.
     """
 
     env_id: str = "CartPole-v1"
@@ -118,6 +123,7 @@ class StaticConfig:
     noisy_sigma_0: float = 0.5
     beta_min: float = blr.BETA_MIN
     beta_max: float = blr.BETA_MAX
+    draw: str = "step"
 
     def __post_init__(self) -> None:
         resolve = _setter(self)
@@ -126,7 +132,7 @@ class StaticConfig:
         if self.max_steps_in_episode is None:
             limit = envs.default_max_steps(self.env_id, self.size)
             resolve("max_steps_in_episode", limit)
-        choices = {"agent": AGENTS, "activation": tuple(ACTIVATIONS)}
+        choices = {"agent": AGENTS, "activation": tuple(ACTIVATIONS), "draw": DRAWS}
         if self.agent in AGENT_HEAD:
             prior, rule = AGENT_HEAD[self.agent]
             resolve("prior", self.prior or prior)
@@ -178,6 +184,11 @@ class StaticConfig:
         if not 0 < self.beta_min <= self.beta_max:
             raise ValueError(
                 f"need 0 < beta_min <= beta_max, got {self.beta_min}, {self.beta_max}"
+            )
+        if self.draw == "episode" and self.agent == "dqn":
+            raise ValueError(
+                "draw=episode holds a Thompson draw (ipblr, bdqn) or NoisyNet noise "
+                "(noisynet) over an episode; dqn explores by epsilon and has neither"
             )
         if self.noisy_sigma_0 <= 0:
             raise ValueError(f"noisy_sigma_0 must be > 0, got {self.noisy_sigma_0!r}")

@@ -50,6 +50,9 @@ class TrainState(NamedTuple):
     step: jax.Array  # [] int32, env steps taken
     key: jax.Array  # typed PRNG key
     blr_failures: jax.Array  # [] int32, rejected non-finite BLR updates
+    # ``draw=episode``: the key of this episode's held exploration noise (typed PRNG
+    # key); None (no leaf, so the checkpoint layout is unchanged) under ``draw=step``.
+    episode_key: jax.Array | None = None
 
 
 class StepMetrics(NamedTuple):
@@ -106,6 +109,9 @@ def _flat_obs(obs: jax.Array) -> jax.Array:
 def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     """A fresh state for one point; ``key`` is that point's seed key."""
     key, key_net, key_env = jax.random.split(key, 3)
+    key_draw = None  # draw=step: no held noise (and the same keys as before it existed)
+    if setup.static.draw == "episode":
+        key, key_draw = jax.random.split(key)
     env, size = setup.env, setup.static.buffer_size
     agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.env.reset(key_env, env.params)
@@ -127,6 +133,7 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
         step=jnp.zeros((), jnp.int32),
         key=key,
         blr_failures=jnp.zeros((), jnp.int32),
+        episode_key=key_draw,
     )
 
 
@@ -165,7 +172,10 @@ def train_step(
     """
     static, env, agent = setup.static, setup.env, setup.agent
     key, key_act, key_env, key_batch, key_loss = jax.random.split(state.key, 5)
-    action = agent.act(state.agent, hp, state.step, key_act, state.obs)
+    held = state.episode_key is not None  # draw=episode: this episode's noise
+    action = agent.act(
+        state.agent, hp, state.step, state.episode_key if held else key_act, state.obs
+    )
     obs, env_state, reward, terminated, truncated, info = env.env.step(
         key_env, state.env_state, action, env.params
     )
@@ -216,8 +226,19 @@ def train_step(
         episode_length=jnp.where(done, 0, episode_length),
         step=step,
         key=key,
+        # draw=episode: the next episode draws afresh, from the key this step left
+        # unused.
+        episode_key=_select_key(done, key_act, state.episode_key) if held else None,
     )
     return state, metrics
+
+
+def _select_key(pred, on_true: jax.Array, on_false: jax.Array) -> jax.Array:
+    """``jnp.where`` for typed PRNG keys (through their raw data)."""
+    data = jnp.where(
+        pred, jax.random.key_data(on_true), jax.random.key_data(on_false)
+    )
+    return jax.random.wrap_key_data(data, impl=jax.random.key_impl(on_true))
 
 
 def blr_step(

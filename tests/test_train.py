@@ -394,3 +394,77 @@ def test_first_seed_continues_the_seed_stream():
     first = both["episode_return"][0, 0, : both["episode_count"][0, 0]]
     assert not np.array_equal(first[:count], second["episode_return"][0, 0, :count])
     np.testing.assert_allclose(second["beta"][0, 0], both["beta"][0, 1], rtol=1e-5)
+
+
+# ----------------------------------------------------------------------------- draw
+
+
+def test_episode_draw_holds_the_noise_for_an_episode():
+    """draw=episode: every action of an episode is greedy w.r.t. the one Thompson
+    draw its key gives, ``w = m' + V (stddev * z)``; the key changes at each episode
+    end and only there. (A fresh draw every step would break the first assert on
+    about half the steps.)"""
+    from ipblr_jax.blr_posterior import thompson_sample
+    from ipblr_jax.train import init_state, train_step
+
+    static = tiny(agent="bdqn", draw="episode", max_steps_in_episode=5, warmup=16)
+    setup = Setup.make(static)
+    hp = HParams(sigma=3.0).as_arrays()
+    state = init_state(setup, hp, jax.random.key(0))
+    step = jax.jit(lambda s: train_step(setup, hp, s, learn=True))
+    keys, dones = [], []
+    for t in range(23):
+        before = state
+        state, metrics = step(state)
+        w = thompson_sample(before.episode_key, before.agent.posterior)  # [A, D]
+        phi = setup.agent.module.apply(before.agent.params, before.obs)  # [D]
+        assert int(state.buffer.action[t]) == int(jnp.argmax(w @ phi)), t
+        keys.append(np.asarray(jax.random.key_data(before.episode_key)))
+        dones.append(bool(metrics.done))
+    assert sum(dones) == 4  # truncated every 5 steps
+    for t in range(len(keys) - 1):
+        held = np.array_equal(keys[t], keys[t + 1])
+        assert held != dones[t], t
+    assert len({k.tobytes() for k in keys}) == 5  # a new draw for every episode
+
+
+def test_step_draw_keeps_the_state_and_the_checkpoint_layout():
+    """draw=step (the default) adds nothing to the state, so checkpoints written
+    before ``draw`` existed still load; draw=episode adds the held key."""
+    step_names = run_tiny(tiny(feature_dim=4), seeds=1, steps=128).snapshot().keys()
+    assert not [n for n in step_names if "episode_key" in n]
+    episode = run_tiny(tiny(feature_dim=4, draw="episode"), seeds=1, steps=128)
+    extra = set(episode.snapshot()) - set(step_names)
+    assert extra and all("episode_key" in n for n in extra)
+
+
+@pytest.mark.parametrize("agent", ["ipblr", "noisynet"])
+def test_episode_draw_resumes_bit_exact(agent):
+    """A draw=episode run snapshotted after one chunk and restored into a fresh run
+    ends bitwise equal to the uninterrupted one: the held key is saved."""
+    static = tiny(agent=agent, draw="episode", feature_dim=4)
+    spec = RunSpec(static, DEFAULT_HPARAMS, seeds=2, steps=320, eval_every=10**9)
+    whole = Run(spec)
+    whole.run()
+    part = Run(spec)
+    part.start()
+    part.run_chunk()
+    resumed = Run(spec)
+    resumed.restore(part.snapshot())
+    resumed.run()
+    a, b = whole.metrics(), resumed.metrics()
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_episode_draw_key_reuse_is_clean():
+    with jax.debug_key_reuse(True):
+        run_tiny(tiny(feature_dim=4, draw="episode"), seeds=1, steps=128)
+
+
+def test_draw_is_checked():
+    with pytest.raises(ValueError, match="draw must be one of step, episode"):
+        tiny(draw="block")
+    with pytest.raises(ValueError, match="draw=episode .* dqn explores by epsilon"):
+        tiny(agent="dqn", draw="episode")
