@@ -4,6 +4,7 @@
     python -m experiments.deepsea sizes      # N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30)
     python -m experiments.deepsea sizes extend=true  # the next 5 seeds at N >= 30
     python -m experiments.deepsea prior      # N in {10, 14, 20}: each beta rule with the other prior
+    python -m experiments.deepsea draw       # N in {10, 14, 20}: the draw held for an episode
     python -m experiments.deepsea report     # REPORT.md, deepsea.png, deepsea_posterior.png
 
 The figures are run like ``experiments.paper``'s (one ``experiments.run`` command per
@@ -31,7 +32,7 @@ from experiments.paper import EXTENSION, Cell, Suite, _cell
 from ipblr_jax.history import BAD_FRACTION, learning_time
 
 ROOT = Path("results") / "deepsea"
-FIGURES = ("tuning", "sizes", "prior")
+FIGURES = ("tuning", "sizes", "prior", "draw")
 AGENTS = tuple(paper.TUNING_GRID)
 SIZES = (10, 14, 20, 30, 40, 50)
 TUNING_SIZE = 10
@@ -42,6 +43,7 @@ PROTOCOL = {
     "tuning": {"seeds": 3, "seed": 0},
     "sizes": {"seeds": 10, "seed": 10000},
     "prior": {"seeds": 10, "seed": 10000},
+    "draw": {"seeds": 10, "seed": 10000},
 }
 # The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
 # 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;
@@ -64,6 +66,13 @@ FACTORIAL = {  # (prior, beta rule) -> (figure, cell suffix)
     ("informative", "fixed"): ("prior", "informative-fixed"),
     ("zero", "fixed"): ("sizes", "bdqn"),
 }
+# The draw figure: Algorithm 1 draws new exploration noise at every env step (a
+# Thompson draw, or NoisyNet's noise). Its cells hold one draw for a whole episode
+# (draw=episode, as RLSVI and Bootstrapped DQN hold theirs), each with its agent's
+# tuned values from the per-step draw, not retuned; dqn has no draw to hold. Each
+# pairs with the sizes cell of its agent and size.
+DRAW_SIZES = (10, 14, 20)
+DRAW_AGENTS = ("ipblr", "bdqn", "noisynet")
 
 
 def _common(figure: str) -> dict:
@@ -140,6 +149,21 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
             for agent, grid in paper.TUNING_GRID.items()
         ]
     best = {agent: tuned(root, agent) for agent in AGENTS}
+    if figure == "draw":
+        return [
+            _cell(
+                figure,
+                f"N{size}-{agent}-episode",
+                "DeepSea",
+                agent,
+                common,
+                size=size,
+                **best[agent],
+                draw="episode",
+            )
+            for size in DRAW_SIZES
+            for agent in DRAW_AGENTS
+        ]
     if figure == "prior":
         return [
             _cell(
@@ -261,6 +285,26 @@ def factorial(root: Path) -> dict[tuple[str, str, int], dict]:
     return out
 
 
+def draws(root: Path) -> dict[tuple[str, str, int], dict]:
+    """``{(agent, draw, size): read_cell(...)}``: the draw figure's cells (``episode``)
+    with the sizes cells they pair with (``step``), at ``DRAW_SIZES``."""
+    out = {}
+    for size in DRAW_SIZES:
+        for agent in DRAW_AGENTS:
+            for draw, path in _draw_paths(root, agent, size).items():
+                found = read_cell(path)
+                if found is not None:
+                    out[(agent, draw, size)] = found
+    return out
+
+
+def _draw_paths(root: Path, agent: str, size: int) -> dict[str, Path]:
+    return {
+        "step": root / "sizes" / f"N{size}-{agent}",
+        "episode": root / "draw" / f"N{size}-{agent}-episode",
+    }
+
+
 def cap_step(cell: Mapping) -> int | None:
     """The first refit's env step at which the median beta over seeds is at the
     run's ``beta_max`` (to float32 rounding), or None if it never gets there."""
@@ -355,6 +399,18 @@ def prior_effect(cells) -> list[dict]:
         for size in PRIOR_SIZES
         if (i := ("informative", rule, size)) in cells
         and (z := ("zero", rule, size)) in cells
+    ]
+
+
+def draw_effect(cells) -> list[dict]:
+    """Per agent and size of :func:`draws`: P(the draw held for an episode learns
+    sooner than a draw every step)."""
+    return [
+        {"agent": agent, "size": size, **sooner(cells[e], cells[s])}
+        for agent in DRAW_AGENTS
+        for size in DRAW_SIZES
+        if (e := (agent, "episode", size)) in cells
+        and (s := (agent, "step", size)) in cells
     ]
 
 
@@ -520,34 +576,54 @@ def _tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
     )
 
 
+CELL_COLUMNS = (
+    "seeds | solved | median learning time | median final beta | median final trace |"
+)
+
+
+def _cell_columns(cell: Mapping | None) -> str:
+    """A cell's :data:`CELL_COLUMNS` (``-``: no BLR head), or ``not run yet``."""
+    if cell is None:
+        return "not run yet |||||"
+    solved, text = _solved_and_median(cell)
+    d = cell["diagnostics"]
+    finals = " | ".join(f"{d[k]:.3g}" if k in d else "-" for k in ("beta", "trace"))
+    return f"{len(cell['times'])} | {solved} | {text} | {finals} |"
+
+
 def factorial_table(cells: Mapping[tuple[str, str, int], dict]) -> list[str]:
     lines = [
-        "| N | prior | beta rule | cell | seeds | solved | median learning time | "
-        "median final beta | median final trace |",
+        f"| N | prior | beta rule | cell | {CELL_COLUMNS}",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for size in PRIOR_SIZES:
         for (prior, rule), (figure, suffix) in FACTORIAL.items():
-            name = f"{figure}/N{size}-{suffix}"
-            r = cells.get((prior, rule, size))
-            if r is None:
-                lines.append(
-                    f"| {size} | {prior} | {rule} | {name} | not run yet |||||"
-                )
-                continue
-            solved, text = _solved_and_median(r)
-            d = r["diagnostics"]
             lines.append(
-                f"| {size} | {prior} | {rule} | {name} | {len(r['times'])} | "
-                f"{solved} | {text} | {d.get('beta', np.nan):.3g} | "
-                f"{d.get('trace', np.nan):.3g} |"
+                f"| {size} | {prior} | {rule} | {figure}/N{size}-{suffix} | "
+                + _cell_columns(cells.get((prior, rule, size)))
             )
+    return lines
+
+
+def draw_table(cells: Mapping[tuple[str, str, int], dict], root: Path) -> list[str]:
+    lines = [
+        f"| agent | N | draw | cell | {CELL_COLUMNS}",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for agent in DRAW_AGENTS:
+        for size in DRAW_SIZES:
+            for draw, path in _draw_paths(root, agent, size).items():
+                lines.append(
+                    f"| {agent} | {size} | {draw} | {path.relative_to(root)} | "
+                    + _cell_columns(cells.get((agent, draw, size)))
+                )
     return lines
 
 
 def write_report(root: Path) -> Path:
     found = results(root)
     cells = factorial(root)
+    held = draws(root)
     plot(figure, root / "deepsea.png", found)
     plot(posterior_figure, root / "deepsea_posterior.png", found, cells)
     lines = [
@@ -590,6 +666,17 @@ def write_report(root: Path) -> Path:
         "![the BLR posterior at each refit](deepsea_posterior.png)",
         "",
         *factorial_table(cells),
+        "",
+        f"## The draw held for an episode (N = {', '.join(map(str, DRAW_SIZES))})",
+        "",
+        "Algorithm 1 draws new exploration noise at every env step: a Thompson draw "
+        "of the head (ipblr, bdqn) or NoisyNet's noise. `python -m experiments.deepsea "
+        "draw` holds one draw for the whole episode instead (`draw=episode`: one "
+        "standard normal draw per episode, mapped through the current posterior), as "
+        "RLSVI and Bootstrapped DQN hold theirs, with each agent's tuned values from "
+        "the per-step draw (not retuned).",
+        "",
+        *draw_table(held, root),
         "",
         VERDICT,
         "",
@@ -685,6 +772,32 @@ def write_report(root: Path) -> Path:
             "",
             f"**The informative prior alone, the beta rule held: {verdict}.**",
         ]
+    episode = {(a, s): c for (a, d, s), c in held.items() if d == "episode"}
+    if episode:
+        lines += [
+            "",
+            "The draw held for an episode against a draw every step (the agent "
+            "and its tuned values held), learning time:",
+            "",
+            "| agent | N | P(held draw learns sooner) [95% CI] | outcome |",
+            "|---|---|---|---|",
+            *[
+                f"| {r['agent']} | {r['size']} | {r['poi']:.2f} "
+                f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
+                for r in draw_effect(held)
+            ],
+            "",
+        ]
+        for agent in DRAW_AGENTS:
+            rows = [r for r in draw_effect(held) if r["agent"] == agent]
+            if not rows:
+                continue
+            verdict = _tally(rows, "the held draw learns sooner", "it learns later")
+            got = reach(episode, agent)
+            lines.append(
+                f"- **{agent}, the draw held for an episode: {verdict}.** Solved by at "
+                f"least half its seeds up to N = {got if got is not None else 'none'}."
+            )
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:
         lines += ["", f"Not finished yet: {', '.join(missing)}."]

@@ -235,9 +235,7 @@ def train_step(
 
 def _select_key(pred, on_true: jax.Array, on_false: jax.Array) -> jax.Array:
     """``jnp.where`` for typed PRNG keys (through their raw data)."""
-    data = jnp.where(
-        pred, jax.random.key_data(on_true), jax.random.key_data(on_false)
-    )
+    data = jnp.where(pred, jax.random.key_data(on_true), jax.random.key_data(on_false))
     return jax.random.wrap_key_data(data, impl=jax.random.key_impl(on_true))
 
 

@@ -39,6 +39,7 @@ DEEPSEA_RUNS = (
     ("tuning",),
     ("sizes", "cells=[N10-*,N14-*]"),
     ("prior", "cells=[N10-*]"),
+    ("draw", "cells=[N10-*]"),
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
 

@@ -7,6 +7,7 @@ import dataclasses
 import importlib.util
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -350,6 +351,34 @@ def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
             assert "seeds=10" in words and "seed=10000" in words
 
 
+def test_deepsea_draw_cells_add_only_the_draw(deepsea_root):
+    """Each draw cell is its agent's sizes cell with the draw held for an episode."""
+    sizes = {c.name: c.words for c in deepsea.cells("sizes", deepsea_root)}
+    draw = {c.name: c.words for c in deepsea.cells("draw", deepsea_root)}
+    assert list(draw) == [
+        f"N{n}-{a}-episode" for n in (10, 14, 20) for a in ("ipblr", "bdqn", "noisynet")
+    ]
+    for name, words in draw.items():
+        assert set(words) - {"draw=episode"} == set(sizes[name.rsplit("-", 1)[0]])
+        assert "draw=episode" in words and "seeds=10" in words
+
+
+def test_draw_effect_pairs_each_held_draw_with_its_step_draw():
+    solved = {"times": [3, 4, 5], "budget": 100}
+    never = {"times": [None] * 3, "budget": 100}
+    cells = {
+        ("bdqn", "episode", 14): solved,
+        ("bdqn", "step", 14): never,
+        ("ipblr", "step", 10): solved,  # no held-draw partner: left out
+        ("noisynet", "episode", 20): never,
+        ("noisynet", "step", 20): never,
+    }
+    rows = deepsea.draw_effect(cells)
+    assert [(r["agent"], r["size"]) for r in rows] == [("bdqn", 14), ("noisynet", 20)]
+    assert rows[0]["poi"] == 1.0 and rows[0]["outcome"] in ("better", "tie")
+    assert rows[1]["outcome"] == deepsea.NEITHER
+
+
 def test_cap_step_is_the_first_refit_at_beta_max():
     cell = {
         "beta_max": 1e8,
@@ -420,6 +449,20 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         assert corner in text
     assert "| fixed | 10 |" in text and "| adaptive | 10 |" in text
     assert "**The informative prior alone, the beta rule held:" in text
+    for row in (
+        "| ipblr | 10 | step | sizes/N10-ipblr | 2 |",
+        "| ipblr | 10 | episode | draw/N10-ipblr-episode | 2 |",
+        "| bdqn | 10 | episode | draw/N10-bdqn-episode | 2 |",
+        "| bdqn | 14 | episode | draw/N14-bdqn-episode | not run yet |",
+    ):
+        assert row in text
+    assert re.search(
+        r"\| noisynet \| 10 \| episode \| draw/N10-noisynet-episode \| 2 \| "
+        r"\d/2 \| [^|]+ \| - \| - \|",
+        text,
+    )
+    for agent in ("ipblr", "bdqn", "noisynet"):
+        assert f"- **{agent}, the draw held for an episode: " in text
     assert "- **The largest size that any agent solves on at least half its" in text
     for what in ("ipblr's adaptive beta", "The adaptive beta with the zero prior"):
         assert (
