@@ -86,6 +86,17 @@ print("DREW deepsea_posterior", len(fig.axes))
 plt.show()
 print("\\n".join(deepsea.factorial_table(cells)))"""
 
+DEEPSEA_DRAW_TEXT = """\
+## DeepSea: the draw held for an episode
+
+ipblr, bdqn and noisynet with one draw of their exploration noise per episode
+(`python -m experiments.deepsea draw`), beside their sizes cells, which draw every
+step as Algorithm 1 does."""
+
+DEEPSEA_DRAW_CODE = """\
+held = deepsea.draws(DEEPSEA)
+print("\\n".join(deepsea.draw_table(held, DEEPSEA)))"""
+
 
 def build() -> nbformat.NotebookNode:
     nb = nbformat.v4.new_notebook()
@@ -102,6 +113,8 @@ def build() -> nbformat.NotebookNode:
     cells.append(nbformat.v4.new_code_cell(DEEPSEA_CODE))
     cells.append(nbformat.v4.new_markdown_cell(DEEPSEA_POSTERIOR_TEXT))
     cells.append(nbformat.v4.new_code_cell(DEEPSEA_POSTERIOR_CODE))
+    cells.append(nbformat.v4.new_markdown_cell(DEEPSEA_DRAW_TEXT))
+    cells.append(nbformat.v4.new_code_cell(DEEPSEA_DRAW_CODE))
     nb.cells = cells
     nb.metadata["kernelspec"] = {
         "name": KERNEL,

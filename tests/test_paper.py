@@ -264,6 +264,7 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
         assert f"DREW {name}" in text
     assert "8 finished (agent, size) cells" in text  # N = 10, 14 x 4 agents
     assert "| 10 | zero | adaptive | prior/N10-zero-adaptive | 2 |" in text
+    assert "| ipblr | 10 | episode | draw/N10-ipblr-episode | 2 |" in text
     images = sum(
         "image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", [])
     )
