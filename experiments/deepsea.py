@@ -773,6 +773,7 @@ def write_report(root: Path) -> Path:
             f"**The informative prior alone, the beta rule held: {verdict}.**",
         ]
     episode = {(a, s): c for (a, d, s), c in held.items() if d == "episode"}
+    held_rows = draw_effect(held)
     if episode:
         lines += [
             "",
@@ -784,12 +785,12 @@ def write_report(root: Path) -> Path:
             *[
                 f"| {r['agent']} | {r['size']} | {r['poi']:.2f} "
                 f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
-                for r in draw_effect(held)
+                for r in held_rows
             ],
             "",
         ]
         for agent in DRAW_AGENTS:
-            rows = [r for r in draw_effect(held) if r["agent"] == agent]
+            rows = [r for r in held_rows if r["agent"] == agent]
             if not rows:
                 continue
             verdict = _tally(rows, "the held draw learns sooner", "it learns later")
