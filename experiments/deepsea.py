@@ -358,6 +358,14 @@ def reach(found: Mapping[tuple[str, int], dict], agent: str) -> int | None:
     return max(sizes) if sizes else None
 
 
+def reach_text(found: Mapping[tuple[str, int], dict], agent: str) -> str:
+    """``reach`` in words, for the verdict lines."""
+    got = reach(found, agent)
+    if got is None:
+        return "no size is solved by at least half its seeds"
+    return f"the largest size solved by at least half its seeds is N = {got}"
+
+
 def _scored(cell: Mapping) -> np.ndarray:
     """``[S]`` learning times, an unsolved seed at the budget + 1."""
     return np.array(
@@ -684,10 +692,9 @@ def write_report(root: Path) -> Path:
     for agent in AGENTS:
         sizes = sorted(s for a, s in found if a == agent)
         if sizes:
-            got = reach(found, agent)
             lines.append(
-                f"- {agent}: run at N = {', '.join(map(str, sizes))}; solved by at least "
-                f"half its seeds up to N = {got if got is not None else 'none'}."
+                f"- {agent}: run at N = {', '.join(map(str, sizes))}; "
+                f"{reach_text(found, agent)}."
             )
     reached = [r for a in AGENTS if (r := reach(found, a)) is not None]
     if found:
@@ -794,10 +801,10 @@ def write_report(root: Path) -> Path:
             if not rows:
                 continue
             verdict = _tally(rows, "the held draw learns sooner", "it learns later")
-            got = reach(episode, agent)
+            text = reach_text(episode, agent)
             lines.append(
-                f"- **{agent}, the draw held for an episode: {verdict}.** Solved by at "
-                f"least half its seeds up to N = {got if got is not None else 'none'}."
+                f"- **{agent}, the draw held for an episode: {verdict}.** With it, "
+                f"{text}."
             )
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:

@@ -471,6 +471,21 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         )
 
 
+def test_deepsea_reach_is_the_largest_size_half_the_seeds_solve():
+    found = {
+        ("ipblr", 10): {"times": [500, None]},  # half solved: counts
+        ("ipblr", 14): {"times": [None, None]},
+        ("ipblr", 20): {"times": [None, 900, 800]},  # not contiguous, still the largest
+        ("bdqn", 10): {"times": [None, None, 700]},  # a third: does not count
+    }
+    assert deepsea.reach(found, "ipblr") == 20
+    assert deepsea.reach(found, "bdqn") is None
+    assert deepsea.reach_text(found, "ipblr").endswith("seeds is N = 20")
+    assert deepsea.reach_text(found, "bdqn") == (
+        "no size is solved by at least half its seeds"
+    )
+
+
 @pytest.mark.parametrize(
     "words, message",
     [
