@@ -249,10 +249,10 @@ def read_cell(path: Path) -> dict | None:
             curves[name] = np.nanmedian(stacked, 0)
     if curves:
         curves["block_step"] = arrays[0]["block_step"][:blocks]
+    summaries = [folder.read_json(p / folder.SUMMARY) for p in parts]
     return {
-        "wall_s": sum(
-            folder.wall_seconds(folder.read_json(p / folder.SUMMARY)) for p in parts
-        ),
+        "wall_s": sum(folder.wall_seconds(summary) for summary in summaries),
+        "machines": [machine_text(summary.get("machine")) for summary in summaries],
         "times": [t for p in points for t in p["learning_times"]],
         "episodes": [e for p in points for e in p["episodes"]],
         "budget": config["episodes"],
@@ -345,7 +345,30 @@ def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
             + " | ".join(cols)
             + f" | {r['wall_s'] / 60:.0f} min |"
         )
-    return lines
+    return lines + machine_note(found)
+
+
+def machine_text(machine: Mapping | None) -> str | None:
+    """``"<cpu> (<n> CPUs, <backend>)"`` of a summary's machine record; None for a
+    folder written before run folders recorded it."""
+    if not machine:
+        return None
+    return f"{machine['cpu']} ({machine['cpu_count']} CPUs, {machine['backend']})"
+
+
+def machine_note(found: Mapping[tuple[str, int], dict]) -> list[str]:
+    """Which machine each cell's wall time was measured on, where recorded."""
+    cells: dict[str | None, list[str]] = {}
+    for (agent, size), r in sorted(found.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        for text in dict.fromkeys(r.get("machines", [None])):
+            cells.setdefault(text, []).append(f"N{size}-{agent}")
+    if list(cells) == [None]:
+        return []
+    ran = [f"{', '.join(names)} on {text}" for text, names in cells.items() if text]
+    line = "Wall times depend on the machine: " + "; ".join(ran)
+    if None in cells:
+        line += "; the other cells' folders predate the machine record"
+    return ["", line + "."]
 
 
 def reach(found: Mapping[tuple[str, int], dict], agent: str) -> int | None:

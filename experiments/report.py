@@ -16,8 +16,11 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib.metadata
 import json
 import math
+import os
+import platform
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
@@ -177,9 +180,47 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
         "out": str(plan.out),
         "final_return_window": FINAL_WINDOW,
         "blr_failures": sum(run["blr_failures"] for run in runs),
+        "machine": machine(),
         "runs": runs,
         "points": points,
     }
+
+
+PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "gymnax", "numpy")
+
+
+def machine() -> dict:
+    """What a run's wall time and numerics depend on: the JAX backend and device,
+    the CPU, and the versions of the packages the training program runs on."""
+    import jax
+
+    def version(name: str) -> str | None:
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+    return {
+        "backend": jax.default_backend(),
+        "device_kind": str(jax.local_devices()[0].device_kind),
+        "devices": jax.device_count(),
+        "processes": jax.process_count(),
+        "cpu": _cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "packages": {name: version(name) for name in PACKAGES},
+    }
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform``)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def diverged_steps(loss: np.ndarray, block_step: np.ndarray) -> list[int | None]:

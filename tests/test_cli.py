@@ -7,6 +7,7 @@ runs end to end.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import re
@@ -15,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -301,6 +303,11 @@ def test_sweep_is_one_compiled_call_with_its_files(sweep_run):
         assert point["steps_per_s"] > 0 and point["compile_s"] > 0
         assert point["steps"]["mean"] == 1000 and point["blr_failures"] == 0
     assert summary["blr_failures"] == 0
+    machine = summary["machine"]
+    assert machine["backend"] == jax.default_backend() and machine["devices"] >= 1
+    assert machine["packages"]["jax"] == jax.__version__
+    assert machine["packages"]["gymnax"] == importlib.metadata.version("gymnax")
+    assert machine["cpu"] and machine["cpu_count"] >= 1
 
     config = json.loads((out / "config.json").read_text())
     (run,) = config["runs"]
