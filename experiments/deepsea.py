@@ -349,11 +349,15 @@ def table(found: Mapping[tuple[str, int], dict]) -> list[str]:
 
 
 def machine_text(machine: Mapping | None) -> str | None:
-    """``"<cpu> (<n> CPUs, <backend>)"`` of a summary's machine record; None for a
-    folder written before run folders recorded it."""
+    """A summary's machine record in words: ``"<cpu> (<n> CPUs)"`` on the CPU,
+    ``"<devices> x <device kind> (<backend>)"`` on an accelerator; None for a folder
+    written before run folders recorded it."""
     if not machine:
         return None
-    return f"{machine['cpu']} ({machine['cpu_count']} CPUs, {machine['backend']})"
+    cpu = f"{machine['cpu']} ({machine['cpu_count']} CPUs)"
+    if machine["backend"] == "cpu":
+        return cpu
+    return f"{machine['devices']} x {machine['device_kind']} ({machine['backend']})"
 
 
 def machine_note(found: Mapping[tuple[str, int], dict]) -> list[str]:

@@ -488,13 +488,15 @@ def test_deepsea_reach_is_the_largest_size_half_the_seeds_solve():
 
 def test_deepsea_report_names_the_machine_of_each_cell_where_recorded():
     record = {"cpu": "Xeon @ 2.00GHz", "cpu_count": 2, "backend": "cpu"}
-    assert deepsea.machine_text(record) == "Xeon @ 2.00GHz (2 CPUs, cpu)"
+    assert deepsea.machine_text(record) == "Xeon @ 2.00GHz (2 CPUs)"
+    gpu = {**record, "backend": "gpu", "devices": 1, "device_kind": "NVIDIA H100"}
+    assert deepsea.machine_text(gpu) == "1 x NVIDIA H100 (gpu)"
     assert deepsea.machine_text(None) is None
     old = {("ipblr", 10): {"machines": [None]}, ("dqn", 50): {"machines": [None]}}
     assert deepsea.machine_note(old) == []  # nothing recorded: no line
-    found = {**old, ("dqn", 50): {"machines": ["Xeon @ 2.00GHz (2 CPUs, cpu)"]}}
+    found = {**old, ("dqn", 50): {"machines": ["Xeon @ 2.00GHz (2 CPUs)"]}}
     (line,) = [text for text in deepsea.machine_note(found) if text]
-    assert "N50-dqn on Xeon @ 2.00GHz (2 CPUs, cpu)" in line
+    assert "N50-dqn on Xeon @ 2.00GHz (2 CPUs)" in line
     assert "N10-ipblr" not in line and line.endswith("predate the machine record.")
 
 
