@@ -94,8 +94,12 @@ def seeded_numpy(seed: int = 0):
 
 
 def _bootstrap(scores: np.ndarray, func, reps: int):
-    """rliable's stratified bootstrap of ``func`` over ``scores [runs, tasks]``."""
-    if scores.shape[0] < 2:  # one seed: nothing to resample
+    """rliable's stratified bootstrap of ``func`` over ``scores [runs, tasks]``.
+
+    One run, or runs all equal (a step count, a bound episode count): every resample is
+    ``scores`` itself, so the interval is the point, as rliable's would be, without its
+    ``reps`` calls of ``func`` (seconds each in a run's summary)."""
+    if scores.shape[0] < 2 or bool((scores == scores[:1]).all()):
         point = func(scores)
         return point, (point, point)
     from rliable import library

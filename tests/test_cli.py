@@ -410,6 +410,34 @@ def test_summary_statistics_match_an_independent_bootstrap():
     np.testing.assert_allclose(high[1] - high[0], 1.0, atol=0.5)  # resampled apart
 
 
+def test_equal_seeds_give_rliables_interval_without_resampling():
+    """Seeds that all agree: the shortcut's numbers are rliable's, bit for bit."""
+    from rliable import library, metrics
+
+    def mean_and_iqm(scores):
+        return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores)])
+
+    for value in (0.1, 1234.0):
+        x = np.full(7, value)
+        points, intervals = library.get_interval_estimates(
+            {"x": x[:, None]}, mean_and_iqm, reps=200
+        )
+        stats = report.interval(x)
+        assert [stats["mean"], stats["iqm"]] == list(points["x"])
+        assert stats["ci95"] == list(intervals["x"][:, 0])
+        assert stats["iqm_ci95"] == list(intervals["x"][:, 1])
+        assert stats["n"] == 7
+    y = np.tile(np.array([[0.3], [2.0]]), (1, 4))  # [X=2, S=4], equal over seeds
+    _, band_intervals = library.get_interval_estimates(
+        {"y": y.T}, lambda scores: scores.mean(axis=0), reps=200
+    )
+    low, high = report.band(y)
+    assert list(low) == list(band_intervals["y"][0])
+    assert list(high) == list(band_intervals["y"][1])
+    # one seed apart from the rest: resampled as before, a real interval
+    assert report.interval([1.0] * 6 + [2.0])["ci95"][1] > 1.0
+
+
 def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
     out, args, env, _ = sweep_run
     copy = tmp_path / "out"
