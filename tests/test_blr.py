@@ -295,23 +295,66 @@ def _with_junk_rows(rng, phi, y, num_junk):
     )
 
 
+def _float64_fixed_point(phi, y, prior_mean, mask=None, **kwargs):
+    """``fixed_point`` in float64 (under x64), with the float32 tests' sigma and beta."""
+    cast = lambda a: None if a is None else np.float64(a)  # noqa: E731
+    with jax.enable_x64(True):
+        out = fixed_point(
+            *map(cast, (phi, y, prior_mean)), 0.5, 2.0, mask=cast(mask), **kwargs
+        )
+        return jax.tree.map(np.asarray, out)
+
+
+def _assert_float32_matches_reference(out, phi, y, prior_mean, mask=None, rule="paper"):
+    """A float32 ``fixed_point`` output at the oracle tolerances of the float64 reference."""
+    beta_out, post, history = out
+    for leaf in jax.tree.leaves(out):
+        assert np.all(np.isfinite(leaf))
+    beta_ref, post_ref, history_ref = ref.beta_fixed_point(
+        phi, y, prior_mean, 0.5, 2.0, mask=mask, rule=rule
+    )
+    assert relative(beta_out, beta_ref) <= BETA_RTOL
+    means, covs = np.reshape(post.mean, (-1, 8)), np.reshape(post.cov, (-1, 8, 8))
+    for a in range(len(means)):
+        assert_mean_close(means[a], np.reshape(post_ref.mean, (-1, 8))[a])
+        assert_cov_close(covs[a], np.reshape(post_ref.cov, (-1, 8, 8))[a])
+    num_rows = len(y) if mask is None else mask.sum()
+    assert_history_close(history, history_ref, num_rows)
+
+
+# Masking and permuting rows are exact identities, so they are checked in float64,
+# where rounding leaves them at about 1e-14. In float32 the Gram matrix is summed in
+# another order once the rows move, and XLA:CPU picks the order by the CPU's features:
+# on an AMD EPYC the masked posterior moved by 3.5e-6 absolute (2.2e-4 relative at an
+# entry near zero) where an Intel Xeon gave under 2e-5. So in float32 each side is held
+# to the float64 reference at the oracle tolerances instead, junk rows and all.
+IDENTITY_RTOL, IDENTITY_ATOL = 1e-10, 1e-12
+
+
 @pytest.mark.parametrize("rule", RULES)
 def test_masked_row_is_a_dropped_row(rule, rng):
     phi, y, prior_mean = make_regression(rng, 60, 8)
     phi_junk, y_junk, mask = _with_junk_rows(rng, phi, y, 12)
-    args = f32(0.5, 2.0)
-    out = fixed_point(phi, y, prior_mean, *args, rule=rule)
-    out_masked = fixed_point(phi_junk, y_junk, prior_mean, *args, rule=rule, mask=mask)
+    out = _float64_fixed_point(phi, y, prior_mean, rule=rule)
+    out_masked = _float64_fixed_point(phi_junk, y_junk, prior_mean, mask, rule=rule)
     for leaf, leaf_masked in zip(
         jax.tree.leaves(out), jax.tree.leaves(out_masked), strict=True
     ):
-        assert np.all(np.isfinite(leaf_masked))
-        np.testing.assert_allclose(leaf_masked, leaf, rtol=2e-5, atol=1e-6)
-    np.testing.assert_allclose(
-        evidence(phi_junk, y_junk, prior_mean, *args, mask=mask),
-        evidence(phi, y, prior_mean, *args),
-        rtol=1e-6,
-    )
+        assert leaf_masked.dtype == np.float64 and np.all(np.isfinite(leaf_masked))
+        np.testing.assert_allclose(
+            leaf_masked, leaf, rtol=IDENTITY_RTOL, atol=IDENTITY_ATOL
+        )
+    args = f32(0.5, 2.0)
+    out32 = fixed_point(phi_junk, y_junk, prior_mean, *args, rule=rule, mask=mask)
+    _assert_float32_matches_reference(out32, phi, y, prior_mean, rule=rule)
+    with jax.enable_x64(True):
+        ev_masked, ev = (
+            float(evidence(*map(np.float64, (p, t, prior_mean)), 0.5, 2.0, mask=m))
+            for p, t, m in ((phi_junk, y_junk, np.float64(mask)), (phi, y, None))
+        )
+    np.testing.assert_allclose(ev_masked, ev, rtol=IDENTITY_RTOL)
+    err = abs(float(evidence(phi_junk, y_junk, prior_mean, *args, mask=mask)) - ev)
+    assert err <= EVIDENCE_RTOL * (abs(ev) + len(y))
     # A 0/1 float mask and a bool mask are the same thing.
     post_bool = update(phi_junk, y_junk, prior_mean, *args, mask=mask > 0)
     post_float = update(phi_junk, y_junk, prior_mean, *args, mask=mask)
@@ -321,15 +364,17 @@ def test_masked_row_is_a_dropped_row(rule, rng):
 def test_permuting_rows_changes_nothing(rng):
     phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
     order = rng.permutation(60)
-    args = f32(0.5, 2.0)
-    out = fixed_point(phi, y, prior_mean, *args, mask=mask)
-    out_perm = fixed_point(
-        phi[:, order], y[:, order], prior_mean, *args, mask=mask[:, order]
-    )
+    permuted = (phi[:, order], y[:, order], prior_mean, mask[:, order])
+    out = _float64_fixed_point(phi, y, prior_mean, mask)
+    out_perm = _float64_fixed_point(*permuted)
     for leaf, leaf_perm in zip(
         jax.tree.leaves(out), jax.tree.leaves(out_perm), strict=True
     ):
-        np.testing.assert_allclose(leaf_perm, leaf, rtol=2e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            leaf_perm, leaf, rtol=IDENTITY_RTOL, atol=IDENTITY_ATOL
+        )
+    out32 = fixed_point(*permuted[:3], *f32(0.5, 2.0), mask=permuted[3])
+    _assert_float32_matches_reference(out32, phi, y, prior_mean, mask)
 
 
 def test_covariance_is_symmetric_positive_definite(rng):

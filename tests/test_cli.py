@@ -343,8 +343,17 @@ def test_finished_run_other_config_needs_overwrite(sweep_run, capsys):
 
 
 def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
+    """dqn with lr = 1e30 overflows by construction, on any machine.
+
+    Adam's first step moves every weight with a nonzero gradient by about lr, so dqn's
+    linear head is ~1e30 after the first learning step (env step 200), its Q-values are
+    ~1e30 times a sum of features that cancels exactly only by accident, and the next
+    squared TD error overflows float32 (max 3.4e38). (ipblr's head is the BLR's, not
+    Adam's: its Q = m^T tanh(...) stays bounded, so whether lr = 1e30 gives a NaN
+    there depends on rounding in the torso.)
+    """
     out = tmp_path / "out"
-    args = with_args("lr=[1e-3,1e30]", "chunk_blocks=2", f"out={out}")
+    args = with_args("agent=dqn", "lr=[1e-3,1e30]", "chunk_blocks=2", f"out={out}")
     result = run_command(args, subprocess_env(tmp_path_factory))
     assert result.returncode == 3, result.stderr
     line = result.stderr.strip().splitlines()[-1]

@@ -180,14 +180,17 @@ def test_truncation_bootstraps_from_final_observation():
 
 
 def test_two_devices_match_one(ipblr_runs, tmp_path):
-    """Sharded over 2 host devices (a subprocess), the run matches the 1-device run.
+    """Sharded over 2 host devices (a subprocess), the run matches the 1-device run
+    where it can: the warm-up bit for bit, the first BLR update to float32 rounding.
 
-    Not bit for bit: XLA:CPU compiles other kernels for another device count and batch
-    size (and LAPACK runs one matrix at a time with several devices), which agree to
-    float32 rounding; RL then amplifies rounding over a long run. Bitwise determinism
-    holds for a fixed device count (README, "Determinism"). So: the warm-up (no
-    learning) is identical, the first block's losses agree to 1e-5, and the first BLR
-    update's beta to 1e-4.
+    Not bit for bit after that: XLA:CPU compiles other kernels for another device count
+    and batch size (and LAPACK runs one matrix at a time with several devices). Their
+    rounding is enough to flip the sign of an eigenvector of the first posterior (seen
+    on an AMD EPYC: two of seed 0's, for one action), and a Thompson draw maps the same
+    normal noise through those eigenvectors, so the two runs draw other weights and part
+    from the first learning block on (there, seed 0's first-block loss differed by 1.6%
+    while seed 1's agreed to 1e-7). Both draws are from the same posterior. Bitwise
+    determinism holds for a fixed device count (README, "Determinism").
     """
     run, _, static = ipblr_runs
     assert jax.local_device_count() == 1
@@ -207,12 +210,28 @@ np.savez({str(tmp_path / "two.npz")!r}, **run.run())
     two = np.load(tmp_path / "two.npz")
     one = run.metrics()
     assert one.keys() == set(two.files)
-    warm = one["episode_end_step"] <= static.warmup
-    np.testing.assert_array_equal(
-        one["episode_return"][warm], two["episode_return"][warm]
-    )
-    np.testing.assert_allclose(one["loss"][..., 0], two["loss"][..., 0], rtol=1e-5)
-    np.testing.assert_allclose(one["beta"][..., 0], two["beta"][..., 0], rtol=1e-4)
+    # The runs may end different numbers of episodes once they part: compare the
+    # episodes both recorded, of which those ending in the warm-up are the same.
+    common = min(one["episode_return"].shape[-1], two["episode_return"].shape[-1])
+    count = np.minimum(one["episode_count"], two["episode_count"])[..., None]
+    warm = [
+        (np.arange(common) < count)
+        & (r["episode_end_step"][..., :common] <= static.warmup)
+        for r in (one, two)
+    ]
+    np.testing.assert_array_equal(warm[0], warm[1])
+    assert warm[0].sum(-1).min() >= 1  # every point ends an episode in the warm-up
+    for name in ("episode_return", "episode_length", "episode_end_step"):
+        np.testing.assert_array_equal(
+            one[name][..., :common][warm[0]], two[name][..., :common][warm[0]], name
+        )
+    # The first BLR update fits the warm-up's data with the initial torso: every one
+    # of its metrics agrees to float32 rounding (seen: under 2e-6).
+    for name in agents.HeadMetrics._fields:
+        if name != "failed":
+            np.testing.assert_allclose(
+                one[name][..., 0], two[name][..., 0], rtol=1e-4, err_msg=name
+            )
     for key in one:
         assert one[key].shape[:2] == two[key].shape[:2] or key.endswith("_step"), key
 
