@@ -1,8 +1,8 @@
 """Results of finished runs: summary statistics, tables, and the metrics file's arrays.
 
-Intervals over seeds come from rliable (Agarwal et al., 2021): a stratified bootstrap
+Intervals over seeds are rliable's (Agarwal et al., 2021): a stratified bootstrap
 (over seeds, the one task being the point) of the mean and of the interquartile mean
-(IQM), 95% percentile intervals. Intervals over fewer than :data:`ROUGH_BELOW` seeds
+(IQM), 95% percentile intervals, computed vectorized to the same bits (:func:`_bootstrap`). Intervals over fewer than :data:`ROUGH_BELOW` seeds
 are marked rough: they are printed with a ``~``, and ``rough`` is true in
 ``summary.json``.
 
@@ -22,7 +22,6 @@ import math
 import os
 import platform
 import sys
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,7 +49,7 @@ class RunResult:
 
 def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
     """Mean, std (ddof 1), IQM and their 95% stratified-bootstrap CIs over seeds
-    (rliable); NaNs are dropped, and ``rough`` says fewer than 10 seeds remain."""
+    (rliable's); NaNs are dropped, and ``rough`` says fewer than 10 seeds remain."""
     x = np.asarray([v for v in values if v is not None], np.float64)
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -70,14 +69,23 @@ def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
 
 def band(y: np.ndarray, reps: int = 1000) -> tuple[np.ndarray, np.ndarray]:
     """Pointwise 95% bootstrap band of the mean over seeds: ``y [X, S]`` -> two ``[X]``."""
-    _, (low, high) = _bootstrap(y.T, lambda scores: scores.mean(axis=0), reps)
+    _, (low, high) = _bootstrap(y.T, _task_means, reps)
     return low, high
 
 
-def _mean_and_iqm(scores: np.ndarray) -> np.ndarray:
-    from rliable import metrics
+def _mean_and_iqm(resamples: np.ndarray) -> np.ndarray:
+    """rliable's ``aggregate_mean`` and ``aggregate_iqm`` of each ``[runs, tasks]``
+    resample: ``[R, runs, tasks] -> [R, 2]``."""
+    from scipy import stats
 
-    return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores)])
+    flat = resamples.reshape(len(resamples), -1)
+    mean = np.mean(np.mean(resamples, axis=1), axis=-1)
+    return np.stack([mean, stats.trim_mean(flat, proportiontocut=0.25, axis=1)], -1)
+
+
+def _task_means(resamples: np.ndarray) -> np.ndarray:
+    """The mean over runs of each task: ``[R, runs, tasks] -> [R, tasks]``."""
+    return resamples.mean(axis=1)
 
 
 @contextlib.contextmanager
@@ -93,23 +101,34 @@ def seeded_numpy(seed: int = 0):
         np.random.set_state(state)
 
 
-def _bootstrap(scores: np.ndarray, func, reps: int):
-    """rliable's stratified bootstrap of ``func`` over ``scores [runs, tasks]``.
+def _bootstrap(scores: np.ndarray, statistic, reps: int, size: float = 0.95):
+    """rliable's stratified bootstrap (over runs, within each task) of ``statistic``
+    on ``scores [runs, tasks]``, with its 95% percentile interval, vectorized.
 
-    One run, or runs all equal (a step count, a bound episode count): every resample is
-    ``scores`` itself, so the interval is the point, as rliable's would be, without its
-    ``reps`` calls of ``func`` (seconds each in a run's summary)."""
+    rliable's ``get_interval_estimates`` calls the statistic once per resample in
+    Python (seconds per interval at 10,000 resamples). This draws the same resamples,
+    from the same seeded ``np.random`` stream (one ``choice(runs, scores.shape)`` per
+    resample, as its ``StratifiedBootstrap.update_indices`` does), computes
+    ``statistic`` on a block of them at once (``[R, runs, tasks] -> [R, k]``) and takes
+    the percentiles as arch's ``conf_int`` does (``np.percentile`` of each column), so
+    the numbers are rliable's, bit for bit (tested against it). One run, or runs all equal: every resample is ``scores``
+    itself, so the interval is the point, without resampling."""
+    point = statistic(scores[None])[0]
     if scores.shape[0] < 2 or bool((scores == scores[:1]).all()):
-        point = func(scores)
         return point, (point, point)
-    from rliable import library
-
-    with warnings.catch_warnings(), seeded_numpy():  # arch deprecates RandomState
-        warnings.simplefilter("ignore", FutureWarning)
-        points, intervals = library.get_interval_estimates(
-            {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
-        )
-    return points["x"], (intervals["x"][0], intervals["x"][1])
+    runs, tasks = scores.shape
+    block = max(1, min(reps, 2**22 // scores.size))  # at most ~32 MB of resamples
+    values = []
+    with seeded_numpy():
+        for start in range(0, reps, block):
+            count = min(block, reps - start)
+            rows = np.random.choice(runs, (count, runs, tasks), replace=True)
+            values.append(statistic(scores[rows, np.arange(tasks)]))
+    values = np.concatenate(values)  # [reps, k]
+    alpha = (1.0 - size) / 2
+    percentiles = [100 * alpha, 100 * (1.0 - alpha)]
+    low, high = np.percentile(values, percentiles, axis=0)
+    return point, (low, high)
 
 
 def final_return(returns: np.ndarray, count: int) -> float:

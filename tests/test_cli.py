@@ -14,6 +14,7 @@ import re
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import jax
@@ -417,6 +418,40 @@ def test_summary_statistics_match_an_independent_bootstrap():
     low, high = report.band(np.stack([x, x + 1], axis=0))  # [X=2, S=5]
     assert low.shape == high.shape == (2,) and np.all(high - low > 0)
     np.testing.assert_allclose(high[1] - high[0], 1.0, atol=0.5)  # resampled apart
+
+
+def test_intervals_are_rliables_bit_for_bit():
+    """The vectorized bootstrap draws rliable's resamples and takes its percentiles."""
+    from rliable import library, metrics
+
+    def mean_and_iqm(scores):
+        return np.array([metrics.aggregate_mean(scores), metrics.aggregate_iqm(scores)])
+
+    def rliable(scores, func, reps):
+        with report.seeded_numpy(), warnings.catch_warnings():
+            warnings.simplefilter(
+                "ignore", FutureWarning
+            )  # arch deprecates RandomState
+            return library.get_interval_estimates(
+                {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
+            )
+
+    rng = np.random.default_rng(2024)
+    for n, ties in [(2, False), (5, False), (7, True), (20, False)]:
+        x = rng.normal(size=n) * 100
+        x = np.round(x / 50) if ties else x
+        points, intervals = rliable(x[:, None], mean_and_iqm, 500)
+        stats = report.interval(x, reps=500)
+        assert [stats["mean"], stats["iqm"]] == list(points["x"]), n
+        assert stats["ci95"] == list(intervals["x"][:, 0]), n
+        assert stats["iqm_ci95"] == list(intervals["x"][:, 1]), n
+    # a band over more points than one block of resamples holds: [X, S]
+    y = rng.normal(size=(20_000, 10))  # blocks of 20 resamples
+    _, intervals = rliable(y.T, lambda scores: scores.mean(axis=0), 30)
+    low, high = report.band(y, reps=30)
+    assert list(low) == list(intervals["x"][0]) and list(high) == list(
+        intervals["x"][1]
+    )
 
 
 def test_equal_seeds_give_rliables_interval_without_resampling():

@@ -190,7 +190,7 @@ def test_two_devices_match_one(ipblr_runs, tmp_path):
     normal noise through those eigenvectors, so the two runs draw other weights and part
     from the first learning block on (there, seed 0's first-block loss differed by 1.6%
     while seed 1's agreed to 1e-7). Both draws are from the same posterior. Bitwise
-    determinism holds for a fixed device count (README, "Determinism").
+    determinism holds for a fixed device count (docs/command.md, "Determinism").
     """
     run, _, static = ipblr_runs
     assert jax.local_device_count() == 1
