@@ -90,12 +90,18 @@ def env(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory, env):
-    """The metrics of the same command, never interrupted."""
+def reference_run(tmp_path_factory, env) -> Path:
+    """The folder of the same command, never interrupted (shared: do not modify)."""
     out = tmp_path_factory.mktemp("reference") / "out"
     result = run_command([*RESUME, f"out={out}"], env)
     assert result.returncode == 0, result.stderr
-    return load_metrics(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(reference_run):
+    """The metrics of the uninterrupted command."""
+    return load_metrics(reference_run)
 
 
 def load_metrics(out: Path) -> dict[str, np.ndarray]:
@@ -272,9 +278,10 @@ def test_several_runs_checkpoint_apart_and_finished_ones_are_kept(
     assert metrics["run1/eval_return"].shape[:2] == (2, 2)
 
 
-# A run whose chunks take seconds: 100 blocks of 200 steps each, 3 chunks. The signal
-# comes 0.2 s into the second chunk, so waiting for that chunk would save chunk 2.
-LONG_CHUNKS = with_args("chunk_blocks=100", f"steps={200 + 3 * 100 * 200}")
+# A run whose chunks take seconds: 100 blocks of 200 steps each, 2 chunks. The signal
+# is sent as soon as chunk 1's checkpoint appears, so it lands in chunk 2 (or just
+# before it starts): finishing that chunk would save chunk 2.
+LONG_CHUNKS = with_args("chunk_blocks=100", f"steps={200 + 2 * 100 * 200}")
 
 
 def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
@@ -285,7 +292,6 @@ def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
     args = [*LONG_CHUNKS, f"out={out}"]
     process = start(args, env, tmp_path / "log")
     wait_for_chunks(process, out / "checkpoint.npz", 1)
-    time.sleep(0.2)  # inside the second chunk
     sent = time.monotonic()
     process.send_signal(signal.SIGTERM)
     returncode = process.wait(timeout=60)
@@ -304,12 +310,12 @@ def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
     assert_bitwise_equal(load_metrics(out), load_metrics(reference_out))
 
 
-def test_a_finished_run_keeps_its_agents_not_its_buffer(reference, tmp_path, env):
+def test_a_finished_run_keeps_its_agents_not_its_buffer(
+    reference_run, reference, tmp_path, env
+):
     from experiments.trained import load_agents
 
-    small = tmp_path / "small"
-    result = run_command([*RESUME, f"out={small}"], env)
-    assert result.returncode == 0, result.stderr
+    small = reference_run  # the same command, without keep_buffer
     kept = tmp_path / "kept"
     result = run_command([*RESUME, f"out={kept}", "keep_buffer=true"], env)
     assert result.returncode == 0, result.stderr
@@ -320,7 +326,7 @@ def test_a_finished_run_keeps_its_agents_not_its_buffer(reference, tmp_path, env
     assert (small / "checkpoint.npz").stat().st_size < (
         kept / "checkpoint.npz"
     ).stat().st_size / 2
-    assert_bitwise_equal(load_metrics(small), reference)  # keep_buffer changes nothing
+    assert_bitwise_equal(load_metrics(kept), reference)  # keep_buffer changes nothing
 
     agents = load_agents(small)
     summary = json.loads((small / "summary.json").read_text())
