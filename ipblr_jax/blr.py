@@ -15,12 +15,13 @@ Layouts accepted by every data function:
   ``mask [A, N]``. These are ``A`` independent regressions (``phi(s, a) = onehot(a) kron
   phi(s)`` makes the Gram matrix block diagonal) whose beta update pools their sums.
 
-Numerics. Each call forms one Gram matrix ``G = Phi^T Phi`` and one eigendecomposition
-``G = V diag(lam) V^T`` per regression; every beta iteration is then O(D) for the mean
-and the trace and O(N D) for the residual (DESIGN.md section 1). Eigenvalues at or below
-``4 * eps(dtype) * max(lam)`` are treated as exactly zero, and so is the projection of the
-data on their eigenvectors: the posterior never moves along a direction the data did not
-see. ``M - gamma`` is computed as ``(M - rank) + sum 1 / (1 + x)``. The computation runs in
+Numerics (:mod:`ipblr_jax._spectrum`). Each call forms one Gram matrix
+``G = Phi^T Phi`` and one eigendecomposition ``G = V diag(lam) V^T`` per regression;
+every beta iteration is then O(D) for the mean and the trace and O(N D) for the
+residual (DESIGN.md section 1). Eigenvalues at or below ``4 * eps(dtype) * max(lam)``
+are treated as exactly zero, and so is the projection of the data on their
+eigenvectors: the posterior never moves along a direction the data did not see.
+``M - gamma`` is computed as ``(M - rank) + sum 1 / (1 + x)``. The computation runs in
 the inputs' floating dtype, promoted to at least float32: float32 on device by default,
 float64 when the caller enables x64 and passes float64 arrays. All products use
 ``Precision.HIGHEST`` so that GPUs do not drop to TF32.
@@ -28,31 +29,20 @@ float64 when the caller enables x64 and passes float64 arrays. All products use
 
 from __future__ import annotations
 
-import math
 from numbers import Real
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.typing import ArrayLike
 
-from ipblr_jax.linalg import eigh
+from ipblr_jax._spectrum import HIGHEST, Spectrum, Stats, all_stats, spectra
 
 BETA_MIN = 1e-6
 BETA_MAX = 1e8
 RULES = ("paper", "mackay")
-
-_HIGHEST = lax.Precision.HIGHEST
-# eigh's absolute error is a few eps * max(lam), whatever D is: the computed eigenvalues
-# of exact null directions stay below 3.1 eps * max(lam) for D = 16 to 1024 (float32).
-# The former threshold, D * eps * max(lam), also dropped directions the data did see:
-# 140-150 of 256 for CartPole-like features (random 4-50-256 MLP, cond(G) ~ 3e6), which
-# put beta up to 45% and the training MSE up to 2x off the exact (float64) posterior.
-# At 4 * eps * max(lam) both are within about 2% there (tests/test_blr.py).
-_NULL_EIGVAL_FACTOR = 4
 
 
 class BLRPosterior(NamedTuple):
@@ -88,35 +78,6 @@ class FixedPointHistory(NamedTuple):
     trace: jax.Array
     log_evidence: jax.Array
     prior_mse: jax.Array
-
-
-class _Spectrum(NamedTuple):
-    """One regression after its single Gram matrix and eigendecomposition."""
-
-    phi: jax.Array  # [N, D], masked rows zeroed
-    y: jax.Array  # [N], masked rows zeroed
-    prior_mean: jax.Array  # [D]
-    eigvals: jax.Array  # [D], clipped at 0, unseen directions exactly 0
-    eigvecs: jax.Array  # [D, D]
-    proj: jax.Array  # [D], V^T Phi^T (y - Phi m_p), 0 on unseen directions
-    seen: jax.Array  # [D] bool
-    num_rows: jax.Array  # [] M, rows kept by the mask
-    rank: jax.Array  # [] number of seen directions
-    prior_sq_residual: jax.Array  # [] ||y - Phi m_p||^2
-
-
-class _Stats(NamedTuple):
-    """One regression's posterior quantities at one beta."""
-
-    mean: jax.Array  # [D]
-    stddev: jax.Array  # [D]
-    sq_residual: jax.Array  # [] R
-    trace: jax.Array  # [] T
-    dof_left: jax.Array  # [] M - gamma
-    log_evidence: jax.Array  # []
-
-
-# ----------------------------------------------------------------------------- checks
 
 
 def _is_number(value) -> bool:
@@ -188,73 +149,7 @@ def _prepare(phi, y, prior_mean, sigma, beta, mask):
     return per_action, phi, y, prior_mean, keep, sigma, beta
 
 
-# ----------------------------------------------------------------------------- core
-
-
-def _spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Array):
-    """The one Gram matrix and eigendecomposition of a regression (``[N, D]`` inputs)."""
-    chex.assert_rank([phi, y, prior_mean, keep], [2, 1, 1, 1])
-    # where(), not a product: a dropped row with inf/NaN features must not leak in.
-    phi = jnp.where(keep[:, None], phi, 0)
-    y = jnp.where(keep, y, 0)
-    gram = jnp.matmul(phi.T, phi, precision=_HIGHEST)
-    eigvals, eigvecs = eigh(gram)
-    tol = _NULL_EIGVAL_FACTOR * jnp.finfo(phi.dtype).eps * jnp.max(eigvals)
-    seen = eigvals > tol
-    eigvals = jnp.where(seen, eigvals, 0)
-    prior_residual = y - jnp.matmul(phi, prior_mean, precision=_HIGHEST)
-    # V^T Phi^T (y - Phi m_p) rather than V^T (b - G m_p): no cancellation when m_p fits.
-    proj = jnp.matmul(
-        eigvecs.T,
-        jnp.matmul(phi.T, prior_residual, precision=_HIGHEST),
-        precision=_HIGHEST,
-    )
-    return _Spectrum(
-        phi=phi,
-        y=y,
-        prior_mean=prior_mean,
-        eigvals=eigvals,
-        eigvecs=eigvecs,
-        proj=jnp.where(seen, proj, 0),
-        seen=seen,
-        num_rows=jnp.sum(keep).astype(phi.dtype),
-        rank=jnp.sum(seen).astype(phi.dtype),
-        prior_sq_residual=jnp.sum(prior_residual**2),
-    )
-
-
-def _stats(spec: _Spectrum, sigma: jax.Array, beta: jax.Array) -> _Stats:
-    """Posterior (eq 7) and evidence terms of one regression at one beta, O(N D)."""
-    var = sigma**2
-    x = var * beta * spec.eigvals
-    step = var * beta / (1 + x) * spec.proj  # V^T (m' - m_p)
-    mean = spec.prior_mean + jnp.matmul(spec.eigvecs, step, precision=_HIGHEST)
-    residual = spec.y - jnp.matmul(spec.phi, mean, precision=_HIGHEST)
-    sq_residual = jnp.sum(residual**2)
-    log_det = jnp.sum(jnp.log1p(x))  # log |I + sigma^2 beta G|
-    # Bishop (2006) eq 3.86 with the prior N(m_p, sigma^2 I).
-    log_evidence = 0.5 * (
-        spec.num_rows * (jnp.log(beta) - math.log(2 * math.pi))
-        - log_det
-        - beta * sq_residual
-        - jnp.sum(step**2) / var
-    )
-    return _Stats(
-        mean=mean,
-        stddev=sigma / jnp.sqrt(1 + x),
-        sq_residual=sq_residual,
-        trace=jnp.sum(var * spec.eigvals / (1 + x)),
-        dof_left=(spec.num_rows - spec.rank)
-        + jnp.sum(jnp.where(spec.seen, 1 / (1 + x), 0)),
-        log_evidence=log_evidence,
-    )
-
-
-_spectra = jax.vmap(_spectrum)
-_all_stats = jax.vmap(_stats, in_axes=(0, None, None))
-
-
-def _next_beta(stats: _Stats, num_rows, beta, rule, beta_min, beta_max):
+def _next_beta(stats: Stats, num_rows, beta, rule, beta_min, beta_max):
     """One pooled beta update: eq (16) (``paper``) or MacKay's ``(M - gamma) / R``."""
     sq_residual = jnp.sum(stats.sq_residual)
     if rule == "paper":
@@ -271,19 +166,16 @@ def _next_beta(stats: _Stats, num_rows, beta, rule, beta_min, beta_max):
     return jnp.clip(new, beta_min, beta_max)
 
 
-def _posterior(spec: _Spectrum, stats: _Stats) -> BLRPosterior:
+def _posterior(spec: Spectrum, stats: Stats) -> BLRPosterior:
     eigvecs = spec.eigvecs
     cov = jnp.einsum(
-        "...ij,...j,...kj->...ik", eigvecs, stats.stddev**2, eigvecs, precision=_HIGHEST
+        "...ij,...j,...kj->...ik", eigvecs, stats.stddev**2, eigvecs, precision=HIGHEST
     )
     return BLRPosterior(mean=stats.mean, cov=cov, eigvecs=eigvecs, stddev=stats.stddev)
 
 
 def _squeeze(tree, per_action: bool):
     return tree if per_action else jax.tree.map(lambda a: a[0], tree)
-
-
-# ----------------------------------------------------------------------------- API
 
 
 def blr_update(
@@ -313,8 +205,8 @@ def blr_update(
     per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(
         phi, y, prior_mean, sigma, beta, mask
     )
-    spec = _spectra(phi, y, prior_mean, keep)
-    return _squeeze(_posterior(spec, _all_stats(spec, sigma, beta)), per_action)
+    spec = spectra(phi, y, prior_mean, keep)
+    return _squeeze(_posterior(spec, all_stats(spec, sigma, beta)), per_action)
 
 
 def log_evidence(
@@ -339,7 +231,7 @@ def log_evidence(
         phi, y, prior_mean, sigma, beta, mask
     )
     return jnp.sum(
-        _all_stats(_spectra(phi, y, prior_mean, keep), sigma, beta).log_evidence
+        all_stats(spectra(phi, y, prior_mean, keep), sigma, beta).log_evidence
     )
 
 
@@ -383,7 +275,7 @@ def beta_fixed_point(
         phi, y, prior_mean, sigma, beta, mask
     )
     beta = jnp.clip(beta, beta_min, beta_max)
-    spec = _spectra(phi, y, prior_mean, keep)
+    spec = spectra(phi, y, prior_mean, keep)
     num_rows = jnp.sum(spec.num_rows)
     safe_rows = jnp.maximum(num_rows, 1)
 
@@ -398,7 +290,7 @@ def beta_fixed_point(
 
     def body(k, carry):
         beta, history = carry
-        stats = _all_stats(spec, sigma, beta)
+        stats = all_stats(spec, sigma, beta)
         history = record(history, k, beta, stats)
         return _next_beta(stats, num_rows, beta, rule, beta_min, beta_max), history
 
@@ -407,6 +299,6 @@ def beta_fixed_point(
         empty, empty, empty, empty, jnp.sum(spec.prior_sq_residual) / safe_rows
     )
     beta, history = lax.fori_loop(0, num_iters, body, (beta, history))
-    stats = _all_stats(spec, sigma, beta)
+    stats = all_stats(spec, sigma, beta)
     history = record(history, num_iters, beta, stats)
     return beta, _squeeze(_posterior(spec, stats), per_action), history

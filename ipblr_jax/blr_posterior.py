@@ -12,7 +12,8 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from ipblr_jax.blr import _HIGHEST, BLRPosterior, _check_layout, _check_scalar
+from ipblr_jax._spectrum import HIGHEST
+from ipblr_jax.blr import BLRPosterior, _check_layout, _check_scalar
 
 
 def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
@@ -30,7 +31,7 @@ def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
     noise = jax.random.normal(key, posterior.mean.shape, posterior.stddev.dtype)
     scaled = (posterior.stddev * noise).astype(posterior.eigvecs.dtype)
     offset = jnp.einsum(
-        "...ij,...j->...i", posterior.eigvecs, scaled, precision=_HIGHEST
+        "...ij,...j->...i", posterior.eigvecs, scaled, precision=HIGHEST
     )
     return posterior.mean + offset.astype(posterior.mean.dtype)
 
@@ -96,14 +97,12 @@ def kl_predictive(
     dtype = posterior.mean.dtype
     phi = phi.astype(dtype)
     noise_var = 1 / jnp.asarray(beta, dtype)
-    coords = jnp.einsum(
-        "...nd,...de->...ne", phi, posterior.eigvecs, precision=_HIGHEST
-    )
+    coords = jnp.einsum("...nd,...de->...ne", phi, posterior.eigvecs, precision=HIGHEST)
     var_post = noise_var + jnp.sum(
         (coords * posterior.stddev[..., None, :]) ** 2, axis=-1
     )
     var_prior = noise_var + jnp.asarray(sigma, dtype) ** 2 * jnp.sum(phi**2, axis=-1)
     shift = jnp.einsum(
-        "...nd,...d->...n", phi, posterior.mean - prior_mean, precision=_HIGHEST
+        "...nd,...d->...n", phi, posterior.mean - prior_mean, precision=HIGHEST
     )
     return 0.5 * (jnp.log(var_prior / var_post) + (var_post + shift**2) / var_prior - 1)

@@ -17,22 +17,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ipblr_jax import distributed
-from ipblr_jax.agents import AgentState, HeadMetrics
+from ipblr_jax import distributed, snapshot
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.history import SHARED, History
-from ipblr_jax.train import (
-    Program,
-    Setup,
-    TrainState,
-    build_program,
-    point_sharding,
-)
+from ipblr_jax.train import Program, TrainState, build_program, point_sharding
 
 EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key
 POLL_S = 0.02  # how often a stop request is looked at while a compiled call runs
-
-
 NONFINITE = ("stop", "record")  # RunSpec.nonfinite
 
 
@@ -85,15 +76,12 @@ class RunSpec:
             ("seed", 0),
             ("first_seed", 0),
             ("episodes", 0),
+            ("eval_every", 1),
+            ("chunk_blocks", 1),
         ):
             if getattr(self, name) < low:
                 raise ValueError(
                     f"{name} must be an integer >= {low}, got {getattr(self, name)}"
-                )
-        for name in ("eval_every", "chunk_blocks"):
-            if getattr(self, name) < 1:
-                raise ValueError(
-                    f"{name} must be an integer >= 1, got {getattr(self, name)}"
                 )
         if self.steps < self.static.warmup + self.static.blr_every:
             raise ValueError(
@@ -365,17 +353,10 @@ class Run:
         entry ``layout``: process, processes, first and end row), or with ``gather``
         (every process must call it then) all rows. One process: all rows.
         """
-        out = {}
-        for name, x in _named_leaves(self.state, "state").items():
-            if not keep_buffer and name.startswith("state/buffer/"):
-                continue
-            x = jax.random.key_data(x) if _is_key(x) else x
-            out[name] = np.asarray(
-                distributed.to_host(x) if gather else distributed.local_part(x)
-            )
+        out = snapshot.state_arrays(self.state, keep_buffer, gather)
         if jax.process_count() > 1 and not gather:
-            out["layout"] = self._layout()
-        out.update({f"history/{k}": v for k, v in self.history.arrays().items()})
+            out["layout"] = snapshot.layout_row(self.sharding, self.padded)
+        out.update(snapshot.history_arrays(self.history))
         out["counters"] = np.array([self.chunks_done, self.steps_done], np.int64)
         out["seconds"] = np.array([self.compile_s, self.run_s], np.float64)
         return out
@@ -387,17 +368,13 @@ class Run:
         budget does. A snapshot without its buffer restores a finished run's history
         only.
         """
-        self.history = History.from_arrays(
-            self.padded,
-            {k[8:]: v for k, v in data.items() if k.startswith("history/")},
-            HeadMetrics._fields,
-        )
+        self.history = snapshot.restore_history(data, self.padded)
         self.compile_s, self.run_s = (float(v) for v in data["seconds"])
         self.steps_done = int(data["counters"][1])
         static = self.spec.static
         blocks_done = (self.steps_done - static.warmup) // static.blr_every
         self.chunks_done = blocks_done // self.spec.blocks_per_chunk
-        if not any(k.startswith("state/buffer/") for k in data):
+        if not any(k.startswith(snapshot.BUFFER) for k in data):
             if not self.finished:
                 raise ValueError(
                     "it holds a finished run without its replay buffer, which cannot "
@@ -408,41 +385,7 @@ class Run:
         template = jax.eval_shape(
             self.program.init, self.point_hparams(), self.point_keys()
         )
-        if jax.process_count() > 1 or "layout" in data:
-            self._check_layout(data.get("layout"))
-        # One path for any layout: with one process, this process's rows are all rows.
-        rows = distributed.local_rows(self.sharding, self.padded)
-        local = restore_tree(template, data, "state", rows.stop - rows.start, False)
-
-        def to_global(leaf, value):
-            array = distributed.from_local(
-                value, self.sharding, (self.padded, *value.shape[1:])
-            )
-            if _is_key(leaf):
-                return jax.random.wrap_key_data(array)
-            return array
-
-        self.state = jax.tree.map(to_global, template, local)
-
-    def _layout(self) -> np.ndarray:
-        rows = distributed.local_rows(self.sharding, self.padded)
-        return np.array(
-            [jax.process_index(), jax.process_count(), rows.start, rows.stop], np.int64
-        )
-
-    def _check_layout(self, saved) -> None:
-        here = self._layout()
-        if saved is not None and np.array_equal(np.asarray(saved), here):
-            return
-        process, processes, start, stop = (
-            (0, 1, 0, self.padded) if saved is None else (int(v) for v in saved)
-        )
-        raise ValueError(
-            f"it was saved by process {process} of {processes}, holding points "
-            f"{start}-{stop - 1}, and this is process {here[0]} of {here[1]}, holding "
-            f"points {here[2]}-{here[3] - 1}: resume with the same processes and "
-            "devices per process"
-        )
+        self.state = snapshot.restore_state(template, data, self.sharding, self.padded)
 
     def metrics(self) -> dict[str, np.ndarray]:
         """Per-point arrays with a leading ``[H, S]``; see the README for the keys."""
@@ -453,52 +396,3 @@ class Run:
             k: (v if k in SHARED else v.reshape(shape + v.shape[1:]))
             for k, v in out.items()
         }
-
-
-def _is_key(x) -> bool:
-    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
-
-
-def _named_leaves(tree, prefix: str) -> dict:
-    paths, _ = jax.tree_util.tree_flatten_with_path(tree)
-    return {
-        f"{prefix}/{jax.tree_util.keystr(path, simple=True, separator='/')}": leaf
-        for path, leaf in paths
-    }
-
-
-def restore_tree(template, data, prefix: str, rows: int | None = None, wrap=True):
-    """Rebuild a pytree shaped like ``template`` (from ``eval_shape``) from named
-    arrays; ``ValueError`` naming the first missing or mismatched entry.
-
-    ``rows``: the entries hold only that many rows of the leading axis (one process's
-    points). ``wrap=False`` leaves PRNG keys as their raw key data.
-    """
-    leaves = []
-    for name, leaf in _named_leaves(template, prefix).items():
-        if name not in data:
-            raise ValueError(f"it has no entry {name}")
-        value = np.asarray(data[name])
-        want = jax.eval_shape(jax.random.key_data, leaf) if _is_key(leaf) else leaf
-        shape = tuple(want.shape) if rows is None else (rows, *want.shape[1:])
-        if value.shape != shape or value.dtype != want.dtype:
-            raise ValueError(
-                f"its entry {name} is {value.dtype}{list(value.shape)}, expected "
-                f"{want.dtype}{list(shape)}"
-            )
-        if _is_key(leaf) and wrap:
-            value = jax.random.wrap_key_data(value)
-        leaves.append(value)
-    return jax.tree.unflatten(jax.tree.structure(template), leaves)
-
-
-def agent_states(setup: Setup, data, num_points: int) -> AgentState:
-    """The trained agents ``[P, ...]`` in a snapshot's arrays (with or without the
-    buffer), as ``setup.agent``'s methods take them."""
-
-    def init(key, hp):
-        return setup.agent.init(key, setup.env.obs_dim, hp)
-
-    hp = jax.tree.map(lambda v: jnp.full((num_points,), v, jnp.float32), HParams())
-    keys = jax.random.split(jax.random.key(0), num_points)
-    return restore_tree(jax.eval_shape(jax.vmap(init), keys, hp), data, "state/agent")
