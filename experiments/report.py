@@ -6,10 +6,13 @@ Intervals over seeds come from rliable (Agarwal et al., 2021): a stratified boot
 are marked rough: they are printed with a ``~``, and ``rough`` is true in
 ``summary.json``.
 
+A comparison of two sets of seeds is rliable's probability of improvement ``P(X > Y)``
+with a 95% stratified-bootstrap CI (:func:`compare`).
+
 ``python -m experiments.report OUT [OUT ...]`` prints a Markdown table of finished run
 folders, one row per run or sweep point, with every seed's numbers;
-``python -m experiments.report results/paper`` (a folder holding ``tuning/``) writes the
-reproduction report instead (:mod:`experiments.reproduction`).
+``python -m experiments.report results/paper`` (a study's results folder, found by
+:func:`experiments.suite.study_of`) writes that study's report instead.
 """
 
 from __future__ import annotations
@@ -29,11 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from experiments import suite
 from experiments.plan import Plan, RunPlan
 from ipblr_jax.history import learning_time
 
 FINAL_WINDOW = 100  # final_return: the mean of the last 100 training episodes
 BOOTSTRAP_REPS = 10_000
+COMPARE_REPS = 2000  # bootstrap resamples of a probability of improvement
 ROUGH_BELOW = 10  # seeds
 
 
@@ -110,6 +115,29 @@ def _bootstrap(scores: np.ndarray, func, reps: int):
             {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
         )
     return points["x"], (intervals["x"][0], intervals["x"][1])
+
+
+def compare(
+    x: np.ndarray, y: np.ndarray, lower_is_better: bool = False, reps=COMPARE_REPS
+) -> dict:
+    """P(X better than Y) over seeds with its 95% CI, and the outcome: ``better``
+    when the CI lies above 0.5, ``worse`` when below, else ``tie``."""
+    from rliable import library, metrics
+
+    if lower_is_better:
+        x, y = -x, -y
+    with warnings.catch_warnings(), seeded_numpy():
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = library.get_interval_estimates(
+            {"pair": (x[:, None], y[:, None])},
+            metrics.probability_of_improvement,
+            reps=reps,
+            random_state=np.random.RandomState(0),
+        )
+    low, high = np.ravel(ci["pair"]).astype(float)
+    outcome = "better" if low > 0.5 else "worse" if high < 0.5 else "tie"
+    poi = float(np.ravel(point["pair"])[0])
+    return {"poi": poi, "ci": [float(low), float(high)], "outcome": outcome}
 
 
 def final_return(returns: np.ndarray, count: int) -> float:
@@ -318,11 +346,9 @@ def main(argv: list[str]) -> int:
     if not argv or "-h" in argv or "--help" in argv:
         print("usage: python -m experiments.report OUT [OUT ...]", file=sys.stderr)
         return 0 if argv else 2
-    if len(argv) == 1 and (Path(argv[0]) / "tuning").is_dir():  # a reproduction root
-        from experiments import reproduction
-
-        path = reproduction.write_report(Path(argv[0]))
-        print(f"wrote {path}")
+    study = suite.study_of(Path(argv[0])) if len(argv) == 1 else None
+    if study is not None:
+        print(f"wrote {study.write_report(Path(argv[0]))}")
         return 0
     lines = [MARKDOWN_HEADER]
     for name in argv:

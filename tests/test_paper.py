@@ -17,7 +17,10 @@ import nbformat
 import numpy as np
 import pytest
 
-from experiments import paper, reproduction
+from experiments import paper, report, suite
+from experiments.paper import figures, measures, settings, tables, verdicts
+from experiments.paper import report as paper_report
+from experiments.paper import series as paper_series
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"
@@ -46,7 +49,7 @@ def paper_root(tmp_path_factory) -> Path:
 
 def test_fixture_is_what_todays_commands_make(paper_root, capsys):
     """Each fixture folder holds a finished run of exactly its cell's config."""
-    for figure in paper.FIGURES:
+    for figure in settings.FIGURES:
         code = paper.main([figure, f"root={paper_root}", *SCALE, *TINY, "dry_run=true"])
         out = capsys.readouterr().out
         assert code == 0
@@ -55,11 +58,11 @@ def test_fixture_is_what_todays_commands_make(paper_root, capsys):
 
 
 def test_grid_follows_the_protocol(paper_root):
-    tuning = paper.cells("tuning", paper_root, ["CartPole"])
-    assert [c.name for c in tuning] == [f"CartPole-{a}" for a in paper.TUNING_GRID]
+    tuning = settings.cells("tuning", paper_root, ["CartPole"])
+    assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.TUNING_GRID]
     assert all("seed=0" in c.words and "episodes=300" in c.words for c in tuning)
     fig2 = {
-        c.name: c for c in paper.cells("fig2", paper_root, ["CartPole"], blr_size=32)
+        c.name: c for c in settings.cells("fig2", paper_root, ["CartPole"], blr_size=32)
     }
     assert list(fig2) == [
         "CartPole-ipblr",
@@ -71,7 +74,7 @@ def test_grid_follows_the_protocol(paper_root):
     for cell in fig2.values():  # reported seeds never overlap the tuning seeds
         assert {"seed=10000", "seeds=10", "episodes=1000"} <= set(cell.words)
 
-    def best(agent, name):  # the winner, read independently of paper.tuned
+    def best(agent, name):  # the winner, read independently of settings.tuned
         out = paper_root / "tuning" / f"CartPole-{agent}"
         summary = json.loads((out / "summary.json").read_text())
         means = [p["final_return"]["mean"] for p in summary["points"]]
@@ -96,21 +99,21 @@ def test_grid_follows_the_protocol(paper_root):
     )
     noisy = best("noisynet", "noisy_sigma_0")
     assert f"noisy_sigma_0={noisy:g}" in fig2["CartPole-noisynet"].words
-    fig4a = paper.cells("fig4a", paper_root)
+    fig4a = settings.cells("fig4a", paper_root)
     assert "beta=[0.1,1,10000]" in fig4a[0].words  # 100 is the ablation's cell
-    fig3 = paper.cells("fig3", paper_root, ["CartPole"])
+    fig3 = settings.cells("fig3", paper_root, ["CartPole"])
     assert len(fig3) == 7 and all("seeds=5" in c.words for c in fig3)
     every = [
         c.out(paper_root)
-        for f in paper.FIGURES
-        for c in paper.cells(f, paper_root, ["CartPole"])
+        for f in settings.FIGURES
+        for c in settings.cells(f, paper_root, ["CartPole"])
     ]
     assert len(every) == len(set(every))
 
 
 def test_cells_ran_at_their_seed_count_and_config(paper_root):
-    for figure in paper.FIGURES:
-        for cell in paper.cells(figure, paper_root, ["CartPole"], blr_size=32):
+    for figure in settings.FIGURES:
+        for cell in settings.cells(figure, paper_root, ["CartPole"], blr_size=32):
             out = cell.out(paper_root)
             summary = json.loads((out / "summary.json").read_text())
             assert all(
@@ -165,8 +168,8 @@ def test_bad_input_is_one_line_and_exit_2(words, message, tmp_path, capsys):
 
 
 def test_report_on_the_fixture(paper_root, monkeypatch):
-    monkeypatch.setattr(reproduction, "REPS", 100)  # the statistics' code, fewer draws
-    path = reproduction.write_report(paper_root)
+    monkeypatch.setattr(measures, "REPS", 100)  # the statistics' code, fewer draws
+    path = paper_report.write_report(paper_root)
     text = path.read_text()
     for claim in ("(a)", "(b)", "(c)", "(d)", "(e)", "(f)"):
         assert f"## {claim}" in text
@@ -179,15 +182,15 @@ def test_report_on_the_fixture(paper_root, monkeypatch):
         for row in rows
         if row.startswith(("| (a)", "| (b)", "| (c)", "| (e)", "| (f)"))
     )
-    for name in reproduction.FIGURE_TITLES:
+    for name in figures.FIGURE_TITLES:
         assert (paper_root / "figures" / f"{name}.png").stat().st_size > 1000
     assert "| CartPole | ipblr | 2 |" in text  # the series' seed count, from metrics
 
 
 def test_measures_against_a_hand_computation():
     returns = np.stack([np.arange(300.0), np.r_[np.full(150, 10.0), np.full(150, 4.0)]])
-    series = reproduction.Series("x", "CartPole", "fig2", "x")
-    data = reproduction.Data(
+    series = paper_series.Series("x", "CartPole", "fig2", "x")
+    data = paper_series.Data(
         series,
         returns,
         None,
@@ -209,8 +212,8 @@ def test_tables_name_the_diverged_seeds():
     ends = np.cumsum(np.ones_like(returns), axis=1)
 
     def data(name, diverged):
-        series = reproduction.Series(name, "CartPole", "fig4a", name)
-        d = reproduction.Data(
+        series = paper_series.Series(name, "CartPole", "fig4a", name)
+        d = paper_series.Data(
             series, returns, None, ends, np.zeros(1), {}, 0.0, diverged
         )
         return series, d
@@ -219,8 +222,8 @@ def test_tables_name_the_diverged_seeds():
         data("calm", np.array([-1, -1, -1])),
         data("wild", np.array([-1, 313000, 40000])),
     )
-    lines = reproduction.measures_table(
-        {reproduction.key(a): da, reproduction.key(b): db}, [a, b], ["final_return"]
+    lines = tables.measures_table(
+        {paper_series.key(a): da, paper_series.key(b): db}, [a, b], ["final_return"]
     )
     (note,) = [line for line in lines if line.startswith("Diverged")]
     assert "CartPole/wild: 2 of 3 seeds (first at env step 40,000)" in note
@@ -229,13 +232,13 @@ def test_tables_name_the_diverged_seeds():
 
 def test_comparison_outcomes():
     high, low = np.arange(10.0) + 100, np.arange(10.0)
-    assert reproduction.compare(high, low)["outcome"] == "better"
-    assert reproduction.compare(low, high)["outcome"] == "worse"
-    assert reproduction.compare(low, high, lower_is_better=True)["outcome"] == "better"
-    assert reproduction.compare(low, low + 0.5)["outcome"] == "tie"
-    assert reproduction.pair_verdict(["better", "better"]) == "holds"
-    assert reproduction.pair_verdict(["better", "tie"]) == "partly"
-    assert reproduction.pair_verdict(["tie", "worse"]) == "does not hold"
+    assert report.compare(high, low)["outcome"] == "better"
+    assert report.compare(low, high)["outcome"] == "worse"
+    assert report.compare(low, high, lower_is_better=True)["outcome"] == "better"
+    assert report.compare(low, low + 0.5)["outcome"] == "tie"
+    assert verdicts.pair_verdict(["better", "better"]) == "holds"
+    assert verdicts.pair_verdict(["better", "tie"]) == "partly"
+    assert verdicts.pair_verdict(["tie", "worse"]) == "does not hold"
 
 
 def _builder():
@@ -260,7 +263,7 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
     text = "".join(
         o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs
     )
-    for name in [*reproduction.FIGURE_TITLES, "deepsea", "deepsea_posterior"]:
+    for name in [*figures.FIGURE_TITLES, "deepsea", "deepsea_posterior"]:
         assert f"DREW {name}" in text
     assert "8 finished (agent, size) cells" in text  # N = 10, 14 x 4 agents
     assert "| 10 | zero | adaptive | prior/N10-zero-adaptive | 2 |" in text
@@ -268,7 +271,7 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
     images = sum(
         "image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", [])
     )
-    assert images == len(reproduction.FIGURE_TITLES) + 2
+    assert images == len(figures.FIGURE_TITLES) + 2
     assert os.environ.get("IPBLR_RESULTS") is None
 
 
@@ -277,6 +280,9 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
 from make_paper_fixture import DEEPSEA_RUNS, DEEPSEA_SCALE, DEEPSEA_TINY  # noqa: E402
 
 from experiments import deepsea  # noqa: E402
+from experiments.deepsea import measures as deepsea_measures  # noqa: E402
+from experiments.deepsea import report as deepsea_report  # noqa: E402
+from experiments.deepsea import settings as deepsea_settings  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -302,9 +308,9 @@ def test_deepsea_fixture_is_what_todays_commands_make(deepsea_root, capsys):
 
 
 def test_deepsea_grid_follows_the_protocol(deepsea_root):
-    sizes = deepsea.cells("sizes", deepsea_root)
-    assert [c.name for c in sizes][:4] == [f"N10-{a}" for a in deepsea.AGENTS]
-    assert len(sizes) == len(deepsea.SIZES) * len(deepsea.AGENTS)
+    sizes = deepsea_settings.cells("sizes", deepsea_root)
+    assert [c.name for c in sizes][:4] == [f"N10-{a}" for a in deepsea_settings.AGENTS]
+    assert len(sizes) == len(deepsea_settings.SIZES) * len(deepsea_settings.AGENTS)
     for cell in sizes:
         size = int(cell.name[1:].split("-")[0])
         assert f"seeds={10 if size < 30 else 5}" in cell.words  # the CPU budget
@@ -334,8 +340,8 @@ def test_deepsea_grid_follows_the_protocol(deepsea_root):
 
 def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
     """Each prior cell is its beta rule's sizes cell with the other prior."""
-    sizes = {c.name: c.words for c in deepsea.cells("sizes", deepsea_root)}
-    prior = {c.name: c.words for c in deepsea.cells("prior", deepsea_root)}
+    sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
+    prior = {c.name: c.words for c in deepsea_settings.cells("prior", deepsea_root)}
     assert list(prior) == [
         f"N{n}-{s}"
         for n in (10, 14, 20)
@@ -354,8 +360,8 @@ def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
 
 def test_deepsea_draw_cells_add_only_the_draw(deepsea_root):
     """Each draw cell is its agent's sizes cell with the draw held for an episode."""
-    sizes = {c.name: c.words for c in deepsea.cells("sizes", deepsea_root)}
-    draw = {c.name: c.words for c in deepsea.cells("draw", deepsea_root)}
+    sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
+    draw = {c.name: c.words for c in deepsea_settings.cells("draw", deepsea_root)}
     assert list(draw) == [
         f"N{n}-{a}-episode" for n in (10, 14, 20) for a in ("ipblr", "bdqn", "noisynet")
     ]
@@ -374,10 +380,10 @@ def test_draw_effect_pairs_each_held_draw_with_its_step_draw():
         ("noisynet", "episode", 20): never,
         ("noisynet", "step", 20): never,
     }
-    rows = deepsea.draw_effect(cells)
+    rows = deepsea_measures.draw_effect(cells)
     assert [(r["agent"], r["size"]) for r in rows] == [("bdqn", 14), ("noisynet", 20)]
     assert rows[0]["poi"] == 1.0 and rows[0]["outcome"] in ("better", "tie")
-    assert rows[1]["outcome"] == deepsea.NEITHER
+    assert rows[1]["outcome"] == deepsea_measures.NEITHER
 
 
 def test_cap_step_is_the_first_refit_at_beta_max():
@@ -388,19 +394,28 @@ def test_cap_step_is_the_first_refit_at_beta_max():
             "beta": np.array([2e5, 9.9e7, 1e8, 1e8], np.float32),
         },
     }
-    assert deepsea.cap_step(cell) == 5000
+    assert deepsea_measures.cap_step(cell) == 5000
     cell["curves"]["beta"] = np.array([2e5, 9.9e7, 5e7, 1e7], np.float32)
-    assert deepsea.cap_step(cell) is None
-    assert deepsea.cap_step({"beta_max": 1e8, "curves": {}}) is None  # dqn, noisynet
+    assert deepsea_measures.cap_step(cell) is None
+    assert (
+        deepsea_measures.cap_step({"beta_max": 1e8, "curves": {}}) is None
+    )  # dqn, noisynet
 
 
 def test_two_cells_that_never_solve_are_no_evidence():
     never = {"times": [None] * 5, "budget": 100}
     once = {"times": [None] * 4 + [7], "budget": 100}
-    assert deepsea.sooner(never, dict(never))["outcome"] == deepsea.NEITHER
-    assert deepsea.sooner(once, never)["outcome"] in ("better", "tie")
-    rows = [{"outcome": deepsea.NEITHER}, {"outcome": "better"}, {"outcome": "tie"}]
-    assert deepsea._tally(rows, "helps", "hurts") == (
+    assert (
+        deepsea_measures.sooner(never, dict(never))["outcome"]
+        == deepsea_measures.NEITHER
+    )
+    assert deepsea_measures.sooner(once, never)["outcome"] in ("better", "tie")
+    rows = [
+        {"outcome": deepsea_measures.NEITHER},
+        {"outcome": "better"},
+        {"outcome": "tie"},
+    ]
+    assert deepsea_measures.tally(rows, "helps", "hurts") == (
         "helps (1 better, 0 worse, 1 tied, of 2 comparisons "
         "where a seed solved; in 1 more neither solves)"
     )
@@ -411,7 +426,7 @@ def test_deepsea_extend_runs_seeds_5_to_9_at_large_sizes(deepsea_root, capsys):
     assert deepsea.main(words) == 0
     lines = capsys.readouterr().out.splitlines()
     names = [line.split("out=")[-1].rsplit("/", 1)[-1] for line in lines]
-    expected = [f"N{n}-{a}-more" for n in (30, 40, 50) for a in deepsea.AGENTS]
+    expected = [f"N{n}-{a}-more" for n in (30, 40, 50) for a in deepsea_settings.AGENTS]
     assert names == expected
     assert all("seeds=5 " in line and "first_seed=5 " in line for line in lines)
     assert deepsea.main(["tuning", *words[1:]]) == 0  # no tuning cell is flagged
@@ -421,20 +436,22 @@ def test_deepsea_extend_runs_seeds_5_to_9_at_large_sizes(deepsea_root, capsys):
 def test_deepsea_results_append_the_extra_seeds(deepsea_root, tmp_path):
     root = tmp_path / "deepsea"
     shutil.copytree(deepsea_root, root)
-    alone = deepsea.results(root)[("ipblr", 14)]
+    alone = deepsea_measures.results(root)[("ipblr", 14)]
     cell = root / "sizes" / "N14-ipblr"
     shutil.copytree(cell, cell.with_name(cell.name + "-more"))
-    merged = deepsea.results(root)[("ipblr", 14)]
+    merged = deepsea_measures.results(root)[("ipblr", 14)]
     assert merged["times"] == alone["times"] * 2
     assert merged["episodes"] == alone["episodes"] * 2
     assert merged["diagnostics"] == alone["diagnostics"]  # the same seeds twice
-    assert "| ipblr | 14 | 4 |" in "\n".join(deepsea.table({("ipblr", 14): merged}))
+    assert "| ipblr | 14 | 4 |" in "\n".join(
+        deepsea_report.table({("ipblr", 14): merged})
+    )
 
 
 def test_deepsea_report_on_the_fixture(deepsea_root):
     assert deepsea.main(["report", f"root={deepsea_root}"]) == 0
     text = (deepsea_root / "REPORT.md").read_text()
-    for agent in deepsea.AGENTS:
+    for agent in deepsea_settings.AGENTS:
         for size in (10, 14):
             assert f"| {agent} | {size} | 2 |" in text
     assert "Not finished yet: N20-ipblr" in text
@@ -478,24 +495,24 @@ def test_deepsea_reach_is_the_largest_size_half_the_seeds_solve():
         ("ipblr", 20): {"times": [None, 900, 800]},  # not contiguous, still the largest
         ("bdqn", 10): {"times": [None, None, 700]},  # a third: does not count
     }
-    assert deepsea.reach(found, "ipblr") == 20
-    assert deepsea.reach(found, "bdqn") is None
-    assert deepsea.reach_text(found, "ipblr").endswith("seeds is N = 20")
-    assert deepsea.reach_text(found, "bdqn") == (
+    assert deepsea_measures.reach(found, "ipblr") == 20
+    assert deepsea_measures.reach(found, "bdqn") is None
+    assert deepsea_measures.reach_text(found, "ipblr").endswith("seeds is N = 20")
+    assert deepsea_measures.reach_text(found, "bdqn") == (
         "no size is solved by at least half its seeds"
     )
 
 
 def test_deepsea_report_names_the_machine_of_each_cell_where_recorded():
     record = {"cpu": "Xeon @ 2.00GHz", "cpu_count": 2, "backend": "cpu"}
-    assert deepsea.machine_text(record) == "Xeon @ 2.00GHz (2 CPUs)"
+    assert deepsea_measures.machine_text(record) == "Xeon @ 2.00GHz (2 CPUs)"
     gpu = {**record, "backend": "gpu", "devices": 1, "device_kind": "NVIDIA H100"}
-    assert deepsea.machine_text(gpu) == "1 x NVIDIA H100 (gpu)"
-    assert deepsea.machine_text(None) is None
+    assert deepsea_measures.machine_text(gpu) == "1 x NVIDIA H100 (gpu)"
+    assert deepsea_measures.machine_text(None) is None
     old = {("ipblr", 10): {"machines": [None]}, ("dqn", 50): {"machines": [None]}}
-    assert deepsea.machine_note(old) == []  # nothing recorded: no line
+    assert deepsea_report.machine_note(old) == []  # nothing recorded: no line
     found = {**old, ("dqn", 50): {"machines": ["Xeon @ 2.00GHz (2 CPUs)"]}}
-    (line,) = [text for text in deepsea.machine_note(found) if text]
+    (line,) = [text for text in deepsea_report.machine_note(found) if text]
     assert "N50-dqn on Xeon @ 2.00GHz (2 CPUs)" in line
     assert "N10-ipblr" not in line and line.endswith("predate the machine record.")
 
@@ -518,24 +535,24 @@ def test_deepsea_bad_input(words, message, tmp_path, capsys):
 def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
     root = tmp_path / "paper"
     shutil.copytree(paper_root, root)
-    series = reproduction.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
-    alone = reproduction.load(root, series)
+    series = paper_series.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
+    alone = paper_series.load(root, series)
     shutil.copytree(
         root / "fig2" / "CartPole-ipblr", root / "fig2" / "CartPole-ipblr-more"
     )
-    merged = reproduction.load(root, series)
+    merged = paper_series.load(root, series)
     assert (alone.seeds, merged.seeds) == (2, 4)
     np.testing.assert_array_equal(merged.returns[:2], alone.returns)
-    capped = reproduction.load(root, dataclasses.replace(series, seeds=3))
+    capped = paper_series.load(root, dataclasses.replace(series, seeds=3))
     assert capped.seeds == 3
 
 
-def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root, monkeypatch):
+def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root):
     flagged = {("fig2", "CartPole-ipblr"), ("fig3", "CartPole-ipblr-D2-tanh")}
-    monkeypatch.setattr(reproduction, "undecided", lambda root: flagged)
+    assert paper.SUITE.flagged is verdicts.undecided  # the paper flags its ties
     for figure, first in (("fig2", 10), ("fig3", 5)):
-        todo = paper.cells(figure, paper_root, ["CartPole"], blr_size=32)
-        (cell,) = paper.extensions(todo, paper_root)
+        todo = settings.cells(figure, paper_root, ["CartPole"], blr_size=32)
+        (cell,) = suite.extensions(todo, flagged)
         # the next seeds (as many again) of the same base seed, in <cell>-more
         assert (figure, cell.name.removesuffix("-more")) in flagged
         assert cell.name.endswith("-more") and f"first_seed={first}" in cell.words
@@ -545,24 +562,24 @@ def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root, monkeypatch
 def test_a_tie_in_claim_e_flags_its_envs_figure3_cells(paper_root, monkeypatch):
     """Claims (a)-(d) tie nowhere here; claim (e)'s best-against-worst comparison
     ties on CartPole, so every CartPole Figure 3 cell but Figure 2's run is flagged."""
-    series = reproduction.series_of(paper_root)
-    monkeypatch.setattr(reproduction, "load_all", lambda root: (series, {}))
+    series = paper_series.series_of(paper_root)
+    monkeypatch.setattr(verdicts, "load_all", lambda root: (series, {}))
     for name in ("claim_a", "claim_b", "claim_c", "claim_d"):
-        monkeypatch.setattr(reproduction, name, lambda data, s: ([], None))
+        monkeypatch.setattr(verdicts, name, lambda data, s: ([], None))
     tie = {"x": "CartPole/D=2 tanh", "y": "CartPole/D=6 tanh", "outcome": "tie"}
     claim = [[tie], [], None, None]
-    monkeypatch.setattr(reproduction, "claim_e", lambda data, s: claim)
+    monkeypatch.setattr(verdicts, "claim_e", lambda data, s: claim)
     expected = {
         ("fig3", f"CartPole-ipblr-D{d}-{a}")
-        for d in paper.FIG3_DIMS
-        for a in paper.FIG3_ACTIVATIONS
+        for d in settings.FIG3_DIMS
+        for a in settings.FIG3_ACTIVATIONS
         if (d, a) != (256, "tanh")
     }
-    assert reproduction.undecided(paper_root) == expected
+    assert verdicts.undecided(paper_root) == expected
     tie["outcome"] = "better"
-    assert reproduction.undecided(paper_root) == set()
+    assert verdicts.undecided(paper_root) == set()
     claim[1] = [{"env": "CartPole", "outcome": "tie"}]  # the spread comparison
-    assert reproduction.undecided(paper_root) == expected
+    assert verdicts.undecided(paper_root) == expected
 
 
 @pytest.mark.parametrize(
@@ -593,8 +610,8 @@ def test_deepsea_tuning_picks_the_lowest_mean_learning_time(tmp_path, monkeypatc
         {"run": 0, "hparams": {"sigma": 1.0}, "learning_times": [2000, 4000]},
         {"run": 0, "hparams": {"sigma": 3.0}, "learning_times": [3000, 4000]},
     ]
-    monkeypatch.setattr(deepsea, "seed_learning_times", lambda _: points)
-    assert deepsea.tuned(tmp_path, "ipblr", episodes=10000) == {"sigma": 1.0}
+    monkeypatch.setattr(deepsea_settings, "seed_learning_times", lambda _: points)
+    assert deepsea_settings.tuned(tmp_path, "ipblr", episodes=10000) == {"sigma": 1.0}
 
 
 def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
@@ -606,7 +623,7 @@ def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
     def reused():
         (s,) = [
             s
-            for s in reproduction.series_of(root)["fig3"]
+            for s in paper_series.series_of(root)["fig3"]
             if s.env == "CartPole" and s.figure == "fig2"
         ]
         return s.seeds
@@ -620,9 +637,9 @@ def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
 def test_wall_times_count_the_extra_seed_cells(paper_root, tmp_path):
     root = tmp_path / "paper"
     shutil.copytree(paper_root, root)
-    (row,) = [r for r in reproduction._wall_times(root) if r.startswith("| fig2 |")]
+    (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
     assert row.endswith("| 0 | 0 min |")
     cell = root / "fig2" / "CartPole-ipblr"
     shutil.copytree(cell, cell.with_name(cell.name + "-more"))
-    (row,) = [r for r in reproduction._wall_times(root) if r.startswith("| fig2 |")]
+    (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
     assert row.endswith("| 1 | 0 min |")

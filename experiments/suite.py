@@ -1,27 +1,25 @@
-"""The paper's Section 6, one command per figure: ``python -m experiments.paper FIGURE``.
+"""The figure layer every study shares: ``python -m experiments.STUDY FIGURE``.
 
-A figure is a list of *cells*: one ``experiments.run`` command each, with its own
-folder ``ROOT/<figure>/<cell>``. The command runs the cells in order, each in its own
-process, and skips every cell whose folder already holds a finished run, so an
-interrupted figure goes on where it stopped (an interrupted cell resumes from its
-checkpoint). Cells that another figure already ran are not run twice: the report reads
-them from there (see ``SHARED_CELLS``).
+A study (a package under ``experiments/``, such as :mod:`experiments.paper`) is a
+family of figures, and a figure is a list of *cells*: one ``experiments.run`` command
+each, with its own folder ``ROOT/<figure>/<cell>``. :func:`main` runs the cells in
+order, each in its own process, and skips every cell whose folder already holds a
+finished run, so an interrupted figure goes on where it stopped (an interrupted cell
+resumes from its checkpoint). ``extend=true`` runs the next seeds of the cells the
+study flags, in ``<cell>-more``.
 
-The protocol (the reproduction issue's fairness rules):
-
-* ``tuning``: base seed 0, 3 seeds, 300 episodes, 4 configurations per agent over its
-  own free hyperparameters, per env; the paper's value is kept where it gives one
-  (BDQN's beta = 100);
-* every other figure: base seed 10000 (never a tuning seed), 1000 episodes, each agent
-  at the configuration that won its tuning by ``final_return`` (read from the tuning
-  folders, never typed in).
+Each study package defines ``SUITE``, a :class:`Suite`; :func:`study_of` finds the
+study of a results folder, for ``python -m experiments.report ROOT``. This module
+knows no study.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import importlib
 import os
+import pkgutil
 import signal
 import subprocess
 import sys
@@ -29,13 +27,15 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import experiments
 from experiments import args, folder
 from experiments import plan as plan_module
 from experiments.args import RUN, Key, fmt
 from ipblr_jax.config import field_docs
 
-FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
-ENVS = ("Acrobot", "CartPole", "MountainCar")
+EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
+# Every study tunes each agent over 4 configurations of its own free hyperparameters
+# (equal tuning effort); the paper's value is kept where it gives one (BDQN's beta).
 TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
     "ipblr": {"sigma": (0.3, 1, 3, 10)},
     "bdqn": {"sigma": (0.03, 0.1, 0.3, 1), "beta": (100,)},
@@ -43,19 +43,6 @@ TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
     "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
 }
 TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
-PROTOCOL = {
-    "tuning": {"seeds": 3, "seed": 0, "episodes": 300},
-    "report": {"seeds": 10, "seed": 10000, "episodes": 1000},
-    "fig3": {"seeds": 5, "seed": 10000, "episodes": 1000},
-}
-REFERENCE_ROWS = 10  # BDQN's reference form refits on 10 x M rows
-TARGET_PERIOD = 500  # the target-sensitivity rows' fixed target period (env steps)
-FIG3_ENVS = ("MountainCar", "CartPole")
-FIG3_DIMS = (2, 6, 128, 256)
-FIG3_ACTIVATIONS = ("tanh", "relu")
-FIG4A_BETAS = (0.1, 1, 100, 10000)
-ROOT = Path("results") / "paper"
-EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,28 +117,32 @@ class Suite:
     """A family of figures run by one command: ``python -m PROGRAM FIGURE``."""
 
     program: str
-    figures: tuple[str, ...]
+    figures: tuple[str, ...]  # in run order; the first (tuning) reads no other
     cells: Callable[..., list[Cell]]  # (figure, root, envs, blr_size) -> cells
     root: Path
     # root -> the (figure, cell) pairs that extend=true gives their next seeds
     flagged: Callable[[Path], set[tuple[str, str]]]
     flagged_doc: str  # what those are, for the message when there are none
+    write_report: Callable[[Path], Path]  # root -> the REPORT.md it wrote
 
 
-def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
-    """The tuned values of ``agent`` on ``env``: its tuning folder's point with the
-    highest mean ``final_return``, as ``{key: value}`` over ``TUNED_KEYS[agent]``."""
-    out = root / "tuning" / f"{env}-{agent}"
-    try:
-        summary = folder.read_json(out / folder.SUMMARY)
-        config = folder.read_json(out / folder.CONFIG)
-    except (OSError, ValueError):
-        raise ValueError(
-            f"no finished tuning run in {out}: run `python -m experiments.paper "
-            f"tuning root={root}` first"
-        ) from None
-    best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
-    return point_values(best, config, agent)
+def studies() -> list[Suite]:
+    """The ``SUITE`` of every study package under ``experiments/``."""
+    found = []
+    for module in pkgutil.iter_modules(experiments.__path__):
+        if module.ispkg:
+            package = importlib.import_module(f"experiments.{module.name}")
+            found.append(package.SUITE)
+    return found
+
+
+def study_of(root: Path) -> Suite | None:
+    """The study whose first figure (its tuning) has a cell folder in ``root``."""
+    for suite in studies():
+        first = suite.figures[0]
+        if any(cell.out(root).is_dir() for cell in suite.cells(first, root)):
+            return suite
+    return None
 
 
 def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
@@ -166,12 +157,8 @@ def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float
     }
 
 
-def tuning_choices(root: Path, envs: Sequence[str]) -> dict[str, dict[str, dict]]:
-    """``{env: {agent: tuned values}}``."""
-    return {env: {a: tuned(root, env, a) for a in TUNING_GRID} for env in envs}
-
-
-def _words(values: Mapping[str, Any]) -> list[str]:
+def words_of(values: Mapping[str, Any]) -> list[str]:
+    """``key=value`` words; a list of one value is that value."""
     out = []
     for name, value in values.items():
         if isinstance(value, (list, tuple)) and len(value) == 1:
@@ -184,142 +171,10 @@ def _words(values: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def _cell(figure, name, env, agent, protocol, **values) -> Cell:
-    words = _words({"env": env, "agent": agent, **values, **protocol})
+def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
+    """The cell ``figure/name``: ``env``, ``agent``, its values, then the protocol."""
+    words = words_of({"env": env, "agent": agent, **values, **protocol})
     return Cell(figure, name, tuple(words))
-
-
-def cells(
-    figure: str, root: Path, envs: Sequence[str] | None = None, blr_size: int = 1000
-) -> list[Cell]:
-    """The cells of ``figure``, in run order (env by env); ``blr_size`` is the M in
-    effect, of which the reference BDQN refits on ``REFERENCE_ROWS`` times."""
-    if figure not in FIGURES:
-        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
-    chosen_envs = FIG3_ENVS if figure == "fig3" else ("CartPole",)
-    if figure in ("tuning", "fig2", "ablation"):
-        chosen_envs = ENVS
-    if envs is not None:
-        unknown = [env for env in envs if env not in chosen_envs]
-        if unknown:
-            raise ValueError(
-                f"{figure} runs on {', '.join(chosen_envs)}; not on {', '.join(unknown)}"
-            )
-        chosen_envs = tuple(env for env in chosen_envs if env in envs)
-    if figure == "tuning":
-        protocol = PROTOCOL["tuning"]
-        return [
-            _cell(figure, f"{env}-{agent}", env, agent, protocol, **grid)
-            for env in chosen_envs
-            for agent, grid in TUNING_GRID.items()
-        ]
-    protocol = PROTOCOL["fig3" if figure == "fig3" else "report"]
-    out = []
-    for env in chosen_envs:
-        best = {agent: tuned(root, env, agent) for agent in TUNING_GRID}
-        sigma = best["ipblr"]["sigma"]
-        if figure == "fig2":
-            bdqn_sigmas = sorted({sigma, best["bdqn"]["sigma"]})  # paper form, tuned
-            out += [
-                _cell(figure, f"{env}-ipblr", env, "ipblr", protocol, sigma=sigma),
-                _cell(
-                    figure,
-                    f"{env}-bdqn",
-                    env,
-                    "bdqn",
-                    protocol,
-                    sigma=bdqn_sigmas if len(bdqn_sigmas) > 1 else sigma,
-                    beta=best["bdqn"]["beta"],
-                ),
-                _cell(
-                    figure,
-                    f"{env}-bdqn-reference",
-                    env,
-                    "bdqn",
-                    protocol,
-                    blr_size=REFERENCE_ROWS * blr_size,
-                    **best["bdqn"],
-                ),
-                _cell(
-                    figure,
-                    f"{env}-noisynet",
-                    env,
-                    "noisynet",
-                    protocol,
-                    **best["noisynet"],
-                ),
-                _cell(figure, f"{env}-dqn", env, "dqn", protocol, **best["dqn"]),
-            ]
-        elif figure == "ablation":  # the other two corners are Figure 2's ipblr, bdqn
-            beta = best["bdqn"]["beta"]
-            out += [
-                _cell(
-                    figure,
-                    f"{env}-informative-fixed",
-                    env,
-                    "ipblr",
-                    protocol,
-                    sigma=sigma,
-                    beta_rule="fixed",
-                    beta=beta,
-                ),
-                _cell(
-                    figure,
-                    f"{env}-zero-adaptive",
-                    env,
-                    "ipblr",
-                    protocol,
-                    sigma=sigma,
-                    prior="zero",
-                ),
-            ]
-        elif figure == "fig4a":  # beta 100 is the ablation's, adaptive Figure 2's
-            betas = [b for b in FIG4A_BETAS if b != best["bdqn"]["beta"]]
-            out.append(
-                _cell(
-                    figure,
-                    f"{env}-ipblr-fixed",
-                    env,
-                    "ipblr",
-                    protocol,
-                    sigma=sigma,
-                    beta_rule="fixed",
-                    beta=betas,
-                    # An extreme fixed beta may diverge: that seed is the finding,
-                    # recorded (summary: diverged_step), not a reason to stop the cell.
-                    nonfinite="record",
-                )
-            )
-        elif figure == "target":
-            out += [
-                _cell(
-                    figure,
-                    f"{env}-{agent}-period{TARGET_PERIOD}",
-                    env,
-                    agent,
-                    protocol,
-                    target_period=TARGET_PERIOD,
-                    **best[agent],
-                )
-                for agent in ("dqn", "noisynet")
-            ]
-        elif figure == "fig3":  # 256/tanh is Figure 2's ipblr (its first 5 seeds)
-            out += [
-                _cell(
-                    figure,
-                    f"{env}-ipblr-D{dim}-{act}",
-                    env,
-                    "ipblr",
-                    protocol,
-                    sigma=sigma,
-                    feature_dim=dim,
-                    activation=act,
-                )
-                for dim in FIG3_DIMS
-                for act in FIG3_ACTIVATIONS
-                if (dim, act) != (256, "tanh")
-            ]
-    return out
 
 
 def with_overrides(
@@ -328,17 +183,16 @@ def with_overrides(
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
     ``passed`` words added where the cell does not set the key itself."""
     words = {w.partition("=")[0]: w for w in cell.words}
-    words.update({w.partition("=")[0]: w for w in _words(overrides)})
+    words.update({w.partition("=")[0]: w for w in words_of(overrides)})
     for word in passed:
         words.setdefault(word.partition("=")[0].strip(), word)
     return dataclasses.replace(cell, words=tuple(words.values()))
 
 
 def parse(
-    argv: Sequence[str], suite: Suite | None = None
+    argv: Sequence[str], suite: Suite
 ) -> tuple[str, Options, dict[str, Any], list[str]]:
     """The figure, the options, the overrides and the passed words."""
-    suite = suite or PAPER
     if not argv or argv[0] in ("-h", "--help"):
         raise args.HelpRequested
     figure, rest = argv[0], list(argv[1:])
@@ -365,19 +219,9 @@ def parse(
     return figure, options, overrides, passed
 
 
-def undecided(root: Path) -> set[tuple[str, str]]:
-    """The paper's cells in a tie (:func:`experiments.reproduction.undecided`)."""
-    from experiments import reproduction
-
-    return reproduction.undecided(root)
-
-
-def extensions(
-    todo: Sequence[Cell], root: Path, flagged: set[tuple[str, str]] | None = None
-) -> list[Cell]:
+def extensions(todo: Sequence[Cell], flagged: set[tuple[str, str]]) -> list[Cell]:
     """The ``<cell>-more`` cells (the next seeds, as many again, same base seed) of
-    the ``flagged`` cells among ``todo`` (default: the paper's undecided ones)."""
-    flagged = undecided(root) if flagged is None else flagged
+    the ``flagged`` cells among ``todo``."""
     out = []
     for cell in todo:
         if (cell.figure, cell.name) in flagged:
@@ -385,6 +229,28 @@ def extensions(
             more = with_overrides(cell, {"first_seed": int(words["seeds"])})
             out.append(dataclasses.replace(more, name=cell.name + EXTENSION))
     return out
+
+
+def chosen_cells(
+    suite: Suite, figure: str, options: Options, overrides, passed, root: Path
+) -> list[Cell]:
+    """The figure's cells that the options select, with the overrides and passed
+    words; with ``extend``, their flagged cells' extensions instead."""
+    given = args.parse_words(passed, PASSED_KEYS)
+    m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
+    todo = [
+        with_overrides(c, overrides, passed)
+        for c in suite.cells(figure, root, options.envs, blr_size=m)
+    ]
+    if options.cells is not None:
+        todo = [
+            c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
+        ]
+        if not todo:
+            raise ValueError(f"no cell of {figure} matches {', '.join(options.cells)}")
+    if options.extend:
+        todo = extensions(todo, suite.flagged(root))
+    return todo
 
 
 def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
@@ -426,30 +292,12 @@ class _Forward:
             self.child.send_signal(signal.SIGTERM)
 
 
-def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
-    suite = suite or PAPER
-    argv = sys.argv[1:] if argv is None else list(argv)
+def main(argv: Sequence[str], suite: Suite) -> int:
+    """Runs the cells of ``argv``'s figure that are not finished; the exit code."""
     try:
         figure, options, overrides, passed = parse(argv, suite)
         root = Path(options.root) if options.root is not None else suite.root
-        given = args.parse_words(passed, PASSED_KEYS)
-        m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
-        todo = [
-            with_overrides(c, overrides, passed)
-            for c in suite.cells(figure, root, options.envs, blr_size=m)
-        ]
-        if options.cells is not None:
-            todo = [
-                c
-                for c in todo
-                if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
-            ]
-            if not todo:
-                raise ValueError(
-                    f"no cell of {figure} matches {', '.join(options.cells)}"
-                )
-        if options.extend:
-            todo = extensions(todo, root, suite.flagged(root))
+        todo = chosen_cells(suite, figure, options, overrides, passed, root)
         plans = [plan_of(cell, root) for cell in todo]
     except args.HelpRequested:
         print(help_text(suite))
@@ -471,6 +319,12 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
         print(f"[{state}] python -m experiments.run {' '.join(cell.command(root))}")
     if options.dry_run:
         return 0
+    return run_cells(todo, states, root)
+
+
+def run_cells(todo: Sequence[Cell], states: Sequence[str], root: Path) -> int:
+    """Runs each unfinished cell in its own process, in order; the exit code (the
+    first failing cell's, 143 once a SIGTERM stopped them)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with _Forward() as forward:
         for cell, state in zip(todo, states, strict=True):
@@ -495,8 +349,7 @@ def main(argv: Sequence[str] | None = None, suite: Suite | None = None) -> int:
     return 143 if forward.stopped else 0
 
 
-def help_text(suite: Suite | None = None) -> str:
-    suite = suite or PAPER
+def help_text(suite: Suite) -> str:
     lines = [
         f"usage: python -m {suite.program} FIGURE [key=value ...]",
         "",
@@ -515,16 +368,3 @@ def help_text(suite: Suite | None = None) -> str:
         "e.g. for a tiny test; the reference BDQN refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)
-
-
-PAPER = Suite(
-    "experiments.paper",
-    FIGURES,
-    cells,
-    ROOT,
-    lambda root: undecided(root),  # looked up at call time (tests replace it)
-    "in a tie of claims (a)-(e)",
-)
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,69 @@
+"""Deep exploration on DeepSea (bsuite's ``deep_sea`` protocol), for every agent.
+
+    python -m experiments.deepsea tuning     # N = 10, 4 configs per agent, base seed 0, 3 seeds
+    python -m experiments.deepsea sizes      # N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30)
+    python -m experiments.deepsea sizes extend=true  # the next 5 seeds at N >= 30
+    python -m experiments.deepsea prior      # N in {10, 14, 20}: each beta rule with the other prior
+    python -m experiments.deepsea draw       # N in {10, 14, 20}: the draw held for an episode
+    python -m experiments.deepsea report     # REPORT.md, deepsea.png, deepsea_posterior.png
+
+The figures are run on the shared figure layer (:mod:`experiments.suite`), like
+``experiments.paper``'s (one ``experiments.run`` command per cell, finished cells
+skipped, interrupted ones resumed; ``cells=[N10-*]`` narrows).
+
+* :mod:`~experiments.deepsea.settings`: the protocol, the figures and their cells;
+* :mod:`~experiments.deepsea.measures`: learning times, diagnostics, comparisons;
+* :mod:`~experiments.deepsea.figures` and :mod:`~experiments.deepsea.report`:
+  ``results/deepsea/REPORT.md`` and its two figures.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from experiments import suite
+from experiments.deepsea import report, settings
+from experiments.deepsea.figures import figure, posterior_figure
+from experiments.deepsea.measures import draws, factorial, results
+from experiments.deepsea.report import draw_table, factorial_table, table
+
+__all__ = [  # what notebooks/reproduction.ipynb draws
+    "draw_table",
+    "draws",
+    "factorial",
+    "factorial_table",
+    "figure",
+    "posterior_figure",
+    "results",
+    "table",
+]
+
+SUITE = suite.Suite(
+    "experiments.deepsea",
+    settings.FIGURES,
+    settings.cells,
+    settings.ROOT,
+    settings.short_of_seeds,
+    f"run at fewer than {settings.PROTOCOL['sizes']['seeds']} seeds",
+    report.write_report,
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """A figure's cells (:func:`experiments.suite.main`), or ``report [root=ROOT]``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "report":
+        roots = [w.partition("=")[2] for w in argv[1:] if w.startswith("root=")]
+        others = [w for w in argv[1:] if not w.startswith("root=")]
+        if others:
+            print(f"error: report takes only root=, got {others[0]!r}", file=sys.stderr)
+            return 2
+        root = Path(roots[0]) if roots else settings.ROOT
+        if not root.is_dir():
+            print(f"error: no results folder {root}", file=sys.stderr)
+            return 2
+        print(f"wrote {report.write_report(root)}")
+        return 0
+    return suite.main(argv, SUITE)

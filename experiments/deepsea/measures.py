@@ -1,0 +1,231 @@
+"""The DeepSea study's measures: each cell's learning times and BLR diagnostics, and
+the comparisons of two cells' learning times."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from experiments import folder
+from experiments.deepsea.settings import (
+    AGENTS,
+    DRAW_AGENTS,
+    DRAW_SIZES,
+    FACTORIAL,
+    PRIOR_SIZES,
+    SIZES,
+    seed_learning_times,
+)
+from experiments.report import compare
+from experiments.suite import EXTENSION
+
+
+def read_cell(path: Path) -> dict | None:
+    """A finished cell with its ``<cell>-more`` seeds, if any: ``{times, episodes,
+    budget, wall_s, diagnostics, curves, beta_max}``, or None when not finished.
+
+    ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
+    KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median
+    over seeds of beta and trace at each refit, over the refits every part ran."""
+    if not (path / folder.SUMMARY).is_file():
+        return None
+    more = path.with_name(path.name + EXTENSION)
+    parts = [path] + [more] * (more / folder.SUMMARY).is_file()
+    points = [seed_learning_times(p)[0] for p in parts]
+    config = folder.read_json(path / folder.CONFIG)["runs"][0]
+    arrays = [np.load(p / folder.METRICS) for p in parts]
+    finals, curves = {}, {}
+    blocks = min(len(a["block_step"]) for a in arrays)
+    for name in ("beta", "trace", "kl_posterior_prior"):
+        values = [a[name][0] for a in arrays]  # [S, B] per part
+        if not all(v.size for v in values):
+            continue
+        last = np.concatenate([v[:, -1] for v in values])
+        if np.isfinite(last).any():
+            finals[name] = float(np.nanmedian(last))
+        with warnings.catch_warnings():  # a refit at which every seed is non-finite
+            warnings.simplefilter("ignore", RuntimeWarning)
+            stacked = np.concatenate([v[:, :blocks] for v in values])
+            curves[name] = np.nanmedian(stacked, 0)
+    if curves:
+        curves["block_step"] = arrays[0]["block_step"][:blocks]
+    summaries = [folder.read_json(p / folder.SUMMARY) for p in parts]
+    return {
+        "wall_s": sum(folder.wall_seconds(summary) for summary in summaries),
+        "machines": [machine_text(summary.get("machine")) for summary in summaries],
+        "times": [t for p in points for t in p["learning_times"]],
+        "episodes": [e for p in points for e in p["episodes"]],
+        "budget": config["episodes"],
+        "diagnostics": finals,
+        "curves": curves,
+        "beta_max": config["static"].get("beta_max"),
+    }
+
+
+def results(root: Path) -> dict[tuple[str, int], dict]:
+    """``{(agent, size): read_cell(...)}`` of the finished sizes cells."""
+    out = {}
+    for size in SIZES:
+        for agent in AGENTS:
+            found = read_cell(root / "sizes" / f"N{size}-{agent}")
+            if found is not None:
+                out[(agent, size)] = found
+    return out
+
+
+def factorial(root: Path) -> dict[tuple[str, str, int], dict]:
+    """``{(prior, beta rule, size): read_cell(...)}``: the prior figure's cells with
+    the sizes cells they pair with, at ``PRIOR_SIZES``."""
+    out = {}
+    for size in PRIOR_SIZES:
+        for (prior, rule), (figure, suffix) in FACTORIAL.items():
+            found = read_cell(root / figure / f"N{size}-{suffix}")
+            if found is not None:
+                out[(prior, rule, size)] = found
+    return out
+
+
+def draws(root: Path) -> dict[tuple[str, str, int], dict]:
+    """``{(agent, draw, size): read_cell(...)}``: the draw figure's cells (``episode``)
+    with the sizes cells they pair with (``step``), at ``DRAW_SIZES``."""
+    out = {}
+    for size in DRAW_SIZES:
+        for agent in DRAW_AGENTS:
+            for draw, path in draw_paths(root, agent, size).items():
+                found = read_cell(path)
+                if found is not None:
+                    out[(agent, draw, size)] = found
+    return out
+
+
+def draw_paths(root: Path, agent: str, size: int) -> dict[str, Path]:
+    return {
+        "step": root / "sizes" / f"N{size}-{agent}",
+        "episode": root / "draw" / f"N{size}-{agent}-episode",
+    }
+
+
+def cap_step(cell: Mapping) -> int | None:
+    """The first refit's env step at which the median beta over seeds is at the
+    run's ``beta_max`` (to float32 rounding), or None if it never gets there."""
+    beta, cap = cell["curves"].get("beta"), cell["beta_max"]
+    if beta is None or cap is None:
+        return None
+    hit = np.flatnonzero(beta >= np.float32(cap) * (1 - 1e-6))
+    return int(cell["curves"]["block_step"][hit[0]]) if hit.size else None
+
+
+def solved_and_median(cell: Mapping) -> tuple[str, str]:
+    """``"solved/seeds"`` and the median learning time (unsolved at the budget + 1:
+    ``> budget`` when the median is unsolved)."""
+    solved = sum(t is not None for t in cell["times"])
+    median = np.median(scored(cell))
+    text = f"{median:.0f}" if median <= cell["budget"] else f"> {cell['budget']}"
+    return f"{solved}/{len(cell['times'])}", text
+
+
+def machine_text(machine: Mapping | None) -> str | None:
+    """A summary's machine record in words: ``"<cpu> (<n> CPUs)"`` on the CPU,
+    ``"<devices> x <device kind> (<backend>)"`` on an accelerator; None for a folder
+    written before run folders recorded it."""
+    if not machine:
+        return None
+    cpu = f"{machine['cpu']} ({machine['cpu_count']} CPUs)"
+    if machine["backend"] == "cpu":
+        return cpu
+    return f"{machine['devices']} x {machine['device_kind']} ({machine['backend']})"
+
+
+def reach(found: Mapping[tuple[str, int], dict], agent: str) -> int | None:
+    """The largest size at which at least half of the agent's seeds solved."""
+    sizes = [
+        size
+        for (a, size), r in found.items()
+        if a == agent and sum(t is not None for t in r["times"]) * 2 >= len(r["times"])
+    ]
+    return max(sizes) if sizes else None
+
+
+def reach_text(found: Mapping[tuple[str, int], dict], agent: str) -> str:
+    """``reach`` in words, for the verdict lines."""
+    got = reach(found, agent)
+    if got is None:
+        return "no size is solved by at least half its seeds"
+    return f"the largest size solved by at least half its seeds is N = {got}"
+
+
+def scored(cell: Mapping) -> np.ndarray:
+    """``[S]`` learning times, an unsolved seed at the budget + 1."""
+    return np.array(
+        [cell["budget"] + 1 if t is None else t for t in cell["times"]], float
+    )
+
+
+NEITHER = "neither solves"  # the outcome when no seed of either cell solved
+
+
+def sooner(x: Mapping, y: Mapping) -> dict:
+    """P(cell ``x``'s seeds learn sooner than ``y``'s) [95% CI] and the outcome:
+    better, worse, tie, or ``NEITHER`` when no seed of either solved (no evidence
+    either way, as the P of 0.5 [0.5, 0.5] there would hide)."""
+    out = compare(scored(x), scored(y), lower_is_better=True)
+    if all(t is None for t in [*x["times"], *y["times"]]):
+        out["outcome"] = NEITHER
+    return out
+
+
+def agent_comparison(found) -> list[dict]:
+    """ipblr against bdqn per size (the prior and the beta rule together): P(ipblr
+    learns sooner), unsolved = budget + 1."""
+    return [
+        {"size": size, **sooner(found[("ipblr", size)], found[("bdqn", size)])}
+        for size in SIZES
+        if ("ipblr", size) in found and ("bdqn", size) in found
+    ]
+
+
+def prior_effect(cells) -> list[dict]:
+    """Per beta rule and size of :func:`factorial`: P(the informative prior learns
+    sooner than the zero prior), the beta rule held."""
+    return [
+        {"rule": rule, "size": size, **sooner(cells[i], cells[z])}
+        for rule in ("fixed", "adaptive")
+        for size in PRIOR_SIZES
+        if (i := ("informative", rule, size)) in cells
+        and (z := ("zero", rule, size)) in cells
+    ]
+
+
+def draw_effect(cells) -> list[dict]:
+    """Per agent and size of :func:`draws`: P(the draw held for an episode learns
+    sooner than a draw every step)."""
+    return [
+        {"agent": agent, "size": size, **sooner(cells[e], cells[s])}
+        for agent in DRAW_AGENTS
+        for size in DRAW_SIZES
+        if (e := (agent, "episode", size)) in cells
+        and (s := (agent, "step", size)) in cells
+    ]
+
+
+def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
+    """``better``, ``worse`` or no measurable difference, by the count of better
+    against worse comparisons, with the counts."""
+    outcomes = [r["outcome"] for r in rows]
+    n_better, n_worse = outcomes.count("better"), outcomes.count("worse")
+    word = (
+        better
+        if n_better > n_worse
+        else worse
+        if n_worse > n_better
+        else "no measurable difference"
+    )
+    neither = outcomes.count(NEITHER)
+    return (
+        f"{word} ({n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
+        f"of {len(outcomes) - neither} comparisons where a seed solved; in "
+        f"{neither} more neither solves)"
+    )

@@ -1,0 +1,196 @@
+"""What the DeepSea study runs: bsuite's ``deep_sea`` protocol, its figures and cells.
+
+The protocol: 10,000 episodes per size; a seed's learning time is the first episode at
+which the fraction of its episodes so far that missed the treasure (return < 0.5)
+falls below 0.9, and it solves the size if that happens within the budget. A run stops
+early once every seed has solved (``solve_return=0.5``). Every size keeps the same BLR
+schedule in env steps (a refit every 2000 steps) and bsuite's baseline replay
+capacity of 10,000 (a 1e5 buffer of 2500-wide observations would be 2 GB per seed).
+Each agent is tuned on N = 10 over :data:`experiments.suite.TUNING_GRID`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from experiments import folder
+from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
+from ipblr_jax.history import learning_time
+
+ROOT = Path("results") / "deepsea"
+FIGURES = ("tuning", "sizes", "prior", "draw")
+AGENTS = tuple(TUNING_GRID)
+SIZES = (10, 14, 20, 30, 40, 50)
+TUNING_SIZE = 10
+EPISODES = 10_000
+SOLVE_RETURN = 0.5  # the treasure is 1 (less a 0.01 cost per right move), else <= 0
+BUFFER_SIZE = 10_000
+PROTOCOL = {
+    "tuning": {"seeds": 3, "seed": 0},
+    "sizes": {"seeds": 10, "seed": 10000},
+    "prior": {"seeds": 10, "seed": 10000},
+    "draw": {"seeds": 10, "seed": 10000},
+}
+# The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
+# 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;
+# `sizes extend=true` adds the next 5 (folder <cell>-more), as the budget allows.
+LARGE_SIZE = 30
+LARGE_SEEDS = 5
+# The prior figure separates ipblr's two differences from bdqn, the informative prior
+# and the adaptive beta: with the sizes cells (ipblr = informative + adaptive, bdqn =
+# zero + fixed) its two cells make the 2 x 2 at each of these sizes. Each takes the
+# tuned values of the agent it shares the beta rule with, so within a beta rule only
+# the prior differs.
+PRIOR_SIZES = (10, 14, 20)
+PRIOR_CELLS = {  # cell suffix -> (agent, the run keys that swap its prior)
+    "informative-fixed": ("bdqn", {"prior": "informative"}),
+    "zero-adaptive": ("ipblr", {"prior": "zero"}),
+}
+FACTORIAL = {  # (prior, beta rule) -> (figure, cell suffix)
+    ("informative", "adaptive"): ("sizes", "ipblr"),
+    ("zero", "adaptive"): ("prior", "zero-adaptive"),
+    ("informative", "fixed"): ("prior", "informative-fixed"),
+    ("zero", "fixed"): ("sizes", "bdqn"),
+}
+# The draw figure: Algorithm 1 draws new exploration noise at every env step (a
+# Thompson draw, or NoisyNet's noise). Its cells hold one draw for a whole episode
+# (draw=episode, as RLSVI and Bootstrapped DQN hold theirs), each with its agent's
+# tuned values from the per-step draw, not retuned; dqn has no draw to hold. Each
+# pairs with the sizes cell of its agent and size.
+DRAW_SIZES = (10, 14, 20)
+DRAW_AGENTS = ("ipblr", "bdqn", "noisynet")
+
+
+def common_words(figure: str) -> dict:
+    return {
+        **PROTOCOL[figure],
+        "episodes": EPISODES,
+        "solve_return": SOLVE_RETURN,
+        "buffer_size": BUFFER_SIZE,
+        "nonfinite": "record",  # a diverged seed counts as unsolved; the rest run on
+    }
+
+
+def seed_learning_times(out: Path) -> list[dict]:
+    """Per point of a finished folder: its label, hparams, run index and the learning
+    time of every seed (``None``: not solved within its episodes)."""
+    summary = folder.read_json(out / folder.SUMMARY)
+    arrays = np.load(out / folder.METRICS)
+    points = []
+    for point in summary["points"]:
+        prefix = (
+            f"run{point['run']}/"
+            if f"run{point['run']}/episode_count" in arrays
+            else ""
+        )
+        returns = arrays[prefix + "episode_return"][point["point"]]
+        counts = arrays[prefix + "episode_count"][point["point"]]
+        times = [
+            learning_time(r[:c], SOLVE_RETURN)
+            for r, c in zip(returns, counts, strict=True)
+        ]
+        points.append(
+            {**point, "learning_times": times, "episodes": [int(c) for c in counts]}
+        )
+    return points
+
+
+def score(times: Sequence[int | None], budget: int) -> float:
+    """Mean learning time, an unsolved seed counting as the budget + 1."""
+    return float(np.mean([budget + 1 if t is None else t for t in times]))
+
+
+def tuned(root: Path, agent: str, episodes: int = EPISODES) -> dict[str, float]:
+    """The tuning point of ``agent`` with the lowest mean learning time."""
+    out = root / "tuning" / f"N{TUNING_SIZE}-{agent}"
+    try:
+        points = seed_learning_times(out)
+        config = folder.read_json(out / folder.CONFIG)
+    except (OSError, ValueError):
+        raise ValueError(
+            f"no finished tuning run in {out}: run `python -m experiments.deepsea "
+            f"tuning root={root}` first"
+        ) from None
+    best = min(points, key=lambda p: score(p["learning_times"], episodes))
+    return point_values(best, config, agent)
+
+
+def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell]:
+    """The cells of ``figure``: ``N<size>-<agent>``, by size then agent."""
+    del blr_size
+    if envs is not None:
+        raise ValueError("envs does not apply to DeepSea; use cells=[N10-*] to narrow")
+    common = common_words(figure)
+    if figure == "tuning":
+        return [
+            make_cell(
+                figure,
+                f"N{TUNING_SIZE}-{agent}",
+                "DeepSea",
+                agent,
+                common,
+                size=TUNING_SIZE,
+                **grid,
+            )
+            for agent, grid in TUNING_GRID.items()
+        ]
+    best = {agent: tuned(root, agent) for agent in AGENTS}
+    if figure == "draw":
+        return [
+            make_cell(
+                figure,
+                f"N{size}-{agent}-episode",
+                "DeepSea",
+                agent,
+                common,
+                size=size,
+                **best[agent],
+                draw="episode",
+            )
+            for size in DRAW_SIZES
+            for agent in DRAW_AGENTS
+        ]
+    if figure == "prior":
+        return [
+            make_cell(
+                figure,
+                f"N{size}-{suffix}",
+                "DeepSea",
+                agent,
+                common,
+                size=size,
+                **best[agent],
+                **swap,
+            )
+            for size in PRIOR_SIZES
+            for suffix, (agent, swap) in PRIOR_CELLS.items()
+        ]
+    return [
+        make_cell(
+            figure,
+            f"N{size}-{agent}",
+            "DeepSea",
+            agent,
+            {**common, **({"seeds": LARGE_SEEDS} if size >= LARGE_SIZE else {})},
+            size=size,
+            **best[agent],
+        )
+        for size in SIZES
+        for agent in AGENTS
+    ]
+
+
+def short_of_seeds(root: Path) -> set[tuple[str, str]]:
+    """The sizes cells run at fewer seeds than the protocol's 10 (N >= 30): those
+    whose ``<cell>-more`` folder ``sizes extend=true`` runs (a finished one is
+    skipped)."""
+    del root
+    return {
+        ("sizes", f"N{size}-{agent}")
+        for size in SIZES
+        for agent in AGENTS
+        if size >= LARGE_SIZE
+    }

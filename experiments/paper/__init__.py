@@ -1,0 +1,35 @@
+"""The paper's Section 6, one command per figure: ``python -m experiments.paper FIGURE``.
+
+A study on the shared figure layer (:mod:`experiments.suite`): each figure is a list of
+cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``. Cells that
+another figure already ran are not run twice: the report reads them from there.
+
+* :mod:`~experiments.paper.settings`: the figures, their cells and the protocol;
+* :mod:`~experiments.paper.series`: which folder each curve is, and its measures;
+* :mod:`~experiments.paper.measures`: comparisons and the normalised aggregate;
+* :mod:`~experiments.paper.verdicts`: each claim's rule and verdict;
+* :mod:`~experiments.paper.tables`, :mod:`~experiments.paper.figures` and
+  :mod:`~experiments.paper.report`: ``results/paper/REPORT.md`` and its figures.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from experiments import suite
+from experiments.paper import report, settings, verdicts
+
+SUITE = suite.Suite(
+    "experiments.paper",
+    settings.FIGURES,
+    settings.cells,
+    settings.ROOT,
+    verdicts.undecided,
+    "in a tie of claims (a)-(e)",
+    report.write_report,
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return suite.main(sys.argv[1:] if argv is None else list(argv), SUITE)

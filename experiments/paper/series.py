@@ -1,0 +1,296 @@
+"""The reproduction's series: which point of which run folder each curve is, and its
+per-seed measures.
+
+Measures, per seed (each over the training episodes, the paper's axis):
+
+* ``final_return``: mean of the last 100 of the episodes (the paper's asymptotic return);
+* ``jumpstart``: mean of the first 100 episodes;
+* ``auc``: mean over all episodes (learning speed: the area under the curve);
+* ``degradation``: the highest 100-episode moving mean minus ``final_return`` (>= 0);
+* ``steps``: env steps the seed took for its episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from experiments import folder
+from experiments.paper import settings
+from experiments.report import diverged_steps
+from experiments.suite import EXTENSION, TUNING_GRID
+
+WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
+MEASURES = ("final_return", "jumpstart", "auc", "degradation", "steps")
+LOWER_IS_BETTER = {"degradation", "steps"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Series:
+    """One curve of a figure: a point of a finished run folder."""
+
+    name: str
+    env: str
+    figure: str
+    cell: str
+    select: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    seeds: int | None = None  # use only the first ``seeds`` seeds (Figure 3's reuse)
+
+
+@dataclasses.dataclass
+class Data:
+    """A series' arrays, ``S`` seeds; ``returns`` and ``lengths`` ``[S, E]``."""
+
+    series: Series
+    returns: np.ndarray
+    lengths: np.ndarray
+    end_steps: np.ndarray
+    block_step: np.ndarray  # [B]
+    head: dict[str, np.ndarray]  # beta, mse_prior, mse_first, mse_last: [S, B]
+    wall_s: float  # the whole folder's compile + run time (all its points)
+    diverged_step: np.ndarray  # [S] first env step of a non-finite TD loss, -1: none
+
+    @property
+    def seeds(self) -> int:
+        return self.returns.shape[0]
+
+    def measure(self, name: str) -> np.ndarray:
+        """``[S]`` values of one of :data:`MEASURES`."""
+        r = self.returns
+        if name == "final_return":
+            return r[:, -WINDOW:].mean(axis=1)
+        if name == "jumpstart":
+            return r[:, :WINDOW].mean(axis=1)
+        if name == "auc":
+            return r.mean(axis=1)
+        if name == "degradation":
+            peak = np.array([_trailing(x, WINDOW).max() for x in r])
+            return peak - r[:, -WINDOW:].mean(axis=1)
+        if name == "steps":
+            return self.end_steps[:, -1].astype(np.float64)
+        raise KeyError(name)
+
+
+def _trailing(x: np.ndarray, window: int) -> np.ndarray:
+    """Full-window trailing means (or the whole mean if shorter than the window)."""
+    if len(x) < window:
+        return np.array([x.mean()])
+    total = np.cumsum(np.concatenate([[0.0], x]))
+    return (total[window:] - total[:-window]) / window
+
+
+def _load_folder(out: Path, series: Series) -> Data | None:
+    try:
+        summary = folder.read_json(out / folder.SUMMARY)
+        arrays = dict(np.load(out / folder.METRICS))
+    except (OSError, ValueError):
+        return None
+    matches = [
+        p
+        for p in summary["points"]
+        if all(math.isclose(p["hparams"][k], v) for k, v in series.select.items())
+    ]
+    if len(matches) != 1:
+        raise ValueError(
+            f"{out}: {len(matches)} points match {dict(series.select)} (expected 1)"
+        )
+    point = matches[0]
+    prefix = (
+        f"run{point['run']}/" if f"run{point['run']}/episode_count" in arrays else ""
+    )
+    h = point["point"]
+    counts = arrays[prefix + "episode_count"][h]
+    take = int(counts.min())  # every seed's first episodes (all, at the episode budget)
+    return Data(
+        series=series,
+        returns=arrays[prefix + "episode_return"][h, :, :take].astype(np.float64),
+        lengths=arrays[prefix + "episode_length"][h, :, :take],
+        end_steps=arrays[prefix + "episode_end_step"][h, :, :take],
+        block_step=arrays[prefix + "block_step"],
+        head={
+            k: arrays[prefix + k][h]
+            for k in ("beta", "mse_prior", "mse_first", "mse_last")
+        },
+        wall_s=folder.wall_seconds(summary),
+        diverged_step=np.array(
+            [
+                -1 if v is None else v
+                for v in diverged_steps(
+                    arrays[prefix + "loss"][h], arrays[prefix + "block_step"]
+                )
+            ],
+            np.int64,
+        ),
+    )
+
+
+def load(root: Path, series: Series) -> Data | None:
+    """The series' data, or ``None`` while its folder holds no finished run; the extra
+    seeds of a finished ``<cell>-more`` folder (``experiments.paper ... extend=true``)
+    come after the cell's own."""
+    out = root / series.figure / series.cell
+    data = _load_folder(out, series)
+    more = _load_folder(out.with_name(out.name + EXTENSION), series)
+    if data is not None and more is not None:
+        episodes = min(data.returns.shape[1], more.returns.shape[1])
+        blocks = min(len(data.block_step), len(more.block_step))
+        data = Data(
+            series=series,
+            returns=np.concatenate(
+                [data.returns[:, :episodes], more.returns[:, :episodes]]
+            ),
+            lengths=np.concatenate(
+                [data.lengths[:, :episodes], more.lengths[:, :episodes]]
+            ),
+            end_steps=np.concatenate(
+                [data.end_steps[:, :episodes], more.end_steps[:, :episodes]]
+            ),
+            block_step=data.block_step[:blocks],
+            head={
+                k: np.concatenate([v[:, :blocks], more.head[k][:, :blocks]])
+                for k, v in data.head.items()
+            },
+            wall_s=data.wall_s + more.wall_s,
+            diverged_step=np.concatenate([data.diverged_step, more.diverged_step]),
+        )
+    if data is not None and series.seeds is not None:
+        data = dataclasses.replace(
+            data,
+            returns=data.returns[: series.seeds],
+            lengths=data.lengths[: series.seeds],
+            end_steps=data.end_steps[: series.seeds],
+            head={k: v[: series.seeds] for k, v in data.head.items()},
+            diverged_step=data.diverged_step[: series.seeds],
+        )
+    return data
+
+
+def key(series: Series) -> str:
+    """The series' key in the loaded data: ``env/name``."""
+    return f"{series.env}/{series.name}"
+
+
+def fig3_seeds(root: Path, env: str) -> int:
+    """The seed count of ``env``'s Figure 3 cells: the protocol's, doubled once their
+    ``<cell>-more`` extension (``experiments.paper fig3 extend=true``) has finished."""
+    seeds = settings.PROTOCOL["fig3"]["seeds"]
+    more = root / "fig3" / f"{env}-ipblr-D{settings.FIG3_DIMS[0]}-tanh{EXTENSION}"
+    return 2 * seeds if (more / folder.SUMMARY).is_file() else seeds
+
+
+def series_of(
+    root: Path, envs: Sequence[str] = settings.ENVS
+) -> dict[str, list[Series]]:
+    """Every figure's series, with the tuned values read from the tuning folders."""
+    out: dict[str, list[Series]] = {
+        k: [] for k in ("fig2", "ablation", "fig4a", "target", "fig3")
+    }
+    for env in envs:
+        try:
+            best = {agent: settings.tuned(root, env, agent) for agent in TUNING_GRID}
+        except ValueError:
+            continue
+        fig2 = fig2_series(env, best)
+        out["fig2"] += fig2
+        ablation = ablation_series(env, fig2)
+        out["ablation"] += ablation
+        if env == "CartPole":
+            out["fig4a"] += fig4a_series(env, best, fig2, ablation[1])
+            out["target"] += target_series(env)
+        if env in settings.FIG3_ENVS:
+            out["fig3"] += fig3_series(root, env, fig2[0])
+    return out
+
+
+def fig2_series(env: str, best) -> list[Series]:
+    """ipblr, BDQN in its three forms, noisynet and dqn."""
+    sigma, bdqn = best["ipblr"]["sigma"], best["bdqn"]
+    return [
+        Series("ipblr", env, "fig2", f"{env}-ipblr"),
+        Series("bdqn paper", env, "fig2", f"{env}-bdqn", {"sigma": sigma}),
+        Series("bdqn tuned", env, "fig2", f"{env}-bdqn", {"sigma": bdqn["sigma"]}),
+        Series("bdqn reference", env, "fig2", f"{env}-bdqn-reference"),
+        Series("noisynet", env, "fig2", f"{env}-noisynet"),
+        Series("dqn", env, "fig2", f"{env}-dqn"),
+    ]
+
+
+def ablation_series(env: str, fig2: Sequence[Series]) -> list[Series]:
+    """The 2 x 2 of prior and beta rule; two corners are Figure 2's ipblr and bdqn."""
+    ipblr, bdqn_paper = fig2[0], fig2[1]
+    return [
+        dataclasses.replace(ipblr, name="informative, adaptive beta"),
+        Series("informative, fixed beta", env, "ablation", f"{env}-informative-fixed"),
+        Series("zero, adaptive beta", env, "ablation", f"{env}-zero-adaptive"),
+        dataclasses.replace(bdqn_paper, name="zero, fixed beta"),
+    ]
+
+
+def fig4a_series(env: str, best, fig2: Sequence[Series], fixed: Series) -> list[Series]:
+    """ipblr adaptive and at each fixed beta (BDQN's is the ablation's ``fixed``
+    cell), and the paper's bdqn."""
+    ipblr, bdqn_paper, bdqn = fig2[0], fig2[1], best["bdqn"]
+    out = [dataclasses.replace(ipblr, name="ipblr adaptive beta")]
+    for beta in settings.FIG4A_BETAS:
+        if beta == bdqn["beta"]:
+            s = dataclasses.replace(fixed, name=f"ipblr beta={beta:g}")
+        else:
+            s = Series(
+                f"ipblr beta={beta:g}",
+                env,
+                "fig4a",
+                f"{env}-ipblr-fixed",
+                {"beta": beta},
+            )
+        out.append(s)
+    out.append(dataclasses.replace(bdqn_paper, name=f"bdqn beta={bdqn['beta']:g}"))
+    return out
+
+
+def target_series(env: str) -> list[Series]:
+    """dqn and noisynet: a target copy at episode ends (Figure 2's) and periodic."""
+    out = []
+    for agent in ("dqn", "noisynet"):
+        period = f"{env}-{agent}-period{settings.TARGET_PERIOD}"
+        out += [
+            Series(f"{agent}, copy at episode ends", env, "fig2", f"{env}-{agent}"),
+            Series(
+                f"{agent}, copy every {settings.TARGET_PERIOD} steps",
+                env,
+                "target",
+                period,
+            ),
+        ]
+    return out
+
+
+def fig3_series(root: Path, env: str, ipblr: Series) -> list[Series]:
+    """Every feature dim and activation; 256/tanh is Figure 2's ipblr run."""
+    out = []
+    for dim in settings.FIG3_DIMS:
+        for act in settings.FIG3_ACTIVATIONS:
+            name = f"D={dim} {act}"
+            if (dim, act) == (256, "tanh"):  # as many seeds as the others
+                seeds = fig3_seeds(root, env)
+                out.append(dataclasses.replace(ipblr, name=name, seeds=seeds))
+            else:
+                cell = f"{env}-ipblr-D{dim}-{act}"
+                out.append(Series(name, env, "fig3", cell))
+    return out
+
+
+def load_all(root: Path) -> tuple[dict[str, list[Series]], dict[str, Data]]:
+    """Every figure's series, and the data of those whose folder is finished."""
+    all_series = series_of(root)
+    data = {}
+    for items in all_series.values():
+        for s in items:
+            if key(s) not in data:
+                d = load(root, s)
+                if d is not None:
+                    data[key(s)] = d
+    return all_series, data

@@ -1,0 +1,210 @@
+"""What the reproduction runs: its figures, their cells and the protocol.
+
+The protocol (the reproduction issue's fairness rules):
+
+* ``tuning``: base seed 0, 3 seeds, 300 episodes, 4 configurations per agent over its
+  own free hyperparameters (:data:`experiments.suite.TUNING_GRID`), per env; the
+  paper's value is kept where it gives one (BDQN's beta = 100);
+* every other figure: base seed 10000 (never a tuning seed), 1000 episodes, each agent
+  at the configuration that won its tuning by ``final_return`` (read from the tuning
+  folders, never typed in).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from experiments import folder
+from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
+
+FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
+ENVS = ("Acrobot", "CartPole", "MountainCar")
+PROTOCOL = {
+    "tuning": {"seeds": 3, "seed": 0, "episodes": 300},
+    "report": {"seeds": 10, "seed": 10000, "episodes": 1000},
+    "fig3": {"seeds": 5, "seed": 10000, "episodes": 1000},
+}
+REFERENCE_ROWS = 10  # BDQN's reference form refits on 10 x M rows
+TARGET_PERIOD = 500  # the target-sensitivity rows' fixed target period (env steps)
+FIG3_ENVS = ("MountainCar", "CartPole")
+FIG3_DIMS = (2, 6, 128, 256)
+FIG3_ACTIVATIONS = ("tanh", "relu")
+FIG4A_BETAS = (0.1, 1, 100, 10000)
+ROOT = Path("results") / "paper"
+
+
+def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
+    """The tuned values of ``agent`` on ``env``: its tuning folder's point with the
+    highest mean ``final_return``, as ``{key: value}`` over ``TUNED_KEYS[agent]``."""
+    out = root / "tuning" / f"{env}-{agent}"
+    try:
+        summary = folder.read_json(out / folder.SUMMARY)
+        config = folder.read_json(out / folder.CONFIG)
+    except (OSError, ValueError):
+        raise ValueError(
+            f"no finished tuning run in {out}: run `python -m experiments.paper "
+            f"tuning root={root}` first"
+        ) from None
+    best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
+    return point_values(best, config, agent)
+
+
+def figure_envs(figure: str, envs: Sequence[str] | None) -> tuple[str, ...]:
+    """The envs ``figure`` runs on, narrowed to ``envs``."""
+    chosen = FIG3_ENVS if figure == "fig3" else ("CartPole",)
+    if figure in ("tuning", "fig2", "ablation"):
+        chosen = ENVS
+    if envs is None:
+        return chosen
+    unknown = [env for env in envs if env not in chosen]
+    if unknown:
+        raise ValueError(
+            f"{figure} runs on {', '.join(chosen)}; not on {', '.join(unknown)}"
+        )
+    return tuple(env for env in chosen if env in envs)
+
+
+def cells(
+    figure: str, root: Path, envs: Sequence[str] | None = None, blr_size: int = 1000
+) -> list[Cell]:
+    """The cells of ``figure``, in run order (env by env); ``blr_size`` is the M in
+    effect, of which the reference BDQN refits on ``REFERENCE_ROWS`` times."""
+    if figure not in FIGURES:
+        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
+    chosen_envs = figure_envs(figure, envs)
+    if figure == "tuning":
+        return [
+            make_cell(figure, f"{env}-{agent}", env, agent, PROTOCOL["tuning"], **grid)
+            for env in chosen_envs
+            for agent, grid in TUNING_GRID.items()
+        ]
+    protocol = PROTOCOL["fig3" if figure == "fig3" else "report"]
+    out = []
+    for env in chosen_envs:
+        best = {agent: tuned(root, env, agent) for agent in TUNING_GRID}
+        out += FIGURE_CELLS[figure](env, best, protocol, blr_size)
+    return out
+
+
+def fig2_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+    """Every agent; BDQN in its paper form (ipblr's sigma) and tuned form (one run,
+    sigma listed), and its reference form refit on ``REFERENCE_ROWS`` x M rows."""
+    sigma = best["ipblr"]["sigma"]
+    bdqn_sigmas = sorted({sigma, best["bdqn"]["sigma"]})  # paper form, tuned
+    return [
+        make_cell("fig2", f"{env}-ipblr", env, "ipblr", protocol, sigma=sigma),
+        make_cell(
+            "fig2",
+            f"{env}-bdqn",
+            env,
+            "bdqn",
+            protocol,
+            sigma=bdqn_sigmas if len(bdqn_sigmas) > 1 else sigma,
+            beta=best["bdqn"]["beta"],
+        ),
+        make_cell(
+            "fig2",
+            f"{env}-bdqn-reference",
+            env,
+            "bdqn",
+            protocol,
+            blr_size=REFERENCE_ROWS * blr_size,
+            **best["bdqn"],
+        ),
+        make_cell(
+            "fig2", f"{env}-noisynet", env, "noisynet", protocol, **best["noisynet"]
+        ),
+        make_cell("fig2", f"{env}-dqn", env, "dqn", protocol, **best["dqn"]),
+    ]
+
+
+def ablation_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+    """The two corners of prior x beta rule that Figure 2's ipblr and bdqn are not."""
+    sigma = best["ipblr"]["sigma"]
+    return [
+        make_cell(
+            "ablation",
+            f"{env}-informative-fixed",
+            env,
+            "ipblr",
+            protocol,
+            sigma=sigma,
+            beta_rule="fixed",
+            beta=best["bdqn"]["beta"],
+        ),
+        make_cell(
+            "ablation",
+            f"{env}-zero-adaptive",
+            env,
+            "ipblr",
+            protocol,
+            sigma=sigma,
+            prior="zero",
+        ),
+    ]
+
+
+def fig4a_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+    """ipblr at each fixed beta but BDQN's (the ablation's); adaptive is Figure 2's."""
+    betas = [b for b in FIG4A_BETAS if b != best["bdqn"]["beta"]]
+    return [
+        make_cell(
+            "fig4a",
+            f"{env}-ipblr-fixed",
+            env,
+            "ipblr",
+            protocol,
+            sigma=best["ipblr"]["sigma"],
+            beta_rule="fixed",
+            beta=betas,
+            # An extreme fixed beta may diverge: that seed is the finding, recorded
+            # (summary: diverged_step), not a reason to stop the cell.
+            nonfinite="record",
+        )
+    ]
+
+
+def target_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+    """dqn and noisynet with a target copy every ``TARGET_PERIOD`` steps."""
+    return [
+        make_cell(
+            "target",
+            f"{env}-{agent}-period{TARGET_PERIOD}",
+            env,
+            agent,
+            protocol,
+            target_period=TARGET_PERIOD,
+            **best[agent],
+        )
+        for agent in ("dqn", "noisynet")
+    ]
+
+
+def fig3_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+    """ipblr at each feature dim and activation; 256/tanh is Figure 2's ipblr (its
+    first seeds)."""
+    return [
+        make_cell(
+            "fig3",
+            f"{env}-ipblr-D{dim}-{act}",
+            env,
+            "ipblr",
+            protocol,
+            sigma=best["ipblr"]["sigma"],
+            feature_dim=dim,
+            activation=act,
+        )
+        for dim in FIG3_DIMS
+        for act in FIG3_ACTIVATIONS
+        if (dim, act) != (256, "tanh")
+    ]
+
+
+FIGURE_CELLS = {
+    "fig2": fig2_cells,
+    "ablation": ablation_cells,
+    "fig4a": fig4a_cells,
+    "target": target_cells,
+    "fig3": fig3_cells,
+}

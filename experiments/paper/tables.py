@@ -1,0 +1,125 @@
+"""The reproduction report's tables: measures, comparisons, tuning, wall times."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from experiments import folder
+from experiments.paper import measures, settings
+from experiments.paper.series import Data, Series, key
+from experiments.report import interval
+from experiments.suite import EXTENSION, TUNING_GRID
+
+
+def interval_text(values: np.ndarray) -> str:
+    iv = interval(values, reps=measures.REPS)
+    if iv["mean"] is None:
+        return "n/a"
+    return (
+        f"{iv['mean']:.1f} [{iv['ci95'][0]:.1f}, {iv['ci95'][1]:.1f}] | "
+        f"{iv['iqm']:.1f} [{iv['iqm_ci95'][0]:.1f}, {iv['iqm_ci95'][1]:.1f}]"
+    )
+
+
+def measures_table(
+    data: Mapping[str, Data], series: Sequence[Series], measures
+) -> list[str]:
+    """Mean [95% CI] | IQM [95% CI] of each measure, one row per series."""
+    head = "| env | series | n | " + " | ".join(
+        f"{m} mean [CI] | IQM [CI]" for m in measures
+    )
+    lines = [head, "|" + "---|" * (3 + 2 * len(measures))]
+    for s in series:
+        d = data.get(key(s))
+        if d is None:
+            lines.append(
+                f"| {s.env} | {s.name} | missing: `{s.figure}/{s.cell}` not finished |"
+            )
+            continue
+        cells = " | ".join(interval_text(d.measure(m)) for m in measures)
+        lines.append(f"| {s.env} | {s.name} | {d.seeds} | {cells} |")
+    notes = [
+        f"{s.env}/{s.name}: {int((d.diverged_step >= 0).sum())} of {d.seeds} seeds "
+        f"(first at env step {int(d.diverged_step[d.diverged_step >= 0].min()):,})"
+        for s in series
+        if (d := data.get(key(s))) is not None and (d.diverged_step >= 0).any()
+    ]
+    if notes:
+        lines += [
+            "",
+            "Diverged (a non-finite TD loss; such a seed runs on with a NaN network, "
+            "whose greedy action is action 0, and its returns count as they come): "
+            + "; ".join(notes)
+            + ".",
+        ]
+    return lines
+
+
+def comparison_table(rows: Sequence[Mapping]) -> list[str]:
+    lines = [
+        "| X | Y | measure | P(X better than Y) [95% CI] | outcome |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['x']} | {r['y']} | {r['measure']} | {r['poi']:.2f} "
+            f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
+        )
+    return lines
+
+
+def wall_times(root: Path) -> list[str]:
+    lines = [
+        "| figure | cells finished | wall time (compile + run, this machine) | "
+        "extra-seed cells finished (`extend=true`) | their wall time |",
+        "|---|---|---|---|---|",
+    ]
+
+    def minutes(outs):
+        return (
+            sum(folder.wall_seconds(folder.read_json(o / folder.SUMMARY)) for o in outs)
+            / 60
+        )
+
+    for figure in settings.FIGURES:
+        cells = []
+        for env in settings.ENVS:  # the envs whose tuning is there
+            try:
+                cells += settings.cells(figure, root, [env])
+            except ValueError:
+                continue
+        outs = [c.out(root) for c in cells]
+        done = [o for o in outs if (o / folder.SUMMARY).is_file()]
+        more = [o.with_name(o.name + EXTENSION) for o in outs]
+        more = [o for o in more if (o / folder.SUMMARY).is_file()]
+        lines.append(
+            f"| {figure} | {len(done)} / {len(cells)} | {minutes(done):.0f} min | "
+            f"{len(more)} | {minutes(more):.0f} min |"
+        )
+    return lines
+
+
+def tuning_table(root: Path) -> list[str]:
+    lines = [
+        "| env | agent | configurations (final_return mean over 3 tuning seeds) | chosen |",
+        "|---|---|---|---|",
+    ]
+    for env in settings.ENVS:
+        for agent in TUNING_GRID:
+            out = root / "tuning" / f"{env}-{agent}"
+            try:
+                summary = folder.read_json(out / folder.SUMMARY)
+                chosen = settings.tuned(root, env, agent)
+            except (OSError, ValueError):
+                lines.append(f"| {env} | {agent} | not run | |")
+                continue
+            points = "; ".join(
+                f"{p['label'].removeprefix(agent).strip() or '-'}: {p['final_return']['mean']:.1f}"
+                for p in summary["points"]
+            )
+            text = ", ".join(f"{k}={v:g}" for k, v in chosen.items())
+            lines.append(f"| {env} | {agent} | {points} | {text} |")
+    return lines

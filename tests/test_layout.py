@@ -1,0 +1,140 @@
+"""The layout of ``experiments/`` and ``ipblr_jax/``, read from the sources with ``ast``:
+no import circle, generic modules that import no study, small files and functions."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("experiments", "ipblr_jax")
+STUDIES = ("experiments.paper", "experiments.deepsea", "experiments.reproduction")
+GENERIC = tuple(
+    f"experiments.{name}"
+    for name in (
+        "run",
+        "args",
+        "plan",
+        "folder",
+        "report",
+        "plots",
+        "trained",
+        "bench",
+        "suite",
+    )
+)
+MAX_FILE_LINES = 400
+MAX_FUNCTION_LINES = 80
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+SOURCES = {
+    module_name(path): path
+    for package in PACKAGES
+    for path in sorted((ROOT / package).rglob("*.py"))
+}
+
+
+def imported(name: str, path: Path) -> set[str]:
+    """The project modules that ``name`` imports, anywhere in its file (a function's
+    imports too); ``from package import module`` counts as the module."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.rsplit(".", node.level - 1)[0]
+                base = f"{anchor}.{base}" if base else anchor
+            targets = [f"{base}.{alias.name}" for alias in node.names]
+            targets = [t if t in SOURCES else base for t in targets]
+        else:
+            continue
+        found |= {t for t in targets if t in SOURCES and t != name}
+    return found
+
+
+GRAPH = {name: imported(name, path) for name, path in SOURCES.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """A cycle of ``graph`` as a list of its modules, or None (depth-first search)."""
+    state: dict[str, str] = {}
+
+    def visit(node: str, trail: list[str]) -> list[str] | None:
+        state[node] = "open"
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == "open":
+                return trail[trail.index(nxt) :] + [nxt]
+            if nxt not in state and (cycle := visit(nxt, [*trail, nxt])):
+                return cycle
+        state[node] = "done"
+        return None
+
+    for start in sorted(graph):
+        if start not in state and (cycle := visit(start, [start])):
+            return cycle
+    return None
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_the_graph_holds_the_known_edges():
+    assert "experiments.folder" in GRAPH["experiments.run"]
+    assert "experiments.paper.settings" in GRAPH["experiments.paper"]
+    assert "ipblr_jax._spectrum" in GRAPH["ipblr_jax.blr"]
+
+
+def test_no_import_circle():
+    assert find_cycle(GRAPH) is None
+
+
+@pytest.mark.parametrize("name", GENERIC)
+def test_generic_modules_import_no_study(name):
+    studies = {
+        module
+        for module in GRAPH[name]
+        if any(module == s or module.startswith(s + ".") for s in STUDIES)
+    }
+    assert not studies, f"{name} imports {sorted(studies)}"
+
+
+def test_the_library_core_imports_neither_flax_nor_gymnax():
+    tree = ast.parse(SOURCES["ipblr_jax.blr"].read_text())
+    names = {
+        alias.name.split(".")[0]
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Import)
+        for alias in node.names
+    } | {
+        (node.module or "").split(".")[0]
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ImportFrom)
+    }
+    assert not {"flax", "gymnax"} & names
+
+
+@pytest.mark.parametrize("name", sorted(SOURCES))
+def test_files_and_functions_are_small(name):
+    path = SOURCES[name]
+    text = path.read_text()
+    lines = len(text.splitlines())
+    assert lines <= MAX_FILE_LINES, f"{path.relative_to(ROOT)}: {lines} lines"
+    long = [
+        f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for node in ast.walk(ast.parse(text))
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+    ]
+    assert not long, f"{path.relative_to(ROOT)}: {', '.join(long)}"
