@@ -1,4 +1,5 @@
-"""The output folder: what is in it, its lock, its checkpoints and its result files.
+"""The output folder: what is in it and whether a plan may continue it (:func:`inspect`,
+the one owner of the resume decision), its lock, its checkpoints and its result files.
 
 Files in ``out``:
 
@@ -23,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import fcntl
 import json
-import math
 import os
 import re
 import shutil
@@ -33,8 +33,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from experiments.plan import Plan, RunPlan, comparable, describe_difference, upgrade
-from ipblr_jax import checkpoint
+from experiments.plan import Plan, RunPlan, comparable
+from experiments.records import read_json, write_json
+from ipblr_jax import checkpoint, distributed
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -117,46 +118,128 @@ def inspect(plan: Plan, processes: int = 1) -> FolderState:
     if options.overwrite:
         return dataclasses.replace(nothing, start_over=True)
     config = plan.config()
-    old_config = read_json(out / CONFIG) if (out / CONFIG).exists() else None
-    old_config = None if old_config is None else upgrade(old_config)
-    if old_config is not None and (out / SUMMARY).exists():
-        old = {k: old_config.get(k) for k in config}
-        if old == config:
-            return dataclasses.replace(
-                nothing, finished_summary=read_json(out / SUMMARY)
-            )
-        raise ValueError(
-            f"out {str(out)!r} holds a finished run with another config "
-            f"({describe_difference(old, config)}); pass overwrite=true to replace it, "
-            "or choose another out"
-        )
+    saved = saved_config(out)
+    if saved is not None and (out / SUMMARY).exists():
+        summary = finished_summary(out, saved, config)
+        return dataclasses.replace(nothing, finished_summary=summary)
     if not options.resume:
         return dataclasses.replace(nothing, start_over=True)
-    if old_config is not None and any(out.glob("checkpoint*.npz")):
-        old = comparable({k: old_config.get(k) for k in config})
-        if old != comparable(config):
-            raise ValueError(
-                f"out {str(out)!r} holds an unfinished run with another config "
-                f"({describe_difference(old, comparable(config))}); pass resume=false "
-                "to start over, or choose another out"
-            )
-    resumable = []
-    for i, run in enumerate(plan.runs):
-        path = _layout_checkpoint(out, i, len(plan.runs), processes)
-        if path is None:
-            resumable.append(False)
-            continue
-        saved = upgrade(load_checkpoint(path)[1])
-        if comparable(saved) != comparable(run.config()):
-            difference = describe_difference(
-                comparable(saved), comparable(run.config())
-            )
-            raise ValueError(
-                f"checkpoint {path} holds another config ({difference}); "
-                "pass resume=false to start over, or choose another out"
-            )
-        resumable.append(True)
+    if saved is not None and any(out.glob("checkpoint*.npz")):
+        check_unfinished(out, saved, config)
+    runs = config["runs"]
+    resumable = [
+        resumable_run(out, i, run, len(runs), processes) for i, run in enumerate(runs)
+    ]
     return FolderState(None, tuple(resumable), start_over=False)
+
+
+def saved_config(out: Path) -> dict | None:
+    """``out``'s ``config.json`` (upgraded), or None when there is none."""
+    return upgrade(read_json(out / CONFIG)) if (out / CONFIG).exists() else None
+
+
+def finished_summary(out: Path, saved: Mapping, config: Mapping) -> dict:
+    """The summary of ``out``'s finished run; ``ValueError`` unless it ran ``config``."""
+    old = {k: saved.get(k) for k in config}
+    if old == config:
+        return read_json(out / SUMMARY)
+    raise ValueError(
+        f"out {str(out)!r} holds a finished run with another config "
+        f"({describe_difference(old, config)}); pass overwrite=true to replace it, "
+        "or choose another out"
+    )
+
+
+def check_unfinished(out: Path, saved: Mapping, config: Mapping) -> None:
+    """``ValueError`` unless ``out``'s unfinished run is ``config``, the budget aside."""
+    difference = budgetless_difference({k: saved.get(k) for k in config}, config)
+    if difference is not None:
+        raise ValueError(
+            f"out {str(out)!r} holds an unfinished run with another config "
+            f"({difference}); pass resume=false "
+            "to start over, or choose another out"
+        )
+
+
+def resumable_run(
+    out: Path, index: int, run: Mapping, num_runs: int, processes: int
+) -> bool:
+    """Whether run ``index`` (its config ``run``) has a checkpoint to resume from;
+    ``ValueError`` if that checkpoint holds another run or is corrupt."""
+    path = _layout_checkpoint(out, index, num_runs, processes)
+    if path is None:
+        return False
+    difference = budgetless_difference(upgrade(load_checkpoint(path)[1]), run)
+    if difference is not None:
+        raise ValueError(
+            f"checkpoint {path} holds another config ({difference}); "
+            "pass resume=false to start over, or choose another out"
+        )
+    return True
+
+
+def budgetless_difference(old: Mapping, new: Mapping) -> str | None:
+    """How two configs differ, the budget aside (None: they do not)."""
+    old, new = comparable(old), comparable(new)
+    return None if old == new else describe_difference(old, new)
+
+
+def upgrade(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A config read back from disk, with the fields added since it was written set
+    to their defaults (each default keeps the behaviour from before the field), so an
+    older finished run or checkpoint still matches the plan that made it."""
+    try:
+        if "runs" in config:
+            return {**config, "runs": [upgrade(run) for run in config["runs"]]}
+        return {**config, **RunPlan.from_config(config).config()}
+    except (KeyError, TypeError, ValueError):  # not a config we can read: unchanged
+        return dict(config)
+
+
+def describe_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
+    """The first few keys on which two configs differ, as ``key: old -> new``."""
+    diffs: list[str] = []
+
+    def walk(a: Any, b: Any, path: str) -> None:
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            for key in sorted(set(a) | set(b)):
+                walk(a.get(key), b.get(key), f"{path}.{key}" if path else str(key))
+        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+            for i, (x, y) in enumerate(zip(a, b, strict=True)):
+                walk(x, y, f"{path}[{i}]")
+        elif a != b:
+            diffs.append(f"{path}: {_short(a)} -> {_short(b)}")
+
+    walk(old, new, "")
+    shown = ", ".join(diffs[:3])
+    return shown + (f" (and {len(diffs) - 3} more)" if len(diffs) > 3 else "")
+
+
+def resume_checkpoint(
+    out: Path, index: int, num_runs: int, resumable: bool, process: int, processes: int
+) -> Path | None:
+    """The checkpoint process ``process`` of ``processes`` resumes run ``index`` from.
+
+    One process: the plain checkpoint, if ``resumable`` (:func:`inspect`). Several
+    (every process calls this): the plain one if there (a finished run's agents),
+    else this process's file of the newest step that every process holds; its files
+    of other steps are deleted (a step that not every process reached is not whole).
+    """
+    plain = checkpoint_path(out, index, num_runs)
+    if processes == 1:
+        return plain if resumable else None
+    if distributed.any_process(plain.exists()):
+        return plain
+    mine = own_shards(out, index, num_runs, process, processes)
+    newest = np.full(8, -1, np.int64)  # a few steps are at most ever there
+    steps = sorted(mine)[-len(newest) :]
+    newest[: len(steps)] = steps
+    everyone = distributed.all_values(newest)
+    step = newest_common_step(row[row >= 0].tolist() for row in everyone)
+    for old_step, old in mine.items():
+        if old_step != step:
+            old.unlink(missing_ok=True)
+    return None if step is None else mine[step]
 
 
 def newest_common_step(steps_by_process) -> int | None:
@@ -284,18 +367,6 @@ def load_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict]:
     return data, json.loads(str(data.pop("config", "{}")))
 
 
-def write_json(path: Path, value: Any) -> None:
-    text = json.dumps(_jsonable(value), indent=2, allow_nan=False) + "\n"
-    checkpoint.atomic_write(path, lambda file: file.write(text.encode()))
-
-
-def read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as error:
-        raise ValueError(f"{path} cannot be read ({error}); move it away") from None
-
-
 def wall_seconds(summary: Mapping[str, Any]) -> float:
     """A finished folder's wall time: compile + run seconds summed over its runs."""
     return sum(r["compile_s"] + r["run_s"] for r in summary["runs"])
@@ -312,14 +383,6 @@ def write_results(
     write_json(out / SUMMARY, summary)
 
 
-def _jsonable(value: Any) -> Any:
-    """NaN and inf become ``null``; NumPy scalars become Python ones."""
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+def _short(value: Any) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."

@@ -164,41 +164,10 @@ def comparable(config: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in config.items() if k not in BUDGET_KEYS}
 
 
-def upgrade(config: Mapping[str, Any]) -> dict[str, Any]:
-    """A config read back from disk, with the fields added since it was written set
-    to their defaults (each default keeps the behaviour from before the field), so an
-    older finished run or checkpoint still matches the plan that made it."""
-    try:
-        if "runs" in config:
-            return {**config, "runs": [upgrade(run) for run in config["runs"]]}
-        return {**config, **RunPlan.from_config(config).config()}
-    except (KeyError, TypeError, ValueError):  # not a config we can read: unchanged
-        return dict(config)
-
-
 def config_hash(config: Mapping[str, Any]) -> str:
     """8 hex digits of the SHA-256 of the config without its budget."""
     text = json.dumps(comparable(config), sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:8]
-
-
-def describe_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:
-    """The first few keys on which two configs differ, as ``key: old -> new``."""
-    diffs: list[str] = []
-
-    def walk(a: Any, b: Any, path: str) -> None:
-        if isinstance(a, Mapping) and isinstance(b, Mapping):
-            for key in sorted(set(a) | set(b)):
-                walk(a.get(key), b.get(key), f"{path}.{key}" if path else str(key))
-        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-            for i, (x, y) in enumerate(zip(a, b, strict=True)):
-                walk(x, y, f"{path}[{i}]")
-        elif a != b:
-            diffs.append(f"{path}: {_short(a)} -> {_short(b)}")
-
-    walk(old, new, "")
-    shown = ", ".join(diffs[:3])
-    return shown + (f" (and {len(diffs) - 3} more)" if len(diffs) > 3 else "")
 
 
 def parse_plan(argv: Sequence[str]) -> Plan:
@@ -335,8 +304,3 @@ def help_text(
 
 def as_tuple(value: Any) -> tuple:
     return value if isinstance(value, tuple) else (value,)
-
-
-def _short(value: Any) -> str:
-    text = json.dumps(value)
-    return text if len(text) <= 40 else text[:37] + "..."

@@ -37,7 +37,6 @@ from pathlib import Path  # noqa: E402
 from typing import IO  # noqa: E402
 
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 
 from experiments import folder, plots, report  # noqa: E402
 from experiments.args import HelpRequested  # noqa: E402
@@ -185,35 +184,18 @@ class Checkpoints(Callbacks):
         return self.stop.requested()
 
 
-def resume_path(hooks: Checkpoints, resumable: bool) -> Path | None:
-    """The checkpoint this process resumes from, if any.
-
-    One process: the plain checkpoint, if ``resumable``. Several: the plain one if
-    there (a finished run's agents), else this process's file of the newest step that
-    every process holds; its files of other steps are deleted (a step that not every
-    process reached is not whole).
-    """
-    if hooks.processes == 1:
-        return hooks.path if resumable else None
-    if distributed.any_process(hooks.path.exists()):
-        return hooks.path
-    mine = hooks.own_shards()
-    newest = np.full(8, -1, np.int64)  # a few steps are at most ever there
-    steps = sorted(mine)[-len(newest) :]
-    newest[: len(steps)] = steps
-    everyone = distributed.all_values(newest)
-    step = folder.newest_common_step(row[row >= 0].tolist() for row in everyone)
-    for old_step, old in mine.items():
-        if old_step != step:
-            old.unlink(missing_ok=True)
-    return None if step is None else mine[step]
-
-
 def train(hooks: Checkpoints, resumable: bool) -> report.RunResult:
     """The hooks' run of the plan, from its checkpoint if ``resumable``."""
     run_plan, message = hooks.plan.runs[hooks.index], hooks.progress_line.message
     run = Run(run_plan.spec)
-    path = resume_path(hooks, resumable)
+    path = folder.resume_checkpoint(
+        hooks.plan.out,
+        hooks.index,
+        len(hooks.plan.runs),
+        resumable,
+        hooks.process,
+        hooks.processes,
+    )
     if path is not None:
         try:
             run.restore(folder.load_checkpoint(path)[0])
@@ -259,36 +241,17 @@ EXIT_FINISHED = -1  # process 0 found the run finished: every process exits 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """parse -> plan -> folder -> train -> report -> write; the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        plan = parse_plan(argv)
-        if plan.processes.requested and not jax.distributed.is_initialized():
-            raise ValueError(
-                "coordinator, num_processes, process_id and distributed work only "
-                "with python -m experiments.run (jax.distributed starts before "
-                "anything else)"
-            )
-        for run_plan in plan.runs:
-            resources.check_memory(run_plan.spec)
+        plan = checked_plan(argv)
     except HelpRequested:
         print(help_text())
         return 0
     except ValueError as error:
         return _fail(error, EXIT_USAGE)
     command = shlex.join(["python", "-m", "experiments.run", *argv])
-    # Process 0 reads and prepares out; every process then goes on, or stops, with it.
-    lock, state, code = contextlib.nullcontext(), None, 0
-    if distributed.is_lead():
-        try:
-            state = folder.inspect(plan, jax.process_count())
-            if state.finished_summary is not None:
-                print(f"{plan.out} holds this finished run (overwrite=true reruns it):")
-                print(report.format_table(state.finished_summary))
-                code = EXIT_FINISHED
-            else:
-                lock = folder.prepare(plan, state, shlex.split(command))
-        except ValueError as error:
-            code = _fail(error, EXIT_USAGE)
+    state, lock, code = open_folder(plan, command)
     try:
         code = distributed.from_lead(code)
         if code:
@@ -306,6 +269,45 @@ def main(argv: Sequence[str] | None = None) -> int:
                 EXIT_USAGE,
             )
     resumable = state.resumable if state is not None else (False,) * len(plan.runs)
+    return train_and_write(plan, resumable, lock, command)
+
+
+def checked_plan(argv: Sequence[str]) -> Plan:
+    """The plan of ``argv``, checked against jax.distributed and the memory."""
+    plan = parse_plan(argv)
+    if plan.processes.requested and not jax.distributed.is_initialized():
+        raise ValueError(
+            "coordinator, num_processes, process_id and distributed work only "
+            "with python -m experiments.run (jax.distributed starts before "
+            "anything else)"
+        )
+    for run_plan in plan.runs:
+        resources.check_memory(run_plan.spec)
+    return plan
+
+
+def open_folder(plan: Plan, command: str) -> tuple[folder.FolderState | None, IO, int]:
+    """Process 0 reads ``out`` and, unless it holds this finished run (then printed,
+    code ``EXIT_FINISHED``) or cannot be used (code 2), locks and prepares it: the
+    folder's state, the lock and the code every process goes on with."""
+    lock, state, code = contextlib.nullcontext(), None, 0
+    if distributed.is_lead():
+        try:
+            state = folder.inspect(plan, jax.process_count())
+            if state.finished_summary is not None:
+                print(f"{plan.out} holds this finished run (overwrite=true reruns it):")
+                print(report.format_table(state.finished_summary))
+                code = EXIT_FINISHED
+            else:
+                lock = folder.prepare(plan, state, shlex.split(command))
+        except ValueError as error:
+            code = _fail(error, EXIT_USAGE)
+    return state, lock, code
+
+
+def train_and_write(plan: Plan, resumable, lock, command: str) -> int:
+    """Trains every run of the plan, then process 0 summarises them and writes the
+    results into ``out``; the exit code (an interrupted run keeps its checkpoint)."""
     progress = ProgressLine(None if distributed.is_lead() else open(os.devnull, "w"))
     hooks = None
     with lock, StopRequests() as stop:
@@ -334,17 +336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         except (Interrupted, KeyboardInterrupt):
             progress.end()
-            if hooks is None or hooks.last_saved is None:
-                text = f"interrupted before the first checkpoint; to start: {command}"
-            else:
-                path, step = hooks.last_saved
-                text = (
-                    f"interrupted, checkpoint of step {step} saved in {path}; to "
-                    f"resume, run the same command: {command}"
-                )
-            if distributed.is_lead() or stop.signum is not None:
-                print(text, file=sys.stderr)
-            return 128 + (stop.signum or signal.SIGINT)
+            return _interrupted(hooks, stop, command)
         except OSError as error:
             return _fail(error, 1)
         finally:
@@ -354,6 +346,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"results in {plan.out}:")
     print(report.format_table(summary))
     return 0
+
+
+def _interrupted(hooks: Checkpoints | None, stop: StopRequests, command: str) -> int:
+    """Says where the last checkpoint is and how to resume; 128 + the signal."""
+    if hooks is None or hooks.last_saved is None:
+        text = f"interrupted before the first checkpoint; to start: {command}"
+    else:
+        path, step = hooks.last_saved
+        text = (
+            f"interrupted, checkpoint of step {step} saved in {path}; to "
+            f"resume, run the same command: {command}"
+        )
+    if distributed.is_lead() or stop.signum is not None:
+        print(text, file=sys.stderr)
+    return 128 + (stop.signum or signal.SIGINT)
 
 
 def _fail(error: BaseException, code: int) -> int:

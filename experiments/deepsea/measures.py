@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder
+from experiments import folder, records
 from experiments.deepsea.settings import (
     AGENTS,
     DRAW_AGENTS,
@@ -35,7 +35,7 @@ def read_cell(path: Path) -> dict | None:
     more = path.with_name(path.name + EXTENSION)
     parts = [path] + [more] * (more / folder.SUMMARY).is_file()
     points = [seed_learning_times(p)[0] for p in parts]
-    config = folder.read_json(path / folder.CONFIG)["runs"][0]
+    config = records.read_json(path / folder.CONFIG)["runs"][0]
     arrays = [np.load(p / folder.METRICS) for p in parts]
     finals, curves = {}, {}
     blocks = min(len(a["block_step"]) for a in arrays)
@@ -52,7 +52,7 @@ def read_cell(path: Path) -> dict | None:
             curves[name] = np.nanmedian(stacked, 0)
     if curves:
         curves["block_step"] = arrays[0]["block_step"][:blocks]
-    summaries = [folder.read_json(p / folder.SUMMARY) for p in parts]
+    summaries = [records.read_json(p / folder.SUMMARY) for p in parts]
     return {
         "wall_s": sum(folder.wall_seconds(summary) for summary in summaries),
         "machines": [machine_text(summary.get("machine")) for summary in summaries],

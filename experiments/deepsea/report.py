@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder
+from experiments import folder, records
 from experiments.deepsea import figures
 from experiments.deepsea.measures import (
     agent_comparison,
@@ -322,7 +322,7 @@ def tuning_table(root: Path) -> list[str]:
         out = root / "tuning" / f"N{TUNING_SIZE}-{agent}"
         try:
             points = seed_learning_times(out)
-            config = folder.read_json(out / folder.CONFIG)
+            config = records.read_json(out / folder.CONFIG)
         except (OSError, ValueError):
             lines.append(f"| {agent} | not run yet | - |")
             continue

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder
+from experiments import folder, records
 from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
 from ipblr_jax.history import learning_time
 
@@ -77,7 +77,7 @@ def common_words(figure: str) -> dict:
 def seed_learning_times(out: Path) -> list[dict]:
     """Per point of a finished folder: its label, hparams, run index and the learning
     time of every seed (``None``: not solved within its episodes)."""
-    summary = folder.read_json(out / folder.SUMMARY)
+    summary = records.read_json(out / folder.SUMMARY)
     arrays = np.load(out / folder.METRICS)
     points = []
     for point in summary["points"]:
@@ -108,7 +108,7 @@ def tuned(root: Path, agent: str, episodes: int = EPISODES) -> dict[str, float]:
     out = root / "tuning" / f"N{TUNING_SIZE}-{agent}"
     try:
         points = seed_learning_times(out)
-        config = folder.read_json(out / folder.CONFIG)
+        config = records.read_json(out / folder.CONFIG)
     except (OSError, ValueError):
         raise ValueError(
             f"no finished tuning run in {out}: run `python -m experiments.deepsea "

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder
+from experiments import folder, records
 from experiments.paper import settings
 from experiments.report import diverged_steps
 from experiments.suite import EXTENSION, TUNING_GRID
@@ -85,7 +85,7 @@ def _trailing(x: np.ndarray, window: int) -> np.ndarray:
 
 def _load_folder(out: Path, series: Series) -> Data | None:
     try:
-        summary = folder.read_json(out / folder.SUMMARY)
+        summary = records.read_json(out / folder.SUMMARY)
         arrays = dict(np.load(out / folder.METRICS))
     except (OSError, ValueError):
         return None

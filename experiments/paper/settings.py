@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from experiments import folder
+from experiments import folder, records
 from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
 
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
@@ -39,8 +39,8 @@ def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
     highest mean ``final_return``, as ``{key: value}`` over ``TUNED_KEYS[agent]``."""
     out = root / "tuning" / f"{env}-{agent}"
     try:
-        summary = folder.read_json(out / folder.SUMMARY)
-        config = folder.read_json(out / folder.CONFIG)
+        summary = records.read_json(out / folder.SUMMARY)
+        config = records.read_json(out / folder.CONFIG)
     except (OSError, ValueError):
         raise ValueError(
             f"no finished tuning run in {out}: run `python -m experiments.paper "

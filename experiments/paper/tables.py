@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder
+from experiments import folder, records
 from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.report import interval
@@ -80,7 +80,9 @@ def wall_times(root: Path) -> list[str]:
 
     def minutes(outs):
         return (
-            sum(folder.wall_seconds(folder.read_json(o / folder.SUMMARY)) for o in outs)
+            sum(
+                folder.wall_seconds(records.read_json(o / folder.SUMMARY)) for o in outs
+            )
             / 60
         )
 
@@ -111,7 +113,7 @@ def tuning_table(root: Path) -> list[str]:
         for agent in TUNING_GRID:
             out = root / "tuning" / f"{env}-{agent}"
             try:
-                summary = folder.read_json(out / folder.SUMMARY)
+                summary = records.read_json(out / folder.SUMMARY)
                 chosen = settings.tuned(root, env, agent)
             except (OSError, ValueError):
                 lines.append(f"| {env} | {agent} | not run | |")
