@@ -139,7 +139,7 @@ def saved_config(out: Path) -> dict | None:
 
 
 def finished_summary(out: Path, saved: Mapping, config: Mapping) -> dict:
-    """The summary of ``out``'s finished run; ``ValueError`` unless it ran ``config``."""
+    """The summary of ``out``'s finished run; ``ValueError`` unless it is ``config``."""
     old = {k: saved.get(k) for k in config}
     if old == config:
         return read_json(out / SUMMARY)
@@ -151,7 +151,7 @@ def finished_summary(out: Path, saved: Mapping, config: Mapping) -> dict:
 
 
 def check_unfinished(out: Path, saved: Mapping, config: Mapping) -> None:
-    """``ValueError`` unless ``out``'s unfinished run is ``config``, the budget aside."""
+    """``ValueError`` unless ``out``'s unfinished run is ``config`` (budget aside)."""
     difference = budgetless_difference({k: saved.get(k) for k in config}, config)
     if difference is not None:
         raise ValueError(

@@ -66,7 +66,8 @@ def write_report(root: Path) -> Path:
 
 
 def intro_lines(root: Path, found, cells, held) -> list[str]:
-    """The protocol, the tuning, the sizes, the prior and the draw, to the verdict's heading."""
+    """The protocol, the tuning, the sizes, the prior and the draw tables, up to the
+    verdict's heading."""
     lines = [
         "# DeepSea: how far each agent gets",
         "",
