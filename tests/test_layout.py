@@ -11,20 +11,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("experiments", "ipblr_jax")
 STUDIES = ("experiments.paper", "experiments.deepsea", "experiments.reproduction")
-GENERIC = tuple(
-    f"experiments.{name}"
-    for name in (
-        "run",
-        "args",
-        "plan",
-        "folder",
-        "report",
-        "plots",
-        "trained",
-        "bench",
-        "suite",
-    )
-)
 MAX_FILE_LINES = 400
 MAX_FUNCTION_LINES = 80
 
@@ -65,6 +51,16 @@ def imported(name: str, path: Path) -> set[str]:
 GRAPH = {name: imported(name, path) for name, path in SOURCES.items()}
 
 
+def is_study(name: str) -> bool:
+    return any(name == study or name.startswith(study + ".") for study in STUDIES)
+
+
+# run, args, plan, folder, report, plots, trained, bench, suite and the rest
+GENERIC = tuple(
+    name for name in SOURCES if name.startswith("experiments.") and not is_study(name)
+)
+
+
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     """A cycle of ``graph`` as a list of its modules, or None (depth-first search)."""
     state: dict[str, str] = {}
@@ -90,6 +86,13 @@ def test_the_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
 
 
+def test_the_generic_modules_are_the_shared_core():
+    for name in ("run", "args", "plan", "folder", "report", "plots", "trained"):
+        assert f"experiments.{name}" in GENERIC
+    assert "experiments.bench" in GENERIC and "experiments.suite" in GENERIC
+    assert not any(is_study(name) for name in GENERIC)
+
+
 def test_the_graph_holds_the_known_edges():
     assert "experiments.folder" in GRAPH["experiments.run"]
     assert "experiments.paper.settings" in GRAPH["experiments.paper"]
@@ -102,11 +105,7 @@ def test_no_import_circle():
 
 @pytest.mark.parametrize("name", GENERIC)
 def test_generic_modules_import_no_study(name):
-    studies = {
-        module
-        for module in GRAPH[name]
-        if any(module == s or module.startswith(s + ".") for s in STUDIES)
-    }
+    studies = {module for module in GRAPH[name] if is_study(module)}
     assert not studies, f"{name} imports {sorted(studies)}"
 
 
