@@ -1,4 +1,4 @@
-"""The four agents of one family: a frozen agent object per static config.
+"""The five agents of one family: a frozen agent object per static config.
 
 :func:`make_agent` is the one place that switches on the agent kind. It returns an
 object that holds the flax module, the number of actions and the head options, with
@@ -8,10 +8,14 @@ pure per-point methods (no vmap here), e.g. ``agent.act(state, hp, step, key, ob
   head whose prior (``informative`` / ``zero``) and beta rule (``fixed`` / ``paper`` /
   ``mackay``) are options, Thompson sampling to act;
 * :class:`NoisyAgent` is ``noisynet``: factorised noisy layers, noise to act;
-* :class:`EpsilonGreedyAgent` is ``dqn``: a linear head, epsilon-greedy.
+* :class:`EpsilonGreedyAgent` is ``dqn``: a linear head, epsilon-greedy;
+* :class:`EnsembleAgent` is ``bootdqn``: Bootstrapped DQN with randomized prior
+  functions, ``K`` vmapped Q-networks, each with a frozen prior network.
 
 The kind is static, so the choice of code happens at trace time; nothing is chosen by
 ``lax.cond``.
+
+Dimension letters: ``N`` batch, ``A`` actions, ``K`` ensemble members.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
 import optax
@@ -33,13 +38,18 @@ PyTree = Any
 
 
 class Batch(NamedTuple):
-    """Transitions ``(s_t, a_t, r_t, s_{t+1}, terminated)``; ``[N, ...]`` fields."""
+    """Transitions ``(s_t, a_t, r_t, s_{t+1}, terminated)``; ``[N, ...]`` fields.
+
+    ``mask``: ``[N, K]`` bool, which members learn from each row (bootdqn with
+    ``mask_prob < 1``); None (no leaf) otherwise.
+    """
 
     obs: jax.Array
     action: jax.Array
     reward: jax.Array
     next_obs: jax.Array
     terminated: jax.Array
+    mask: jax.Array | None = None
 
 
 class AgentState(NamedTuple):
@@ -51,12 +61,17 @@ class AgentState(NamedTuple):
         posterior: the BLR head, ``[A, D]`` means and ``[A, D, D]`` covariances (the
             prior ``N(0, sigma^2 I)`` for agents without a BLR head, never used).
         beta: ``[]`` noise precision, warm-started across BLR updates.
+        prior_params: bootdqn: the frozen prior networks' params, ``[K, ...]``, their
+            output layer scaled by ``prior_scale`` at init; None (no leaf, so the
+            other agents' checkpoint layout is unchanged) for the other agents. Kept
+            apart from ``params``, so Adam never sees them.
     """
 
     params: PyTree
     target_params: PyTree
     posterior: blr.BLRPosterior
     beta: jax.Array
+    prior_params: PyTree = None
 
 
 class HeadMetrics(NamedTuple):
@@ -254,6 +269,99 @@ class EpsilonGreedyAgent(Agent):
         return jnp.where(explore, random_action.astype(jnp.int32), greedy)
 
 
+@dataclasses.dataclass(frozen=True)
+class EnsembleAgent(Agent):
+    """``bootdqn``: Bootstrapped DQN with randomized prior functions.
+
+    ``K = static.ensemble_size`` members, each ``Q_k(s) = f_{theta_k}(s) + beta p_k(s)``
+    (Osband et al., 2018, eq 5): ``f`` the trainable network and ``p`` a frozen random
+    network of the same shape (dqn's torso and linear head), ``beta = prior_scale``.
+    Member params are stacked ``[K, ...]`` and the members are vmapped. It acts greedily
+    on one member, held for the episode; its greedy values are the ensemble mean.
+    """
+
+    def init(self, key: jax.Array, obs_dim: int, hp: HParams) -> AgentState:
+        """``K`` trainable networks and ``K`` frozen priors, each from its own key."""
+        key_members, key_prior = jax.random.split(key)
+        obs = jnp.zeros((obs_dim,))
+        init_members = jax.vmap(lambda k: self.module.init(k, obs))
+        size = self.static.ensemble_size
+        params = init_members(jax.random.split(key_members, size))
+        prior = init_members(jax.random.split(key_prior, size))
+        # beta p_k(s) is p_k's own output layer scaled by beta: fold it in once.
+        head = jax.tree.map(lambda x: x * hp.prior_scale, prior["params"]["head"])
+        prior = {"params": {**prior["params"], "head": head}}
+        return AgentState(
+            params=params,
+            target_params=params,
+            posterior=self.initial_posterior(hp.sigma),  # no BLR head: never used
+            beta=jnp.asarray(hp.beta, jnp.float32),
+            prior_params=prior,
+        )
+
+    def member_q_values(self, params, prior_params, obs: jax.Array) -> jax.Array:
+        """Every member's values ``[K, ..., A]`` for observations ``[..., obs]``."""
+        apply = jax.vmap(self.module.apply, in_axes=(0, None))
+        q = apply(params, obs) + apply(prior_params, obs)
+        chex.assert_shape(q, (self.static.ensemble_size, *obs.shape[:-1], None))
+        return q
+
+    def greedy_q(self, state: AgentState, obs: jax.Array) -> jax.Array:
+        """The ensemble mean ``[..., A]`` of the members' values."""
+        return jnp.mean(self.member_q_values(state.params, state.prior_params, obs), 0)
+
+    def held_member(self, key: jax.Array) -> jax.Array:
+        """The member ``[]`` (int32) that ``key`` holds: uniform over the ``K``."""
+        return jax.random.randint(key, (), 0, self.static.ensemble_size, jnp.int32)
+
+    def act(self, state, hp, step, key, obs) -> jax.Array:
+        """Greedy on the member that ``key`` holds (the episode's key: a member per
+        episode); only that member's network runs."""
+        del hp, step
+        chex.assert_rank(obs, 1)
+        member = self.held_member(key)
+        pick = lambda tree: jax.tree.map(lambda x: x[member], tree)  # noqa: E731
+        q = self.module.apply(pick(state.params), obs)
+        q = q + self.module.apply(pick(state.prior_params), obs)
+        return jnp.argmax(q).astype(jnp.int32)
+
+    def td_loss(self, params, state: AgentState, hp: HParams, batch: Batch, key):
+        """The members' TD losses on the one minibatch, summed over the ``K``.
+
+        Member ``k``: the mean squared TD error of ``Q_k`` against its own target
+        ``r + gamma (1 - terminated) max_a Q_k^-(s', a)``, over the rows in its
+        bootstrap sample (``batch.mask``; all rows without a mask). The sum gives
+        each member the gradient of its own loss, so one Adam step on the stacked
+        params is ``K`` independent Adam steps (Adam acts per parameter).
+        """
+        del key
+        q_all = self.member_q_values(params, state.prior_params, batch.obs)
+        next_q = self.member_q_values(
+            state.target_params, state.prior_params, batch.next_obs
+        )  # [K, N, A]
+        q = jnp.take_along_axis(q_all, batch.action[None, :, None], -1)[..., 0]
+        targets = jax.vmap(td_targets, in_axes=(None, None, None, 0))
+        target = targets(batch.reward, batch.terminated, hp.gamma, next_q)  # [K, N]
+        squared = (jax.lax.stop_gradient(target) - q) ** 2
+        if batch.mask is None:
+            return jnp.sum(jnp.mean(squared, -1))
+        mask = batch.mask.T.astype(squared.dtype)  # [K, N]
+        chex.assert_equal_shape((mask, squared))
+        per_member = jnp.sum(mask * squared, -1) / jnp.maximum(jnp.sum(mask, -1), 1)
+        return jnp.sum(per_member)
+
+
+def bootstrap_mask(static: StaticConfig, key: jax.Array):
+    """bootdqn with ``mask_prob < 1``: ``(key, mask)``, the key left and ``mask [K]``
+    (bool, Bernoulli(mask_prob)), which members learn from a new transition (Osband
+    et al., 2016). Otherwise ``(key, None)``, and the key is not split."""
+    if not static.bootstrap_masked:
+        return key, None
+    key, key_mask = jax.random.split(key)
+    shape = (static.ensemble_size,)
+    return key, jax.random.bernoulli(key_mask, static.mask_prob, shape)
+
+
 def epsilon(hp: HParams, step) -> jax.Array:
     """dqn's linearly decayed epsilon at env step ``step``."""
     frac = jnp.clip(1 - step / hp.eps_decay_steps, 0, 1)
@@ -268,4 +376,6 @@ def make_agent(static: StaticConfig, num_actions: int) -> Agent:
     if static.agent == "noisynet":
         module = NoisyQNetwork(*width, num_actions, static.noisy_sigma_0)
         return NoisyAgent(static, module, num_actions)
+    if static.agent == "bootdqn":
+        return EnsembleAgent(static, QNetwork(*width, num_actions), num_actions)
     return EpsilonGreedyAgent(static, QNetwork(*width, num_actions), num_actions)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from ipblr_jax import blr, envs
 from ipblr_jax.networks import ACTIVATIONS
 
-AGENTS = ("ipblr", "bdqn", "noisynet", "dqn")
+AGENTS = ("ipblr", "bdqn", "noisynet", "dqn", "bootdqn")
 PRIORS = ("informative", "zero")
 BETA_RULES = ("fixed", "paper", "mackay")
 DRAWS = ("step", "episode")
@@ -39,6 +39,8 @@ class HParams(NamedTuple):
         eps_start: dqn: initial epsilon, in [0, 1].
         eps_end: dqn: final epsilon, in [0, 1].
         eps_decay_steps: dqn: env steps of the linear epsilon decay.
+        prior_scale: bootdqn: the scale of each member's frozen random prior network,
+            >= 0 (Osband et al., 2018; bsuite: 5).
     """
 
     lr: jax.Array | float = 3e-4
@@ -48,19 +50,24 @@ class HParams(NamedTuple):
     eps_start: jax.Array | float = 1.0
     eps_end: jax.Array | float = 0.01
     eps_decay_steps: jax.Array | float = 5_000.0
+    prior_scale: jax.Array | float = 5.0
 
     def as_arrays(self) -> HParams:
         return HParams(*(jnp.asarray(v, jnp.float32) for v in self))
 
     def validate(self) -> None:
         """``ValueError`` for impossible plain values (traced values are not read)."""
-        unit = {"gamma", "eps_start", "eps_end"}  # in [0, 1]; every other field > 0
+        unit = {"gamma", "eps_start", "eps_end"}  # in [0, 1]; prior_scale >= 0
         for name, value in self._asdict().items():
             if not isinstance(value, (int, float)):
                 continue
-            ok = 0 <= value <= 1 if name in unit else value > 0
+            if name in unit:
+                ok, allowed = 0 <= value <= 1, "in [0, 1]"
+            elif name == "prior_scale":
+                ok, allowed = value >= 0, ">= 0"
+            else:
+                ok, allowed = value > 0, "> 0"
             if not ok:
-                allowed = "in [0, 1]" if name in unit else "> 0"
                 raise ValueError(f"{name} must be {allowed}, got {value!r}")
 
 
@@ -77,7 +84,8 @@ class StaticConfig:
             episode); null: the env's own. Only for those envs.
         agent: the agent.
         prior: BLR prior mean, informative (the last posterior mean) or zero; null
-            takes the agent's own. Always null for noisynet and dqn (no BLR head).
+            takes the agent's own. Always null for noisynet, dqn and bootdqn (no BLR
+            head).
         beta_rule: BLR noise precision rule, fixed, or Algorithm 2 with paper (eq 16)
             or mackay; null takes the agent's own.
         hidden: torso hidden width (paper: 50).
@@ -99,8 +107,13 @@ class StaticConfig:
         beta_max: Algorithm 2's upper clip for beta.
         draw: how long the exploration noise is held: step (a new Thompson draw, or
             NoisyNet noise, every env step: Algorithm 1) or episode (one standard
-            normal draw held for the episode, mapped through the current posterior).
-            Not for dqn.
+            normal draw held for the episode, mapped through the current posterior;
+            bootdqn: one ensemble member held for the episode, its only draw); null:
+            episode for bootdqn, step for the others. Not for dqn.
+        ensemble_size: bootdqn: K, the ensemble's members (bsuite: 20).
+        mask_prob: bootdqn: the probability that a member learns from a transition,
+            drawn per transition and member when it enters the buffer, in (0, 1]
+            (bsuite: 1, every member learns from every transition).
     """
 
     env_id: str = "CartPole-v1"
@@ -123,7 +136,9 @@ class StaticConfig:
     noisy_sigma_0: float = 0.5
     beta_min: float = blr.BETA_MIN
     beta_max: float = blr.BETA_MAX
-    draw: str = "step"
+    draw: str | None = None
+    ensemble_size: int = 20
+    mask_prob: float = 1.0
 
     def __post_init__(self) -> None:
         resolve = _setter(self)
@@ -141,11 +156,17 @@ class StaticConfig:
         elif self.agent in AGENTS:
             resolve("prior", None)
             resolve("beta_rule", None)
+        resolve("draw", self.draw or ("episode" if self.agent == "bootdqn" else "step"))
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(
                     f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}"
                 )
+        self._check_sizes()
+        self._check_agent_options()
+
+    def _check_sizes(self) -> None:
+        """``ValueError`` for sizes, counts and schedules out of range."""
         positive = (
             "max_steps_in_episode",
             "hidden",
@@ -155,6 +176,7 @@ class StaticConfig:
             "blr_size",
             "blr_every",
             "eval_episodes",
+            "ensemble_size",
         )
         for name in positive:
             value = getattr(self, name)
@@ -181,6 +203,9 @@ class StaticConfig:
             raise ValueError(
                 f"target_period must be an integer >= 1 or null, got {self.target_period!r}"
             )
+
+    def _check_agent_options(self) -> None:
+        """``ValueError`` for the agents' own options out of range or misapplied."""
         if not 0 < self.beta_min <= self.beta_max:
             raise ValueError(
                 f"need 0 < beta_min <= beta_max, got {self.beta_min}, {self.beta_max}"
@@ -190,12 +215,24 @@ class StaticConfig:
                 "draw=episode holds a Thompson draw (ipblr, bdqn) or NoisyNet noise "
                 "(noisynet) over an episode; dqn explores by epsilon and has neither"
             )
+        if self.draw == "step" and self.agent == "bootdqn":
+            raise ValueError(
+                "draw=step is not offered for bootdqn: it holds one ensemble member "
+                "for each episode (draw=episode)"
+            )
         if self.noisy_sigma_0 <= 0:
             raise ValueError(f"noisy_sigma_0 must be > 0, got {self.noisy_sigma_0!r}")
+        if not 0 < self.mask_prob <= 1:
+            raise ValueError(f"mask_prob must be in (0, 1], got {self.mask_prob!r}")
 
     @property
     def is_blr(self) -> bool:
         return self.agent in AGENT_HEAD
+
+    @property
+    def bootstrap_masked(self) -> bool:
+        """bootdqn with ``mask_prob < 1``: the buffer holds a ``[K]`` mask per row."""
+        return self.agent == "bootdqn" and self.mask_prob < 1
 
     def replace(self, **changes) -> StaticConfig:
         return dataclasses.replace(self, **changes)

@@ -113,6 +113,7 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     if setup.static.draw == "episode":
         key, key_draw = jax.random.split(key)
     env, size = setup.env, setup.static.buffer_size
+    rows = (size, setup.static.ensemble_size)  # bootdqn's bootstrap mask, if any
     agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.env.reset(key_env, env.params)
     buffer = Batch(
@@ -121,6 +122,7 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
         reward=jnp.zeros((size,)),
         next_obs=jnp.zeros((size, env.obs_dim)),
         terminated=jnp.zeros((size,), bool),
+        mask=jnp.zeros(rows, bool) if setup.static.bootstrap_masked else None,
     )
     return TrainState(
         agent=agent_state,
@@ -179,6 +181,7 @@ def train_step(
     obs, env_state, reward, terminated, truncated, info = env.env.step(
         key_env, state.env_state, action, env.params
     )
+    key, mask = agents.bootstrap_mask(static, key)  # bootdqn's, if mask_prob < 1
     # On truncation gymnax has already reset: bootstrap from the final observation.
     transition = Batch(
         state.obs,
@@ -186,6 +189,7 @@ def train_step(
         jnp.asarray(reward, jnp.float32),
         _flat_obs(info["final_observation"]),
         jnp.asarray(terminated, bool),
+        mask,
     )
     buffer = _write(state.buffer, state.step % static.buffer_size, transition)
     step = state.step + 1
@@ -370,8 +374,8 @@ def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
 def state_bytes_per_point(static: StaticConfig) -> dict[str, int]:
     """Bytes of one point's training state, by part (traced only, nothing compiles).
 
-    Keys: ``buffer``, ``params`` (online and target), ``optimizer``, ``posterior``,
-    ``other`` (env state, keys, counters) and ``total``.
+    Keys: ``buffer``, ``params`` (online, target, bootdqn's priors), ``optimizer``,
+    ``posterior``, ``other`` (env state, keys, counters) and ``total``.
     """
     setup = Setup.make(static)
     shapes = jax.eval_shape(
@@ -383,7 +387,9 @@ def state_bytes_per_point(static: StaticConfig) -> dict[str, int]:
 
     parts = {
         "buffer": size(shapes.buffer),
-        "params": size((shapes.agent.params, shapes.agent.target_params)),
+        "params": size(
+            (shapes.agent.params, shapes.agent.target_params, shapes.agent.prior_params)
+        ),
         "optimizer": size(shapes.opt_state),
         "posterior": size((shapes.agent.posterior, shapes.agent.beta)),
     }
