@@ -1,0 +1,452 @@
+"""bootdqn: Bootstrapped DQN with randomized prior functions (Osband et al., 2018).
+
+Known answers: with K = 1 and prior_scale = 0 it is dqn; a masked row is a dropped row
+for its member only; one Adam step over the stacked members is K Adam steps; the priors
+never move; the held member changes at episode ends only; the probes' closed-form Q.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from ipblr_jax import agents, resources
+from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax.runner import Run, RunSpec, agent_states
+from ipblr_jax.train import (
+    Setup,
+    init_state,
+    state_bytes_per_point,
+    train_step,
+)
+
+# Every static field the command line would pass, so that its run reuses the compile.
+TINY = dict(
+    env_id="CartPole-v1",
+    agent="bootdqn",
+    hidden=16,
+    feature_dim=8,
+    buffer_size=512,
+    batch_size=16,
+    blr_size=64,
+    warmup=64,
+    blr_every=64,
+    eval_episodes=2,
+    max_steps_in_episode=50,
+    ensemble_size=4,
+    target_period=4,
+)
+OBS_DIM, ACTIONS = 4, 2
+
+
+def tiny(**changes) -> StaticConfig:
+    return StaticConfig(**{**TINY, **changes})
+
+
+DEFAULT_HPARAMS = (HParams(),)
+
+
+def run_tiny(static, hparams=DEFAULT_HPARAMS, seeds=2, steps=320, **kwargs) -> Run:
+    run = Run(
+        RunSpec(
+            static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
+        )
+    )
+    run.run()
+    return run
+
+
+def random_batch(rng, rows: int, mask_prob: float | None = None, members: int = 1):
+    mask = None
+    if mask_prob is not None:
+        mask = jnp.asarray(rng.random((rows, members)) < mask_prob)
+    return agents.Batch(
+        obs=jnp.asarray(rng.normal(size=(rows, OBS_DIM)), jnp.float32),
+        action=jnp.asarray(rng.integers(0, ACTIONS, rows), jnp.int32),
+        reward=jnp.asarray(rng.normal(size=rows), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(rows, OBS_DIM)), jnp.float32),
+        terminated=jnp.asarray(rng.random(rows) < 0.3),
+        mask=mask,
+    )
+
+
+def loss_and_grad(agent):
+    """The jitted TD loss and its gradient w.r.t. the params (the first argument)."""
+    return jax.jit(jax.value_and_grad(agent.td_loss))
+
+
+def leaves_equal(a, b) -> bool:
+    return all(
+        np.array_equal(x, y)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_config_resolves_and_checks_the_options():
+    assert tiny().draw == "episode"  # the member is held for the episode
+    assert StaticConfig(agent="dqn").draw == "step"  # the others keep theirs
+    assert tiny().prior is None and not tiny().is_blr
+    assert not tiny().bootstrap_masked and tiny(mask_prob=0.5).bootstrap_masked
+    assert not StaticConfig(agent="dqn", mask_prob=0.5).bootstrap_masked
+    with pytest.raises(ValueError, match="draw=step is not offered for bootdqn"):
+        tiny(draw="step")
+    with pytest.raises(ValueError, match="ensemble_size must be an integer >= 1"):
+        tiny(ensemble_size=0)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match=r"mask_prob must be in \(0, 1\]"):
+            tiny(mask_prob=bad)
+    HParams(prior_scale=0.0).validate()  # no prior: plain bootstrapped DQN
+    with pytest.raises(ValueError, match="prior_scale must be >= 0"):
+        HParams(prior_scale=-1.0).validate()
+
+
+# ----------------------------------------------------------------------------- loss
+
+
+def test_one_member_without_prior_is_dqn():
+    """K = 1, prior_scale = 0: the TD loss, its gradient and one Adam step equal dqn's
+    on the same batch, from the same params (dqn's built from the member's)."""
+    boot = agents.make_agent(tiny(ensemble_size=1), ACTIONS)
+    dqn = agents.make_agent(tiny(agent="dqn", target_period=None), ACTIONS)
+    hp = HParams(prior_scale=0.0, gamma=0.9, lr=1e-2).as_arrays()
+    state = boot.init(jax.random.key(0), OBS_DIM, hp)
+    rng = np.random.default_rng(7)
+    target = jax.tree.map(  # a target network apart from the online one
+        lambda x: x + 0.1 * rng.normal(size=x.shape).astype(np.float32), state.params
+    )
+    state = state._replace(target_params=target)
+    first = lambda tree: jax.tree.map(lambda x: x[0], tree)  # noqa: E731
+    dqn_state = dqn.init(jax.random.key(1), OBS_DIM, hp)
+    dqn_state = dqn_state._replace(
+        params=first(state.params), target_params=first(target)
+    )
+    batch = random_batch(rng, 32)
+    # the zero prior adds exactly nothing
+    np.testing.assert_array_equal(
+        boot.member_q_values(state.params, state.prior_params, batch.obs)[0],
+        dqn.module.apply(dqn_state.params, batch.obs),
+    )
+    key = jax.random.key(2)
+    loss, grads = loss_and_grad(boot)(state.params, state, hp, batch, key)
+    dqn_loss, dqn_grads = loss_and_grad(dqn)(
+        dqn_state.params, dqn_state, hp, batch, key
+    )
+    np.testing.assert_allclose(loss, dqn_loss, rtol=1e-6)
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a[0], b, rtol=1e-5, atol=1e-7),
+        grads,
+        dqn_grads,
+    )
+    step = jax.jit(  # one Adam step from a fresh optimizer state
+        lambda params, g: optax.apply_updates(
+            params,
+            agents.optimizer().update(g, agents.optimizer(hp.lr).init(params), params)[
+                0
+            ],
+        )
+    )
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a[0], b, rtol=1e-6, atol=1e-7),
+        step(state.params, grads),
+        step(dqn_state.params, dqn_grads),
+    )
+
+
+def test_masked_rows_are_dropped_for_their_member_only():
+    """Member k's gradient under the bootstrap mask is its gradient on the rows in its
+    sample alone: the members' losses are independent and each averages its rows."""
+    members, rows = 2, 24
+    agent = agents.make_agent(tiny(ensemble_size=members, mask_prob=0.5), ACTIONS)
+    hp = HParams(gamma=0.9).as_arrays()
+    state = agent.init(jax.random.key(3), OBS_DIM, hp)
+    rng = np.random.default_rng(11)
+    batch = random_batch(rng, rows)
+    # half of the rows each (one shape, one compile), drawn apart for each member
+    keep = np.stack([rng.permutation(rows) < rows // 2 for _ in range(members)], 1)
+    grad = loss_and_grad(agent)
+    _, masked = grad(state.params, state, hp, batch._replace(mask=keep), None)
+    for k in range(members):
+        kept = jax.tree.map(lambda x, k=k: x[keep[:, k]], batch._replace(mask=None))
+        _, alone = grad(state.params, state, hp, kept, None)
+        jax.tree.map(
+            lambda a, b, k=k: np.testing.assert_allclose(
+                a[k], b[k], rtol=1e-5, atol=1e-6
+            ),
+            masked,
+            alone,
+        )
+
+
+def test_one_adam_over_the_stack_is_one_adam_per_member():
+    """Adam acts per parameter: one update of the stacked members on the summed loss
+    is, bit for bit, each member's own Adam on its own gradient (bsuite keeps one
+    optimizer per member)."""
+    agent = agents.make_agent(tiny(), ACTIONS)
+    hp = HParams(lr=1e-2).as_arrays()
+    state = agent.init(jax.random.key(4), OBS_DIM, hp)
+    _, grads = loss_and_grad(agent)(
+        state.params, state, hp, random_batch(np.random.default_rng(5), 16), None
+    )
+
+    @jax.jit
+    def two_steps(params, grads):  # two steps: the moments matter on the second
+        adam = agents.optimizer()
+        opt_state = agents.optimizer(hp.lr).init(params)
+        for _ in range(2):
+            updates, opt_state = adam.update(grads, opt_state, params)
+        return updates
+
+    updates = two_steps(state.params, grads)
+    for k in range(agent.static.ensemble_size):
+        member = lambda tree, k=k: jax.tree.map(lambda x: x[k], tree)  # noqa: E731
+        own = two_steps(member(state.params), member(grads))
+        assert leaves_equal(member(updates), own), k
+
+
+def test_prior_is_scaled_by_prior_scale():
+    """``Q_k = f_k + prior_scale p_k``: the same key at two scales differs by the
+    difference of the scales times the prior net's output."""
+    agent = agents.make_agent(tiny(), ACTIONS)
+    obs = jnp.asarray(np.random.default_rng(6).normal(size=(5, OBS_DIM)), jnp.float32)
+    q = {}
+    for scale in (1.0, 5.0):
+        state = agent.init(jax.random.key(8), OBS_DIM, HParams(prior_scale=scale))
+        q[scale] = agent.member_q_values(state.params, state.prior_params, obs)
+        if scale == 1.0:
+            prior_out = jax.vmap(agent.module.apply, (0, None))(state.prior_params, obs)
+    np.testing.assert_allclose(q[5.0] - q[1.0], 4 * prior_out, rtol=1e-4, atol=1e-5)
+    assert float(jnp.abs(prior_out).mean()) > 0.1
+
+
+# ----------------------------------------------------------------------------- training
+
+
+@pytest.fixture(scope="module")
+def runs():
+    static = tiny()
+    hp = (HParams(lr=1e-2),)
+    return run_tiny(static, hp), run_tiny(static, hp), static
+
+
+@pytest.fixture(scope="module")
+def start(runs):
+    """The first run's agents after the warm-up, which does not learn: the initial
+    ones (the compiled program of ``runs``, reused)."""
+    fresh = Run(runs[0].spec)
+    fresh.start()
+    return fresh.state.agent
+
+
+def test_prior_params_never_change(runs, start):
+    run, _, _ = runs
+    assert leaves_equal(run.state.agent.prior_params, start.prior_params)
+    assert not leaves_equal(run.state.agent.params, start.params)  # it learned
+    # the Adam state holds the trainable members only
+    assert jax.tree.structure(run.state.opt_state.inner_state[0].mu) == (
+        jax.tree.structure(start.params)
+    )
+
+
+def test_members_differ_at_init_and_after_training(runs, start):
+    run, _, _ = runs
+    agent = run.program.setup.agent
+    obs = jnp.asarray(np.random.default_rng(9).normal(size=(8, OBS_DIM)), jnp.float32)
+    member_q, greedy_q = jax.jit(agent.member_q_values), jax.jit(agent.greedy_q)
+    apply = jax.jit(agent.module.apply)
+    for state in (start, run.state.agent):
+        point = jax.tree.map(lambda x: x[0], state)
+        for tree in (point.params, point.prior_params):
+            kernels = [x for x in jax.tree.leaves(tree) if x.ndim == 3]
+            assert len(kernels) == 3
+            for x in kernels:
+                flat = np.asarray(x).reshape(x.shape[0], -1)
+                assert len({row.tobytes() for row in flat}) == x.shape[0]
+        q = member_q(point.params, point.prior_params, obs)  # [K, 8, A]
+        gaps = [float(jnp.abs(q[i] - q[j]).max()) for i in range(4) for j in range(i)]
+        assert min(gaps) > 1e-2
+        # the greedy values are the ensemble mean (a Python loop over the members)
+        loop = [
+            apply(jax.tree.map(lambda x, k=k: x[k], point.params), obs)
+            + apply(jax.tree.map(lambda x, k=k: x[k], point.prior_params), obs)
+            for k in range(4)
+        ]
+        np.testing.assert_allclose(
+            greedy_q(point, obs), np.mean(loop, 0), rtol=1e-5, atol=1e-5
+        )
+
+
+def test_same_seed_is_bitwise_equal_and_seeds_differ(runs, start):
+    first, second, static = runs
+    a, b = first.metrics(), second.metrics()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert leaves_equal(first.state.agent, second.state.agent)
+    # the two seeds of the run: other inits, other episodes
+    for x in jax.tree.leaves((start.params, start.prior_params)):
+        if x.ndim == 4:  # [P, K, in, out] kernels
+            assert not np.array_equal(x[0], x[1])
+    returns = a["episode_return"][0]
+    assert not np.array_equal(returns[0], returns[1], equal_nan=True)
+    other = run_tiny(static, first.spec.hparams, seed=1)
+    assert other.compile_s == 0.0  # a new seed does not recompile
+    assert not np.array_equal(other.metrics()["loss"], a["loss"])
+
+
+def test_memory_estimate_counts_the_ensemble(runs):
+    """The params part holds K online, K target and K prior nets; Adam two moments of
+    the K online ones; the buffer a [K] mask per row only with mask_prob < 1."""
+    _, _, static = runs
+    members, hidden, dim = static.ensemble_size, static.hidden, static.feature_dim
+    net = OBS_DIM * hidden + hidden + hidden * dim + dim + dim * ACTIONS + ACTIONS
+    parts = state_bytes_per_point(static)
+    assert parts["params"] == 3 * members * net * 4
+    assert 2 * members * net * 4 <= parts["optimizer"] < 2 * members * net * 4 + 64
+    row = (2 * OBS_DIM + 2) * 4 + 1  # obs, next_obs, action, reward, terminated
+    assert parts["buffer"] == static.buffer_size * row
+    masked = state_bytes_per_point(tiny(mask_prob=0.5))
+    assert masked["buffer"] == static.buffer_size * (row + members)
+    spec = RunSpec(static, (HParams(),), seeds=3, steps=320)
+    estimate = resources.memory_estimate(spec)
+    assert estimate["per_point"] == parts
+    assert estimate["needed"] == int(parts["total"] * resources.MEMORY_FACTOR * 3)
+
+
+def test_trained_agents_load_from_a_snapshot(runs):
+    """What ``experiments.trained.load_agents`` does with a finished run's arrays (no
+    buffer): the agents, priors included, act and give the ensemble mean."""
+    run, _, _ = runs
+    data = run.snapshot(keep_buffer=False)
+    assert any(name.startswith("state/agent/prior_params/") for name in data)
+    loaded = agent_states(run.program.setup, data, run.num_points)
+    assert leaves_equal(loaded, run.state.agent)
+    point = jax.tree.map(lambda x: x[1], loaded)
+    agent, obs = run.program.setup.agent, jnp.zeros((3, OBS_DIM))
+    assert agent.greedy_q(point, obs).shape == (3, ACTIONS)
+    actions = {
+        int(agent.act(point, None, 0, jax.random.key(k), obs[0])) for k in range(8)
+    }
+    assert actions <= {0, 1}
+
+
+def test_the_command_line_runs_and_load_agents_reads_it(runs, tmp_path):
+    from experiments import run as run_cli
+    from experiments.trained import load_agents
+
+    _, _, static = runs
+    words = [f"{k}={v}" for k, v in TINY.items() if k != "env_id"]
+    out = tmp_path / "boot"
+    argv = ["env=CartPole", *words, "lr=1e-2", "seeds=2", "steps=320", f"out={out}"]
+    assert run_cli.main(argv) == 0
+    loaded = load_agents(out)
+    assert len(loaded) == 2
+    first = loaded[0]
+    q = np.asarray(first.q_values(np.zeros((3, OBS_DIM), np.float32)))
+    assert q.shape == (3, ACTIONS) and np.all(np.isfinite(q))
+    np.testing.assert_array_equal(first.greedy(np.zeros((3, OBS_DIM))), q.argmax(-1))
+    draws = {int(first.explore(jax.random.key(k), np.zeros(OBS_DIM))) for k in range(8)}
+    assert draws <= {0, 1}
+    assert first.state.prior_params is not None
+
+
+# ----------------------------------------------------------------------------- acting
+
+
+def test_held_member_changes_only_at_episode_ends():
+    """Each step acts greedily on the member its episode key holds; that member is
+    redrawn at each episode end and only there, uniformly over the K."""
+    static = tiny(ensemble_size=5, max_steps_in_episode=5, warmup=16)
+    setup = Setup.make(static)
+    agent = setup.agent
+    hp = HParams(lr=1e-2).as_arrays()
+
+    def body(state, _):
+        member = agent.held_member(state.episode_key)
+        q = agent.member_q_values(
+            state.agent.params, state.agent.prior_params, state.obs
+        )[member]
+        state, metrics = train_step(setup, hp, state, learn=True)
+        action = state.buffer.action[(state.step - 1) % static.buffer_size]
+        return state, (member, jnp.argmax(q) == action, metrics.done)
+
+    steps = jax.jit(lambda s: jax.lax.scan(body, s, length=40))
+    _, (members, greedy, done) = steps(init_state(setup, hp, jax.random.key(0)))
+    members, done = np.asarray(members), np.asarray(done)
+    assert np.all(greedy)
+    assert done.sum() == 8  # truncated every 5 steps
+    changed = members[1:] != members[:-1]
+    assert not np.any(changed & ~done[:-1])  # never within an episode
+    assert len(set(members.tolist())) >= 3  # a fresh draw per episode
+    counts = np.bincount(
+        jax.vmap(agent.held_member)(jax.random.split(jax.random.key(1), 5000)),
+        minlength=5,
+    )
+    assert np.all(np.abs(counts - 1000) < 5 * np.sqrt(5000 * 0.2 * 0.8)), counts
+
+
+# ----------------------------------------------------------------------------- probes
+
+PROBE = dict(
+    hidden=16,
+    feature_dim=16,
+    buffer_size=2000,
+    batch_size=32,
+    blr_size=200,
+    warmup=200,
+    blr_every=200,
+    eval_episodes=2,
+    max_steps_in_episode=10,
+    ensemble_size=8,
+    target_period=4,
+)
+
+
+@pytest.mark.parametrize("env_id", ["Probe-OneStep", "Probe-TwoStep"])
+def test_probe_q_values(env_id):
+    """The ensemble mean learns the closed-form Q (tests/test_train.py's tolerance)."""
+    gamma = 0.9
+    static = StaticConfig(env_id=env_id, agent="bootdqn", **PROBE)
+    hp = HParams(lr=3e-3, gamma=gamma, prior_scale=1.0)
+    run = run_tiny(static, (hp,), seeds=2, steps=2000)
+    agent = run.program.setup.agent
+    length = 1 if env_id == "Probe-OneStep" else 2
+    truth = gamma ** (length - 1 - np.arange(length))  # Q(s_k, .) for both actions
+    for point in range(2):
+        state = jax.tree.map(lambda x, p=point: x[p], run.state.agent)
+        q = agent.greedy_q(state, jnp.eye(length))
+        np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
+
+
+# ----------------------------------------------------------------------------- resume
+
+
+def test_masked_run_is_key_clean_and_resumes_bit_exact():
+    """mask_prob < 1 stores each row's mask in the buffer (a checkpoint entry); a run
+    restored after one chunk ends bitwise equal to the uninterrupted one."""
+    static = tiny(mask_prob=0.5)
+    spec = RunSpec(
+        static, (HParams(),), seeds=2, steps=320, eval_every=10**9, chunk_blocks=1
+    )
+    whole = Run(spec)
+    with jax.debug_key_reuse(True):
+        whole.run()
+    mask = np.asarray(whole.state.buffer.mask)  # [P, buffer, K], 320 rows written
+    assert mask.shape == (2, 512, 4) and not mask[:, 320:].any()
+    assert abs(mask[:, :320].mean() - 0.5) < 0.05
+    part = Run(spec)
+    part.start()
+    part.run_chunk()
+    data = part.snapshot()
+    assert "state/buffer/mask" in data
+    resumed = Run(spec)
+    resumed.restore(data)
+    resumed.run()
+    a, b = whole.metrics(), resumed.metrics()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert leaves_equal(whole.state.agent, resumed.state.agent)
