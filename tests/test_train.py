@@ -324,12 +324,21 @@ def test_non_finite_blr_update_keeps_the_previous_posterior():
 @pytest.mark.parametrize("agent", AGENTS)
 def test_make_agent_is_the_one_switch(agent):
     """Each kind gets its head: the BLR agents' Q is phi @ mean (posterior-driven),
-    noisynet's depends on the noise key, dqn's on neither."""
+    noisynet's depends on the noise key, dqn's on neither; bootdqn's greedy Q is its
+    ensemble mean, with its frozen priors."""
     static = tiny(agent=agent, feature_dim=4)
     made = agents.make_agent(static, 2)
     hp = HParams().as_arrays()
     state = made.init(jax.random.key(1), 4, hp)
     obs = jnp.linspace(-1, 1, 4)
+    assert (state.prior_params is not None) == (agent == "bootdqn")
+    if agent == "bootdqn":  # its values need its priors: member_q_values (K, A)
+        members = made.member_q_values(state.params, state.prior_params, obs)
+        assert members.shape == (static.ensemble_size, 2)
+        np.testing.assert_allclose(made.greedy_q(state, obs), members.mean(0))
+        action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
+        assert action.dtype == jnp.int32 and 0 <= int(action) < 2
+        return
     shifted = state.posterior._replace(mean=state.posterior.mean + 1.0)
     moved = made.q_values(state.params, shifted, obs)
     same = made.q_values(state.params, state.posterior, obs)
