@@ -7,21 +7,18 @@ never move; the held member changes at episode ends only; the probes' closed-for
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
 
-from ipblr_jax import agents, resources
+from ipblr_jax import agents, resources, runner
 from ipblr_jax.config import HParams, StaticConfig
-from ipblr_jax.runner import Run, RunSpec, agent_states
-from ipblr_jax.train import (
-    Setup,
-    init_state,
-    state_bytes_per_point,
-    train_step,
-)
+from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.train import Setup, init_state, state_bytes_per_point, train_step
 
 # Every static field the command line would pass, so that its run reuses the compile.
 TINY = dict(
@@ -59,17 +56,13 @@ def run_tiny(static, hparams=DEFAULT_HPARAMS, seeds=2, steps=320, **kwargs) -> R
     return run
 
 
-def random_batch(rng, rows: int, mask_prob: float | None = None, members: int = 1):
-    mask = None
-    if mask_prob is not None:
-        mask = jnp.asarray(rng.random((rows, members)) < mask_prob)
+def random_batch(rng, rows: int) -> agents.Batch:
     return agents.Batch(
         obs=jnp.asarray(rng.normal(size=(rows, OBS_DIM)), jnp.float32),
         action=jnp.asarray(rng.integers(0, ACTIONS, rows), jnp.int32),
         reward=jnp.asarray(rng.normal(size=rows), jnp.float32),
         next_obs=jnp.asarray(rng.normal(size=(rows, OBS_DIM)), jnp.float32),
         terminated=jnp.asarray(rng.random(rows) < 0.3),
-        mask=mask,
     )
 
 
@@ -104,6 +97,20 @@ def test_config_resolves_and_checks_the_options():
     HParams(prior_scale=0.0).validate()  # no prior: plain bootstrapped DQN
     with pytest.raises(ValueError, match="prior_scale must be >= 0"):
         HParams(prior_scale=-1.0).validate()
+
+
+@pytest.mark.parametrize("agent", ["ipblr", "bdqn", "noisynet", "dqn"])
+def test_other_agents_keep_their_state_layout(agent):
+    """The new fields add no leaf to the other agents' state (their checkpoints still
+    load), even with bootdqn's options set."""
+    static = tiny(agent=agent, mask_prob=0.5, target_period=None)
+    shapes = jax.eval_shape(
+        functools.partial(init_state, Setup.make(static)),
+        HParams().as_arrays(),
+        jax.random.key(0),
+    )
+    names = list(runner._named_leaves(shapes, "state"))
+    assert names and not [n for n in names if "prior_params" in n or "mask" in n]
 
 
 # ----------------------------------------------------------------------------- loss
@@ -317,41 +324,28 @@ def test_memory_estimate_counts_the_ensemble(runs):
     assert estimate["needed"] == int(parts["total"] * resources.MEMORY_FACTOR * 3)
 
 
-def test_trained_agents_load_from_a_snapshot(runs):
-    """What ``experiments.trained.load_agents`` does with a finished run's arrays (no
-    buffer): the agents, priors included, act and give the ensemble mean."""
-    run, _, _ = runs
-    data = run.snapshot(keep_buffer=False)
-    assert any(name.startswith("state/agent/prior_params/") for name in data)
-    loaded = agent_states(run.program.setup, data, run.num_points)
-    assert leaves_equal(loaded, run.state.agent)
-    point = jax.tree.map(lambda x: x[1], loaded)
-    agent, obs = run.program.setup.agent, jnp.zeros((3, OBS_DIM))
-    assert agent.greedy_q(point, obs).shape == (3, ACTIONS)
-    actions = {
-        int(agent.act(point, None, 0, jax.random.key(k), obs[0])) for k in range(8)
-    }
-    assert actions <= {0, 1}
-
-
 def test_the_command_line_runs_and_load_agents_reads_it(runs, tmp_path):
+    """``experiments.run agent=bootdqn`` with the fixture's config is the fixture's
+    run (reusing its compile): ``load_agents`` gives its agents, priors included, bit
+    for bit; ``greedy`` is the ensemble mean's argmax and ``explore`` a member's."""
     from experiments import run as run_cli
     from experiments.trained import load_agents
 
-    _, _, static = runs
     words = [f"{k}={v}" for k, v in TINY.items() if k != "env_id"]
     out = tmp_path / "boot"
     argv = ["env=CartPole", *words, "lr=1e-2", "seeds=2", "steps=320", f"out={out}"]
     assert run_cli.main(argv) == 0
     loaded = load_agents(out)
-    assert len(loaded) == 2
-    first = loaded[0]
-    q = np.asarray(first.q_values(np.zeros((3, OBS_DIM), np.float32)))
+    assert [a.seed_index for a in loaded] == [0, 1]
+    for p, trained in enumerate(loaded):
+        point = jax.tree.map(lambda x, p=p: x[p], runs[0].state.agent)
+        assert leaves_equal(trained.state, point)
+    obs = np.zeros((3, OBS_DIM), np.float32)
+    q = np.asarray(loaded[0].q_values(obs))
     assert q.shape == (3, ACTIONS) and np.all(np.isfinite(q))
-    np.testing.assert_array_equal(first.greedy(np.zeros((3, OBS_DIM))), q.argmax(-1))
-    draws = {int(first.explore(jax.random.key(k), np.zeros(OBS_DIM))) for k in range(8)}
+    np.testing.assert_array_equal(loaded[0].greedy(obs), q.argmax(-1))
+    draws = {int(loaded[0].explore(jax.random.key(k), obs[0])) for k in range(8)}
     assert draws <= {0, 1}
-    assert first.state.prior_params is not None
 
 
 # ----------------------------------------------------------------------------- acting
