@@ -43,15 +43,8 @@ def tiny(**changes) -> StaticConfig:
     return StaticConfig(**{**TINY, **changes})
 
 
-DEFAULT_HPARAMS = (HParams(),)
-
-
-def run_tiny(static, hparams=DEFAULT_HPARAMS, seeds=2, steps=320, **kwargs) -> Run:
-    run = Run(
-        RunSpec(
-            static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
-        )
-    )
+def run_tiny(static, hparams, seeds=2, steps=320, **kwargs) -> Run:
+    run = Run(RunSpec(static, hparams, seeds, steps=steps, eval_every=10**9, **kwargs))
     run.run()
     return run
 
@@ -250,18 +243,14 @@ def start(runs):
     return fresh.state.agent
 
 
-def test_prior_params_never_change(runs, start):
+def test_priors_never_change_and_members_stay_apart(runs, start):
+    """The priors are bit for bit the initial ones (Adam holds the members only);
+    the members differ at init and after training; greedy_q is their mean."""
     run, _, _ = runs
     assert leaves_equal(run.state.agent.prior_params, start.prior_params)
     assert not leaves_equal(run.state.agent.params, start.params)  # it learned
-    # the Adam state holds the trainable members only
-    assert jax.tree.structure(run.state.opt_state.inner_state[0].mu) == (
-        jax.tree.structure(start.params)
-    )
-
-
-def test_members_differ_at_init_and_after_training(runs, start):
-    run, _, _ = runs
+    mu = run.state.opt_state.inner_state[0].mu
+    assert jax.tree.structure(mu) == jax.tree.structure(start.params)
     agent = run.program.setup.agent
     obs = jnp.asarray(np.random.default_rng(9).normal(size=(8, OBS_DIM)), jnp.float32)
     member_q, greedy_q = jax.jit(agent.member_q_values), jax.jit(agent.greedy_q)
@@ -385,26 +374,16 @@ def test_held_member_changes_only_at_episode_ends():
 
 # ----------------------------------------------------------------------------- probes
 
-PROBE = dict(
-    hidden=16,
-    feature_dim=16,
-    buffer_size=2000,
-    batch_size=32,
-    blr_size=200,
-    warmup=200,
-    blr_every=200,
-    eval_episodes=2,
-    max_steps_in_episode=10,
-    ensemble_size=8,
-    target_period=4,
-)
+PROBE = {**TINY, "feature_dim": 16, "buffer_size": 2000, "batch_size": 32}
+PROBE.update(blr_size=200, warmup=200, blr_every=200, max_steps_in_episode=10)
+PROBE.update(ensemble_size=8)
 
 
 @pytest.mark.parametrize("env_id", ["Probe-OneStep", "Probe-TwoStep"])
 def test_probe_q_values(env_id):
     """The ensemble mean learns the closed-form Q (tests/test_train.py's tolerance)."""
     gamma = 0.9
-    static = StaticConfig(env_id=env_id, agent="bootdqn", **PROBE)
+    static = StaticConfig(**{**PROBE, "env_id": env_id})
     hp = HParams(lr=3e-3, gamma=gamma, prior_scale=1.0)
     run = run_tiny(static, (hp,), seeds=2, steps=2000)
     agent = run.program.setup.agent
