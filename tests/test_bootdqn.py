@@ -15,7 +15,7 @@ import numpy as np
 import optax
 import pytest
 
-from ipblr_jax import agents, resources, runner
+from ipblr_jax import agents, resources, snapshot
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.runner import Run, RunSpec
 from ipblr_jax.train import Setup, init_state, state_bytes_per_point, train_step
@@ -102,7 +102,7 @@ def test_other_agents_keep_their_state_layout(agent):
         HParams().as_arrays(),
         jax.random.key(0),
     )
-    names = list(runner._named_leaves(shapes, "state"))
+    names = list(snapshot.named_leaves(shapes, "state"))
     assert names and not [n for n in names if "prior_params" in n or "mask" in n]
 
 
