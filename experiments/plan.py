@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments import args
+from experiments import args, defaults
 from experiments.args import (
     HPARAM,
     RUN,
@@ -44,9 +44,6 @@ from ipblr_jax.runner import NONFINITE, RunSpec
 BUDGET_KEYS = ("steps", "episodes", "nonfinite")
 RESULTS = Path("results")
 
-# The values the paper leaves open, where an agent's differ from HParams' defaults
-# (which are ipblr's); chosen by the sweeps in the README.
-AGENT_PRESETS: dict[str, dict[str, float]] = {"bdqn": {"sigma": 0.1, "beta": 100.0}}
 
 CHOICES = {
     "agent": config_module.AGENTS,
@@ -227,8 +224,10 @@ def build_runs(values: Mapping[str, Any]) -> tuple[str, tuple[RunPlan, ...]]:
 def _build_run(
     env_id: str, combo: Mapping[str, Any], values: Mapping[str, Any], varying
 ) -> RunPlan:
-    static = StaticConfig(env_id=env_id, **combo)
-    preset = AGENT_PRESETS.get(static.agent, {})
+    agent = combo.get("agent", KEYS["agent"].default)
+    preset = defaults.agent_defaults(env_id, agent)
+    static_preset, preset = defaults.split(preset, STATIC_KEYS)
+    static = StaticConfig(env_id=env_id, **{**static_preset, **combo})
     options = {
         name: as_tuple(values.get(name, preset.get(name, KEYS[name].default)))
         for name in HPARAM_KEYS
@@ -276,15 +275,8 @@ def help_text(
     program: str = "experiments.run", keys: Mapping[str, Key] = KEYS, intro=INTRO
 ) -> str:
     """The keys of ``program`` with each agent's presets, the choices, the limits."""
-    defaults = {}
-    for key in keys.values():
-        others = [
-            f"{agent} {fmt(preset[key.name])}"
-            for agent, preset in AGENT_PRESETS.items()
-            if key.name in preset
-        ]
-        if others:
-            defaults[key.name] = f"{fmt(key.default)} ({', '.join(others)})"
+    shown = {name: _default_text(key) for name, key in keys.items()}
+    shown = {name: text for name, text in shown.items() if text}
     keys = {
         name: dataclasses.replace(
             key, help=f"{key.help} One of: {', '.join(CHOICES[name])}."
@@ -299,7 +291,37 @@ def help_text(
     ]
     if program == "experiments.run":
         notes.append(EXIT_CODES)
-    return args.help_text(program, keys, intro, defaults, notes)
+    notes.append(DEFAULTS_NOTE)
+    return args.help_text(program, keys, intro, shown, notes)
+
+
+DEFAULTS_NOTE = (
+    "defaults: a value set here; else the env's tuned value (chosen by the "
+    f"reproduction's tuning, {defaults.TUNING_SOURCE}: base seed 0, 3 seeds, 300 "
+    "episodes, 4 configurations per agent and env); else the agent's preset ("
+    + "; ".join(f"{a}: {src}" for a, src in defaults.PRESET_SOURCES.items())
+    + "); else the value shown first."
+)
+
+
+def _default_text(key: Key) -> str:
+    """A key's default with each agent's preset and each env's tuned value, if any."""
+    presets = [
+        f"{agent} {fmt(values[key.name])}"
+        for agent, values in defaults.AGENT_PRESETS.items()
+        if key.name in values
+    ]
+    tuned = {}
+    for env_id, agents in defaults.TUNED.items():
+        for agent, values in agents.items():
+            if key.name in values:
+                tuned.setdefault(agent, []).append(
+                    f"{env_id.split('-')[0]} {fmt(values[key.name])}"
+                )
+    parts = presets + [
+        f"tuned {agent}: {', '.join(envs_)}" for agent, envs_ in tuned.items()
+    ]
+    return f"{fmt(key.default)} ({'; '.join(parts)})" if parts else ""
 
 
 def as_tuple(value: Any) -> tuple:

@@ -73,7 +73,11 @@ def test_help_lists_every_key(capsys):
     for name in plan.KEYS:
         assert re.search(rf"^  {name}=", text, re.MULTILINE), name
     assert "seeds=5" in text and "chunk_blocks=5" in text and "resume=true" in text
-    assert "sigma=1 (bdqn 0.1)" in text
+    assert (
+        "sigma=1 (bdqn 0.1; tuned ipblr: Acrobot 0.3, CartPole 3, MountainCar 0.3"
+        in text
+    )
+    assert "lr=0.0003 (bootdqn 0.001)" in text and "results/paper/tuning" in text
     assert run_cli.main(["lr=1", "-h"]) == 0
 
 
@@ -98,12 +102,33 @@ def test_overrides_and_defaults():
 
 
 def test_each_agent_takes_its_own_defaults_unless_set():
-    ipblr, bdqn = plan.parse_plan(with_args("agent=[ipblr,bdqn]")).runs
-    assert (ipblr.hparams[0].sigma, ipblr.hparams[0].beta) == (1.0, 1.0)
+    # CartPole: each agent's tuned values (experiments/defaults.py, checked against
+    # results/paper/tuning in test_paper).
+    ipblr, bdqn, noisynet = plan.parse_plan(
+        with_args("agent=[ipblr,bdqn,noisynet]")
+    ).runs
+    assert (ipblr.hparams[0].sigma, ipblr.hparams[0].beta) == (3.0, 1.0)
     assert (bdqn.hparams[0].sigma, bdqn.hparams[0].beta) == (0.1, 100.0)
     assert bdqn.static.prior == "zero" and bdqn.static.beta_rule == "fixed"
+    assert noisynet.static.noisy_sigma_0 == 0.5
     ipblr, bdqn = plan.parse_plan(with_args("agent=[ipblr,bdqn]", "sigma=0.5")).runs
     assert ipblr.hparams[0].sigma == bdqn.hparams[0].sigma == 0.5
+    # The main job: Acrobot's tuned sigma; other agents keep the keys they were not
+    # tuned on at the dataclass defaults.
+    (ipblr,) = plan.parse_plan(["env=Acrobot"]).runs
+    assert ipblr.hparams[0].sigma == 0.3
+    (dqn,) = plan.parse_plan(["env=Acrobot", "agent=dqn"]).runs
+    assert dqn.hparams[0].sigma == 1.0 and dqn.hparams[0].eps_decay_steps == 5000
+    # Envs without a tuning keep the presets; bootdqn takes bsuite's learning rate.
+    ipblr, bdqn, bootdqn = plan.parse_plan(
+        ["env=DeepSea", "size=10", "agent=[ipblr,bdqn,bootdqn]"]
+    ).runs
+    assert (ipblr.hparams[0].sigma, bdqn.hparams[0].sigma) == (1.0, 0.1)
+    assert bootdqn.hparams[0].lr == 1e-3
+    assert (
+        plan.parse_plan(with_args("agent=bootdqn", "lr=3e-4")).runs[0].hparams[0].lr
+        == 3e-4
+    )
 
 
 def test_lists_make_sweeps_and_runs():
@@ -503,7 +528,13 @@ def test_benchmark_plans_one_run_per_agent():
     assert run.spec.seeds == 2 and run.static.feature_dim == 16 and not floor
     no_steps = [w for w in with_args("agent=all", "floor=true") if "steps=" not in w]
     runs, floor, _ = bench.parse(no_steps)
-    assert [r.static.agent for r in runs] == ["ipblr", "bdqn", "noisynet", "dqn"]
+    assert [r.static.agent for r in runs] == [
+        "ipblr",
+        "bdqn",
+        "noisynet",
+        "dqn",
+        "bootdqn",
+    ]
     assert floor and runs[0].spec.steps == bench.DEFAULT_STEPS
     with pytest.raises(ValueError, match="feature_dim takes one value in a benchmark"):
         bench.parse(with_args("feature_dim=[2,6]"))

@@ -643,3 +643,18 @@ def test_wall_times_count_the_extra_seed_cells(paper_root, tmp_path):
     shutil.copytree(cell, cell.with_name(cell.name + "-more"))
     (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
     assert row.endswith("| 1 | 0 min |")
+
+
+def test_the_commands_defaults_are_the_tuning_folders_choices():
+    """experiments/defaults.py's table is what results/paper/tuning chose."""
+    from experiments import defaults
+    from ipblr_jax import envs
+
+    root = ROOT / "results" / "paper"
+    table = {
+        envs.resolve_env_id(env): {
+            agent: settings.tuned(root, env, agent) for agent in suite.TUNING_GRID
+        }
+        for env in settings.ENVS
+    }
+    assert table == defaults.TUNED

@@ -1,0 +1,62 @@
+"""Each agent's defaults for the values the paper leaves open, and where each comes from.
+
+A key's value is, in this order: the one on the command line; the env's tuned value
+(:data:`TUNED`); the agent's preset (:data:`AGENT_PRESETS`); the dataclass default
+(``HParams``' are ipblr's). :data:`TUNED` is what the reproduction's tuning chose, in
+``results/paper/tuning`` (base seed 0, 3 seeds, 300 episodes, 4 configurations per agent
+and env, the best mean ``final_return``); a test checks the table against those folders.
+Envs without a tuning (DeepSea, the probes) keep the presets.
+
+This module is data: it knows no study, so the generic command can read it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+# results/paper/tuning/<env>-<agent>: the chosen point of each folder.
+TUNED: dict[str, dict[str, dict[str, float]]] = {
+    "Acrobot-v1": {
+        "ipblr": {"sigma": 0.3},
+        "bdqn": {"sigma": 1.0, "beta": 100.0},
+        "noisynet": {"noisy_sigma_0": 0.5},
+        "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+    },
+    "CartPole-v1": {
+        "ipblr": {"sigma": 3.0},
+        "bdqn": {"sigma": 0.1, "beta": 100.0},
+        "noisynet": {"noisy_sigma_0": 0.5},
+        "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+    },
+    "MountainCar-v0": {
+        "ipblr": {"sigma": 0.3},
+        "bdqn": {"sigma": 0.3, "beta": 100.0},
+        "noisynet": {"noisy_sigma_0": 0.5},
+        "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+    },
+}
+TUNING_SOURCE = "results/paper/tuning"
+
+# Where no tuning applies. bdqn: the paper's beta = 100 and the small sigma it needs
+# (with beta = 100 and sigma >= 1 its head refits plain least squares and Q grows);
+# bootdqn: bsuite's boot_dqn learning rate (bsuite/baselines/jax/boot_dqn/agent.py).
+AGENT_PRESETS: dict[str, dict[str, float]] = {
+    "bdqn": {"sigma": 0.1, "beta": 100.0},
+    "bootdqn": {"lr": 1e-3},
+}
+PRESET_SOURCES = {
+    "bdqn": "the paper's beta = 100, with the small sigma it needs",
+    "bootdqn": "bsuite's boot_dqn",
+}
+
+
+def agent_defaults(env_id: str, agent: str) -> dict[str, Any]:
+    """The preset values of ``agent`` on ``env_id``: its tuned ones over its presets."""
+    return {**AGENT_PRESETS.get(agent, {}), **TUNED.get(env_id, {}).get(agent, {})}
+
+
+def split(values: Mapping[str, Any], static_names) -> tuple[dict, dict]:
+    """``values`` as (static fields, everything else)."""
+    static = {k: v for k, v in values.items() if k in static_names}
+    return static, {k: v for k, v in values.items() if k not in static_names}
