@@ -136,3 +136,30 @@ def test_docs_pages_are_linked_from_the_readme():
 def test_readme_is_a_front_page():
     lines = len((ROOT / "README.md").read_text().splitlines())
     assert lines <= README_MAX_LINES, f"README.md is {lines} lines"
+
+
+def test_the_defaults_table_is_the_codes():
+    """docs/command.md's table of tuned defaults is experiments/defaults.py's."""
+    from experiments.defaults import TUNED
+
+    text = (ROOT / "docs" / "command.md").read_text()
+    block = text.split("<!-- defaults: experiments/defaults.py TUNED -->\n")[1]
+    rows = block.split("<!-- /defaults -->")[0].strip().splitlines()
+    agents = [c.strip() for c in rows[0].strip("|").split("|")][1:]
+
+    def fmt(value: float) -> str:
+        return f"{value:g}"
+
+    expected = {
+        env: [
+            " ".join(f"{k}={fmt(v)}" for k, v in TUNED[env][a].items()) for a in agents
+        ]
+        for env in TUNED
+    }
+    found = {
+        cells[0]: cells[1:]
+        for cells in (
+            [c.strip() for c in row.strip("|").split("|")] for row in rows[2:]
+        )
+    }
+    assert found == expected
