@@ -127,6 +127,14 @@ def _check_iteration(num_iters, rule, beta_min, beta_max) -> None:
         )
 
 
+def _check_beta_prior(nu, s0) -> None:
+    if _is_number(nu) and not float(nu) >= 0:
+        raise ValueError(f"beta_prior_nu must be >= 0, got {nu!r}")
+    if not _is_number(nu) and jnp.shape(nu) != ():
+        raise ValueError(f"beta_prior_nu must be a scalar, got shape {jnp.shape(nu)}")
+    _check_scalar("beta_prior_s0", s0)
+
+
 def _prepare(phi, y, prior_mean, sigma, beta, mask):
     """Checks arguments and returns per-action arrays ``[A, N, D]`` in the compute dtype."""
     per_action = _check_layout(phi, y, prior_mean, mask)
@@ -149,19 +157,45 @@ def _prepare(phi, y, prior_mean, sigma, beta, mask):
     return per_action, phi, y, prior_mean, keep, sigma, beta
 
 
-def _next_beta(stats: Stats, num_rows, beta, rule, beta_min, beta_max):
-    """One pooled beta update: eq (16) (``paper``) or MacKay's ``(M - gamma) / R``."""
+class BetaPrior(NamedTuple):
+    """The hyperprior ``beta ~ Gamma(nu / 2, rate nu s0^2 / 2)`` as pseudo-data.
+
+    Its log density in beta, ``(nu / 2 - 1) log beta - nu s0^2 beta / 2``, adds
+    ``rows = nu - 2`` rows and ``sq = nu s0^2`` squared residual to the beta update:
+    the fixed point becomes ``beta (T + R + sq) = M + rows`` (README's Deviations).
+    ``nu = 0`` is no prior at all (``rows = sq = 0``, so every update is bit for bit
+    the one without it), not the ``nu -> 0`` limit (Jeffreys' ``1 / beta``).
+    """
+
+    rows: jax.Array
+    sq: jax.Array
+
+    @classmethod
+    def make(cls, nu, s0, dtype) -> BetaPrior:
+        nu, s0 = jnp.asarray(nu, dtype), jnp.asarray(s0, dtype)
+        return cls(rows=jnp.where(nu > 0, nu - 2, 0).astype(dtype), sq=nu * s0**2)
+
+    def bound(self, num_rows) -> jax.Array:
+        """``(M + nu - 2) / (nu s0^2)``: the beta of an exact fit; inf without a prior."""
+        safe = jnp.where(self.sq > 0, self.sq, 1)
+        return jnp.where(self.sq > 0, (num_rows + self.rows) / safe, jnp.inf)
+
+
+def _next_beta(stats: Stats, num_rows, beta, rule, beta_min, beta_max, prior):
+    """One pooled beta update: eq (16) (``paper``) or MacKay's ``(M - gamma) / R``, each
+    with the hyperprior's pseudo-rows (none when ``nu = 0``)."""
     sq_residual = jnp.sum(stats.sq_residual)
     if rule == "paper":
-        # Tr(Sigma_y) with Sigma_y = I / beta + Phi S' Phi^T, the posterior predictive.
-        new = 2 * num_rows / (num_rows / beta + jnp.sum(stats.trace) + sq_residual)
+        # Tr(Sigma_y) with Sigma_y = I / beta + Phi S' Phi^T, the posterior predictive;
+        # with the prior, a half-damped EM step in 1 / beta towards
+        # (T + R + nu s0^2) / (M + nu - 2).
+        rows = num_rows + prior.rows
+        spread = rows / beta + jnp.sum(stats.trace) + sq_residual + prior.sq
+        new = 2 * rows / spread
     else:
-        dof_left = jnp.sum(stats.dof_left)
-        new = jnp.where(
-            sq_residual > 0,
-            dof_left / jnp.where(sq_residual > 0, sq_residual, 1),
-            beta_max,
-        )
+        dof_left = jnp.sum(stats.dof_left) + prior.rows
+        sq = sq_residual + prior.sq
+        new = jnp.where(sq > 0, dof_left / jnp.where(sq > 0, sq, 1), beta_max)
     new = jnp.where(num_rows > 0, new, beta)  # no data: nothing to learn
     return jnp.clip(new, beta_min, beta_max)
 
@@ -247,6 +281,8 @@ def beta_fixed_point(
     mask: ArrayLike | None = None,
     beta_min: float = BETA_MIN,
     beta_max: float = BETA_MAX,
+    beta_prior_nu: ArrayLike = 0.0,
+    beta_prior_s0: ArrayLike = 1.0,
 ) -> tuple[jax.Array, BLRPosterior, FixedPointHistory]:
     """Algorithm 2: alternate the posterior (eq 7) and the noise precision update.
 
@@ -258,6 +294,12 @@ def beta_fixed_point(
     built from sums pooled over the actions. beta is clipped to ``[beta_min, beta_max]``
     after every update.
 
+    With ``beta_prior_nu > 0`` a hyperprior ``beta ~ Gamma(nu / 2, rate nu s0^2 / 2)``
+    (:class:`BetaPrior`: ``nu`` pseudo-rows of noise variance ``s0^2``) turns both into
+    updates towards the maximum of evidence + log prior, ``beta (T + R + nu s0^2) =
+    M + nu - 2``, which stays below ``(M + nu - 2) / (nu s0^2)`` however well the data
+    fit (the paper's rule stays an EM step, so evidence + log prior never decreases).
+
     Args:
         phi, y, prior_mean, mask: as :func:`blr_update`.
         sigma: scalar prior standard deviation, ``> 0``.
@@ -265,6 +307,8 @@ def beta_fixed_point(
         num_iters: static number of beta updates, ``>= 0``.
         rule: ``"paper"`` or ``"mackay"``.
         beta_min, beta_max: static clipping bounds for beta.
+        beta_prior_nu: scalar ``nu >= 0``, the hyperprior's pseudo-rows (0: none).
+        beta_prior_s0: scalar ``s0 > 0``, their noise standard deviation.
 
     Returns:
         ``(beta, posterior, history)``: the final ``[]`` beta, the posterior AT that beta,
@@ -274,6 +318,8 @@ def beta_fixed_point(
     per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(
         phi, y, prior_mean, sigma, beta, mask
     )
+    _check_beta_prior(beta_prior_nu, beta_prior_s0)
+    prior = BetaPrior.make(beta_prior_nu, beta_prior_s0, beta.dtype)
     beta = jnp.clip(beta, beta_min, beta_max)
     spec = spectra(phi, y, prior_mean, keep)
     num_rows = jnp.sum(spec.num_rows)
@@ -292,7 +338,8 @@ def beta_fixed_point(
         beta, history = carry
         stats = all_stats(spec, sigma, beta)
         history = record(history, k, beta, stats)
-        return _next_beta(stats, num_rows, beta, rule, beta_min, beta_max), history
+        new = _next_beta(stats, num_rows, beta, rule, beta_min, beta_max, prior)
+        return new, history
 
     empty = jnp.zeros(num_iters + 1, beta.dtype)
     history = FixedPointHistory(

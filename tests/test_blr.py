@@ -530,6 +530,131 @@ def test_fixed_point_is_the_evidence_maximum(layout, rng):
         assert relative(beta_out, best) <= 1e-3, (rule, float(beta_out), best)
 
 
+def _log_beta_prior(beta, nu, s0):
+    """log Gamma(beta; nu / 2, rate nu s0^2 / 2), up to a constant."""
+    return (nu / 2 - 1) * np.log(beta) - nu * s0**2 * beta / 2
+
+
+# (nu, s0): a weak, a middling and a strong hyperprior on the noise precision.
+HYPERPRIORS = [(10.0, 1.0), (100.0, 0.3), (1000.0, 3.0)]
+
+
+@pytest.mark.parametrize("nu, s0", HYPERPRIORS)
+@pytest.mark.parametrize("layout", ["single", "per_action"])
+def test_hyperprior_fixed_point_maximises_evidence_plus_log_prior(layout, nu, s0, rng):
+    """Both rules reach the argmax of log p(y | beta) + log Gamma(beta; nu/2, nu s0^2/2)
+    (scipy on the float64 reference), where beta (T + R + nu s0^2) = M + nu - 2."""
+    if layout == "single":
+        phi, y, prior_mean = make_regression(rng, 200, 16, "tanh")
+        mask = None
+    else:
+        phi, y, prior_mean, mask = make_per_action(rng, 3, 200, 16, "tanh")
+    sigma = 0.5
+    result = scipy.optimize.minimize_scalar(
+        lambda log_beta: (
+            -(
+                ref.log_evidence(phi, y, prior_mean, sigma, np.exp(log_beta), mask=mask)
+                + _log_beta_prior(np.exp(log_beta), nu, s0)
+            )
+        ),
+        bounds=(-8.0, 12.0),
+        method="bounded",
+        options={"xatol": 1e-6},
+    )
+    best = float(np.exp(result.x))
+    num_rows = len(y) if mask is None else mask.sum()
+    for rule, num_iters in (("paper", 400), ("mackay", 100)):
+        beta_out, _, history = fixed_point(
+            phi,
+            y,
+            prior_mean,
+            *f32(sigma, 1.0),
+            mask=mask,
+            num_iters=num_iters,
+            rule=rule,
+            beta_prior_nu=np.float32(nu),
+            beta_prior_s0=np.float32(s0),
+        )
+        assert relative(beta_out, best) <= 1e-3, (rule, float(beta_out), best)
+        spread = history.trace[-1] + history.mse[-1] * num_rows + nu * s0**2
+        balance = float(beta_out * spread / (num_rows + nu - 2))
+        assert abs(balance - 1) <= 1e-4, (rule, balance)
+
+
+def test_hyperprior_bounds_beta_where_the_data_fit_exactly(rng):
+    """Targets the prior mean already fits: without a hyperprior beta runs to beta_max
+    (the collapse of the posterior); with one it stays under (M + nu - 2) / (nu s0^2)."""
+    phi, _, prior_mean = make_regression(rng, 200, 16, "tanh")
+    y = (phi.astype(np.float64) @ prior_mean).astype(np.float32)
+    args = f32(1.0, 1.0)
+    beta_free, _, _ = fixed_point(phi, y, prior_mean, *args, num_iters=100)
+    assert float(beta_free) == BETA_MAX
+    nu, s0 = 100.0, 0.1
+    bound = (200 + nu - 2) / (nu * s0**2)
+    for rule in RULES:
+        beta_out, _, _ = fixed_point(
+            phi,
+            y,
+            prior_mean,
+            *args,
+            num_iters=400,
+            rule=rule,
+            beta_prior_nu=nu,
+            beta_prior_s0=s0,
+        )
+        # T = sum sigma^2 lam / (1 + x) is about D / beta once x >> 1: beta nu s0^2
+        # is then M + nu - 2 - D, just under the bound.
+        assert 0.9 * bound <= float(beta_out) <= bound, (rule, float(beta_out), bound)
+
+
+@pytest.mark.parametrize("case", list(CLIMB_CASES))
+def test_hyperprior_evidence_plus_log_prior_never_drops(case, rng):
+    """With the hyperprior eq (16) is still a half-damped EM step: it climbs the log
+    posterior of beta."""
+    phi, y, prior_mean, sigma, beta = _climb_problem(rng, case)
+    nu, s0 = 50.0, 0.5
+    with jax.enable_x64(True):
+        _, _, history = fixed_point(
+            np.float64(phi),
+            np.float64(y),
+            np.float64(prior_mean),
+            sigma,
+            beta,
+            num_iters=30,
+            beta_prior_nu=nu,
+            beta_prior_s0=s0,
+        )
+    objective = np.asarray(history.log_evidence) + _log_beta_prior(
+        np.asarray(history.beta), nu, s0
+    )
+    steps = np.diff(objective)
+    assert np.all(steps >= -1e-9 * np.abs(objective[:-1])), steps.min()
+
+
+def test_no_hyperprior_is_bit_for_bit_the_plain_update(rng):
+    """nu = 0, traced or not, changes no bit: the pseudo-rows and sums are exact zeros."""
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 200, 16, "tanh")
+    for rule in RULES:
+        plain = fixed_point(phi, y, prior_mean, *f32(0.5, 2.0), mask=mask, rule=rule)
+        traced = fixed_point(
+            phi,
+            y,
+            prior_mean,
+            *f32(0.5, 2.0),
+            mask=mask,
+            rule=rule,
+            beta_prior_nu=np.float32(0.0),
+            beta_prior_s0=np.float32(7.0),
+        )
+        for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(traced), strict=True):
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+    # Plain values are checked (traced ones are not read, as for sigma and beta).
+    with pytest.raises(ValueError, match="beta_prior_nu must be >= 0, got -1.0"):
+        beta_fixed_point(phi, y, prior_mean, 0.5, 2.0, beta_prior_nu=-1.0)
+    with pytest.raises(ValueError, match="beta_prior_s0 must be a positive number"):
+        beta_fixed_point(phi, y, prior_mean, 0.5, 2.0, beta_prior_s0=0.0)
+
+
 def test_fixed_point_is_the_evidence_maximum_on_a_bimodal_evidence():
     """Small sigma, prior mean far from the data: the evidence has two maxima in beta.
 
