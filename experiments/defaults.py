@@ -1,7 +1,8 @@
 """Each agent's defaults for the values the paper leaves open, and where each comes from.
 
 A key's value is, in this order: the one on the command line; the env's tuned value
-(:data:`TUNED`); the agent's preset (:data:`AGENT_PRESETS`); the dataclass default
+(:data:`TUNED`); the agent's preset on that env (:data:`ENV_PRESETS`), then anywhere
+(:data:`AGENT_PRESETS`); the dataclass default
 (``HParams``' are ipblr's). :data:`TUNED` is what the reproduction's tuning chose, in
 ``results/paper/tuning`` (base seed 0, 3 seeds, 300 episodes, 4 configurations per agent
 and env, the best mean ``final_return``); a test checks the table against those folders.
@@ -45,6 +46,20 @@ AGENT_PRESETS: dict[str, dict[str, float]] = {
     "bdqn": {"sigma": 0.1, "beta": 100.0},
     "bootdqn": {"lr": 1e-3},
 }
+# bsuite's boot_dqn on its own env: MLP [50, 50] (ReLU) members and priors, batch
+# 128, replay 10,000 from 128 transitions on, a target copy every 4 steps (one SGD
+# step per env step). K = 20 and prior_scale = 5 are the field defaults.
+ENV_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
+    ("DeepSea-bsuite", "bootdqn"): {
+        "hidden": 50,
+        "feature_dim": 50,
+        "activation": "relu",
+        "batch_size": 128,
+        "buffer_size": 10_000,
+        "warmup": 128,
+        "target_period": 4,
+    },
+}
 PRESET_SOURCES = {
     "bdqn": "the paper's beta = 100, with the small sigma it needs",
     "bootdqn": "bsuite's boot_dqn",
@@ -53,7 +68,11 @@ PRESET_SOURCES = {
 
 def agent_defaults(env_id: str, agent: str) -> dict[str, Any]:
     """The preset values of ``agent`` on ``env_id``: its tuned ones over its presets."""
-    return {**AGENT_PRESETS.get(agent, {}), **TUNED.get(env_id, {}).get(agent, {})}
+    return {
+        **AGENT_PRESETS.get(agent, {}),
+        **ENV_PRESETS.get((env_id, agent), {}),
+        **TUNED.get(env_id, {}).get(agent, {}),
+    }
 
 
 def split(values: Mapping[str, Any], static_names) -> tuple[dict, dict]:

@@ -125,6 +125,15 @@ def test_each_agent_takes_its_own_defaults_unless_set():
     ).runs
     assert (ipblr.hparams[0].sigma, bdqn.hparams[0].sigma) == (1.0, 0.1)
     assert bootdqn.hparams[0].lr == 1e-3
+    # bsuite's boot_dqn on DeepSea, unless set; the other agents keep the paper's torso.
+    boot = bootdqn.static
+    assert (boot.hidden, boot.feature_dim, boot.activation) == (50, 50, "relu")
+    assert (boot.batch_size, boot.buffer_size, boot.warmup) == (128, 10_000, 128)
+    assert boot.target_period == 4 and boot.ensemble_size == 20
+    assert bootdqn.hparams[0].prior_scale == 5.0
+    assert (ipblr.static.feature_dim, ipblr.static.batch_size) == (256, 64)
+    (boot,) = plan.parse_plan(["env=DeepSea", "agent=bootdqn", "batch_size=32"]).runs
+    assert boot.static.batch_size == 32 and boot.static.buffer_size == 10_000
     assert (
         plan.parse_plan(with_args("agent=bootdqn", "lr=3e-4")).runs[0].hparams[0].lr
         == 3e-4
