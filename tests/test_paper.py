@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from experiments import paper, report, suite
-from experiments.paper import figures, measures, settings, tables, verdicts
+from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
 
@@ -171,11 +171,15 @@ def test_report_on_the_fixture(paper_root, monkeypatch):
     monkeypatch.setattr(measures, "REPS", 100)  # the statistics' code, fewer draws
     path = paper_report.write_report(paper_root)
     text = path.read_text()
-    for claim in ("(a)", "(b)", "(c)", "(d)", "(e)", "(f)"):
-        assert f"## {claim}" in text
+    for claim in "abcdef":  # each rule in words, before its claim's first table
+        section = text.split(f"## ({claim})")[1].split("\n## ")[0]
+        assert section.index(rules.RULES[claim]) < section.index("\n|")
+        (why,) = [line for line in section.splitlines() if line.startswith("Why: ")]
+        assert "**Verdict: " in section.split(why)[0].splitlines()[-1]
     verdicts = text.split("## Verdicts")[1]
+    assert "| claim | verdict | first 5 seeds alone | why |" in verdicts
     rows = [line for line in verdicts.splitlines() if line.startswith("| (")]
-    assert len(rows) == 6
+    assert len(rows) == 6 and all(row.count(" | ") == 3 for row in rows)
     # CartPole alone: the claims over several envs stay pending
     assert all(
         "pending" in row
@@ -239,6 +243,127 @@ def test_comparison_outcomes():
     assert verdicts.pair_verdict(["better", "better"]) == "holds"
     assert verdicts.pair_verdict(["better", "tie"]) == "partly"
     assert verdicts.pair_verdict(["tie", "worse"]) == "does not hold"
+
+
+PAPER = verdicts.PAPER_BASELINES
+
+
+def fake_comparisons(monkeypatch, outcomes: dict[str, dict[str, str]], x="ipblr"):
+    """``verdicts.comparisons`` answering from a hand-made table, ``{env: {y:
+    outcome}}`` for X = ``x``; a pair not in it is a series not finished."""
+
+    def fake(data, pairs, measure, seeds=None):
+        rows = []
+        for a, b in pairs:
+            env, y = b.split("/", 1)
+            if a == f"{env}/{x}" and y in outcomes.get(env, {}):
+                o = outcomes[env][y]
+                rows.append({"x": a, "y": b, "measure": measure, "outcome": o})
+        return rows
+
+    monkeypatch.setattr(verdicts, "comparisons", fake)
+
+
+def envs_table(**special) -> dict[str, dict[str, str]]:
+    """ipblr better than every baseline, dqn included, on every env, but where
+    ``special`` says: ``Acrobot={"noisynet": "tie"}``."""
+    return {
+        e: {b: "better" for b in (*PAPER, "dqn")} | special.get(e, {})
+        for e in settings.ENVS
+    }
+
+
+def test_claim_a_is_best_per_env_against_the_papers_baselines(monkeypatch):
+    # a tie with the best baseline is still best; dqn better everywhere changes nothing
+    dqn = {"dqn": "worse"}
+    table = envs_table(
+        Acrobot={"noisynet": "tie", **dqn}, CartPole=dqn, MountainCar=dqn
+    )
+    fake_comparisons(monkeypatch, table)
+    rows, verdict, reason = verdicts.claim_a({}, [])
+    assert len(rows) == 15 and verdict == "holds"
+    assert (
+        reason
+        == "best on all 3 envs; dqn, not run in the paper, beats it on all 3 envs"
+    )
+    # best on 2 of 3
+    table["MountainCar"]["noisynet"] = "worse"
+    table["MountainCar"]["bdqn tuned"] = "tie"
+    assert verdicts.claim_a({}, [])[1:] == (
+        "partly",
+        "best on 2 of 3 envs (Acrobot, CartPole); beaten on MountainCar by noisynet; "
+        "dqn, not run in the paper, beats it on all 3 envs",
+    )
+    # best on none: every env has a paper baseline that beats it
+    table["Acrobot"]["bdqn reference"] = "worse"
+    table["CartPole"].update({"noisynet": "worse", "bdqn paper": "worse"})
+    table["CartPole"]["dqn"] = "tie"
+    assert verdicts.claim_a({}, [])[1:] == (
+        "does not hold",
+        "best on none of 3 envs; beaten on Acrobot by bdqn reference, on CartPole by "
+        "bdqn paper and noisynet, on MountainCar by noisynet; dqn, not run in the "
+        "paper, beats it on Acrobot and MountainCar",
+    )
+
+
+def test_claim_a_waits_for_the_papers_baselines_not_for_dqn(monkeypatch):
+    table = envs_table()
+    del table["CartPole"]["dqn"]  # dqn not finished: the verdict stands, unnamed
+    fake_comparisons(monkeypatch, table)
+    assert verdicts.claim_a({}, [])[1:] == (
+        "holds",
+        "best on all 3 envs; dqn, not run in the paper, beats it on no env",
+    )
+    del table["CartPole"]["bdqn reference"]  # a paper baseline missing: pending
+    assert verdicts.claim_a({}, [])[1:] == ("pending", verdicts.PENDING)
+
+
+def test_claim_b_counts_the_papers_baselines_and_states_dqn(monkeypatch):
+    table = envs_table(
+        Acrobot={"dqn": "worse"}, CartPole={"dqn": "worse"}, MountainCar={"dqn": "tie"}
+    )
+    fake_comparisons(monkeypatch, table)
+    rows, verdict, parts, reason = verdicts.claim_b({}, [])
+    assert len(rows) == 30 and (verdict, parts) == ("holds", ["holds", "holds"])
+    assert reason == (
+        "jumpstart better in 12 of 12 comparisons, worse in none; degradation better "
+        "in 12 of 12 comparisons, worse in none; dqn, not run in the paper, beats it "
+        "on jumpstart on Acrobot and CartPole, on degradation on Acrobot and CartPole"
+    )
+    table["Acrobot"]["noisynet"] = "worse"
+    assert verdicts.claim_b({}, [])[1:3] == ("partly", ["partly", "partly"])
+    assert (
+        "better in 11 of 12 comparisons, worse in 1 (Acrobot/noisynet)"
+        in (verdicts.claim_b({}, [])[3])
+    )
+    for env in settings.ENVS:
+        table[env].update({b: "tie" for b in PAPER})
+    assert verdicts.claim_b({}, [])[1] == "does not hold"
+
+
+@pytest.mark.parametrize(
+    "outcomes, verdict",
+    [
+        (("better", "better", "tie"), "holds"),
+        (("better", "better", "worse"), "partly"),
+        (("better", "tie", "tie"), "partly"),
+        (("better", "worse", "tie"), "does not hold"),  # no more better than worse
+        (("better", "worse", "worse"), "does not hold"),
+        (("tie", "tie", "tie"), "does not hold"),
+    ],
+)
+def test_claim_c_is_mostly_better_on_the_tuned_form(monkeypatch, outcomes, verdict):
+    forms = ("bdqn paper", "bdqn tuned", "bdqn reference")
+
+    def fake(data, pairs, measure, seeds=None):
+        envs = dict(zip(settings.ENVS, outcomes, strict=True))
+        return [{"x": x, "y": y, "outcome": envs[x.split("/")[0]]} for x, y in pairs]
+
+    monkeypatch.setattr(verdicts, "comparisons", fake)
+    rows, got, reason = verdicts.claim_c({}, [])
+    assert len(rows) == 3 * len(forms) and got == verdict
+    assert reason.startswith("tuned BDQN against NoisyNet: better on ")
+    assert "\n" not in reason and "|" not in reason
 
 
 def _builder():

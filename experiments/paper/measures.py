@@ -42,6 +42,26 @@ def comparisons(
     return rows
 
 
+def spread_difference(tanh: Sequence[np.ndarray], relu: Sequence[np.ndarray]):
+    """Spread (max - min over dims of the mean final_return) of tanh minus relu's,
+    with a 95% bootstrap CI (seeds resampled within each configuration)."""
+    rng = np.random.default_rng(0)
+
+    def spread(groups, resample):
+        means = [
+            (g[rng.integers(0, len(g), len(g))] if resample else g).mean()
+            for g in groups
+        ]
+        return max(means) - min(means)
+
+    point = spread(tanh, False) - spread(relu, False)
+    boot = [spread(tanh, True) - spread(relu, True) for _ in range(REPS)]
+    return float(point), [
+        float(np.percentile(boot, 2.5)),
+        float(np.percentile(boot, 97.5)),
+    ]
+
+
 def normalised_aggregate(
     scores: Mapping[str, np.ndarray], normalisers: Mapping[str, tuple[float, float]]
 ) -> dict:

@@ -20,13 +20,15 @@ from experiments.paper.measures import (
     FIRST_SEEDS,
     RANDOM_EPISODES,
     comparisons,
-    normalised_aggregate,
     normalisers,
 )
+from experiments.paper.rules import RULES
 from experiments.paper.series import WINDOW, Data, Series, fig3_seeds, load_all
 from experiments.paper.tables import (
+    aggregate_table,
     comparison_table,
     measures_table,
+    paper_and_dqn_tables,
     tuning_table,
     wall_times,
 )
@@ -39,7 +41,7 @@ from experiments.paper.verdicts import (
     claim_f,
 )
 
-Verdict = tuple[str, str, str]  # the claim, its verdict, the first 5 seeds' verdict
+Verdict = tuple[str, str, str, str]  # the claim, its verdict, 5 seeds', its reason
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,10 +64,11 @@ def build_report(root: Path) -> str:
     verdicts = []
     for section in CLAIM_SECTIONS:
         text, verdict = section(loaded)
-        _, full, five = verdict
+        _, full, five, reason = verdict
         lines += text
         lines += [
             f"**Verdict: {full}** (the first {FIRST_SEEDS} seeds alone: {five}).",
+            f"Why: {reason}.",
             "",
         ]
         verdicts.append(verdict)
@@ -148,87 +151,70 @@ def claim_a_section(r: Loaded) -> tuple[list[str], Verdict]:
     """(a): Figure 2, the normalised aggregate, ipblr against each baseline."""
     data, norm, figures = r.data, r.norm, r.figures
     fig2 = r.all_series["fig2"]
-    rows, verdict = claim_a(data, fig2)
-    _, five = claim_a(data, fig2, FIRST_SEEDS)
+    rows, verdict, reason = claim_a(data, fig2)
+    five = claim_a(data, fig2, FIRST_SEEDS)[1]
     lines = [
         "## (a) IP-BLR DQN has the best asymptotic return",
+        "",
+        RULES["a"],
         "",
         f"![Figure 2]({figures['fig2']})",
         "",
         *measures_table(data, fig2, ("final_return", "steps")),
         "",
     ]
-    agg_lines = []
-    for name in dict.fromkeys(s.name for s in fig2):
-        scores = {
-            e: data[f"{e}/{name}"].measure("final_return")
-            for e in norm
-            if f"{e}/{name}" in data
-        }
-        if len(scores) == len(settings.ENVS):
-            a = normalised_aggregate(scores, norm)
-            agg_lines.append(
-                f"| {name} | {a['mean']:.3f} [{a['mean_ci'][0]:.3f}, {a['mean_ci'][1]:.3f}] | "
-                f"{a['iqm']:.3f} [{a['iqm_ci'][0]:.3f}, {a['iqm_ci'][1]:.3f}] |"
-            )
-    if agg_lines:
-        lines += [
-            "Normalised final_return over the three envs (stratified over envs):",
-            "",
-            "| series | mean [95% CI] | IQM [95% CI] |",
-            "|---|---|---|",
-            *agg_lines,
-            "",
-        ]
-    lines += ["ipblr against each baseline, per env:", "", *comparison_table(rows), ""]
-    return lines, ("(a) best asymptotic return", verdict, five)
+    lines += aggregate_table(data, fig2, norm)
+    lines += ["ipblr against each of the paper's baselines, per env:", ""]
+    lines += paper_and_dqn_tables(rows)
+    return lines, ("(a) best asymptotic return", verdict, five, reason)
 
 
 def claim_b_section(r: Loaded) -> tuple[list[str], Verdict]:
     """(b): jumpstart and degradation, ipblr against each baseline."""
     data, fig2 = r.data, r.all_series["fig2"]
-    rows, verdict, parts = claim_b(data, fig2)
-    _, five, _ = claim_b(data, fig2, FIRST_SEEDS)
+    rows, verdict, parts, reason = claim_b(data, fig2)
+    five = claim_b(data, fig2, FIRST_SEEDS)[1]
     lines = [
         "## (b) Quicker jumpstart and less degradation",
         "",
+        RULES["b"],
+        "",
         *measures_table(data, fig2, ("jumpstart", "degradation")),
         "",
-        *comparison_table(rows),
-        "",
+        *paper_and_dqn_tables(rows),
         f"Jumpstart: {parts[0]}; less degradation: {parts[1]} (holds only if both hold).",
         "",
     ]
-    return lines, ("(b) quicker jumpstart, less degradation", verdict, five)
+    return lines, ("(b) quicker jumpstart, less degradation", verdict, five, reason)
 
 
 def claim_c_section(r: Loaded) -> tuple[list[str], Verdict]:
     """(c): BDQN's three forms against NoisyNet."""
     data, fig2 = r.data, r.all_series["fig2"]
-    rows, verdict = claim_c(data, fig2)
-    _, five = claim_c(data, fig2, FIRST_SEEDS)
+    rows, verdict, reason = claim_c(data, fig2)
+    five = claim_c(data, fig2, FIRST_SEEDS)[1]
     lines = [
         "## (c) BDQN is mostly better than NoisyNet",
         "",
+        RULES["c"],
+        "",
         *comparison_table(rows),
         "",
-        "Rule: BDQN in its tuned form against NoisyNet on final_return: holds if better on",
-        "at least 2 of the 3 envs and worse on none; does not hold if better on none; the",
-        "paper and reference forms are shown for context.",
-        "",
     ]
-    return lines, ("(c) BDQN mostly better than NoisyNet", verdict, five)
+    return lines, ("(c) BDQN mostly better than NoisyNet", verdict, five, reason)
 
 
 def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
     """(d): Figure 4a and the 2 x 2 ablation."""
     data, figures = r.data, r.figures
     fig4a = r.all_series["fig4a"]
-    rows, verdict, parts = claim_d(data, fig4a)
-    _, five, _ = claim_d(data, fig4a, FIRST_SEEDS)
+    rows, verdict, parts, reason = claim_d(data, fig4a)
+    five = claim_d(data, fig4a, FIRST_SEEDS)[1]
     ablation = r.all_series["ablation"]
     lines = [
         "## (d) Adaptive beta is more stable than fixed beta; at beta = 100 IP-BLR converges faster than BDQN",
+        "",
+        RULES["d"],
         "",
         f"![Figure 4a]({figures['fig4a']})",
         "",
@@ -268,6 +254,7 @@ def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
         "(d) adaptive beta stabler; informative prior faster at beta 100",
         verdict,
         five,
+        reason,
     )
 
 
@@ -275,12 +262,14 @@ def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
     """(e): Figure 3, best against worst dim, and the spreads."""
     root, data, figures = r.root, r.data, r.figures
     fig3 = r.all_series["fig3"]
-    rows, spreads, verdict, parts = claim_e(data, fig3)
-    _, _, five, _ = claim_e(data, fig3, FIRST_SEEDS)
+    rows, spreads, verdict, parts, reason = claim_e(data, fig3)
+    five = claim_e(data, fig3, FIRST_SEEDS)[2]
     fig3_counts = {env: fig3_seeds(root, env) for env in settings.FIG3_ENVS}
     base = settings.PROTOCOL["fig3"]["seeds"]
     lines = [
         "## (e) The feature dim matters, ReLU less than Tanh",
+        "",
+        RULES["e"],
         "",
         f"![Figure 3]({figures['fig3']})",
         "",
@@ -304,17 +293,24 @@ def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
         + ". The 256/tanh cell is Figure 2's ipblr run, its first seeds as many.",
         "",
     ]
-    return lines, ("(e) feature dim matters, ReLU less sensitive", verdict, five)
+    return lines, (
+        "(e) feature dim matters, ReLU less sensitive",
+        verdict,
+        five,
+        reason,
+    )
 
 
 def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
     """(f): Figures 4b and 4c, beta and the MSE over training."""
     data, figures = r.data, r.figures
     fig2 = r.all_series["fig2"]
-    beta_rows, mse_rows, verdict, parts = claim_f(data, fig2)
-    _, _, five, _ = claim_f(data, fig2, FIRST_SEEDS)
+    beta_rows, mse_rows, verdict, parts, reason = claim_f(data, fig2)
+    five = claim_f(data, fig2, FIRST_SEEDS)[2]
     lines = [
         "## (f) beta follows a dynamic trend (4b); Algorithm 2 reduces the MSE (4c)",
+        "",
+        RULES["f"],
         "",
         f"![Figure 4b, 4c]({figures['fig4bc']})",
         "",
@@ -336,7 +332,12 @@ def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
         f"MSE (first -> last iteration, CI below 0 on every env): {parts[1]}.",
         "",
     ]
-    return lines, ("(f) dynamic beta; Algorithm 2 reduces the MSE", verdict, five)
+    return lines, (
+        "(f) dynamic beta; Algorithm 2 reduces the MSE",
+        verdict,
+        five,
+        reason,
+    )
 
 
 def closing_section(r: Loaded, verdicts: list[Verdict]) -> list[str]:
@@ -367,9 +368,9 @@ def closing_section(r: Loaded, verdicts: list[Verdict]) -> list[str]:
         "",
         "## Verdicts",
         "",
-        "| claim | verdict | first 5 seeds alone |",
-        "|---|---|---|",
-        *[f"| {c} | {v} | {f} |" for c, v, f in verdicts],
+        f"| claim | verdict | first {FIRST_SEEDS} seeds alone | why |",
+        "|---|---|---|---|",
+        *[f"| {c} | {v} | {f} | {why} |" for c, v, f, why in verdicts],
         "",
     ]
     return lines

@@ -10,6 +10,7 @@ import numpy as np
 from experiments import folder, records
 from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
+from experiments.paper.verdicts import NOT_IN_PAPER
 from experiments.report import interval
 from experiments.suite import EXTENSION, TUNING_GRID
 
@@ -124,4 +125,46 @@ def tuning_table(root: Path) -> list[str]:
             )
             text = ", ".join(f"{k}={v:g}" for k, v in chosen.items())
             lines.append(f"| {env} | {agent} | {points} | {text} |")
+    return lines
+
+
+def aggregate_table(data: Mapping[str, Data], fig2, norm) -> list[str]:
+    """Each Figure 2 series' normalised final_return over the envs, mean and IQM."""
+    agg_lines = []
+    for name in dict.fromkeys(s.name for s in fig2):
+        scores = {
+            e: data[f"{e}/{name}"].measure("final_return")
+            for e in norm
+            if f"{e}/{name}" in data
+        }
+        if len(scores) == len(settings.ENVS):
+            a = measures.normalised_aggregate(scores, norm)
+            agg_lines.append(
+                f"| {name} | {a['mean']:.3f} [{a['mean_ci'][0]:.3f}, {a['mean_ci'][1]:.3f}] | "
+                f"{a['iqm']:.3f} [{a['iqm_ci'][0]:.3f}, {a['iqm_ci'][1]:.3f}] |"
+            )
+    if not agg_lines:
+        return []
+    return [
+        "Normalised final_return over the three envs (stratified over envs):",
+        "",
+        "| series | mean [95% CI] | IQM [95% CI] |",
+        "|---|---|---|",
+        *agg_lines,
+        "",
+    ]
+
+
+def paper_and_dqn_tables(rows: Sequence[Mapping]) -> list[str]:
+    """The comparisons with the paper's baselines, then dqn's in a table of its own."""
+    dqn = [r for r in rows if r["y"].endswith(f"/{NOT_IN_PAPER}")]
+    lines = [*comparison_table([r for r in rows if r not in dqn]), ""]
+    if dqn:
+        lines += [
+            f"ipblr against {NOT_IN_PAPER}, which the paper did not run (it changes no "
+            "verdict):",
+            "",
+            *comparison_table(dqn),
+            "",
+        ]
     return lines
