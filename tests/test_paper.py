@@ -173,7 +173,9 @@ def test_report_on_the_fixture(paper_root, monkeypatch):
     text = path.read_text()
     for claim in "abcdef":  # each rule in words, before its claim's first table
         section = text.split(f"## ({claim})")[1].split("\n## ")[0]
-        assert section.index(rules.RULES[claim]) < section.index("\n|")
+        rule = "\n".join(rules.paragraph(claim))
+        assert " ".join(rule.split()) == rules.RULES[claim]
+        assert section.index(rule) < section.index("\n|")
         (why,) = [line for line in section.splitlines() if line.startswith("Why: ")]
         assert "**Verdict: " in section.split(why)[0].splitlines()[-1]
     verdicts = text.split("## Verdicts")[1]

@@ -14,7 +14,7 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
-from experiments.paper import settings
+from experiments.paper import rules, settings
 from experiments.paper.figures import figure_files
 from experiments.paper.measures import (
     FIRST_SEEDS,
@@ -22,7 +22,6 @@ from experiments.paper.measures import (
     comparisons,
     normalisers,
 )
-from experiments.paper.rules import RULES
 from experiments.paper.series import WINDOW, Data, Series, fig3_seeds, load_all
 from experiments.paper.tables import (
     aggregate_table,
@@ -156,7 +155,7 @@ def claim_a_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines = [
         "## (a) IP-BLR DQN has the best asymptotic return",
         "",
-        RULES["a"],
+        *rules.paragraph("a"),
         "",
         f"![Figure 2]({figures['fig2']})",
         "",
@@ -177,7 +176,7 @@ def claim_b_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines = [
         "## (b) Quicker jumpstart and less degradation",
         "",
-        RULES["b"],
+        *rules.paragraph("b"),
         "",
         *measures_table(data, fig2, ("jumpstart", "degradation")),
         "",
@@ -196,7 +195,7 @@ def claim_c_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines = [
         "## (c) BDQN is mostly better than NoisyNet",
         "",
-        RULES["c"],
+        *rules.paragraph("c"),
         "",
         *comparison_table(rows),
         "",
@@ -214,7 +213,7 @@ def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines = [
         "## (d) Adaptive beta is more stable than fixed beta; at beta = 100 IP-BLR converges faster than BDQN",
         "",
-        RULES["d"],
+        *rules.paragraph("d"),
         "",
         f"![Figure 4a]({figures['fig4a']})",
         "",
@@ -269,7 +268,7 @@ def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines = [
         "## (e) The feature dim matters, ReLU less than Tanh",
         "",
-        RULES["e"],
+        *rules.paragraph("e"),
         "",
         f"![Figure 3]({figures['fig3']})",
         "",
@@ -310,7 +309,7 @@ def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines = [
         "## (f) beta follows a dynamic trend (4b); Algorithm 2 reduces the MSE (4c)",
         "",
-        RULES["f"],
+        *rules.paragraph("f"),
         "",
         f"![Figure 4b, 4c]({figures['fig4bc']})",
         "",

@@ -4,6 +4,7 @@ the words its one-line reasons are made of. The rules themselves, in code, are
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 
 PAPER = "every baseline the paper ran (BDQN's three forms and NoisyNet)"
@@ -14,8 +15,8 @@ RULES = {
     "a": f"Rule: per env, IP-BLR is *best* there when its final_return is better than, "
     f"or tied with, that of {PAPER}; the claim **holds** when it is best on all 3 "
     f"envs, **partly** when on some, **does not hold** when on none. {DQN}",
-    "b": "Rule: IP-BLR against each of "
-    f"{PAPER} on each env, on jumpstart and on degradation; each part holds when "
+    "b": "Rule: IP-BLR against each baseline the paper ran (BDQN's three forms and "
+    "NoisyNet) on each env, on jumpstart and on degradation; each part holds when "
     f"every comparison is better, does not hold when none is, else partly. {BOTH} "
     f"{DQN}",
     "c": "Rule: BDQN in its tuned form against NoisyNet on final_return, per env: "
@@ -37,6 +38,13 @@ RULES = {
     "log ratio of the last iteration's MSE to the first's has its CI below 0, per "
     f"env; each part holds on all 3 envs, does not hold on none, else partly. {BOTH}",
 }
+
+
+def paragraph(claim: str) -> list[str]:
+    """The claim's rule as the report's lines, wrapped as its other paragraphs are."""
+    return textwrap.wrap(
+        RULES[claim], 88, break_on_hyphens=False, break_long_words=False
+    )
 
 
 def and_(names: Sequence[str]) -> str:
