@@ -368,6 +368,14 @@ def test_claim_c_is_mostly_better_on_the_tuned_form(monkeypatch, outcomes, verdi
     assert "\n" not in reason and "|" not in reason
 
 
+def test_reason_words():
+    assert rules.and_(["Acrobot"]) == "Acrobot"
+    assert rules.and_(["a", "b", "c"]) == "a, b and c"
+    assert rules.of(["A", "B", "C"], 3) == "all 3 envs"
+    assert rules.of([], 3, notes=["A: x better"]) == "none of 3 envs (A: x better)"
+    assert rules.of(["B"], 2, notes=["A: tie"]) == "1 of 2 envs (B; A: tie)"
+
+
 def _builder():
     spec = importlib.util.spec_from_file_location(
         "build_reproduction", ROOT / "notebooks" / "build_reproduction.py"
