@@ -7,7 +7,8 @@ another figure already ran are not run twice: the report reads them from there.
 * :mod:`~experiments.paper.settings`: the figures, their cells and the protocol;
 * :mod:`~experiments.paper.series`: which folder each curve is, and its measures;
 * :mod:`~experiments.paper.measures`: comparisons and the normalised aggregate;
-* :mod:`~experiments.paper.verdicts`: each claim's rule and verdict;
+* :mod:`~experiments.paper.verdicts`: each claim's rule, verdict and reason;
+* :mod:`~experiments.paper.rules`: each claim's rule in words, as the report prints it;
 * :mod:`~experiments.paper.tables`, :mod:`~experiments.paper.figures` and
   :mod:`~experiments.paper.report`: ``results/paper/REPORT.md`` and its figures.
 """
