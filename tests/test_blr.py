@@ -495,30 +495,32 @@ def test_beta_satisfies_its_own_fixed_point(case, rng):
     assert relative(betas["paper"], betas["mackay"]) <= 1e-4, betas
 
 
-def _evidence_maximum(phi, y, prior_mean, sigma, mask=None, bracket=(-8.0, 12.0)):
-    """argmax over beta of the reference log evidence, found by scipy over log(beta)."""
+def _evidence_maximum(
+    phi, y, prior_mean, sigma, mask=None, bracket=(-8.0, 12.0), nu=0.0, s0=1.0
+):
+    """argmax over beta of the reference log evidence, plus the log Gamma hyperprior
+    when ``nu > 0``, found by scipy over log(beta)."""
+
+    def objective(log_beta):
+        beta = np.exp(log_beta)
+        value = ref.log_evidence(phi, y, prior_mean, sigma, beta, mask=mask)
+        return -(value + (_log_beta_prior(beta, nu, s0) if nu > 0 else 0.0))
+
     result = scipy.optimize.minimize_scalar(
-        lambda log_beta: (
-            -ref.log_evidence(phi, y, prior_mean, sigma, np.exp(log_beta), mask=mask)
-        ),
-        bounds=bracket,
-        method="bounded",
-        options={"xatol": 1e-6},
+        objective, bounds=bracket, method="bounded", options={"xatol": 1e-6}
     )
     return float(np.exp(result.x))
 
 
-@pytest.mark.parametrize("layout", ["single", "per_action"])
-def test_fixed_point_is_the_evidence_maximum(layout, rng):
-    if layout == "single":
-        phi, y, prior_mean = make_regression(rng, 200, 16, "tanh")
-        mask = None
-    else:
-        phi, y, prior_mean, mask = make_per_action(rng, 3, 200, 16, "tanh")
-    sigma = 0.5
-    best = _evidence_maximum(phi, y, prior_mean, sigma, mask=mask)
+def _log_beta_prior(beta, nu, s0):
+    """log Gamma(beta; nu / 2, rate nu s0^2 / 2), up to a constant."""
+    return (nu / 2 - 1) * np.log(beta) - nu * s0**2 * beta / 2
+
+
+def _converged(phi, y, prior_mean, sigma, mask=None, **hyperprior):
+    """``(rule, beta, history)`` of both rules after enough iterations to converge."""
     for rule, num_iters in (("paper", 400), ("mackay", 100)):
-        beta_out, _, _ = fixed_point(
+        beta_out, _, history = fixed_point(
             phi,
             y,
             prior_mean,
@@ -526,13 +528,23 @@ def test_fixed_point_is_the_evidence_maximum(layout, rng):
             mask=mask,
             num_iters=num_iters,
             rule=rule,
+            **hyperprior,
         )
+        yield rule, beta_out, history
+
+
+def _oracle_problem(rng, layout):
+    if layout == "single":
+        return (*make_regression(rng, 200, 16, "tanh"), None)
+    return make_per_action(rng, 3, 200, 16, "tanh")
+
+
+@pytest.mark.parametrize("layout", ["single", "per_action"])
+def test_fixed_point_is_the_evidence_maximum(layout, rng):
+    phi, y, prior_mean, mask = _oracle_problem(rng, layout)
+    best = _evidence_maximum(phi, y, prior_mean, 0.5, mask=mask)
+    for rule, beta_out, _ in _converged(phi, y, prior_mean, 0.5, mask):
         assert relative(beta_out, best) <= 1e-3, (rule, float(beta_out), best)
-
-
-def _log_beta_prior(beta, nu, s0):
-    """log Gamma(beta; nu / 2, rate nu s0^2 / 2), up to a constant."""
-    return (nu / 2 - 1) * np.log(beta) - nu * s0**2 * beta / 2
 
 
 # (nu, s0): a weak, a middling and a strong hyperprior on the noise precision.
@@ -544,37 +556,13 @@ HYPERPRIORS = [(10.0, 1.0), (100.0, 0.3), (1000.0, 3.0)]
 def test_hyperprior_fixed_point_maximises_evidence_plus_log_prior(layout, nu, s0, rng):
     """Both rules reach the argmax of log p(y | beta) + log Gamma(beta; nu/2, nu s0^2/2)
     (scipy on the float64 reference), where beta (T + R + nu s0^2) = M + nu - 2."""
-    if layout == "single":
-        phi, y, prior_mean = make_regression(rng, 200, 16, "tanh")
-        mask = None
-    else:
-        phi, y, prior_mean, mask = make_per_action(rng, 3, 200, 16, "tanh")
-    sigma = 0.5
-    result = scipy.optimize.minimize_scalar(
-        lambda log_beta: (
-            -(
-                ref.log_evidence(phi, y, prior_mean, sigma, np.exp(log_beta), mask=mask)
-                + _log_beta_prior(np.exp(log_beta), nu, s0)
-            )
-        ),
-        bounds=(-8.0, 12.0),
-        method="bounded",
-        options={"xatol": 1e-6},
-    )
-    best = float(np.exp(result.x))
+    phi, y, prior_mean, mask = _oracle_problem(rng, layout)
+    best = _evidence_maximum(phi, y, prior_mean, 0.5, mask=mask, nu=nu, s0=s0)
     num_rows = len(y) if mask is None else mask.sum()
-    for rule, num_iters in (("paper", 400), ("mackay", 100)):
-        beta_out, _, history = fixed_point(
-            phi,
-            y,
-            prior_mean,
-            *f32(sigma, 1.0),
-            mask=mask,
-            num_iters=num_iters,
-            rule=rule,
-            beta_prior_nu=np.float32(nu),
-            beta_prior_s0=np.float32(s0),
-        )
+    hyperprior = dict(beta_prior_nu=np.float32(nu), beta_prior_s0=np.float32(s0))
+    for rule, beta_out, history in _converged(
+        phi, y, prior_mean, 0.5, mask, **hyperprior
+    ):
         assert relative(beta_out, best) <= 1e-3, (rule, float(beta_out), best)
         spread = history.trace[-1] + history.mse[-1] * num_rows + nu * s0**2
         balance = float(beta_out * spread / (num_rows + nu - 2))
