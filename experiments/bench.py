@@ -144,7 +144,10 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
         posterior = state.posterior._replace(mean=state.posterior.mean + 0.1)
         state = state._replace(posterior=posterior)
         tx = agents.optimizer()
-        pool = jax.random.normal(key_data, (1024, obs_dim))
+        if setup.env.one_hot_width is None:
+            pool = jax.random.normal(key_data, (1024, obs_dim))
+        else:  # one-hot observations, held as indices (the all-zeros one included)
+            pool = jax.random.randint(key_data, (1024,), 0, obs_dim + 1)
 
         def step(carry, key):
             params, opt_state = carry

@@ -36,6 +36,7 @@ import numpy as np
 from experiments.plan import Plan, RunPlan, comparable
 from experiments.records import read_json, write_json
 from ipblr_jax import checkpoint, distributed
+from ipblr_jax.config import upgrade_static
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -186,11 +187,13 @@ def budgetless_difference(old: Mapping, new: Mapping) -> str | None:
 
 def upgrade(config: Mapping[str, Any]) -> dict[str, Any]:
     """A config read back from disk, with the fields added since it was written set
-    to their defaults (each default keeps the behaviour from before the field), so an
-    older finished run or checkpoint still matches the plan that made it."""
+    to their defaults, or where a default changes the behaviour, to the value that
+    keeps it (:func:`ipblr_jax.config.upgrade_static`: DeepSea's ``mapping=shared``),
+    so an older finished run or checkpoint still matches the plan that made it."""
     try:
         if "runs" in config:
             return {**config, "runs": [upgrade(run) for run in config["runs"]]}
+        config = {**config, "static": upgrade_static(config["static"])}
         return {**config, **RunPlan.from_config(config).config()}
     except (KeyError, TypeError, ValueError):  # not a config we can read: unchanged
         return dict(config)

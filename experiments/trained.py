@@ -13,7 +13,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from experiments import folder, records
+from experiments import folder
 from experiments.plan import RunPlan
 from ipblr_jax.agents import Agent, AgentState
 from ipblr_jax.config import HParams
@@ -68,7 +68,7 @@ def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
     out = Path(out)
     if not (out / folder.CONFIG).is_file():
         raise ValueError(f"{out} holds no run (no {folder.CONFIG})")
-    config = records.read_json(out / folder.CONFIG)
+    config = folder.saved_config(out)  # upgraded: an old DeepSea run's mapping
     loaded = []
     for i, run_config in enumerate(config["runs"]):
         run = RunPlan.from_config(run_config)

@@ -29,9 +29,9 @@ import jax.numpy as jnp
 import optax
 from flax import linen as nn
 
-from ipblr_jax import blr, blr_posterior
+from ipblr_jax import blr, blr_posterior, envs
 from ipblr_jax.config import HParams, StaticConfig
-from ipblr_jax.networks import NoisyQNetwork, QNetwork, Torso
+from ipblr_jax.networks import NoisyQNetwork, QNetwork, Torso, obs_batch_shape
 from ipblr_jax.targets import td_targets
 
 PyTree = Any
@@ -300,10 +300,11 @@ class EnsembleAgent(Agent):
         )
 
     def member_q_values(self, params, prior_params, obs: jax.Array) -> jax.Array:
-        """Every member's values ``[K, ..., A]`` for observations ``[..., obs]``."""
+        """Every member's values ``[K, ..., A]`` for observations ``[..., obs]`` (or
+        one-hot indices ``[...]``)."""
         apply = jax.vmap(self.module.apply, in_axes=(0, None))
         q = apply(params, obs) + apply(prior_params, obs)
-        chex.assert_shape(q, (self.static.ensemble_size, *obs.shape[:-1], None))
+        chex.assert_shape(q, (self.static.ensemble_size, *obs_batch_shape(obs), None))
         return q
 
     def greedy_q(self, state: AgentState, obs: jax.Array) -> jax.Array:
@@ -318,7 +319,7 @@ class EnsembleAgent(Agent):
         """Greedy on the member that ``key`` holds (the episode's key: a member per
         episode); only that member's network runs."""
         del hp, step
-        chex.assert_rank(obs, 1)
+        chex.assert_equal(obs_batch_shape(obs), ())
         member = self.held_member(key)
         pick = lambda tree: jax.tree.map(lambda x: x[member], tree)  # noqa: E731
         q = self.module.apply(pick(state.params), obs)
@@ -369,13 +370,16 @@ def epsilon(hp: HParams, step) -> jax.Array:
 
 
 def make_agent(static: StaticConfig, num_actions: int) -> Agent:
-    """The agent of ``static``: the one switch on the agent kind."""
+    """The agent of ``static``: the one switch on the agent kind. On one-hot envs
+    (DeepSea) its first layer also takes observations as indices."""
     width = (static.hidden, static.feature_dim, static.activation)
+    one_hot = envs.one_hot_width(static.env_id, static.size)
     if static.is_blr:
-        return BLRAgent(static, Torso(*width), num_actions)
+        return BLRAgent(static, Torso(*width, one_hot), num_actions)
     if static.agent == "noisynet":
-        module = NoisyQNetwork(*width, num_actions, static.noisy_sigma_0)
+        module = NoisyQNetwork(*width, num_actions, static.noisy_sigma_0, one_hot)
         return NoisyAgent(static, module, num_actions)
+    q_network = QNetwork(*width, num_actions, one_hot)
     if static.agent == "bootdqn":
-        return EnsembleAgent(static, QNetwork(*width, num_actions), num_actions)
-    return EpsilonGreedyAgent(static, QNetwork(*width, num_actions), num_actions)
+        return EnsembleAgent(static, q_network, num_actions)
+    return EpsilonGreedyAgent(static, q_network, num_actions)

@@ -11,7 +11,8 @@ the presets read their fields (and the ``Attributes:`` docs) from here.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from collections.abc import Mapping
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,7 @@ AGENTS = ("ipblr", "bdqn", "noisynet", "dqn", "bootdqn")
 PRIORS = ("informative", "zero")
 BETA_RULES = ("fixed", "paper", "mackay")
 DRAWS = ("step", "episode")
+MAPPINGS = ("seed", "shared")
 
 # What the agent name means for the BLR head (DESIGN.md section 1, the table).
 AGENT_HEAD = {"ipblr": ("informative", "paper"), "bdqn": ("zero", "fixed")}
@@ -114,6 +116,11 @@ class StaticConfig:
         mask_prob: bootdqn: the probability that a member learns from a transition,
             drawn per transition and member when it enters the buffer, in (0, 1]
             (bsuite: 1, every member learns from every transition).
+        mapping: DeepSea's action mapping (which action means "right" in each cell):
+            seed (drawn from each point's seed key, fixed for its run, in training and
+            evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
+            key(0), for every seed and run: the results committed before this field);
+            null: seed. Only for DeepSea.
     """
 
     env_id: str = "CartPole-v1"
@@ -139,6 +146,7 @@ class StaticConfig:
     draw: str | None = None
     ensemble_size: int = 20
     mask_prob: float = 1.0
+    mapping: str | None = None
 
     def __post_init__(self) -> None:
         resolve = _setter(self)
@@ -157,6 +165,14 @@ class StaticConfig:
             resolve("prior", None)
             resolve("beta_rule", None)
         resolve("draw", self.draw or ("episode" if self.agent == "bootdqn" else "step"))
+        if self.env_id in envs.MAPPED:
+            resolve("mapping", self.mapping or "seed")
+            choices["mapping"] = MAPPINGS
+        elif self.mapping is not None:
+            raise ValueError(
+                f"mapping applies to {', '.join(envs.MAPPED)} only, not to env "
+                f"{self.env_id!r}"
+            )
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(
@@ -236,6 +252,20 @@ class StaticConfig:
 
     def replace(self, **changes) -> StaticConfig:
         return dataclasses.replace(self, **changes)
+
+
+def upgrade_static(fields: Mapping[str, Any]) -> dict[str, Any]:
+    """A saved ``StaticConfig``'s fields, with each field added since then that has no
+    behaviour-keeping default set to the value that keeps the old behaviour: a
+    DeepSea config without ``mapping`` ran gymnax's shared mapping."""
+    fields = dict(fields)
+    try:
+        env_id = envs.resolve_env_id(fields.get("env_id", StaticConfig.env_id))
+    except ValueError:  # not a config we can read: left to the caller to refuse
+        return fields
+    if env_id in envs.MAPPED and "mapping" not in fields:
+        fields["mapping"] = "shared"
+    return fields
 
 
 def _setter(config):

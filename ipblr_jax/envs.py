@@ -25,6 +25,9 @@ ALIASES = {
 }
 # Envs built with a size (gymnax's ``make(env_id, size=N)``), and the sizes allowed.
 SIZED = {"DeepSea-bsuite": range(2, 101)}
+# Envs whose action mapping is drawn (``StaticConfig.mapping``) and whose observations
+# are one-hot rows of a grid, stored as the cell's index (``one_hot_width``).
+MAPPED = ("DeepSea-bsuite",)
 PAPER_MAX_STEPS = {"CartPole-v1": 1000, "MountainCar-v0": 1000, "Acrobot-v1": 500}
 
 
@@ -157,3 +160,12 @@ def default_max_steps(env_id: str, size: int | None = None) -> int:
     if env_id in PAPER_MAX_STEPS:
         return PAPER_MAX_STEPS[env_id]
     return int(make_env(env_id, size=size)[1].max_steps_in_episode)
+
+
+def one_hot_width(env_id: str, size: int | None) -> int | None:
+    """The width ``W`` of an env's one-hot observations (DeepSea: ``N * N`` cells),
+    which the program stores as an int32 index in ``[0, W]`` (``W``: the all-zeros
+    observation after the last row); ``None`` for every other env."""
+    if env_id not in MAPPED:
+        return None
+    return env_size(env_id, size) ** 2

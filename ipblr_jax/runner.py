@@ -248,7 +248,7 @@ class Run:
             jax.random.key(self.spec.seed + EVAL_KEY_OFFSET), self.steps_done
         )
         keys = self._global_keys(jax.random.split(base, self.padded))
-        returns = self._call("evaluate", self.state.agent, keys)
+        returns = self._call("evaluate", self.state.agent, self.state.env_state, keys)
         self.history.add_eval(self.steps_done, np.asarray(distributed.to_host(returns)))
 
     @property

@@ -32,7 +32,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ipblr_jax import agents
 from ipblr_jax.agents import Batch, HeadMetrics
 from ipblr_jax.config import HParams, StaticConfig
-from ipblr_jax.envs import make_env
+from ipblr_jax.train_env import Env
 
 PyTree = Any
 
@@ -44,7 +44,7 @@ class TrainState(NamedTuple):
     opt_state: PyTree
     buffer: Batch  # ring buffer, [buffer_size, ...]
     env_state: PyTree
-    obs: jax.Array  # [obs_dim]
+    obs: jax.Array  # [obs_dim], or [] int32 on one-hot envs (train_env.Env.encode)
     episode_return: jax.Array  # [] running return of the current episode
     episode_length: jax.Array  # [] int32
     step: jax.Array  # [] int32, env steps taken
@@ -71,24 +71,6 @@ class BlockMetrics(NamedTuple):
 
 
 @dataclasses.dataclass(frozen=True)
-class Env:
-    """The gymnax env and its params, with the sizes the program needs."""
-
-    env: Any
-    params: Any
-    obs_dim: int
-    num_actions: int
-
-    @classmethod
-    def make(cls, static: StaticConfig) -> Env:
-        env, params = make_env(static.env_id, static.max_steps_in_episode, static.size)
-        obs_shape = env.observation_space(params).shape
-        return cls(
-            env, params, int(np.prod(obs_shape)), int(env.action_space(params).n)
-        )
-
-
-@dataclasses.dataclass(frozen=True)
 class Setup:
     """What one static config fixes at trace time: the config, the env, the agent."""
 
@@ -102,10 +84,6 @@ class Setup:
         return cls(static, env, agents.make_agent(static, env.num_actions))
 
 
-def _flat_obs(obs: jax.Array) -> jax.Array:
-    return jnp.reshape(obs, (-1,)).astype(jnp.float32)
-
-
 def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     """A fresh state for one point; ``key`` is that point's seed key."""
     key, key_net, key_env = jax.random.split(key, 3)
@@ -113,14 +91,18 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     if setup.static.draw == "episode":
         key, key_draw = jax.random.split(key)
     env, size = setup.env, setup.static.buffer_size
+    key_mapping = None  # mapping=seed only: this run's DeepSea action mapping
+    if env.mapping == "seed":
+        key, key_mapping = jax.random.split(key)
     rows = (size, setup.static.ensemble_size)  # bootdqn's bootstrap mask, if any
     agent_state = setup.agent.init(key_net, env.obs_dim, hp)
-    obs, env_state = env.env.reset(key_env, env.params)
+    obs, env_state = env.start(key_env, key_mapping)
+    held = (size, *env.obs_shape)  # one-hot envs: an int32 index per row
     buffer = Batch(
-        obs=jnp.zeros((size, env.obs_dim)),
+        obs=jnp.zeros(held, env.obs_dtype),
         action=jnp.zeros((size,), jnp.int32),
         reward=jnp.zeros((size,)),
-        next_obs=jnp.zeros((size, env.obs_dim)),
+        next_obs=jnp.zeros(held, env.obs_dtype),
         terminated=jnp.zeros((size,), bool),
         mask=jnp.zeros(rows, bool) if setup.static.bootstrap_masked else None,
     )
@@ -129,7 +111,7 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
         opt_state=setup.agent.init_optimizer(agent_state.params, hp),
         buffer=buffer,
         env_state=env_state,
-        obs=_flat_obs(obs),
+        obs=env.encode(obs),
         episode_return=jnp.zeros(()),
         episode_length=jnp.zeros((), jnp.int32),
         step=jnp.zeros((), jnp.int32),
@@ -178,8 +160,8 @@ def train_step(
     action = agent.act(
         state.agent, hp, state.step, state.episode_key if held else key_act, state.obs
     )
-    obs, env_state, reward, terminated, truncated, info = env.env.step(
-        key_env, state.env_state, action, env.params
+    obs, env_state, reward, terminated, truncated, info = env.step(
+        key_env, state.env_state, action
     )
     key, mask = agents.bootstrap_mask(static, key)  # bootdqn's, if mask_prob < 1
     # On truncation gymnax has already reset: bootstrap from the final observation.
@@ -187,7 +169,7 @@ def train_step(
         state.obs,
         action,
         jnp.asarray(reward, jnp.float32),
-        _flat_obs(info["final_observation"]),
+        env.encode(info["final_observation"]),
         jnp.asarray(terminated, bool),
         mask,
     )
@@ -225,7 +207,7 @@ def train_step(
         opt_state=opt_state,
         buffer=buffer,
         env_state=env_state,
-        obs=_flat_obs(obs),
+        obs=env.encode(obs),
         episode_return=jnp.where(done, 0.0, episode_return),
         episode_length=jnp.where(done, 0, episode_length),
         step=step,
@@ -287,22 +269,26 @@ def chunk(setup: Setup, chunk_blocks: int, hp: HParams, state: TrainState):
     return lax.scan(block, state, length=chunk_blocks)
 
 
-def evaluate(setup: Setup, agent_state: agents.AgentState, key: jax.Array):
-    """Greedy returns ``[eval_episodes]``: posterior mean / noise-free net / epsilon 0."""
+def evaluate(
+    setup: Setup, agent_state: agents.AgentState, run_env_state, key: jax.Array
+):
+    """Greedy returns ``[eval_episodes]``: posterior mean / noise-free net / epsilon 0,
+    on the env of ``run_env_state`` (the point's training env state: its DeepSea
+    action mapping)."""
     env, agent = setup.env, setup.agent
     keys = jax.random.split(key, setup.static.eval_episodes)
 
     def episode(key):
         key, key_reset = jax.random.split(key)
-        obs, env_state = env.env.reset(key_reset, env.params)
+        obs, env_state = env.reset(key_reset, run_env_state)
 
         def body(carry, _):
             key, obs, env_state, total, running = carry
             key, key_step = jax.random.split(key)
-            q = agent.greedy_q(agent_state, _flat_obs(obs))
+            q = agent.greedy_q(agent_state, env.encode(obs))
             action = jnp.argmax(q).astype(jnp.int32)
-            obs, env_state, reward, terminated, truncated, _ = env.env.step(
-                key_step, env_state, action, env.params
+            obs, env_state, reward, terminated, truncated, _ = env.step(
+                key_step, env_state, action
             )
             total = total + jnp.where(running, reward, 0.0)
             running = running & ~(terminated | truncated)
@@ -359,7 +345,7 @@ def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
         chunk=jax.jit(
             _per_device(bind(chunk, setup, chunk_blocks), 2), donate_argnums=1
         ),
-        evaluate=jax.jit(_per_device(bind(evaluate, setup), 2)),
+        evaluate=jax.jit(_per_device(bind(evaluate, setup), 3)),
         setup=setup,
     )
 

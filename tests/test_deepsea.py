@@ -1,22 +1,36 @@
 """DeepSea (bsuite) as gymnax >= 1.0 ships it: pinned by hand-played episodes.
 
 Before gymnax 1.0 the env was broken: with a fixed action map, always pressing one
-action solved it. These tests play it by hand under the action map, check that the map
-is fixed across resets and the same for every seed (bsuite's single mapping seed), and
-run the size through the config and the command line.
+action solved it. These tests play it by hand under the action map, check that
+gymnax's map is fixed across resets and the same for every seed (``mapping=shared``),
+and run the size through the config and the command line. The program's own mapping
+per seed (``mapping=seed``, bsuite's mapping per run) and its compact observations
+(an index per cell, the first layer a row lookup, equal to the one-hot matmul) are
+tested below them.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from experiments import plan
-from ipblr_jax import envs
-from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax import agents, envs
+from ipblr_jax.config import HParams, StaticConfig, upgrade_static
 from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.train import (
+    Setup,
+    evaluate,
+    init_state,
+    state_bytes_per_point,
+    train_step,
+)
 
 SIZE = 6
 
@@ -111,7 +125,9 @@ def test_a_short_run_on_deepsea_flattens_the_grid():
     returns = metrics["episode_return"][np.isfinite(metrics["episode_return"])]
     assert np.all((returns <= 0.99 + 1e-6) & (returns >= -0.01 - 1e-6))
     assert np.all(np.isfinite(metrics["loss"])) and metrics["blr_failures"].sum() == 0
-    assert jnp.asarray(run.state.buffer.obs).shape[-1] == 16
+    buffer = jnp.asarray(run.state.buffer.obs)  # [P, rows]: one int32 cell index a row
+    assert buffer.shape == (2, 256) and buffer.dtype == jnp.int32
+    assert int(buffer.max()) <= 16
 
 
 def test_learning_time_is_bsuites_rule_by_hand():
@@ -160,3 +176,261 @@ def test_a_run_stops_once_every_seed_has_solved(solve_return, stops_early):
     first_chunk = static.warmup + 5 * static.blr_every
     assert run.steps_done == (first_chunk if stops_early else spec.total_steps)
     assert metrics["beta"].shape[:2] == (1, 2)
+
+
+# ----------------------------------------------------------------------------- mapping
+
+
+# The probe config, with DeepSea's own episode limit (N steps).
+DEEPSEA = {k: v for k, v in PROBE.items() if k != "max_steps_in_episode"}
+
+
+def setup_of(**changes):
+    fields = {"env_id": "DeepSea", "size": SIZE, **DEEPSEA, **changes}
+    return Setup.make(StaticConfig(**fields))
+
+
+def shared_mapping(size=SIZE):
+    return np.asarray(envs.make_env("DeepSea-bsuite", size=size)[0].action_mapping)
+
+
+def first_mapping(setup, key):
+    state = init_state(setup, HParams().as_arrays(), key)
+    return np.asarray(state.env_state.action_mapping), state
+
+
+def test_mapping_defaults_to_seed_on_deepsea_only():
+    assert StaticConfig(env_id="DeepSea").mapping == "seed"
+    assert StaticConfig(env_id="DeepSea", mapping="shared").mapping == "shared"
+    assert StaticConfig().mapping is None
+    with pytest.raises(ValueError, match="mapping applies to DeepSea-bsuite only"):
+        StaticConfig(mapping="seed")
+    with pytest.raises(ValueError, match="mapping must be one of seed, shared"):
+        StaticConfig(env_id="DeepSea", mapping="run")
+    runs = plan.parse_plan(["env=DeepSea", "size=6"]).runs
+    assert runs[0].static.mapping == "seed"
+
+
+def test_a_config_without_mapping_reads_as_shared():
+    """A DeepSea config.json written before the field ran gymnax's shared mapping."""
+    from experiments import folder
+
+    new = plan.parse_plan(["env=DeepSea", "size=6", "mapping=shared"]).config()
+    old = json.loads(json.dumps(new))
+    for run in old["runs"]:
+        del run["static"]["mapping"]
+    assert folder.upgrade(old) == new
+    assert upgrade_static({"env_id": "DeepSea", "size": 6})["mapping"] == "shared"
+    assert upgrade_static({"env_id": "DeepSea", "mapping": "seed"})["mapping"] == "seed"
+    assert "mapping" not in upgrade_static({"env_id": "CartPole"})
+    cartpole = plan.parse_plan(["env=CartPole"]).config()
+    for run in cartpole["runs"]:
+        del run["static"]["mapping"]
+    assert folder.upgrade(cartpole)["runs"][0]["static"]["mapping"] is None
+
+
+def test_shared_is_gymnax_mapping_from_key_zero():
+    by_hand = jax.random.bernoulli(jax.random.key(0), 0.5, (SIZE, SIZE))
+    np.testing.assert_array_equal(shared_mapping(), np.asarray(by_hand, np.int32))
+    setup = setup_of(mapping="shared")
+    for seed in (0, 1):
+        mapping, _ = first_mapping(setup, jax.random.key(seed))
+        np.testing.assert_array_equal(mapping, shared_mapping())
+
+
+def steps_of(setup, state, length):
+    """``length`` exploring env steps without learning; the mapping at each."""
+
+    def body(state, _):
+        state, metrics = train_step(setup, HParams().as_arrays(), state, learn=False)
+        return state, (state.env_state.action_mapping, metrics.done)
+
+    return jax.lax.scan(body, state, length=length)
+
+
+def test_seed_mapping_is_fixed_within_a_seed_and_differs_across_seeds():
+    setup = setup_of()
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(3), i))(jnp.arange(4))
+    maps = [first_mapping(setup, key)[0] for key in keys]
+    for i, mapping in enumerate(maps):
+        assert 0 < mapping.sum() < SIZE * SIZE
+        assert not np.array_equal(mapping, shared_mapping())
+        assert all(not np.array_equal(mapping, other) for other in maps[i + 1 :])
+    _, state = first_mapping(setup, keys[0])
+    _, (held, done) = steps_of(setup, state, 10 * SIZE)
+    assert int(done.sum()) == 10  # ten episodes, nine resets within the scan
+    np.testing.assert_array_equal(held, np.broadcast_to(maps[0], held.shape))
+
+
+def test_seed_mappings_are_half_ones():
+    """Bernoulli(1/2) per cell: over 200 seeds of 10 x 10 cells the fraction of ones
+    is within 4 standard deviations (sqrt(1/4 / 20000) = 0.0035) of one half."""
+    setup = Setup.make(StaticConfig(env_id="DeepSea", size=10, **DEEPSEA))
+    keys = jax.random.split(jax.random.key(7), 200)
+    maps = jax.vmap(lambda k: init_state(setup, HParams().as_arrays(), k))(keys)
+    ones = np.asarray(maps.env_state.action_mapping).mean()
+    assert abs(ones - 0.5) < 4 * np.sqrt(0.25 / 20_000)
+
+
+def play_program(setup, env_state, policy, episodes):
+    """Episodes through the program's env (its step keeps the held mapping): each
+    episode's return, with ``policy(row, column) -> action``."""
+    env, returns, total = setup.env, [], 0.0
+    key = jax.random.key(0)
+    while len(returns) < episodes:
+        key, key_step = jax.random.split(key)
+        action = policy(int(env_state.row), int(env_state.column))
+        _, env_state, reward, terminated, truncated, _ = env.step(
+            key_step, env_state, jnp.int32(action)
+        )
+        total += float(reward)
+        if terminated or truncated:
+            returns, total = returns + [total], 0.0
+    return returns
+
+
+def test_right_under_the_seed_mapping_returns_099_and_left_nothing():
+    setup = setup_of()
+    mapping, state = first_mapping(setup, jax.random.key(11))
+    right = lambda row, column: mapping[row, column]  # noqa: E731
+    left = lambda row, column: 1 - mapping[row, column]  # noqa: E731
+    # bsuite: 1 for the treasure less N moves right of cost 0.01 / N each
+    assert play_program(setup, state.env_state, right, 3) == pytest.approx([0.99] * 3)
+    assert play_program(setup, state.env_state, left, 3) == [0.0] * 3
+    shared = lambda row, column: shared_mapping()[row, column]  # noqa: E731
+    assert play_program(setup, state.env_state, shared, 1)[0] < 0.5
+
+
+class MappingPlayer:
+    """A stand-in agent whose greedy action is "right" under ``mapping``."""
+
+    def __init__(self, mapping):
+        self.mapping = jnp.asarray(mapping)
+
+    def greedy_q(self, agent_state, index):
+        del agent_state
+        row, column = index // SIZE, index % SIZE
+        right = self.mapping[jnp.minimum(row, SIZE - 1), column]
+        return jax.nn.one_hot(right, 2)
+
+
+def test_evaluation_plays_the_points_own_mapping():
+    setup = setup_of(eval_episodes=3)
+    mapping, state = first_mapping(setup, jax.random.key(5))
+    player = dataclasses.replace(setup, agent=MappingPlayer(mapping))
+    returns = evaluate(player, None, state.env_state, jax.random.key(1))
+    np.testing.assert_allclose(returns, 0.99, atol=1e-6)
+    _, other = first_mapping(setup, jax.random.key(6))
+    assert np.all(
+        np.asarray(evaluate(player, None, other.env_state, jax.random.key(1))) < 0.5
+    )
+
+
+# ----------------------------------------------------------------------------- compact
+
+
+def test_observations_are_held_as_cell_indices():
+    env = setup_of().env
+    assert (env.obs_shape, env.obs_dtype, env.one_hot_width) == ((), jnp.int32, 36)
+    grid = jnp.eye(SIZE * SIZE).reshape(-1, SIZE, SIZE)
+    np.testing.assert_array_equal(jax.vmap(env.encode)(grid), np.arange(SIZE * SIZE))
+    assert int(env.encode(jnp.zeros((SIZE, SIZE)))) == SIZE * SIZE  # after the last row
+    cartpole = Setup.make(StaticConfig(**PROBE | {"max_steps_in_episode": 50})).env
+    assert (cartpole.obs_shape, cartpole.one_hot_width) == ((4,), None)
+
+
+COMPACT_AGENTS = ["dqn", "ipblr", "noisynet", "bootdqn"]
+
+
+def forward(agent, params, state, obs, key):
+    """The network's output for every agent: Q-values, or the BLR torso's features."""
+    if isinstance(agent, agents.EnsembleAgent):
+        return agent.member_q_values(params, state.prior_params, obs)
+    if isinstance(agent, agents.BLRAgent):
+        return agent.module.apply(params, obs)
+    return agent.q_values(params, state.posterior, obs, key)
+
+
+@pytest.mark.parametrize("noise", [False, True])
+@pytest.mark.parametrize("agent_name", COMPACT_AGENTS)
+def test_the_row_lookup_is_the_one_hot_matmul(agent_name, noise):
+    """Forward pass and gradient w.r.t. every param (the first layer's kernel and bias
+    included), bitwise, over a batch with repeated cells and the all-zeros row: the
+    matmul sums one nonzero product per output, the lookup takes that product."""
+    if noise and agent_name != "noisynet":
+        pytest.skip("only noisynet has noise in its first layer")
+    setup = setup_of(agent=agent_name, ensemble_size=3, hidden=16, feature_dim=8)
+    agent, width = setup.agent, setup.env.one_hot_width
+    state = agent.init(jax.random.key(0), width, HParams().as_arrays())
+    rng = np.random.default_rng(2024)
+    index = jnp.asarray(np.r_[rng.integers(0, width, 60), [width] * 4], jnp.int32)
+    one_hot = jax.nn.one_hot(index, width, dtype=jnp.float32)  # width: all zeros
+    key = jax.random.key(1) if noise else None
+    cotangent = jax.random.normal(
+        jax.random.key(2), forward(agent, state.params, state, index, key).shape
+    )
+
+    def scalar(params, obs):
+        return jnp.sum(forward(agent, params, state, obs, key) * cotangent)
+
+    for fn in (lambda p, o: forward(agent, p, state, o, key), jax.grad(scalar)):
+        by_index = jax.jit(fn)(state.params, index)
+        by_matmul = jax.jit(fn)(state.params, one_hot)
+        chex.assert_trees_all_equal(by_index, by_matmul)
+
+
+@pytest.mark.parametrize("agent_name", COMPACT_AGENTS)
+def test_the_td_loss_gradient_is_the_one_hot_one(agent_name):
+    setup = setup_of(agent=agent_name, ensemble_size=3, hidden=16, feature_dim=8)
+    agent, width = setup.agent, setup.env.one_hot_width
+    hp = HParams().as_arrays()
+    state = agent.init(jax.random.key(0), width, hp)
+    rng = np.random.default_rng(7)
+    obs = jnp.asarray(rng.integers(0, width, 32), jnp.int32)
+    next_obs = jnp.asarray(np.r_[rng.integers(0, width, 28), [width] * 4], jnp.int32)
+    batch = agents.Batch(
+        obs,
+        jnp.asarray(rng.integers(0, 2, 32), jnp.int32),
+        jnp.asarray(rng.normal(size=32), jnp.float32),
+        next_obs,
+        jnp.asarray(rng.random(32) < 0.2),
+    )
+    as_rows = batch._replace(
+        obs=jax.nn.one_hot(obs, width), next_obs=jax.nn.one_hot(next_obs, width)
+    )
+    grad = jax.jit(jax.value_and_grad(agent.td_loss))
+    key = jax.random.key(3)
+    chex.assert_trees_all_equal(
+        grad(state.params, state, hp, batch, key),
+        grad(state.params, state, hp, as_rows, key),
+    )
+
+
+def test_the_first_layer_keeps_dense_params_and_init():
+    """The lookup layer's params are nn.Dense's: names, shapes and initial values."""
+    from flax import linen as nn
+
+    from ipblr_jax.networks import OneHotDense
+
+    obs = jnp.zeros((36,))
+    dense = nn.Dense(16).init(jax.random.key(4), obs)
+    lookup = OneHotDense(16, 36).init(jax.random.key(4), obs)
+    chex.assert_trees_all_equal(dense, lookup)
+    plain = Setup.make(StaticConfig(**PROBE | {"max_steps_in_episode": 50}))
+    assert plain.agent.module.one_hot_width is None  # other envs: nn.Dense, unchanged
+
+
+def test_the_state_at_size_50_is_small():
+    for agent in ("dqn", "ipblr"):
+        static = StaticConfig(
+            env_id="DeepSea", size=50, agent=agent, buffer_size=10_000
+        )
+        parts = state_bytes_per_point(static)
+        assert parts["total"] < 20 * 2**20, parts
+        assert parts["buffer"] == 10_000 * (4 + 4 + 4 + 4 + 1)  # 2 indices, a, r, done
+
+
+def test_seed_mapping_run_is_key_clean():
+    static = StaticConfig(env_id="DeepSea", size=4, agent="dqn", **DEEPSEA)
+    with jax.debug_key_reuse(True):
+        Run(RunSpec(static, (HParams(),), seeds=1, steps=64, eval_every=32)).run()

@@ -64,9 +64,16 @@ DRAW_SIZES = (10, 14, 20)
 DRAW_AGENTS = ("ipblr", "bdqn", "noisynet")
 
 
+# The action mapping of these figures' cells: gymnax's one mapping from key(0), shared
+# by every seed, as all of them ran before a mapping per seed (bsuite's) existed and
+# became the DeepSea default; their folders' config.json has no mapping and reads so.
+MAPPING = "shared"
+
+
 def common_words(figure: str) -> dict:
     return {
         **PROTOCOL[figure],
+        "mapping": MAPPING,
         "episodes": EPISODES,
         "solve_return": SOLVE_RETURN,
         "buffer_size": BUFFER_SIZE,
