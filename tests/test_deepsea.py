@@ -351,37 +351,51 @@ def forward(agent, params, state, obs, key):
     return agent.q_values(params, state.posterior, obs, key)
 
 
+def assert_gradients_match(by_index, by_matmul):
+    """Each gradient leaf within 1e-6 of that leaf's largest entry (float32 rounding).
+
+    The two are not compiled alike: XLA orders the batch sums (a bias gradient is the
+    sum of the batch's cotangents) differently in the two programs, and the noisy
+    weight's gradient associates its products differently (``g eps_out`` times
+    ``eps_in[i]`` against ``g`` times ``eps_in eps_out``). Measured here: at most
+    3e-7 of the leaf's largest entry, and many leaves bitwise equal.
+    """
+    for a, b in zip(jax.tree.leaves(by_index), jax.tree.leaves(by_matmul), strict=True):
+        scale = float(np.max(np.abs(b)))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * scale)
+
+
+def compact_setup(agent_name):
+    return setup_of(agent=agent_name, ensemble_size=3, hidden=16, feature_dim=8)
+
+
 @pytest.mark.parametrize("noise", [False, True])
 @pytest.mark.parametrize("agent_name", COMPACT_AGENTS)
 def test_the_row_lookup_is_the_one_hot_matmul(agent_name, noise):
-    """Forward pass and gradient w.r.t. every param (the first layer's kernel and bias
-    included), bitwise, over a batch with repeated cells and the all-zeros row: the
-    matmul sums one nonzero product per output, the lookup takes that product."""
+    """Over a batch with repeated cells and the all-zeros row: the forward pass
+    bitwise (the matmul sums one nonzero product per output, which the lookup takes),
+    and the gradient w.r.t. every param, the first layer's kernel and bias included
+    (:func:`assert_gradients_match`)."""
     if noise and agent_name != "noisynet":
         pytest.skip("only noisynet has noise in its first layer")
-    setup = setup_of(agent=agent_name, ensemble_size=3, hidden=16, feature_dim=8)
+    setup = compact_setup(agent_name)
     agent, width = setup.agent, setup.env.one_hot_width
     state = agent.init(jax.random.key(0), width, HParams().as_arrays())
     rng = np.random.default_rng(2024)
     index = jnp.asarray(np.r_[rng.integers(0, width, 60), [width] * 4], jnp.int32)
     one_hot = jax.nn.one_hot(index, width, dtype=jnp.float32)  # width: all zeros
     key = jax.random.key(1) if noise else None
-    cotangent = jax.random.normal(
-        jax.random.key(2), forward(agent, state.params, state, index, key).shape
-    )
-
-    def scalar(params, obs):
-        return jnp.sum(forward(agent, params, state, obs, key) * cotangent)
-
-    for fn in (lambda p, o: forward(agent, p, state, o, key), jax.grad(scalar)):
-        by_index = jax.jit(fn)(state.params, index)
-        by_matmul = jax.jit(fn)(state.params, one_hot)
-        chex.assert_trees_all_equal(by_index, by_matmul)
+    net = jax.jit(lambda params, obs: forward(agent, params, state, obs, key))
+    out = net(state.params, index)
+    chex.assert_trees_all_equal(out, net(state.params, one_hot))
+    cotangent = jax.random.normal(jax.random.key(2), out.shape)
+    grad = jax.jit(jax.grad(lambda params, obs: jnp.sum(net(params, obs) * cotangent)))
+    assert_gradients_match(grad(state.params, index), grad(state.params, one_hot))
 
 
 @pytest.mark.parametrize("agent_name", COMPACT_AGENTS)
 def test_the_td_loss_gradient_is_the_one_hot_one(agent_name):
-    setup = setup_of(agent=agent_name, ensemble_size=3, hidden=16, feature_dim=8)
+    setup = compact_setup(agent_name)
     agent, width = setup.agent, setup.env.one_hot_width
     hp = HParams().as_arrays()
     state = agent.init(jax.random.key(0), width, hp)
@@ -400,10 +414,11 @@ def test_the_td_loss_gradient_is_the_one_hot_one(agent_name):
     )
     grad = jax.jit(jax.value_and_grad(agent.td_loss))
     key = jax.random.key(3)
-    chex.assert_trees_all_equal(
-        grad(state.params, state, hp, batch, key),
-        grad(state.params, state, hp, as_rows, key),
+    (loss, by_index), (loss_rows, by_rows) = (
+        grad(state.params, state, hp, b, key) for b in (batch, as_rows)
     )
+    assert abs(float(loss) - float(loss_rows)) <= 1e-6 * abs(float(loss_rows))
+    assert_gradients_match(by_index, by_rows)
 
 
 def test_the_first_layer_keeps_dense_params_and_init():
