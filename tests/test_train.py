@@ -240,7 +240,9 @@ np.savez({str(tmp_path / "two.npz")!r}, **run.run())
 
 
 @pytest.mark.parametrize("agent", AGENTS)
-@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1"])
+@pytest.mark.parametrize(
+    "env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "DeepSea-bsuite"]
+)
 def test_smoke_matrix(agent, env_id):
     static = tiny(
         env_id,
