@@ -4,6 +4,7 @@
     python -m experiments.bench env=CartPole agent=all seeds=5 steps=20000 floor=true
     python -m experiments.bench env=CartPole agent=ipblr scale=true
     python -m experiments.bench env=CartPole agent=[ipblr,dqn] profile=true
+    python -m experiments.bench env=CartPole agent=[dqn,ipblr] seeds=10 deepsea=50
 
 Prints one line per agent (env steps/s summed over seeds, compile seconds, peak memory)
 and, with ``floor=true``, the bare gradient step of that agent's network, loss and batch
@@ -12,8 +13,10 @@ devices. With ``scale=true``, each agent runs at 1, 2, 5, 10, 20, 50 and 100 poi
 (seeds) instead, and a table gives steps/s, peak memory, the points per device and the
 bytes of one point's training state by part, up to the largest count that the memory
 check lets through. With ``profile=true``, XLA's op timings of a few traced chunks are
-added up by the source function of each op (:mod:`experiments.profile`). The last line
-is JSON.
+added up by the source function of each op (:mod:`experiments.profile`). With
+``deepsea=N``, each agent then runs again on DeepSea of size N (bsuite's buffer of
+10,000), and the JSON gives each DeepSea row's steps/s over the same agent's on the
+env, and every row's over dqn's on the same env. The last line is JSON.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from experiments import args, plan  # noqa: E402
 from ipblr_jax.config import AGENTS  # noqa: E402
 
 DEFAULT_STEPS = 20_000  # a benchmark's own budget: long enough to time, short to run
+DEEPSEA_BUFFER = 10_000  # bsuite's baseline replay capacity, as the DeepSea study's
 SCALE_POINTS = (1, 2, 5, 10, 20, 50, 100)
 KEYS = {
     **{
@@ -66,6 +70,14 @@ KEYS = {
         "instead, trace one BLR block and add up XLA's op times by the source function "
         "of each op",
     ),
+    "deepsea": args.Key(
+        "deepsea",
+        args.RUN,
+        int,
+        None,
+        "also time each agent on DeepSea of this size (buffer_size 10000), with its "
+        "steps/s over the same agent's on env",
+    ),
 }
 
 
@@ -76,8 +88,13 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, str | None]:
     floor = values.pop("floor", False)
     scale = values.pop("scale", False)
     profile = values.pop("profile", False)
+    deepsea = values.pop("deepsea", None)
     if floor + scale + profile > 1:
         raise ValueError("floor, scale and profile are three benchmarks: give one")
+    if deepsea is not None and (scale or profile):
+        raise ValueError(
+            "deepsea adds rows to the plain benchmark: not with scale or profile"
+        )
     agents = values.pop("agent", "ipblr")
     agents = AGENTS if agents == "all" else plan.as_tuple(agents)
     for name in plan.STATIC_KEYS:
@@ -88,6 +105,10 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, str | None]:
     values.setdefault("steps", DEFAULT_STEPS)
     values.setdefault("episodes", 0)
     runs = [plan.build_runs({**values, "agent": agent})[1][0] for agent in agents]
+    if deepsea is not None:
+        sized = {**values, "env": "DeepSea", "size": deepsea}
+        sized["buffer_size"] = DEEPSEA_BUFFER
+        runs += [plan.build_runs({**sized, "agent": agent})[1][0] for agent in agents]
     return runs, floor, "scale" if scale else "profile" if profile else None
 
 
@@ -222,7 +243,7 @@ def main(argv: list[str]) -> int:
         print(json.dumps(report))
         return 0
     for run in runs:
-        name, spec = run.static.agent, run.spec
+        name, spec = row_name(run, runs[0]), run.spec
         _reset_peak_memory()
         timed = Run(spec)
         timed.run()
@@ -256,8 +277,34 @@ def main(argv: list[str]) -> int:
         report["ipblr_vs_dqn"] = (
             report["ipblr"]["steps_per_s"] / report["dqn"]["steps_per_s"]
         )
+    report["ratios"] = ratios(report, runs)
+    for label, value in report["ratios"].items():
+        print(f"  {label}: {value:.2f}x")
     print(json.dumps(report))
     return 0
+
+
+def row_name(run, first) -> str:
+    """A row's name: the agent, and the DeepSea size for the ``deepsea=N`` rows."""
+    if run.static.env_id == first.static.env_id:
+        return run.static.agent
+    return f"{run.static.agent} N={run.static.size}"
+
+
+def ratios(report: dict, runs) -> dict[str, float]:
+    """Each ``deepsea=N`` row's steps/s over the same agent's on the first env, and
+    every row's over dqn's on the same env."""
+    speed = {row_name(run, runs[0]): report[row_name(run, runs[0])] for run in runs}
+    speed = {name: row["steps_per_s"] for name, row in speed.items()}
+    out = {}
+    for name, value in speed.items():
+        agent, _, size = name.partition(" ")
+        if size:
+            out[f"{name} / {agent} on {runs[0].static.env_id}"] = value / speed[agent]
+        dqn = f"dqn {size}".strip()
+        if agent != "dqn" and dqn in speed:
+            out[f"{name} / {dqn}"] = value / speed[dqn]
+    return out
 
 
 def scale_table(spec) -> list[dict]:
