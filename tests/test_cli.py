@@ -23,6 +23,7 @@ import pytest
 
 from experiments import bench, plan, plots, report
 from experiments import run as run_cli
+from ipblr_jax.config import AGENTS
 
 TINY = [
     "env=CartPole",
@@ -503,8 +504,16 @@ def test_benchmark_plans_one_run_per_agent():
     assert run.spec.seeds == 2 and run.static.feature_dim == 16 and not floor
     no_steps = [w for w in with_args("agent=all", "floor=true") if "steps=" not in w]
     runs, floor, _ = bench.parse(no_steps)
-    assert [r.static.agent for r in runs] == ["ipblr", "bdqn", "noisynet", "dqn"]
+    assert [r.static.agent for r in runs] == list(AGENTS)
     assert floor and runs[0].spec.steps == bench.DEFAULT_STEPS
+    runs, _, _ = bench.parse(with_args("agent=[dqn,ipblr]", "deepsea=20"))
+    assert [(r.static.agent, r.static.size, r.static.buffer_size) for r in runs] == [
+        ("dqn", None, runs[0].static.buffer_size),
+        ("ipblr", None, runs[0].static.buffer_size),
+        ("dqn", 20, bench.DEEPSEA_BUFFER),
+        ("ipblr", 20, bench.DEEPSEA_BUFFER),
+    ]
+    assert runs[2].static.mapping == "seed"
     with pytest.raises(ValueError, match="feature_dim takes one value in a benchmark"):
         bench.parse(with_args("feature_dim=[2,6]"))
     with pytest.raises(ValueError, match="unknown key 'out'"):
