@@ -82,3 +82,17 @@ def rng(request) -> np.random.Generator:
     """A generator seeded from the test's name, so every test draws its own data."""
     seed = sum(ord(c) * (i + 1) for i, c in enumerate(request.node.name))
     return np.random.default_rng(seed)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Frees each module's compiled programs when it ends. A whole session otherwise
+    keeps every XLA:CPU executable it made (4 GB by test_train, and one full run on a
+    2-core machine aborted inside XLA's compile there); modules share none in-process."""
+    yield
+    import jax
+
+    from ipblr_jax import runner
+
+    runner._COMPILED.clear()
+    jax.clear_caches()
