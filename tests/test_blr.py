@@ -456,19 +456,24 @@ def _climb_problem(rng, case):
     return phi, y, prior_mean, sigma, beta
 
 
+def _float64_climb(phi, y, prior_mean, sigma, beta, **hyperprior):
+    """30 iterations of eq (16) in float64 (under x64): the history."""
+    with jax.enable_x64(True):
+        _, _, history = fixed_point(
+            *map(np.float64, (phi, y, prior_mean)),
+            sigma,
+            beta,
+            num_iters=30,
+            **hyperprior,
+        )
+    return history
+
+
 @pytest.mark.parametrize("case", list(CLIMB_CASES))
 def test_evidence_never_drops_over_the_iterations(case, rng):
     """eq (16) is a half-damped EM step in 1/beta, so it climbs the evidence."""
     phi, y, prior_mean, sigma, beta = _climb_problem(rng, case)
-    with jax.enable_x64(True):
-        _, _, history = fixed_point(
-            np.float64(phi),
-            np.float64(y),
-            np.float64(prior_mean),
-            sigma,
-            beta,
-            num_iters=30,
-        )
+    history = _float64_climb(phi, y, prior_mean, sigma, beta)
     steps = np.diff(np.asarray(history.log_evidence))
     assert np.all(steps >= -1e-9 * np.abs(history.log_evidence[:-1])), steps.min()
     # float32, with a tolerance of float32 rounding of the evidence.
@@ -601,17 +606,9 @@ def test_hyperprior_evidence_plus_log_prior_never_drops(case, rng):
     posterior of beta."""
     phi, y, prior_mean, sigma, beta = _climb_problem(rng, case)
     nu, s0 = 50.0, 0.5
-    with jax.enable_x64(True):
-        _, _, history = fixed_point(
-            np.float64(phi),
-            np.float64(y),
-            np.float64(prior_mean),
-            sigma,
-            beta,
-            num_iters=30,
-            beta_prior_nu=nu,
-            beta_prior_s0=s0,
-        )
+    history = _float64_climb(
+        phi, y, prior_mean, sigma, beta, beta_prior_nu=nu, beta_prior_s0=s0
+    )
     objective = np.asarray(history.log_evidence) + _log_beta_prior(
         np.asarray(history.beta), nu, s0
     )
