@@ -21,11 +21,11 @@ env, and every row's over dqn's on the same env. The last line is JSON.
 
 from __future__ import annotations
 
-import os
+# Before jax is imported: each CPU core a device, unless XLA_FLAGS sets the count.
+if __name__ == "__main__":
+    import experiments
 
-# Each CPU core a device, unless the user says else; only when run as a program.
-if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
+    experiments.default_host_devices()
 
 import dataclasses  # noqa: E402
 import json  # noqa: E402

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import os
 
-# Before jax is imported: each CPU core a device, so that Run shards the points over
-# them. Only as a program, and a user's own XLA_FLAGS is left alone.
-if __name__ == "__main__" and "XLA_FLAGS" not in os.environ:
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
+# Before jax is imported: each CPU core a device, unless XLA_FLAGS sets the count.
+if __name__ == "__main__":
+    import experiments
+
+    experiments.default_host_devices()
 
 import sys  # noqa: E402
 

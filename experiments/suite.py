@@ -41,7 +41,11 @@ TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
     "bdqn": {"sigma": (0.03, 0.1, 0.3, 1), "beta": (100,)},
     "noisynet": {"noisy_sigma_0": (0.1, 0.25, 0.5, 1)},
     "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
+    "bootdqn": {"prior_scale": (1, 3, 5, 10)},  # K = 20 (its default)
 }
+# The paper's four agents, whose series its claims and figures compare; bootdqn is the
+# field's positive control for deep exploration, run beside them (not one of them).
+PAPER_AGENTS = ("ipblr", "bdqn", "noisynet", "dqn")
 TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
 
 

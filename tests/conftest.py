@@ -8,6 +8,19 @@ import sys
 # The float64 reference does many small (D <= 1000) LAPACK calls; OpenBLAS threads only
 # slow those down (by 10-50x on a busy 2-core machine). Set before numpy is imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# The suite compiles far more than it runs (a tiny run spends ~80% of its time in XLA's
+# compile), so it compiles with LLVM's optimisations off: about half the compile time.
+# The programs' semantics are the same (IEEE float32, no fast-math either way); only
+# their speed and, possibly, their last bits differ, and no test compares bits with a
+# program compiled outside the suite. Subprocesses inherit it (``xla_flags``).
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+
+
+def xla_flags(devices: int) -> str:
+    """The suite's XLA_FLAGS with ``devices`` host devices, for a subprocess."""
+    return f"{os.environ['XLA_FLAGS']} --xla_force_host_platform_device_count={devices}"
+
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

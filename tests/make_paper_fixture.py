@@ -1,7 +1,8 @@
 """Makes ``tests/fixtures/paper``: every figure of ``experiments.paper`` on CartPole at
 a tiny size (2 seeds, 8 episodes of at most 16 steps, a tiny network), and
 ``tests/fixtures/deepsea``: ``experiments.deepsea`` tuning, the sizes 10 and 14 and
-the prior figure's N = 10 (2 seeds, 40 episodes), made by the figure commands
+the prior and draw figures' N = 10 and the control figure's N = 10 and 14 (2 seeds,
+40 episodes), made by the figure commands
 themselves; only the small files of each run folder are kept.
 
 Run from the repository root: ``python tests/make_paper_fixture.py [paper|deepsea]``
@@ -40,6 +41,7 @@ DEEPSEA_RUNS = (
     ("sizes", "cells=[N10-*,N14-*]"),
     ("prior", "cells=[N10-*]"),
     ("draw", "cells=[N10-*]"),
+    ("control", "cells=[N10-*,N14-*]"),
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
 

@@ -765,8 +765,8 @@ def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
     ``beta_new = beta + O(1 / (sigma^2 lam))``: beta crawls (here by about 2e-4 per
     iteration). The evidence keeps rising with beta, and MacKay's rule multiplies beta
     by a large factor each step, until ``R`` is at the rounding floor of the residual;
-    from there its beta wanders (in float32 somewhere in 1e3-1e5), never back down to
-    the start. Both are what the float64 reference does too, for eq (16) exactly.
+    from there its beta wanders (in float32 somewhere in 1e2-1e5, set by the CPU's
+    kernels), never back down to the start. Both are what the float64 reference does too, for eq (16) exactly.
     """
     num_rows, dim = 20, 50
     phi = rng.normal(size=(num_rows, dim)).astype(np.float32)
@@ -783,8 +783,11 @@ def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
         mackay, _, history = fixed_point(
             phi, y, prior_mean, *f32(10.0, beta), rule="mackay"
         )
-        assert history.beta[1] > 10 * beta and np.all(history.beta[1:] > 10 * beta)
-        assert mackay > 10 * paper
+        # The first step jumps; the level it then wanders at is set by the rounding
+        # floor of R, so by the CPU's kernels and the compile mode (seen: 660-21,000
+        # from beta = 100): only "never back down to the start" is held to.
+        assert history.beta[1] > 10 * beta and np.all(history.beta[1:] > 3 * beta)
+        assert mackay > 3 * paper
         assert history.mse[-1] < 1e-6 * history.prior_mse
     # The evidence really does increase with beta here, towards beta_max.
     curve = [ref.log_evidence(phi, y, prior_mean, 10.0, b) for b in (1.0, 1e2, 1e4)]

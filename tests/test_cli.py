@@ -20,6 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from conftest import xla_flags
 
 from experiments import bench, plan, plots, report
 from experiments import run as run_cli
@@ -44,7 +45,7 @@ def subprocess_env(tmp_path_factory) -> dict[str, str]:
     cache = tmp_path_factory.getbasetemp() / "jax-compile-cache"
     return {
         **os.environ,
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+        "XLA_FLAGS": xla_flags(1),
         "JAX_PLATFORMS": "cpu",
         "JAX_COMPILATION_CACHE_DIR": str(cache),
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import xla_flags
 from test_cli import run_command, subprocess_env, with_args
 
 from experiments import folder
@@ -95,7 +96,7 @@ def test_two_processes_match_one_and_resume_after_a_kill(tmp_path, tmp_path_fact
     assert finish(launch(two_out, env, tmp_path, "again")) == [0, 0]
     one = run_command(
         [*WORDS, f"out={one_out}"],
-        {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+        {**env, "XLA_FLAGS": xla_flags(2)},
     )
     assert one.returncode == 0, one.stderr
     log = (tmp_path / "again0.log").read_text()

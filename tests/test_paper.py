@@ -59,7 +59,7 @@ def test_fixture_is_what_todays_commands_make(paper_root, capsys):
 
 def test_grid_follows_the_protocol(paper_root):
     tuning = settings.cells("tuning", paper_root, ["CartPole"])
-    assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.TUNING_GRID]
+    assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.PAPER_AGENTS]
     assert all("seed=0" in c.words and "episodes=300" in c.words for c in tuning)
     fig2 = {
         c.name: c for c in settings.cells("fig2", paper_root, ["CartPole"], blr_size=32)
@@ -134,17 +134,29 @@ def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
     ran = paper_command("fig4a", root, *SCALE, *TINY)
     assert ran.returncode == 0, ran.stderr[-2000:]
     assert ran.stdout.count("== ") == 1 and "[new]" in ran.stdout
-    reference = np.load(paper_root / "fig4a" / "CartPole-ipblr-fixed" / "metrics.npz")
-    fresh = np.load(root / "fig4a" / "CartPole-ipblr-fixed" / "metrics.npz")
-    np.testing.assert_array_equal(fresh["episode_return"], reference["episode_return"])
+    cell = root / "fig4a" / "CartPole-ipblr-fixed"
+    # The committed cell's numbers were made on another machine (or compile mode):
+    # the command is the same, its numbers are compared with this session's own.
+    committed = json.loads(
+        (paper_root / "fig4a" / cell.name / "config.json").read_text()
+    )
+    config = json.loads((cell / "config.json").read_text())
+    words = [
+        [w for w in c["command"] if not w.startswith("out=")]
+        for c in (config, committed)
+    ]
+    assert words[0] == words[1]
+    fresh = dict(np.load(cell / "metrics.npz"))
     again = paper_command("fig4a", root, *SCALE, *TINY)
     assert again.returncode == 0 and "== " not in again.stdout
     assert again.stdout.startswith("[finished]")
-    (root / "fig4a" / "CartPole-ipblr-fixed" / "summary.json").unlink()
+    (cell / "summary.json").unlink()
     resumed = paper_command("fig4a", root, *SCALE, *TINY)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "[resumable]" in resumed.stdout and resumed.stdout.count("== ") == 1
-    assert (root / "fig4a" / "CartPole-ipblr-fixed" / "summary.json").is_file()
+    assert (cell / "summary.json").is_file()
+    for name, values in np.load(cell / "metrics.npz").items():
+        np.testing.assert_array_equal(values, fresh[name], name)
 
 
 @pytest.mark.parametrize(
@@ -617,10 +629,96 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
     for agent in ("ipblr", "bdqn", "noisynet"):
         assert f"- **{agent}, the draw held for an episode: " in text
     assert "- **The largest size that any agent solves on at least half its" in text
+    assert "## The positive control: bootdqn, with the mapping per seed" in text
+    for row in ("| bootdqn | 10 | 2 |", "| bootdqn | 14 | 2 |", "| ipblr | 14 | 2 |"):
+        assert row in text.split("## The positive control")[1]
+    assert "- **The positive control, bootdqn (run at N = 10, 14): " in text
+    assert "| bootdqn | prior_scale=1: " in text  # its tuning row
     for what in ("ipblr's adaptive beta", "The adaptive beta with the zero prior"):
         assert (
             f"- {what} (median over seeds) reaches its cap beta_max = 1e+08: " in text
         )
+
+
+from experiments.deepsea import control as deepsea_control  # noqa: E402
+
+
+def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
+    deepsea_root,
+):
+    tuning = {
+        c.name: set(c.words) for c in deepsea_settings.cells("tuning", deepsea_root)
+    }
+    assert list(tuning) == [f"N10-{a}" for a in (*deepsea_settings.AGENTS, "bootdqn")]
+    assert {"prior_scale=[1,3,5,10]", "mapping=seed", "agent=bootdqn"} <= tuning[
+        "N10-bootdqn"
+    ]
+    assert all("mapping=shared" in w for n, w in tuning.items() if n != "N10-bootdqn")
+    control = {c.name: c.words for c in deepsea_settings.cells("control", deepsea_root)}
+    sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
+    assert list(control) == [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)] + [
+        f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")
+    ]
+    for name, words in control.items():
+        size = int(name[1:].split("-")[0])
+        assert "mapping=seed" in words and "seed=10000" in words
+        assert f"seeds={10 if size < 30 else 5}" in words
+        if not name.endswith("bootdqn"):  # the paper agents' cells, remapped
+            assert set(words) - {"mapping=seed"} == set(sizes[name]) - {
+                "mapping=shared"
+            }
+    # the tuned prior_scale: the fixture's lowest mean learning time
+    best = deepsea_settings.tuned(deepsea_root, "bootdqn")
+    assert set(best) == {"prior_scale"}
+    assert f"prior_scale={best['prior_scale']:g}" in control["N10-bootdqn"]
+
+
+def test_deepsea_control_extends_bootdqn_at_large_sizes(deepsea_root, capsys):
+    words = ["control", f"root={deepsea_root}", "extend=true", "dry_run=true"]
+    assert deepsea.main(words) == 0
+    names = [
+        line.split("out=")[-1].rsplit("/", 1)[-1]
+        for line in capsys.readouterr().out.splitlines()
+    ]
+    assert names == [f"N{n}-bootdqn-more" for n in (30, 40, 50)]
+
+
+def cell_of(times, budget=10_000):
+    return {"times": list(times), "budget": budget}
+
+
+def test_control_growth_fits_a_power_and_an_exponential():
+    power = {("bootdqn", n): cell_of([3 * n**2] * 4) for n in (10, 14, 20, 30)}
+    fit = deepsea_control.growth(power)
+    assert fit["sizes"] == [10, 14, 20, 30]
+    assert fit["polynomial"]["slope"] == pytest.approx(2.0, rel=1e-9)
+    assert fit["polynomial"]["rss"] < 1e-12 < fit["exponential"]["rss"]
+    expo = {("bootdqn", n): cell_of([5 * 1.2**n] * 3) for n in (10, 14, 20)}
+    fit = deepsea_control.growth(expo)
+    assert np.exp(fit["exponential"]["slope"]) == pytest.approx(1.2, rel=1e-9)
+    assert fit["exponential"]["rss"] < 1e-12 < fit["polynomial"]["rss"]
+    # a size that half its seeds did not solve is left out; 2 sizes fit nothing
+    few = {**expo, ("bootdqn", 20): cell_of([None, None, 40])}
+    assert deepsea_control.growth(few) is None
+
+
+def test_control_verdict_says_whether_the_harness_can_be_passed():
+    found = {("ipblr", 10): cell_of([50, 60]), ("ipblr", 14): cell_of([None, None])}
+    passing = {
+        ("bootdqn", 10): cell_of([30, 40]),
+        ("bootdqn", 20): cell_of([200, None]),
+        ("dqn", 10): cell_of([None, 90]),
+    }
+    text = "\n".join(deepsea_control.control_lines(passing, found))
+    assert "the largest size it solves on at least half its seeds is N = 20" in text
+    assert "of every other agent, N = 10" in text
+    assert "The harness can be passed" in text
+    assert "fewer than 3 sizes" in text
+    failing = {("bootdqn", 10): cell_of([30, 40]), ("bootdqn", 14): cell_of([None] * 2)}
+    text = "\n".join(deepsea_control.control_lines(failing, found))
+    assert "not been shown passable" in text
+    assert "| 10 | dqn | " in "\n".join(deepsea_control.control_lines(passing, found))
+    assert deepsea_control.control_lines({}, found)[-1].endswith("not run yet.")
 
 
 def test_deepsea_reach_is_the_largest_size_half_the_seeds_solve():
@@ -788,7 +886,7 @@ def test_the_commands_defaults_are_the_tuning_folders_choices():
     root = ROOT / "results" / "paper"
     table = {
         envs.resolve_env_id(env): {
-            agent: settings.tuned(root, env, agent) for agent in suite.TUNING_GRID
+            agent: settings.tuned(root, env, agent) for agent in suite.PAPER_AGENTS
         }
         for env in settings.ENVS
     }

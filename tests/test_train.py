@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import xla_flags
 
 from ipblr_jax import agents
 from ipblr_jax.config import AGENTS, HParams, StaticConfig
@@ -203,7 +204,7 @@ static = StaticConfig(**json.loads({json.dumps(json.dumps(static.__dict__))}))
 run = Run(RunSpec(static, (HParams(),), seeds=2, steps=320, eval_every=10**9))
 np.savez({str(tmp_path / "two.npz")!r}, **run.run())
 """
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = {**os.environ, "XLA_FLAGS": xla_flags(2)}
     subprocess.run(
         [sys.executable, "-c", script], check=True, env=env, cwd=ROOT, timeout=300
     )

@@ -5,6 +5,7 @@
     python -m experiments.deepsea sizes extend=true  # the next 5 seeds at N >= 30
     python -m experiments.deepsea prior      # N in {10, 14, 20}: each beta rule with the other prior
     python -m experiments.deepsea draw       # N in {10, 14, 20}: the draw held for an episode
+    python -m experiments.deepsea control    # bootdqn at every size, dqn and ipblr at N <= 20, mapping per seed
     python -m experiments.deepsea report     # REPORT.md, deepsea.png, deepsea_posterior.png
 
 The figures are run on the shared figure layer (:mod:`experiments.suite`), like
@@ -13,6 +14,7 @@ skipped, interrupted ones resumed; ``cells=[N10-*]`` narrows).
 
 * :mod:`~experiments.deepsea.settings`: the protocol, the figures and their cells;
 * :mod:`~experiments.deepsea.measures`: learning times, diagnostics, comparisons;
+* :mod:`~experiments.deepsea.control`: the positive control (bootdqn) and its verdict;
 * :mod:`~experiments.deepsea.figures` and :mod:`~experiments.deepsea.report`:
   ``results/deepsea/REPORT.md`` and its two figures.
 """

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.deepsea.settings import AGENTS, EPISODES, PRIOR_SIZES, SIZES
+from experiments.deepsea.settings import (
+    AGENTS,
+    CONTROL,
+    CONTROL_PAIRED,
+    EPISODES,
+    PRIOR_SIZES,
+    SIZES,
+)
 from ipblr_jax.history import BAD_FRACTION
 
 
@@ -22,25 +29,32 @@ def plot(make, path: Path, *args) -> None:
     plt.close(fig)
 
 
-def figure(found):
+def figure(found, control=None):
     """Learning time against N (log y), per agent: median and 25-75% band over seeds,
-    unsolved seeds at the budget, with the 2^N line of dithering exploration."""
+    unsolved seeds at the budget, with the 2^N line of dithering exploration;
+    ``control`` (:func:`experiments.deepsea.control.control`): its cells too, dashed
+    (the mapping per seed)."""
     from matplotlib import pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for agent in AGENTS:
-        sizes = sorted(s for a, s in found if a == agent)
+    lines = [(agent, agent, found, "-") for agent in AGENTS]
+    lines += [
+        (agent, f"{agent} (mapping per seed)", control or {}, "--")
+        for agent in (CONTROL, *CONTROL_PAIRED)
+    ]
+    for agent, label, cells, style in lines:
+        sizes = sorted(s for a, s in cells if a == agent)
         if not sizes:
             continue
         scored = [
             [
-                found[(agent, s)]["budget"] if t is None else t
-                for t in found[(agent, s)]["times"]
+                cells[(agent, s)]["budget"] if t is None else t
+                for t in cells[(agent, s)]["times"]
             ]
             for s in sizes
         ]
         median = [np.median(v) for v in scored]
-        (line,) = ax.plot(sizes, median, marker="o", label=agent)
+        (line,) = ax.plot(sizes, median, style, marker="o", label=label)
         ax.fill_between(
             sizes,
             [np.percentile(v, 25) for v in scored],

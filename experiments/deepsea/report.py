@@ -9,6 +9,7 @@ import numpy as np
 
 from experiments import folder, records
 from experiments.deepsea import figures
+from experiments.deepsea.control import control, control_lines, control_section
 from experiments.deepsea.measures import (
     agent_comparison,
     cap_step,
@@ -25,6 +26,7 @@ from experiments.deepsea.measures import (
 )
 from experiments.deepsea.settings import (
     AGENTS,
+    CONTROL,
     DRAW_AGENTS,
     DRAW_SIZES,
     EPISODES,
@@ -49,14 +51,17 @@ def write_report(root: Path) -> Path:
     found = results(root)
     cells = factorial(root)
     held = draws(root)
-    figures.plot(figures.figure, root / "deepsea.png", found)
+    ctl = control(root)
+    figures.plot(figures.figure, root / "deepsea.png", found, ctl)
     figures.plot(figures.posterior_figure, root / "deepsea_posterior.png", found, cells)
     lines = intro_lines(root, found, cells, held)
+    lines[lines.index(VERDICT) : lines.index(VERDICT)] = [*control_section(ctl), ""]
     lines += reach_lines(found)
     lines += posterior_lines(found)
     lines += cap_lines(found, cells)
     lines += comparison_lines(found, cells)
     lines += draw_lines(held)
+    lines += control_lines(ctl, found)
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:
         lines += ["", f"Not finished yet: {', '.join(missing)}."]
@@ -319,7 +324,7 @@ def tuning_table(root: Path) -> list[str]:
         "| agent | configurations (mean learning time over 3 tuning seeds) | chosen |",
         "|---|---|---|",
     ]
-    for agent in AGENTS:
+    for agent in (*AGENTS, CONTROL):
         out = root / "tuning" / f"N{TUNING_SIZE}-{agent}"
         try:
             points = seed_learning_times(out)

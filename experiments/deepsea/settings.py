@@ -17,12 +17,18 @@ from pathlib import Path
 import numpy as np
 
 from experiments import folder, records
-from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
+from experiments.suite import PAPER_AGENTS, TUNING_GRID, Cell, make_cell, point_values
 from ipblr_jax.history import learning_time
 
 ROOT = Path("results") / "deepsea"
-FIGURES = ("tuning", "sizes", "prior", "draw")
-AGENTS = tuple(TUNING_GRID)
+FIGURES = ("tuning", "sizes", "prior", "draw", "control")
+AGENTS = PAPER_AGENTS  # the sizes figure's agents
+# The control figure: bootdqn (Bootstrapped DQN with randomized prior functions,
+# bsuite's reference agent for deep_sea) at every size, and the paper agents it is
+# read against at CONTROL_PAIR_SIZES, all with bsuite's action mapping per seed.
+CONTROL = "bootdqn"
+CONTROL_PAIRED = ("dqn", "ipblr")
+CONTROL_PAIR_SIZES = (10, 14, 20)
 SIZES = (10, 14, 20, 30, 40, 50)
 TUNING_SIZE = 10
 EPISODES = 10_000
@@ -33,6 +39,7 @@ PROTOCOL = {
     "sizes": {"seeds": 10, "seed": 10000},
     "prior": {"seeds": 10, "seed": 10000},
     "draw": {"seeds": 10, "seed": 10000},
+    "control": {"seeds": 10, "seed": 10000},
 }
 # The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
 # 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;
@@ -64,16 +71,19 @@ DRAW_SIZES = (10, 14, 20)
 DRAW_AGENTS = ("ipblr", "bdqn", "noisynet")
 
 
-# The action mapping of these figures' cells: gymnax's one mapping from key(0), shared
-# by every seed, as all of them ran before a mapping per seed (bsuite's) existed and
-# became the DeepSea default; their folders' config.json has no mapping and reads so.
+# The action mapping of the paper agents' tuning, sizes, prior and draw cells:
+# gymnax's one mapping from key(0), shared by every seed, as all of them ran before a
+# mapping per seed (bsuite's) existed and became the DeepSea default; their folders'
+# config.json has no mapping and reads so. The control figure and bootdqn's tuning
+# draw bsuite's mapping per seed (CONTROL_MAPPING).
 MAPPING = "shared"
+CONTROL_MAPPING = "seed"
 
 
-def common_words(figure: str) -> dict:
+def common_words(figure: str, mapping: str = MAPPING) -> dict:
     return {
         **PROTOCOL[figure],
-        "mapping": MAPPING,
+        "mapping": mapping,
         "episodes": EPISODES,
         "solve_return": SOLVE_RETURN,
         "buffer_size": BUFFER_SIZE,
@@ -138,12 +148,14 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
                 f"N{TUNING_SIZE}-{agent}",
                 "DeepSea",
                 agent,
-                common,
+                common_words(figure, CONTROL_MAPPING if agent == CONTROL else MAPPING),
                 size=TUNING_SIZE,
-                **grid,
+                **TUNING_GRID[agent],
             )
-            for agent, grid in TUNING_GRID.items()
+            for agent in (*AGENTS, CONTROL)
         ]
+    if figure == "control":
+        return control_cells(root)
     best = {agent: tuned(root, agent) for agent in AGENTS}
     if figure == "draw":
         return [
@@ -190,14 +202,46 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
     ]
 
 
+def control_cells(root: Path) -> list[Cell]:
+    """bootdqn at every size (5 seeds first at N >= LARGE_SIZE, as the sizes figure),
+    then dqn and ipblr at CONTROL_PAIR_SIZES, all with the mapping per seed, each
+    with its tuned values from N = 10."""
+    common = common_words("control", CONTROL_MAPPING)
+    best = {agent: tuned(root, agent) for agent in (CONTROL, *CONTROL_PAIRED)}
+    return [
+        make_cell(
+            "control",
+            f"N{size}-{CONTROL}",
+            "DeepSea",
+            CONTROL,
+            {**common, **({"seeds": LARGE_SEEDS} if size >= LARGE_SIZE else {})},
+            size=size,
+            **best[CONTROL],
+        )
+        for size in SIZES
+    ] + [
+        make_cell(
+            "control",
+            f"N{size}-{agent}",
+            "DeepSea",
+            agent,
+            common,
+            size=size,
+            **best[agent],
+        )
+        for size in CONTROL_PAIR_SIZES
+        for agent in CONTROL_PAIRED
+    ]
+
+
 def short_of_seeds(root: Path) -> set[tuple[str, str]]:
-    """The sizes cells run at fewer seeds than the protocol's 10 (N >= 30): those
-    whose ``<cell>-more`` folder ``sizes extend=true`` runs (a finished one is
-    skipped)."""
+    """The sizes and control cells run at fewer seeds than the protocol's 10
+    (N >= 30): those whose ``<cell>-more`` folder ``<figure> extend=true`` runs (a
+    finished one is skipped)."""
     del root
     return {
         ("sizes", f"N{size}-{agent}")
         for size in SIZES
         for agent in AGENTS
         if size >= LARGE_SIZE
-    }
+    } | {("control", f"N{size}-{CONTROL}") for size in SIZES if size >= LARGE_SIZE}

@@ -22,7 +22,7 @@ import numpy as np
 from experiments import folder, records
 from experiments.paper import settings
 from experiments.report import diverged_steps
-from experiments.suite import EXTENSION, TUNING_GRID
+from experiments.suite import EXTENSION, PAPER_AGENTS
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 MEASURES = ("final_return", "jumpstart", "auc", "degradation", "steps")
@@ -191,7 +191,7 @@ def series_of(
     }
     for env in envs:
         try:
-            best = {agent: settings.tuned(root, env, agent) for agent in TUNING_GRID}
+            best = {agent: settings.tuned(root, env, agent) for agent in PAPER_AGENTS}
         except ValueError:
             continue
         fig2 = fig2_series(env, best)

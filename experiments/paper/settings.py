@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from experiments import folder, records
-from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
+from experiments.suite import PAPER_AGENTS, TUNING_GRID, Cell, make_cell, point_values
 
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
 ENVS = ("Acrobot", "CartPole", "MountainCar")
@@ -75,14 +75,21 @@ def cells(
     chosen_envs = figure_envs(figure, envs)
     if figure == "tuning":
         return [
-            make_cell(figure, f"{env}-{agent}", env, agent, PROTOCOL["tuning"], **grid)
+            make_cell(
+                figure,
+                f"{env}-{agent}",
+                env,
+                agent,
+                PROTOCOL["tuning"],
+                **TUNING_GRID[agent],
+            )
             for env in chosen_envs
-            for agent, grid in TUNING_GRID.items()
+            for agent in PAPER_AGENTS
         ]
     protocol = PROTOCOL["fig3" if figure == "fig3" else "report"]
     out = []
     for env in chosen_envs:
-        best = {agent: tuned(root, env, agent) for agent in TUNING_GRID}
+        best = {agent: tuned(root, env, agent) for agent in PAPER_AGENTS}
         out += FIGURE_CELLS[figure](env, best, protocol, blr_size)
     return out
 

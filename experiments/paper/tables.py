@@ -12,7 +12,7 @@ from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.verdicts import NOT_IN_PAPER
 from experiments.report import interval
-from experiments.suite import EXTENSION, TUNING_GRID
+from experiments.suite import EXTENSION, PAPER_AGENTS
 
 
 def interval_text(values: np.ndarray) -> str:
@@ -111,7 +111,7 @@ def tuning_table(root: Path) -> list[str]:
         "|---|---|---|---|",
     ]
     for env in settings.ENVS:
-        for agent in TUNING_GRID:
+        for agent in PAPER_AGENTS:
             out = root / "tuning" / f"{env}-{agent}"
             try:
                 summary = records.read_json(out / folder.SUMMARY)
