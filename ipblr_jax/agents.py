@@ -21,150 +21,23 @@ Dimension letters: ``N`` batch, ``A`` actions, ``K`` ensemble members.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
 
 import chex
 import jax
 import jax.numpy as jnp
-import optax
-from flax import linen as nn
 
 from ipblr_jax import blr, blr_posterior, envs
+from ipblr_jax.agent_base import (  # noqa: F401  (the family's shared types, here too)
+    Agent,
+    AgentState,
+    Batch,
+    HeadMetrics,
+    PyTree,
+    optimizer,
+)
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.networks import NoisyQNetwork, QNetwork, Torso, obs_batch_shape
 from ipblr_jax.targets import td_targets
-
-PyTree = Any
-
-
-class Batch(NamedTuple):
-    """Transitions ``(s_t, a_t, r_t, s_{t+1}, terminated)``; ``[N, ...]`` fields.
-
-    ``mask``: ``[N, K]`` bool, which members learn from each row (bootdqn with
-    ``mask_prob < 1``); None (no leaf) otherwise.
-    """
-
-    obs: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    next_obs: jax.Array
-    terminated: jax.Array
-    mask: jax.Array | None = None
-
-
-class AgentState(NamedTuple):
-    """What an agent acts with: the trained agent a run folder keeps.
-
-    Attributes:
-        params: the online network's (or torso's) flax params.
-        target_params: the target network's, ``theta^-``.
-        posterior: the BLR head, ``[A, D]`` means and ``[A, D, D]`` covariances (the
-            prior ``N(0, sigma^2 I)`` for agents without a BLR head, never used).
-        beta: ``[]`` noise precision, warm-started across BLR updates.
-        prior_params: bootdqn: the frozen prior networks' params, ``[K, ...]``, their
-            output layer scaled by ``prior_scale`` at init; None (no leaf, so the
-            other agents' checkpoint layout is unchanged) for the other agents. Kept
-            apart from ``params``, so Adam never sees them.
-    """
-
-    params: PyTree
-    target_params: PyTree
-    posterior: blr.BLRPosterior
-    beta: jax.Array
-    prior_params: PyTree = None
-
-
-class HeadMetrics(NamedTuple):
-    """One BLR update's diagnostics (NaN for agents without a BLR head)."""
-
-    beta: jax.Array
-    mse_prior: jax.Array  # ||y - Phi m_p||^2 / M
-    mse_first: jax.Array  # after the first posterior update (at the warm-start beta)
-    mse_last: jax.Array  # after the last iteration (at the returned beta)
-    trace: jax.Array  # Tr(Phi S' Phi^T), pooled over actions
-    kl_posterior_prior: jax.Array  # summed over actions
-    kl_predictive: jax.Array  # mean over the M rows
-    failed: jax.Array  # 1 where a non-finite result was rejected
-
-
-def optimizer(learning_rate: jax.Array | float = 0.0) -> optax.GradientTransformation:
-    """Adam with its learning rate in its state (``optax.inject_hyperparams``).
-
-    ``init`` stores the rate given here and ``update`` reads it from the state, so the
-    rate is traced and vmapped, and one optimizer updates every sweep point.
-    """
-    return optax.inject_hyperparams(optax.adam)(learning_rate=learning_rate)
-
-
-@dataclasses.dataclass(frozen=True)
-class Agent:
-    """The shared part of the family: the module, ``A`` and the static options.
-
-    Subclasses give the Q-values and the exploration; the TD loss, the greedy policy
-    and the initial state are common.
-    """
-
-    static: StaticConfig
-    module: nn.Module
-    num_actions: int
-
-    def init(self, key: jax.Array, obs_dim: int, hp: HParams) -> AgentState:
-        """A fresh agent: new network params, the prior head, the initial beta."""
-        params = self.module.init(key, jnp.zeros((obs_dim,)))
-        return AgentState(
-            params=params,
-            target_params=params,
-            posterior=self.initial_posterior(hp.sigma),
-            beta=jnp.asarray(hp.beta, jnp.float32),
-        )
-
-    def init_optimizer(self, params: PyTree, hp: HParams) -> PyTree:
-        """Adam's state, holding the (traced) learning rate ``hp.lr``."""
-        return optimizer(hp.lr).init(params)
-
-    def initial_posterior(self, sigma) -> blr.BLRPosterior:
-        """The prior ``N(0, sigma^2 I)`` per action, before any BLR update."""
-        dim = self.static.feature_dim
-        shape = (self.num_actions, dim)
-        eye = jnp.broadcast_to(jnp.eye(dim), shape + (dim,))
-        stddev = jnp.full(shape, sigma, jnp.float32)
-        return blr.BLRPosterior(
-            mean=jnp.zeros(shape), cov=eye * sigma**2, eigvecs=eye, stddev=stddev
-        )
-
-    def q_values(self, params, posterior, obs, key=None) -> jax.Array:
-        """``[..., A]`` Q-values; ``key`` draws NoisyNet's noise (``None``: noise-free)."""
-        raise NotImplementedError
-
-    def greedy_q(self, state: AgentState, obs: jax.Array) -> jax.Array:
-        """Greedy values ``[..., A]``: the posterior mean head, or the noise-free net."""
-        return self.q_values(state.params, state.posterior, obs)
-
-    def act(self, state: AgentState, hp: HParams, step, key, obs) -> jax.Array:
-        """The exploration policy's action ``[]`` for one observation ``[obs]``."""
-        raise NotImplementedError
-
-    def td_loss(self, params, state: AgentState, hp: HParams, batch: Batch, key):
-        """Mean squared TD error (Algorithm 1 line 12, eq 4) of ``params`` on ``batch``.
-
-        The BLR head is held at the posterior mean; targets use ``theta^-``.
-        """
-        key_online, key_target = jax.random.split(key)
-        q_all = self.q_values(params, state.posterior, batch.obs, key_online)
-        q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
-        next_q = self.q_values(
-            state.target_params, state.posterior, batch.next_obs, key_target
-        )
-        target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
-        return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
-
-    def head_update(
-        self, state: AgentState, hp: HParams, batch: Batch, valid=None
-    ) -> tuple[AgentState, HeadMetrics]:
-        """The BLR head update (Algorithm 1 line 16); a no-op without a BLR head."""
-        del hp, batch, valid
-        nan = jnp.full((), jnp.nan, jnp.float32)
-        return state, HeadMetrics(*([nan] * 7), jnp.zeros((), jnp.int32))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,16 +54,42 @@ class BLRAgent(Agent):
         w = blr_posterior.thompson_sample(key, state.posterior)
         return jnp.argmax(w @ self.module.apply(state.params, obs)).astype(jnp.int32)
 
-    def head_update(self, state, hp, batch, valid=None):
+    def init(self, key: jax.Array, obs_dim: int, hp: HParams) -> AgentState:
+        state = super().init(key, obs_dim, hp)
+        if self.static.targets != "draw":
+            return state
+        return state._replace(target_draw=jnp.zeros_like(state.posterior.mean))
+
+    def td_loss(self, params, state, hp, batch, key):
+        """Algorithm 1's TD loss; with ``targets=draw`` its targets bootstrap from the
+        head drawn at the last refit (``state.target_draw``), not the mean."""
+        if self.static.targets != "draw":
+            return super().td_loss(params, state, hp, batch, key)
+        q_all = self.q_values(params, state.posterior, batch.obs)
+        q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
+        next_q = self.module.apply(state.target_params, batch.next_obs)
+        next_q = next_q @ state.target_draw.T
+        target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
+        return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
+
+    def head_update(self, state, hp, batch, valid=None, key=None):
         """Refit the head on a fresh training set ``batch`` (``[M, ...]``).
 
-        ``valid [M]`` (bool, optional) leaves rows out of the fit. Targets are recomputed with the current mean and the target features, features
-        with the current torso. A non-finite result keeps the previous posterior and
-        beta and is counted in ``failed``.
+        ``valid [M]`` (bool, optional) leaves rows out of the fit. Targets are
+        recomputed with the target features and the current head: its mean, or with
+        ``targets=draw|draw-head`` one draw ``w~`` of it from ``key`` (one per refit,
+        for every row: a draw per row would average out in the regression, where
+        one draw makes the targets one sampled value function); features with the
+        current torso. A non-finite result keeps the previous posterior and beta and
+        is counted in ``failed``.
         """
         static, posterior = self.static, state.posterior
         phi = self.module.apply(state.params, batch.obs)  # [M, D]
-        next_q = self.q_values(state.target_params, posterior, batch.next_obs)
+        if static.targets == "mean":
+            next_q = self.q_values(state.target_params, posterior, batch.next_obs)
+        else:
+            drawn = blr_posterior.thompson_sample(key, posterior)  # [A, D]
+            next_q = self.module.apply(state.target_params, batch.next_obs) @ drawn.T
         y = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)  # [M]
         mask = jax.nn.one_hot(batch.action, self.num_actions, dtype=phi.dtype).T
         if valid is not None:
@@ -214,14 +113,20 @@ class BLRAgent(Agent):
             mask=mask,
             beta_min=static.beta_min,
             beta_max=static.beta_max,
+            beta_prior_nu=hp.beta_prior_nu if adaptive else 0.0,
+            beta_prior_s0=hp.beta_prior_s0,
         )
         kl_rows = blr_posterior.kl_predictive(
             phi_a, new_posterior, prior_mean, hp.sigma, new_beta
         )
         leaves = (new_beta, *new_posterior)
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
+        bound = blr.BetaPrior.make(
+            hp.beta_prior_nu if adaptive else 0.0, hp.beta_prior_s0, new_beta.dtype
+        ).bound(jnp.sum(mask))
         metrics = HeadMetrics(
             beta=new_beta,
+            beta_bound=bound,
             mse_prior=history.prior_mse,
             mse_first=history.mse[0],
             mse_last=history.mse[-1],
@@ -237,6 +142,8 @@ class BLRAgent(Agent):
             posterior=jax.tree.map(keep, new_posterior, posterior),
             beta=keep(new_beta, state.beta),
         )
+        if static.targets == "draw":
+            state = state._replace(target_draw=keep(drawn, state.target_draw))
         return state, metrics
 
 

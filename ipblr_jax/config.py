@@ -25,6 +25,7 @@ PRIORS = ("informative", "zero")
 BETA_RULES = ("fixed", "paper", "mackay")
 DRAWS = ("step", "episode")
 MAPPINGS = ("seed", "shared")
+TARGETS = ("mean", "draw", "draw-head")
 
 # What the agent name means for the BLR head (DESIGN.md section 1, the table).
 AGENT_HEAD = {"ipblr": ("informative", "paper"), "bdqn": ("zero", "fixed")}
@@ -43,6 +44,11 @@ class HParams(NamedTuple):
         eps_decay_steps: dqn: env steps of the linear epsilon decay.
         prior_scale: bootdqn: the scale of each member's frozen random prior network,
             >= 0 (Osband et al., 2018; bsuite: 5).
+        beta_prior_nu: the adaptive beta rules: the hyperprior's pseudo-rows nu >= 0,
+            beta ~ Gamma(nu / 2, rate nu s0^2 / 2); 0: none (Algorithm 2 as the
+            paper has it).
+        beta_prior_s0: the hyperprior's noise standard deviation s0 > 0; beta stays
+            below about (M + nu - 2) / (nu s0^2) however well the data fit.
     """
 
     lr: jax.Array | float = 3e-4
@@ -53,19 +59,22 @@ class HParams(NamedTuple):
     eps_end: jax.Array | float = 0.01
     eps_decay_steps: jax.Array | float = 5_000.0
     prior_scale: jax.Array | float = 5.0
+    beta_prior_nu: jax.Array | float = 0.0
+    beta_prior_s0: jax.Array | float = 1.0
 
     def as_arrays(self) -> HParams:
         return HParams(*(jnp.asarray(v, jnp.float32) for v in self))
 
     def validate(self) -> None:
         """``ValueError`` for impossible plain values (traced values are not read)."""
-        unit = {"gamma", "eps_start", "eps_end"}  # in [0, 1]; prior_scale >= 0
+        unit = {"gamma", "eps_start", "eps_end"}  # in [0, 1]
+        nonnegative = {"prior_scale", "beta_prior_nu"}
         for name, value in self._asdict().items():
             if not isinstance(value, (int, float)):
                 continue
             if name in unit:
                 ok, allowed = 0 <= value <= 1, "in [0, 1]"
-            elif name == "prior_scale":
+            elif name in nonnegative:
                 ok, allowed = value >= 0, ">= 0"
             else:
                 ok, allowed = value > 0, "> 0"
@@ -121,6 +130,12 @@ class StaticConfig:
             evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
             key(0), for every seed and run: the results committed before this field);
             null: seed. Only for DeepSea.
+        targets: ipblr, bdqn: which head the TD targets bootstrap from. mean (the
+            posterior mean, for the head's refit and the torso's TD loss: Algorithm
+            1); draw (one posterior draw of the head per refit, taken before it: the
+            refit's targets r + gamma max_a w~_a^T phi^-(s') and the torso's TD
+            targets until the next refit use it); draw-head (the refit's targets
+            from the draw, the torso's from the mean). Only mean for the others.
     """
 
     env_id: str = "CartPole-v1"
@@ -147,6 +162,7 @@ class StaticConfig:
     ensemble_size: int = 20
     mask_prob: float = 1.0
     mapping: str | None = None
+    targets: str = "mean"
 
     def __post_init__(self) -> None:
         resolve = _setter(self)
@@ -155,7 +171,12 @@ class StaticConfig:
         if self.max_steps_in_episode is None:
             limit = envs.default_max_steps(self.env_id, self.size)
             resolve("max_steps_in_episode", limit)
-        choices = {"agent": AGENTS, "activation": tuple(ACTIVATIONS), "draw": DRAWS}
+        choices = {
+            "agent": AGENTS,
+            "activation": tuple(ACTIVATIONS),
+            "draw": DRAWS,
+            "targets": TARGETS,
+        }
         if self.agent in AGENT_HEAD:
             prior, rule = AGENT_HEAD[self.agent]
             resolve("prior", self.prior or prior)
@@ -235,6 +256,11 @@ class StaticConfig:
             raise ValueError(
                 "draw=step is not offered for bootdqn: it holds one ensemble member "
                 "for each episode (draw=episode)"
+            )
+        if self.targets != "mean" and not self.is_blr:
+            raise ValueError(
+                f"targets={self.targets} draws the BLR head (ipblr, bdqn); agent "
+                f"{self.agent} has none: only targets=mean"
             )
         if self.noisy_sigma_0 <= 0:
             raise ValueError(f"noisy_sigma_0 must be > 0, got {self.noisy_sigma_0!r}")

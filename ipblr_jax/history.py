@@ -144,7 +144,9 @@ class History:
         history.eval_step = [int(v) for v in data["eval_step"]]
         if data["loss"].shape[1]:
             history.loss = [data["loss"]]
-            history.head = {name: [data[name]] for name in head_names}
+            # A checkpoint saved before a metric existed: NaN for its blocks so far.
+            missing = np.full(data["loss"].shape, np.nan, np.float32)
+            history.head = {name: [data.get(name, missing)] for name in head_names}
         history.eval_return = list(np.moveaxis(data["eval_return"], 1, 0))
         return history
 

@@ -233,11 +233,16 @@ def blr_step(
     if not static.is_blr:  # no head to refit, no training set to sample
         return state, setup.agent.head_update(state.agent, hp, None)[1]
     key, key_sample = jax.random.split(state.key)
+    key_draw = None
+    if static.targets != "mean":  # targets=mean keeps its key stream bit for bit
+        key_sample, key_draw = jax.random.split(key_sample)
     filled = jnp.minimum(state.step, static.buffer_size)
     batch, valid = _sample_training_set(
         state.buffer, filled, key_sample, static.blr_size
     )
-    agent_state, metrics = setup.agent.head_update(state.agent, hp, batch, valid)
+    agent_state, metrics = setup.agent.head_update(
+        state.agent, hp, batch, valid, key_draw
+    )
     state = state._replace(
         agent=agent_state,
         key=key,

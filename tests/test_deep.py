@@ -1,0 +1,255 @@
+"""The two deep-exploration options of the BLR head: targets from a posterior draw
+(``targets=draw|draw-head``) and the hyperprior on beta (``beta_prior_nu``), at the
+agent's head update, against closed forms worked out in float64."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import linen as nn
+
+from ipblr_jax import blr
+from ipblr_jax.agents import AgentState, Batch, BLRAgent
+from ipblr_jax.config import HParams, StaticConfig
+
+GAMMA, SIGMA, BETA, ROWS = 0.9, 10.0, 1e4, 50  # beta n sigma^2 = 5e7: a tight fit
+
+
+class Identity(nn.Module):
+    """Features = observations: the head's regression on one-hot states, alone."""
+
+    @nn.compact
+    def __call__(self, obs):
+        return obs
+
+
+def head_agent(agent: str, num_states: int, num_actions: int, **changes) -> BLRAgent:
+    static = StaticConfig(
+        env_id="Probe-TwoStep", agent=agent, feature_dim=num_states, **changes
+    )
+    return BLRAgent(static, Identity(), num_actions)
+
+
+def posterior(mean, stddev) -> blr.BLRPosterior:
+    """``N(mean, diag(stddev^2))`` per action (``[A, D]`` each)."""
+    mean, stddev = jnp.asarray(mean, jnp.float32), jnp.asarray(stddev, jnp.float32)
+    eye = jnp.broadcast_to(jnp.eye(mean.shape[-1]), mean.shape + mean.shape[-1:])
+    return blr.BLRPosterior(mean, eye * stddev[..., None] ** 2, eye, stddev)
+
+
+def chain_batch(num_states: int, num_actions: int) -> Batch:
+    """``ROWS`` rows per (state, action) of a chain: state s -> s + 1, reward 1 on
+    leaving the last state, which terminates."""
+    states = np.repeat(np.arange(num_states), ROWS * num_actions)
+    actions = np.tile(np.repeat(np.arange(num_actions), ROWS), num_states)
+    eye = np.eye(num_states + 1, num_states, dtype=np.float32)
+    last = states == num_states - 1
+    return Batch(
+        obs=jnp.asarray(eye[states]),
+        action=jnp.asarray(actions, jnp.int32),
+        reward=jnp.asarray(last, jnp.float32),
+        next_obs=jnp.asarray(eye[states + 1]),
+        terminated=jnp.asarray(last),
+    )
+
+
+def refits(agent, state, batch, keys, hp=None):
+    """The head update at each key: ``(states, metrics)`` stacked over keys."""
+    hp = hp or HParams(gamma=GAMMA, sigma=SIGMA, beta=BETA)
+    update = jax.jit(jax.vmap(lambda k: agent.head_update(state, hp, batch, None, k)))
+    return update(keys)
+
+
+def shrink(n: int, sigma: float = SIGMA, beta: float = BETA) -> float:
+    """One-hot features, n equal targets: the refit mean is c y + (1 - c) m_p."""
+    return beta * n * sigma**2 / (1 + beta * n * sigma**2)
+
+
+def test_draw_targets_carry_the_downstream_spread_up_the_chain():
+    """A chain s0 -> s1 -> s2 -> end (one action, the zero prior, beta fixed). With
+    the mean's targets each refit is the same; with one draw per refit the value of
+    s0 is c gamma w~(s1) exactly, so its spread over refits is c gamma times s1's
+    posterior spread, and grows with it."""
+    keys = jax.random.split(jax.random.key(3), 400)
+    batch = chain_batch(3, 1)
+    spreads = []
+    for tau in (0.1, 0.5, 2.0):  # s1's posterior standard deviation
+        belief = posterior([[0.5, 0.8, 1.0]], [[0.1, tau, 0.1]])
+        for targets in ("mean", "draw"):
+            agent = head_agent("bdqn", 3, 1, targets=targets)
+            state = AgentState({}, {}, belief, jnp.float32(BETA))
+            if targets == "draw":
+                state = state._replace(target_draw=jnp.zeros((1, 3)))
+            new, _ = refits(agent, state, batch, keys)
+            upstream = np.asarray(new.posterior.mean[:, 0, 0], np.float64)
+            if targets == "mean":
+                assert np.ptp(upstream) == 0  # the same refit at every key
+                np.testing.assert_allclose(
+                    upstream, shrink(ROWS) * GAMMA * 0.8, rtol=1e-6
+                )
+                continue
+            drawn = np.asarray(new.target_draw[:, 0, 1], np.float64)  # w~(s1)
+            np.testing.assert_allclose(
+                upstream, shrink(ROWS) * GAMMA * drawn, rtol=1e-5, atol=1e-6
+            )
+            spreads.append(np.std(upstream))
+            # the draws are the posterior's: mean 0.8 and spread tau (400 draws)
+            assert abs(np.mean(drawn) - 0.8) < 4 * tau / math.sqrt(400)
+            assert abs(np.std(drawn) / tau - 1) < 0.15
+    ratios = np.array(spreads) / (np.array([0.1, 0.5, 2.0]) * GAMMA * shrink(ROWS))
+    np.testing.assert_allclose(ratios, 1.0, atol=0.15)
+    assert spreads[0] < spreads[1] < spreads[2]
+
+
+def test_probe_two_step_fixed_point_is_the_means_in_expectation():
+    """Probe-TwoStep at the mean's fixed point Q(s0) = gamma, Q(s1) = 1 (both actions,
+    the informative prior there, beta fixed). The mean's targets refit to it
+    exactly. Draw targets leave s1 (terminal: no bootstrap) exactly there, and move
+    s0 in expectation only by the max's optimism: with independent N(1, tau^2)
+    values of the two actions, E max = 1 + tau / sqrt(pi), so E Q'(s0) = gamma +
+    c gamma tau / sqrt(pi), which vanishes as the posterior concentrates."""
+    batch = chain_batch(2, 2)
+    fixed = np.array([[GAMMA, 1.0], [GAMMA, 1.0]])
+    keys = jax.random.split(jax.random.key(5), 2000)
+    for tau in (0.0, 0.05, 0.3):
+        belief = posterior(fixed, [[0.01, tau], [0.01, tau]])
+        for targets in ("mean", "draw-head"):
+            agent = head_agent("ipblr", 2, 2, targets=targets, beta_rule="fixed")
+            state = AgentState({}, {}, belief, jnp.float32(BETA))
+            new, _ = refits(agent, state, batch, keys)
+            mean = np.asarray(new.posterior.mean, np.float64)  # [K, A, D]
+            np.testing.assert_allclose(mean[..., 1], 1.0, rtol=1e-6)
+            optimism = shrink(ROWS) * GAMMA * tau / math.sqrt(math.pi)
+            if targets == "mean" or tau == 0:
+                np.testing.assert_allclose(mean[..., 0], GAMMA, rtol=1e-6)
+                continue
+            # Monte Carlo: 2000 draws, the max's sd is under tau: 4 standard errors
+            error = np.mean(mean[..., 0], 0) - GAMMA - optimism
+            assert np.all(np.abs(error) < 4 * GAMMA * tau / math.sqrt(2000))
+
+
+def test_draw_targets_reach_the_torso_loss():
+    """targets=draw: the TD loss bootstraps from the head drawn at the last refit;
+    draw-head and mean from the posterior mean."""
+    batch = chain_batch(2, 1)
+    belief = posterior([[0.5, 0.8]], [[0.1, 0.3]])
+    drawn = jnp.array([[0.2, -1.5]])
+    losses = {}
+    for targets in ("mean", "draw-head", "draw"):
+        agent = head_agent("ipblr", 2, 1, targets=targets)
+        state = AgentState({}, {}, belief, jnp.float32(BETA))
+        if targets == "draw":
+            state = state._replace(target_draw=drawn)
+        hp = HParams(gamma=GAMMA)
+        losses[targets] = float(agent.td_loss({}, state, hp, batch, jax.random.key(0)))
+    obs, next_obs = np.asarray(batch.obs), np.asarray(batch.next_obs)
+    terminal = np.asarray(batch.terminated)
+    q = obs @ np.array([0.5, 0.8])
+    for targets, head in (("mean", [0.5, 0.8]), ("draw", [0.2, -1.5])):
+        target = np.asarray(batch.reward) + GAMMA * ~terminal * (next_obs @ head)
+        assert losses[targets] == pytest.approx(np.mean((target - q) ** 2), rel=1e-6)
+    assert losses["draw-head"] == losses["mean"]
+
+
+def test_the_hyperprior_bounds_beta_and_reports_the_bound():
+    """Exact-fit data (the mean's targets of a chain whose values are the truth):
+    without the hyperprior beta runs to beta_max; with nu pseudo-rows of s0^2 it
+    stays under (M + nu - 2) / (nu s0^2), the metric beside it; nu = 0 is the
+    default, bit for bit."""
+    agent = head_agent("ipblr", 3, 1)
+    truth = [[GAMMA**2, GAMMA, 1.0]]
+    state = AgentState({}, {}, posterior(truth, [[1.0] * 3]), jnp.float32(1.0))
+    batch = chain_batch(3, 1)
+    rows = 3 * ROWS
+    keys = jax.random.split(jax.random.key(0), 1)
+    base = HParams(gamma=GAMMA, sigma=1.0, beta=1.0)
+    _, default = refits(agent, state, batch, keys, base)
+    _, off = refits(agent, state, batch, keys, base._replace(beta_prior_nu=0.0))
+    for name in default._fields:
+        np.testing.assert_array_equal(getattr(default, name), getattr(off, name), name)
+    assert np.isinf(default.beta_bound).all()
+    assert float(default.beta[0]) > 1e5  # the collapse the hyperprior is for
+    for nu, s0 in ((10.0, 0.1), (100.0, 0.01)):
+        hp = base._replace(beta_prior_nu=nu, beta_prior_s0=s0)
+        _, metrics = refits(agent, state, batch, keys, hp)
+        bound = (rows + nu - 2) / (nu * s0**2)
+        assert float(metrics.beta_bound[0]) == pytest.approx(bound, rel=1e-6)
+        assert float(metrics.beta[0]) <= bound * (1 + 1e-5)
+        assert float(metrics.beta[0]) > 0.5 * bound  # an exact fit: near the bound
+
+
+@pytest.mark.parametrize(
+    "words, message",
+    [
+        ({"agent": "dqn", "targets": "draw"}, "targets=draw draws the BLR head"),
+        ({"agent": "ipblr", "targets": "sample"}, "targets must be one of mean, draw"),
+    ],
+)
+def test_targets_bad_input(words, message):
+    with pytest.raises(ValueError, match=message):
+        StaticConfig(**words)
+
+
+def test_beta_prior_bad_input():
+    with pytest.raises(ValueError, match="beta_prior_nu must be >= 0"):
+        HParams(beta_prior_nu=-1.0).validate()
+    with pytest.raises(ValueError, match="beta_prior_s0 must be > 0"):
+        HParams(beta_prior_s0=0.0).validate()
+
+
+# ------------------------------------------------------------- in the training loop
+
+from test_train import PROBE, point_state, run_tiny, tiny  # noqa: E402
+
+from ipblr_jax import agents  # noqa: E402
+from ipblr_jax.runner import Run, RunSpec  # noqa: E402
+
+
+def test_both_options_resume_bit_exact_and_change_the_run():
+    """ipblr with draw targets and the hyperprior (and the episode's draw): a run
+    restored after one chunk ends bitwise equal to the uninterrupted one (the
+    drawn head is saved), without reusing a key; the options change the run, and
+    the bound is logged."""
+    static = tiny(agent="ipblr", draw="episode", feature_dim=4, targets="draw")
+    hp = (HParams(beta_prior_nu=10.0, beta_prior_s0=0.3),)
+    spec = RunSpec(static, hp, seeds=2, steps=320, eval_every=10**9, chunk_blocks=1)
+    with jax.debug_key_reuse(True):
+        whole = Run(spec)
+        whole.run()
+    part = Run(spec)
+    part.start()
+    part.run_chunk()
+    assert not part.finished
+    assert any("target_draw" in name for name in part.snapshot())
+    resumed = Run(spec)
+    resumed.restore(part.snapshot())
+    resumed.run()
+    a, b = whole.metrics(), resumed.metrics()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    np.testing.assert_allclose(
+        a["beta_bound"], (static.blr_size + 10 - 2) / (10 * 0.3**2), rtol=1e-6
+    )
+    assert np.all(a["beta"] <= a["beta_bound"] * (1 + 1e-5))
+    plain = run_tiny(tiny(agent="ipblr", draw="episode", feature_dim=4)).metrics()
+    assert not np.array_equal(plain["beta"], a["beta"])
+    assert np.all(np.isinf(plain["beta_bound"]))
+
+
+def test_probe_two_step_learns_its_q_with_draw_targets():
+    """The closed-form Q (gamma, 1) is still the fixed point the whole agent reaches
+    with the torso and the head bootstrapping from draws."""
+    static = StaticConfig(
+        env_id="Probe-TwoStep", agent="ipblr", targets="draw", **PROBE
+    )
+    hp = HParams(lr=3e-3, gamma=GAMMA)
+    run = run_tiny(static, (hp,), seeds=2, steps=4000)
+    agent = agents.make_agent(static, 2)
+    truth = np.array([[GAMMA, GAMMA], [1.0, 1.0]])
+    for point in range(2):
+        q = agent.greedy_q(point_state(run, point).agent, jnp.eye(2))
+        np.testing.assert_allclose(q, truth, atol=0.1)
