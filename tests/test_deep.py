@@ -253,3 +253,110 @@ def test_probe_two_step_learns_its_q_with_draw_targets():
     for point in range(2):
         q = agent.greedy_q(point_state(run, point).agent, jnp.eye(2))
         np.testing.assert_allclose(q, truth, atol=0.1)
+
+
+# ------------------------------------------------------------- the DeepSea figures
+
+import shutil  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from experiments.deepsea import deep as deepsea_deep  # noqa: E402
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "deepsea"
+
+
+def test_pilot_cells_hold_the_draw_and_the_mapping_per_seed():
+    cells = {c.name: set(c.words) for c in deepsea_deep.cells("pilot", FIXTURE)}
+    assert list(cells) == [
+        "N10-ipblr-draw",
+        "N10-ipblr-draw-head",
+        "N14-ipblr-draw",
+        "N14-ipblr-draw-head",
+        "N10-ipblr-hyperprior",
+        "N10-bdqn-hyperprior",
+    ]
+    for name, words in cells.items():
+        assert {"draw=episode", "mapping=seed", "seeds=3", "seed=0"} <= words, name
+    assert "targets=draw-head" in cells["N14-ipblr-draw-head"]
+    for agent in ("ipblr", "bdqn"):
+        words = cells[f"N10-{agent}-hyperprior"]
+        assert {"beta_prior_nu=[10,100,1000,10000]", "beta_prior_s0=0.1"} <= words
+        assert ("beta_rule=paper" in words) == (agent == "bdqn")
+
+
+def fake_times(monkeypatch, times: dict[str, list]):
+    """seed_learning_times of the folder named ``<cell>``: the given times."""
+
+    def read(out):
+        return [
+            {"learning_times": times[out.name], "hparams": {"beta_prior_nu": 100.0}}
+        ]
+
+    monkeypatch.setattr(deepsea_deep, "seed_learning_times", read)
+
+
+def test_the_pilot_picks_the_sooner_variant_and_draw_on_a_tie(monkeypatch):
+    never = [None] * 3
+    times = {
+        "N10-ipblr-draw": [50, 60, 70],
+        "N10-ipblr-draw-head": [40, 50, 60],
+        "N14-ipblr-draw": never,
+        "N14-ipblr-draw-head": never,
+    }
+    fake_times(monkeypatch, times)
+    assert deepsea_deep.pilot_choice(FIXTURE) == "draw-head"
+    times["N10-ipblr-draw-head"] = times["N10-ipblr-draw"]
+    assert deepsea_deep.pilot_choice(FIXTURE) == "draw"
+
+
+def test_deep_cells_are_the_two_by_two_of_the_options(monkeypatch):
+    fake_times(monkeypatch, _pilot_draw_wins())
+    cells = {c.name: set(c.words) for c in deepsea_deep.cells("deep", FIXTURE)}
+    series = ("", "-hyperprior", "-targets", "-both")
+    assert list(cells) == [
+        f"N{n}-{a}{s}"
+        for n in (10, 14, 20, 30)
+        for a in ("ipblr", "bdqn")
+        for s in series
+    ]
+    prior = {"beta_prior_nu=100", "beta_prior_s0=0.1"}
+    for n in (10, 14, 20, 30):
+        for agent, extra in (("ipblr", set()), ("bdqn", {"beta_rule=paper"})):
+            base = cells[f"N{n}-{agent}"]
+            assert {
+                "draw=episode",
+                "mapping=seed",
+                f"seeds={10 if n < 30 else 5}",
+            } <= base
+            assert cells[f"N{n}-{agent}-hyperprior"] - base == prior | extra
+            assert cells[f"N{n}-{agent}-targets"] - base == {"targets=draw"}
+            assert cells[f"N{n}-{agent}-both"] - base == prior | extra | {
+                "targets=draw"
+            }
+
+
+def _pilot_draw_wins() -> dict[str, list]:
+    return {
+        "N10-ipblr-draw": [10, 10, 10],
+        "N10-ipblr-draw-head": [20, 20, 20],
+        "N14-ipblr-draw": [None] * 3,
+        "N14-ipblr-draw-head": [None] * 3,
+        "N10-ipblr-hyperprior": [5, 5, 5],
+        "N10-bdqn-hyperprior": [5, 5, 5],
+    }
+
+
+def test_deep_extends_its_large_cells(monkeypatch, tmp_path, capsys):
+    from experiments import deepsea
+
+    root = tmp_path / "deepsea"
+    shutil.copytree(FIXTURE, root)
+    fake_times(monkeypatch, _pilot_draw_wins())
+    words = ["deep", f"root={root}", "extend=true", "dry_run=true"]
+    assert deepsea.main(words) == 0
+    names = [
+        line.split("out=")[-1].rsplit("/", 1)[-1]
+        for line in capsys.readouterr().out.splitlines()
+    ]
+    series = ("", "-hyperprior", "-targets", "-both")
+    assert names == [f"N30-{a}{s}-more" for a in ("ipblr", "bdqn") for s in series]

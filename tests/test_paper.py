@@ -630,6 +630,10 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         assert f"- **{agent}, the draw held for an episode: " in text
     assert "- **The largest size that any agent solves on at least half its" in text
     assert "## The positive control: bootdqn, with the mapping per seed" in text
+    assert "## The BLR head made to explore deeply" in text
+    assert "The pilot has not finished: the deep figure cannot run yet." in text
+    assert "| ipblr | + both | 30 | not run yet |" in text
+    assert "- The deep-exploration options have not run yet." in text
     for row in ("| bootdqn | 10 | 2 |", "| bootdqn | 14 | 2 |", "| ipblr | 14 | 2 |"):
         assert row in text.split("## The positive control")[1]
     assert "- **The positive control, bootdqn (run at N = 10, 14): " in text

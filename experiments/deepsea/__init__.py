@@ -6,6 +6,8 @@
     python -m experiments.deepsea prior      # N in {10, 14, 20}: each beta rule with the other prior
     python -m experiments.deepsea draw       # N in {10, 14, 20}: the draw held for an episode
     python -m experiments.deepsea control    # bootdqn at every size, dqn and ipblr at N <= 20, mapping per seed
+    python -m experiments.deepsea pilot      # tuning seeds: targets=draw vs draw-head (N = 10, 14), the hyperprior's nu (N = 10)
+    python -m experiments.deepsea deep       # N in {10, 14, 20, 30}: ipblr, bdqn x {as is, + hyperprior, + draw targets, + both}
     python -m experiments.deepsea report     # REPORT.md, deepsea.png, deepsea_posterior.png
 
 The figures are run on the shared figure layer (:mod:`experiments.suite`), like
@@ -26,7 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from experiments import suite
-from experiments.deepsea import report, settings
+from experiments.deepsea import deep, report, settings
 from experiments.deepsea.figures import figure, posterior_figure
 from experiments.deepsea.measures import draws, factorial, results
 from experiments.deepsea.report import draw_table, factorial_table, table
@@ -44,10 +46,10 @@ __all__ = [  # what notebooks/reproduction.ipynb draws
 
 SUITE = suite.Suite(
     "experiments.deepsea",
-    settings.FIGURES,
-    settings.cells,
+    settings.FIGURES + deep.FIGURES,
+    deep.cells,
     settings.ROOT,
-    settings.short_of_seeds,
+    deep.short_of_seeds,
     f"run at fewer than {settings.PROTOCOL['sizes']['seeds']} seeds",
     report.write_report,
 )

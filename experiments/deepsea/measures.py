@@ -229,3 +229,18 @@ def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
         f"of {len(outcomes) - neither} comparisons where a seed solved; in "
         f"{neither} more neither solves)"
     )
+
+
+CELL_COLUMNS = (
+    "seeds | solved | median learning time | median final beta | median final trace |"
+)
+
+
+def cell_columns(cell: Mapping | None) -> str:
+    """A cell's :data:`CELL_COLUMNS` (``-``: no BLR head), or ``not run yet``."""
+    if cell is None:
+        return "not run yet |||||"
+    solved, text = solved_and_median(cell)
+    d = cell["diagnostics"]
+    finals = " | ".join(f"{d[k]:.3g}" if k in d else "-" for k in ("beta", "trace"))
+    return f"{len(cell['times'])} | {solved} | {text} | {finals} |"

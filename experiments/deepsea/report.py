@@ -10,9 +10,12 @@ import numpy as np
 from experiments import folder, records
 from experiments.deepsea import figures
 from experiments.deepsea.control import control, control_lines, control_section
+from experiments.deepsea.deep_report import deep_lines, deep_section
 from experiments.deepsea.measures import (
+    CELL_COLUMNS,
     agent_comparison,
     cap_step,
+    cell_columns,
     draw_effect,
     draw_paths,
     draws,
@@ -55,13 +58,15 @@ def write_report(root: Path) -> Path:
     figures.plot(figures.figure, root / "deepsea.png", found, ctl)
     figures.plot(figures.posterior_figure, root / "deepsea_posterior.png", found, cells)
     lines = intro_lines(root, found, cells, held)
-    lines[lines.index(VERDICT) : lines.index(VERDICT)] = [*control_section(ctl), ""]
+    at = lines.index(VERDICT)
+    lines[at:at] = [*control_section(ctl), "", *deep_section(root, ctl), ""]
     lines += reach_lines(found)
     lines += posterior_lines(found)
     lines += cap_lines(found, cells)
     lines += comparison_lines(found, cells)
     lines += draw_lines(held)
     lines += control_lines(ctl, found)
+    lines += deep_lines(root)
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:
         lines += ["", f"Not finished yet: {', '.join(missing)}."]
@@ -342,21 +347,6 @@ def tuning_table(root: Path) -> list[str]:
         best = min(points, key=lambda p: score(p["learning_times"], budget))
         lines.append(f"| {agent} | {'; '.join(cells)} | {name(best)} |")
     return lines
-
-
-CELL_COLUMNS = (
-    "seeds | solved | median learning time | median final beta | median final trace |"
-)
-
-
-def cell_columns(cell: Mapping | None) -> str:
-    """A cell's :data:`CELL_COLUMNS` (``-``: no BLR head), or ``not run yet``."""
-    if cell is None:
-        return "not run yet |||||"
-    solved, text = solved_and_median(cell)
-    d = cell["diagnostics"]
-    finals = " | ".join(f"{d[k]:.3g}" if k in d else "-" for k in ("beta", "trace"))
-    return f"{len(cell['times'])} | {solved} | {text} | {finals} |"
 
 
 def factorial_table(cells: Mapping[tuple[str, str, int], dict]) -> list[str]:

@@ -40,6 +40,8 @@ PROTOCOL = {
     "prior": {"seeds": 10, "seed": 10000},
     "draw": {"seeds": 10, "seed": 10000},
     "control": {"seeds": 10, "seed": 10000},
+    "pilot": {"seeds": 3, "seed": 0},  # experiments.deepsea.deep: the tuning seeds
+    "deep": {"seeds": 10, "seed": 10000},
 }
 # The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
 # 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;

@@ -1,0 +1,184 @@
+"""The BLR head made to explore deeply: the pilot and the ``deep`` figure's cells.
+
+Two options of the BLR agents (docs/deviations.md items 16 and 19): a hyperprior that
+bounds the noise precision (``beta_prior_nu``, ``beta_prior_s0``) and targets from a
+posterior draw (``targets``). Every cell here holds the draw for an episode
+(``draw=episode``) and draws bsuite's action mapping per seed, like the control.
+
+* ``pilot``, on the tuning seeds (base seed 0, 3 seeds): at N = 10 and 14, ipblr with
+  ``targets=draw`` (the torso's TD targets follow the draw) against ``draw-head`` (they
+  stay on the mean), of which :func:`pilot_choice` picks the one the ``deep`` figure
+  runs; and at N = 10 the hyperprior's tuning, ``N10-<agent>-hyperprior``: ``nu`` over
+  :data:`NU_GRID` at one ``s0`` (:data:`S0`), the agent's other values held at its
+  tuned ones. bdqn's beta is fixed, and a fixed beta is the hyperprior's ``nu -> inf``
+  limit (beta pinned at ``1 / s0^2``): its hyperprior cells run the adaptive eq (16)
+  rule under the prior.
+* ``deep``: ipblr and bdqn at :data:`DEEP_SIZES`, four series each, the 2 x 2 of the
+  two options (:data:`SERIES`), on the agent's tuned values.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from experiments.deepsea import settings
+from experiments.deepsea.settings import (
+    CONTROL_MAPPING,
+    LARGE_SEEDS,
+    LARGE_SIZE,
+    TUNING_SIZE,
+    common_words,
+    score,
+    seed_learning_times,
+    tuned,
+)
+from experiments.suite import Cell, make_cell
+
+DEEP_AGENTS = ("ipblr", "bdqn")
+DEEP_SIZES = (10, 14, 20, 30)
+PILOT_SIZES = (10, 14)
+PILOT_TARGETS = ("draw", "draw-head")  # the first wins a tie: the whole mechanism
+NU_GRID = (10, 100, 1000, 10000)
+S0 = 0.1  # a TD target's noise scale: beta stays below about (M + nu) / (nu s0^2)
+SERIES = {  # suffix -> (hyperprior, draw targets)
+    "": (False, False),
+    "-hyperprior": (True, False),
+    "-targets": (False, True),
+    "-both": (True, True),
+}
+HELD = {"draw": "episode"}
+
+
+def held_words(figure: str) -> dict:
+    return {**common_words(figure, CONTROL_MAPPING), **HELD}
+
+
+def hyperprior_words(agent: str) -> dict:
+    """The keys that switch the hyperprior on for ``agent`` (bdqn: an adaptive beta)."""
+    return {"beta_rule": "paper"} if agent == "bdqn" else {}
+
+
+FIGURES = ("pilot", "deep")
+
+
+def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell]:
+    """The study's cells: :func:`experiments.deepsea.settings.cells`, and this
+    module's two figures."""
+    if figure == "pilot":
+        return pilot_cells(root) + hyperprior_tuning_cells(root)
+    if figure == "deep":
+        return deep_cells(root)
+    return settings.cells(figure, root, envs, blr_size)
+
+
+def short_of_seeds(root: Path) -> set[tuple[str, str]]:
+    """:func:`experiments.deepsea.settings.short_of_seeds` and the deep cells at N >=
+    LARGE_SIZE."""
+    large = {
+        ("deep", f"N{size}-{agent}{suffix}")
+        for size in DEEP_SIZES
+        if size >= LARGE_SIZE
+        for agent in DEEP_AGENTS
+        for suffix in SERIES
+    }
+    return settings.short_of_seeds(root) | large
+
+
+def pilot_cells(root: Path) -> list[Cell]:
+    best = tuned(root, "ipblr")
+    return [
+        make_cell(
+            "pilot",
+            f"N{size}-ipblr-{targets}",
+            "DeepSea",
+            "ipblr",
+            held_words("pilot"),
+            size=size,
+            **best,
+            targets=targets,
+        )
+        for size in PILOT_SIZES
+        for targets in PILOT_TARGETS
+    ]
+
+
+def pilot_choice(root: Path) -> str:
+    """The targets variant with the lower mean learning time over the pilot's cells
+    (unsolved seeds at the budget + 1, every size weighted alike)."""
+    totals = {}
+    for targets in PILOT_TARGETS:
+        total = 0.0
+        for size in PILOT_SIZES:
+            out = root / "pilot" / f"N{size}-ipblr-{targets}"
+            try:
+                (point,) = seed_learning_times(out)
+            except (OSError, ValueError):
+                raise ValueError(
+                    f"no finished pilot run in {out}: run `python -m "
+                    f"experiments.deepsea pilot root={root}` first"
+                ) from None
+            total += score(point["learning_times"], settings.EPISODES)
+        totals[targets] = total
+    return min(PILOT_TARGETS, key=lambda t: totals[t])  # min keeps the first of a tie
+
+
+def hyperprior_tuning_cells(root: Path) -> list[Cell]:
+    return [
+        make_cell(
+            "pilot",
+            f"N{TUNING_SIZE}-{agent}-hyperprior",
+            "DeepSea",
+            agent,
+            held_words("pilot"),
+            size=TUNING_SIZE,
+            **tuned(root, agent),
+            **hyperprior_words(agent),
+            beta_prior_nu=NU_GRID,
+            beta_prior_s0=S0,
+        )
+        for agent in DEEP_AGENTS
+    ]
+
+
+def tuned_nu(root: Path, agent: str) -> float:
+    """The hyperprior tuning's ``nu`` with the lowest mean learning time."""
+    out = root / "pilot" / f"N{TUNING_SIZE}-{agent}-hyperprior"
+    try:
+        points = seed_learning_times(out)
+    except (OSError, ValueError):
+        raise ValueError(
+            f"no finished hyperprior tuning in {out}: run `python -m "
+            f"experiments.deepsea pilot root={root}` first"
+        ) from None
+    best = min(points, key=lambda p: score(p["learning_times"], settings.EPISODES))
+    return float(best["hparams"]["beta_prior_nu"])
+
+
+def deep_cells(root: Path) -> list[Cell]:
+    targets = pilot_choice(root)
+    out = []
+    for size in DEEP_SIZES:
+        common = held_words("deep")
+        if size >= LARGE_SIZE:
+            common = {**common, "seeds": LARGE_SEEDS}
+        for agent in DEEP_AGENTS:
+            best = tuned(root, agent)
+            for suffix, (prior, draw) in SERIES.items():
+                values = dict(best)
+                if prior:
+                    values.update(hyperprior_words(agent))
+                    values.update(beta_prior_nu=tuned_nu(root, agent), beta_prior_s0=S0)
+                if draw:
+                    values["targets"] = targets
+                out.append(
+                    make_cell(
+                        "deep",
+                        f"N{size}-{agent}{suffix}",
+                        "DeepSea",
+                        agent,
+                        common,
+                        size=size,
+                        **values,
+                    )
+                )
+    return out
