@@ -4,7 +4,7 @@
 
 - ``<!-- verdicts: ... -->``: the verdict table of ``results/paper/REPORT.md``
   (``python -m experiments.report results/paper`` writes it);
-- ``<!-- deepsea: ... -->``: the verdict section of ``results/deepsea/REPORT.md``
+- ``<!-- deepsea: ... -->``: the summary section of ``results/deepsea/REPORT.md``
   (``python -m experiments.deepsea report`` writes it).
 
 A test checks that the README holds the reports' text word for word.
@@ -19,7 +19,7 @@ from pathlib import Path
 README = Path("README.md")
 BLOCKS = {  # marker -> (report, the heading from which on it is copied)
     "verdicts": (Path("results/paper/REPORT.md"), "## Verdicts"),
-    "deepsea": (Path("results/deepsea/REPORT.md"), "## Verdict"),
+    "deepsea": (Path("results/deepsea/REPORT.md"), "## Summary"),
 }
 
 

@@ -628,9 +628,15 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
     )
     for agent in ("ipblr", "bdqn", "noisynet"):
         assert f"- **{agent}, the draw held for an episode: " in text
-    assert "- **The largest size that any agent solves on at least half its" in text
+    assert (
+        "- **The largest size that any paper agent solves on at least half its" in text
+    )
     assert "## The positive control: bootdqn, with the mapping per seed" in text
     assert "## The BLR head made to explore deeply" in text
+    summary = text.split("## Summary\n", 1)[1].split("## Tuning", 1)[0]
+    assert summary.lstrip().startswith("- **The largest size that any paper agent")
+    assert "- **The positive control, bootdqn (run at N = 10, 14): " in summary
+    assert "- The deep-exploration options have not run yet." in summary
     assert "The pilot has not finished: the deep figure cannot run yet." in text
     assert "| ipblr | + both | 30 | not run yet |" in text
     assert "- The deep-exploration options have not run yet." in text
@@ -715,7 +721,7 @@ def test_control_verdict_says_whether_the_harness_can_be_passed():
     }
     text = "\n".join(deepsea_control.control_lines(passing, found))
     assert "the largest size it solves on at least half its seeds is N = 20" in text
-    assert "of every other agent, N = 10" in text
+    assert "of any paper agent, N = 10" in text
     assert "The harness can be passed" in text
     assert "fewer than 3 sizes" in text
     failing = {("bootdqn", 10): cell_of([30, 40]), ("bootdqn", 14): cell_of([None] * 2)}

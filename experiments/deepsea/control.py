@@ -121,6 +121,15 @@ def control_lines(ctl: Found, found: Found) -> list[str]:
             ],
             "",
         ]
+    return lines + control_verdict(ctl, found)
+
+
+def control_verdict(ctl: Found, found: Found) -> list[str]:
+    """Whether the harness can be passed, and how bootdqn's learning time grows (the
+    report's summary and verdict)."""
+    if not any(a == CONTROL for a, _ in ctl):
+        return ["- The positive control (bootdqn) has not run yet."]
+    lines = []
     own = reach(ctl, CONTROL)
     others = [
         r
@@ -137,7 +146,7 @@ def control_lines(ctl: Found, found: Found) -> list[str]:
             if own is not None
             else "no size is solved by at least half its seeds"
         )
-        + "; of every other agent, "
+        + "; of any paper agent, "
         + (f"N = {best_other}" if best_other is not None else "none")
         + ".**"
     )

@@ -164,6 +164,13 @@ def deep_lines(root: Path) -> list[str]:
                     f"  - {NAMES[suffix]}: the largest size at least half its seeds "
                     f"solve is {'none' if got is None else f'N = {got}'}."
                 )
+    return lines + goal_lines(cells)
+
+
+def goal_lines(cells: Mapping) -> list[str]:
+    """Whether a BLR series solves N = GOAL_SIZE on at least half its seeds."""
+    if not cells:
+        return ["- The deep-exploration options have not run yet."]
     reached = [
         (agent, suffix)
         for agent in DEEP_AGENTS
@@ -171,7 +178,7 @@ def deep_lines(root: Path) -> list[str]:
         if (c := cells.get((agent, suffix, GOAL_SIZE))) is not None
         and sum(t is not None for t in c["times"]) * 2 >= len(c["times"])
     ]
-    lines.append(
+    return [
         f"- **The goal (a BLR agent solving N = {GOAL_SIZE} on at least half its "
         "seeds): "
         + (
@@ -180,5 +187,4 @@ def deep_lines(root: Path) -> list[str]:
             else "not met by any series run"
         )
         + ".**"
-    )
-    return lines
+    ]

@@ -9,8 +9,18 @@ import numpy as np
 
 from experiments import folder, records
 from experiments.deepsea import figures
-from experiments.deepsea.control import control, control_lines, control_section
-from experiments.deepsea.deep_report import deep_lines, deep_section
+from experiments.deepsea.control import (
+    control,
+    control_lines,
+    control_section,
+    control_verdict,
+)
+from experiments.deepsea.deep_report import (
+    deep_cells,
+    deep_lines,
+    deep_section,
+    goal_lines,
+)
 from experiments.deepsea.measures import (
     CELL_COLUMNS,
     agent_comparison,
@@ -46,7 +56,8 @@ from experiments.deepsea.settings import (
 from experiments.suite import point_values
 from ipblr_jax.history import BAD_FRACTION
 
-VERDICT = "## Verdict"  # the README copies the report from this heading on
+VERDICT = "## Verdict"
+SUMMARY = "## Summary"  # the README copies this section
 
 
 def write_report(root: Path) -> Path:
@@ -60,6 +71,8 @@ def write_report(root: Path) -> Path:
     lines = intro_lines(root, found, cells, held)
     at = lines.index(VERDICT)
     lines[at:at] = [*control_section(ctl), "", *deep_section(root, ctl), ""]
+    at = next(i for i, line in enumerate(lines) if line.startswith("## Tuning"))
+    lines[at:at] = [SUMMARY, "", *summary_lines(root, found, ctl), ""]
     lines += reach_lines(found)
     lines += posterior_lines(found)
     lines += cap_lines(found, cells)
@@ -73,6 +86,15 @@ def write_report(root: Path) -> Path:
     path = root / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def summary_lines(root: Path, found, ctl) -> list[str]:
+    """The headline of each part: the paper agents' reach, the control, the goal."""
+    return [
+        *reach_lines(found)[-1:],
+        *control_verdict(ctl, found),
+        *goal_lines(deep_cells(root)),
+    ]
 
 
 def intro_lines(root: Path, found, cells, held) -> list[str]:
@@ -149,7 +171,7 @@ def reach_lines(found) -> list[str]:
     reached = [r for a in AGENTS if (r := reach(found, a)) is not None]
     if found:
         lines.append(
-            "- **The largest size that any agent solves on at least half its seeds: "
+            "- **The largest size that any paper agent solves on at least half its seeds: "
             + (f"N = {max(reached)}" if reached else "none")
             + f"** (of N = {', '.join(map(str, sorted({s for _, s in found})))} run)."
         )
