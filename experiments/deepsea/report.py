@@ -9,10 +9,23 @@ import numpy as np
 
 from experiments import folder, records
 from experiments.deepsea import figures
-from experiments.deepsea.control import control, control_lines, control_section
+from experiments.deepsea.control import (
+    control,
+    control_lines,
+    control_section,
+    control_verdict,
+)
+from experiments.deepsea.deep_report import (
+    deep_cells,
+    deep_lines,
+    deep_section,
+    goal_lines,
+)
 from experiments.deepsea.measures import (
+    CELL_COLUMNS,
     agent_comparison,
     cap_step,
+    cell_columns,
     draw_effect,
     draw_paths,
     draws,
@@ -43,7 +56,8 @@ from experiments.deepsea.settings import (
 from experiments.suite import point_values
 from ipblr_jax.history import BAD_FRACTION
 
-VERDICT = "## Verdict"  # the README copies the report from this heading on
+VERDICT = "## Verdict"
+SUMMARY = "## Summary"  # the README copies this section
 
 
 def write_report(root: Path) -> Path:
@@ -55,19 +69,32 @@ def write_report(root: Path) -> Path:
     figures.plot(figures.figure, root / "deepsea.png", found, ctl)
     figures.plot(figures.posterior_figure, root / "deepsea_posterior.png", found, cells)
     lines = intro_lines(root, found, cells, held)
-    lines[lines.index(VERDICT) : lines.index(VERDICT)] = [*control_section(ctl), ""]
+    at = lines.index(VERDICT)
+    lines[at:at] = [*control_section(ctl), "", *deep_section(root, ctl), ""]
+    at = next(i for i, line in enumerate(lines) if line.startswith("## Tuning"))
+    lines[at:at] = [SUMMARY, "", *summary_lines(root, found, ctl), ""]
     lines += reach_lines(found)
     lines += posterior_lines(found)
     lines += cap_lines(found, cells)
     lines += comparison_lines(found, cells)
     lines += draw_lines(held)
     lines += control_lines(ctl, found)
+    lines += deep_lines(root)
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:
         lines += ["", f"Not finished yet: {', '.join(missing)}."]
     path = root / "REPORT.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def summary_lines(root: Path, found, ctl) -> list[str]:
+    """The headline of each part: the paper agents' reach, the control, the goal."""
+    return [
+        *reach_lines(found)[-1:],
+        *control_verdict(ctl, found),
+        *goal_lines(deep_cells(root)),
+    ]
 
 
 def intro_lines(root: Path, found, cells, held) -> list[str]:
@@ -144,7 +171,7 @@ def reach_lines(found) -> list[str]:
     reached = [r for a in AGENTS if (r := reach(found, a)) is not None]
     if found:
         lines.append(
-            "- **The largest size that any agent solves on at least half its seeds: "
+            "- **The largest size that any paper agent solves on at least half its seeds: "
             + (f"N = {max(reached)}" if reached else "none")
             + f"** (of N = {', '.join(map(str, sorted({s for _, s in found})))} run)."
         )
@@ -342,21 +369,6 @@ def tuning_table(root: Path) -> list[str]:
         best = min(points, key=lambda p: score(p["learning_times"], budget))
         lines.append(f"| {agent} | {'; '.join(cells)} | {name(best)} |")
     return lines
-
-
-CELL_COLUMNS = (
-    "seeds | solved | median learning time | median final beta | median final trace |"
-)
-
-
-def cell_columns(cell: Mapping | None) -> str:
-    """A cell's :data:`CELL_COLUMNS` (``-``: no BLR head), or ``not run yet``."""
-    if cell is None:
-        return "not run yet |||||"
-    solved, text = solved_and_median(cell)
-    d = cell["diagnostics"]
-    finals = " | ".join(f"{d[k]:.3g}" if k in d else "-" for k in ("beta", "trace"))
-    return f"{len(cell['times'])} | {solved} | {text} | {finals} |"
 
 
 def factorial_table(cells: Mapping[tuple[str, str, int], dict]) -> list[str]:
