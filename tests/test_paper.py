@@ -829,12 +829,12 @@ def test_a_tie_in_claim_e_flags_its_envs_figure3_cells(paper_root, monkeypatch):
     "marker, report, heading",
     [
         ("verdicts", "results/paper/REPORT.md", "## Verdicts"),
-        ("deepsea", "results/deepsea/REPORT.md", "## Verdict"),
+        ("deepsea", "results/deepsea/REPORT.md", "## Summary"),
     ],
 )
 def test_readme_verdicts_are_the_reports(marker, report, heading):
     """The README's copies (``python -m experiments.readme``) are the committed
-    reports' verdict sections, word for word."""
+    reports' verdict (paper) and summary (DeepSea) sections, word for word."""
     text = (ROOT / report).read_text().split(f"\n{heading}\n", 1)[1]
     text = text.split("\n## ", 1)[0].strip()
     readme = (ROOT / "README.md").read_text()
