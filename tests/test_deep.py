@@ -360,3 +360,23 @@ def test_deep_extends_its_large_cells(monkeypatch, tmp_path, capsys):
     ]
     series = ("", "-hyperprior", "-targets", "-both")
     assert names == [f"N30-{a}{s}-more" for a in ("ipblr", "bdqn") for s in series]
+
+
+def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():
+    """History saved without ``beta_bound`` (checkpoints made before it): NaN for
+    the blocks it holds, the other metrics as saved."""
+    from ipblr_jax.agents import HeadMetrics
+    from ipblr_jax.history import History
+
+    old = History(2)
+    old.block_step = [100, 200]
+    old.loss = [np.ones((2, 2), np.float32)]
+    old.head = {n: [np.full((2, 2), 3.0, np.float32)] for n in HeadMetrics._fields}
+    data = old.arrays()
+    del data["beta_bound"]
+    restored = History.from_arrays(2, data, HeadMetrics._fields).arrays()
+    assert np.isnan(restored["beta_bound"]).all() and restored["beta_bound"].shape == (
+        2,
+        2,
+    )
+    np.testing.assert_array_equal(restored["beta"], data["beta"])
