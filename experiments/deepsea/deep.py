@@ -24,9 +24,9 @@ from pathlib import Path
 from experiments.deepsea import settings
 from experiments.deepsea.settings import (
     CONTROL_MAPPING,
-    LARGE_SEEDS,
     LARGE_SIZE,
     TUNING_SIZE,
+    at_size,
     common_words,
     score,
     seed_learning_times,
@@ -158,9 +158,7 @@ def deep_cells(root: Path) -> list[Cell]:
     targets = pilot_choice(root)
     out = []
     for size in DEEP_SIZES:
-        common = held_words("deep")
-        if size >= LARGE_SIZE:
-            common = {**common, "seeds": LARGE_SEEDS}
+        common = at_size(held_words("deep"), size)
         for agent in DEEP_AGENTS:
             best = tuned(root, agent)
             for suffix, (prior, draw) in SERIES.items():

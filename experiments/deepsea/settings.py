@@ -82,6 +82,11 @@ MAPPING = "shared"
 CONTROL_MAPPING = "seed"
 
 
+def at_size(common: dict, size: int) -> dict:
+    """``common`` with the CPU budget's seed count at sizes from ``LARGE_SIZE`` on."""
+    return {**common, "seeds": LARGE_SEEDS} if size >= LARGE_SIZE else common
+
+
 def common_words(figure: str, mapping: str = MAPPING) -> dict:
     return {
         **PROTOCOL[figure],
@@ -195,7 +200,7 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
             f"N{size}-{agent}",
             "DeepSea",
             agent,
-            {**common, **({"seeds": LARGE_SEEDS} if size >= LARGE_SIZE else {})},
+            at_size(common, size),
             size=size,
             **best[agent],
         )
@@ -216,7 +221,7 @@ def control_cells(root: Path) -> list[Cell]:
             f"N{size}-{CONTROL}",
             "DeepSea",
             CONTROL,
-            {**common, **({"seeds": LARGE_SEEDS} if size >= LARGE_SIZE else {})},
+            at_size(common, size),
             size=size,
             **best[CONTROL],
         )
