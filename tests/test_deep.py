@@ -285,9 +285,12 @@ def test_pilot_cells_hold_the_draw_and_the_mapping_per_seed():
 
 
 def fake_times(monkeypatch, times: dict[str, list]):
-    """seed_learning_times of the folder named ``<cell>``: the given times."""
+    """seed_learning_times of the folder named ``<cell>``: the given times (a
+    folder not given has not finished)."""
 
     def read(out):
+        if out.name not in times:
+            raise FileNotFoundError(out)
         return [
             {"learning_times": times[out.name], "hparams": {"beta_prior_nu": 100.0}}
         ]
@@ -344,6 +347,29 @@ def _pilot_draw_wins() -> dict[str, list]:
         "N10-ipblr-hyperprior": [5, 5, 5],
         "N10-bdqn-hyperprior": [5, 5, 5],
     }
+
+
+def test_the_best_variant_solves_most_seeds_at_n20_then_is_sooner(monkeypatch):
+    never = [None] * 10
+    times = {
+        "N20-ipblr-hyperprior": [100] + [None] * 9,
+        "N20-ipblr-targets": [900, 900] + [None] * 8,
+        "N20-ipblr-both": [100, 100] + [None] * 8,
+        "N14-ipblr-hyperprior": [10] * 10,
+        "N14-ipblr-targets": [10] * 10,
+        "N14-ipblr-both": never,
+    }
+    fake_times(monkeypatch, times)
+    # the most seeds solved at N = 20 first; then the sooner at N = 20
+    assert deepsea_deep.best_variant(FIXTURE) == "-both"
+    times["N20-ipblr-both"] = times["N20-ipblr-targets"]
+    # tied at N = 20: the sooner at N = 14
+    assert deepsea_deep.best_variant(FIXTURE) == "-targets"
+    times["N14-ipblr-both"] = times["N14-ipblr-targets"]
+    assert deepsea_deep.best_variant(FIXTURE) == "-targets"  # SERIES' order
+    del times["N14-ipblr-both"]
+    with pytest.raises(ValueError, match="N14-ipblr-both"):
+        deepsea_deep.best_variant(FIXTURE)
 
 
 def test_deep_extends_its_large_cells(monkeypatch, tmp_path, capsys):

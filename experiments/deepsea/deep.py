@@ -47,6 +47,12 @@ SERIES = {  # suffix -> (hyperprior, draw targets)
     "-both": (True, True),
 }
 HELD = {"draw": "episode"}
+# The ipblr variant that the paper's envs run (experiments.paper, figure `beyond`),
+# fixed before its cells ran: of the three option series, the most seeds solved at
+# CHOICE_SIZES[0]; a tie goes to the lower mean learning time (unsolved seeds at the
+# budget + 1) there, then at each next size; then to SERIES' order.
+OPTION_SERIES = ("-hyperprior", "-targets", "-both")
+CHOICE_SIZES = (20, 14)
 
 
 def held_words(figure: str) -> dict:
@@ -154,20 +160,49 @@ def tuned_nu(root: Path, agent: str) -> float:
     return float(best["hparams"]["beta_prior_nu"])
 
 
+def best_variant(root: Path, agent: str = "ipblr") -> str:
+    """The suffix (one of :data:`OPTION_SERIES`) of ``agent``'s best deep series by the
+    rule above; a ValueError names the first cell that has not finished."""
+    keys = {}
+    for suffix in OPTION_SERIES:
+        key = []
+        for size in CHOICE_SIZES:
+            out = root / "deep" / f"N{size}-{agent}{suffix}"
+            try:
+                (point,) = seed_learning_times(out)
+            except (OSError, ValueError):
+                raise ValueError(
+                    f"no finished deep run in {out}: run `python -m "
+                    f"experiments.deepsea deep root={root}` first"
+                ) from None
+            times = point["learning_times"]
+            if not key:
+                key.append(-sum(t is not None for t in times))
+            key.append(score(times, settings.EPISODES))
+        keys[suffix] = tuple(key)
+    return min(OPTION_SERIES, key=lambda s: keys[s])  # min keeps the first of a tie
+
+
+def variant_values(root: Path, agent: str, suffix: str) -> dict:
+    """The run keys that series ``suffix`` adds to ``agent``'s tuned values (the
+    hyperprior's tuned nu and s0, the pilot's targets); :data:`HELD` apart."""
+    prior, draw = SERIES[suffix]
+    values = {}
+    if prior:
+        values.update(hyperprior_words(agent))
+        values.update(beta_prior_nu=tuned_nu(root, agent), beta_prior_s0=S0)
+    if draw:
+        values["targets"] = pilot_choice(root)
+    return values
+
+
 def deep_cells(root: Path) -> list[Cell]:
-    targets = pilot_choice(root)
     out = []
     for size in DEEP_SIZES:
         common = at_size(held_words("deep"), size)
         for agent in DEEP_AGENTS:
             best = tuned(root, agent)
-            for suffix, (prior, draw) in SERIES.items():
-                values = dict(best)
-                if prior:
-                    values.update(hyperprior_words(agent))
-                    values.update(beta_prior_nu=tuned_nu(root, agent), beta_prior_s0=S0)
-                if draw:
-                    values["targets"] = targets
+            for suffix in SERIES:
                 out.append(
                     make_cell(
                         "deep",
@@ -176,7 +211,8 @@ def deep_cells(root: Path) -> list[Cell]:
                         agent,
                         common,
                         size=size,
-                        **values,
+                        **best,
+                        **variant_values(root, agent, suffix),
                     )
                 )
     return out
