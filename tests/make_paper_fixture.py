@@ -5,8 +5,13 @@ the prior and draw figures' N = 10 and the control figure's N = 10 and 14 (2 see
 40 episodes), made by the figure commands
 themselves; only the small files of each run folder are kept.
 
-Run from the repository root: ``python tests/make_paper_fixture.py [paper|deepsea]``
-(about 6 and 4 minutes on 2 cores). ``tests/test_paper.py`` reads the fixtures, and
+The paper fixture also holds the figures outside the claims (``experiments.paper.extra``:
+bootdqn's tuning, its cell and that cell's next seeds, and ipblr's deep cell, for which
+:data:`FIXTURE_VARIANT` stands in for the DeepSea study's choice); ``extra`` remakes
+only those, on the fixture's own tuning.
+
+Run from the repository root: ``python tests/make_paper_fixture.py
+[paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores). ``tests/test_paper.py`` reads the fixtures, and
 checks that their configs are the ones today's commands would write.
 """
 
@@ -44,6 +49,10 @@ DEEPSEA_RUNS = (
     ("control", "cells=[N10-*,N14-*]"),
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
+EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn",), ("bootdqn", "extend=true"), ("deep",))
+# The paper fixture's stand-in for the DeepSea study's choice of ipblr's option series
+# (the DeepSea fixture has no deep cells): draw targets, the draw held for an episode.
+FIXTURE_VARIANT = ("-targets", {"draw": "episode", "targets": "draw"})
 
 
 def make(name: str, program: str, runs, words) -> None:
@@ -61,9 +70,36 @@ def make(name: str, program: str, runs, words) -> None:
     print(f"wrote {fixture}")
 
 
+def make_extra() -> None:
+    """The paper fixture's figures outside the claims, run on a copy of it (their
+    cells read its tuning) by the figure command in this process, with
+    :data:`FIXTURE_VARIANT` as the DeepSea choice."""
+    from experiments import paper
+    from experiments.paper import extra
+
+    extra.variant = lambda root: FIXTURE_VARIANT
+    fixture = FIXTURES / "paper"
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "paper"
+        shutil.copytree(fixture, root)
+        for run in EXTRA_RUNS:
+            if paper.main([*run, f"root={root}", *SCALE, *TINY]) != 0:
+                raise SystemExit(f"experiments.paper {' '.join(run)} failed")
+        for figure in extra.FIGURES:
+            shutil.rmtree(fixture / figure, ignore_errors=True)
+            for summary in sorted((root / figure).glob("*/summary.json")):
+                out = fixture / summary.parent.relative_to(root)
+                out.mkdir(parents=True)
+                for kept in KEPT:
+                    shutil.copy(summary.parent / kept, out / kept)
+    print(f"added {', '.join(extra.FIGURES)} to {fixture}")
+
+
 def main(which: str = "all") -> None:
     if which in ("all", "paper"):
         make("paper", "experiments.paper", [(f,) for f in FIGURES], [*SCALE, *TINY])
+    if which in ("all", "paper", "extra"):
+        make_extra()
     if which in ("all", "deepsea"):
         make(
             "deepsea",

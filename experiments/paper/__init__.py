@@ -5,6 +5,8 @@ cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``. Cells 
 another figure already ran are not run twice: the report reads them from there.
 
 * :mod:`~experiments.paper.settings`: the figures, their cells and the protocol;
+* :mod:`~experiments.paper.extra`: the figures outside the paper's claims (bootdqn,
+  the tuning included, and ipblr with its DeepSea deep-exploration option);
 * :mod:`~experiments.paper.series`: which folder each curve is, and its measures;
 * :mod:`~experiments.paper.measures`: comparisons and the normalised aggregate;
 * :mod:`~experiments.paper.verdicts`: each claim's rule, verdict and reason;
@@ -19,15 +21,22 @@ import sys
 from collections.abc import Sequence
 
 from experiments import suite
-from experiments.paper import report, settings, verdicts
+from experiments.paper import extra, report, settings, verdicts
+
+
+def flagged(root) -> set[tuple[str, str]]:
+    """What ``extend=true`` gives its next seeds: the cells in a tie of the claims
+    (:func:`experiments.paper.verdicts.undecided`) and the bootdqn cells."""
+    return verdicts.undecided(root) | extra.flagged(root, settings.ENVS)
+
 
 SUITE = suite.Suite(
     "experiments.paper",
-    settings.FIGURES,
+    settings.ALL_FIGURES,
     settings.cells,
     settings.ROOT,
-    verdicts.undecided,
-    "in a tie of claims (a)-(e)",
+    flagged,
+    "in a tie of claims (a)-(e), nor a bootdqn cell",
     report.write_report,
 )
 

@@ -14,7 +14,7 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
-from experiments.paper import rules, settings
+from experiments.paper import extra_report, rules, settings
 from experiments.paper.figures import figure_files
 from experiments.paper.measures import (
     FIRST_SEEDS,
@@ -72,6 +72,7 @@ def build_report(root: Path) -> str:
         ]
         verdicts.append(verdict)
     lines += closing_section(loaded, verdicts)
+    lines += extra_report.section(root, data, all_series["fig2"], all_series["extra"])
     return "\n".join(lines)
 
 
@@ -159,9 +160,15 @@ def claim_a_section(r: Loaded) -> tuple[list[str], Verdict]:
         "",
         f"![Figure 2]({figures['fig2']})",
         "",
-        *measures_table(data, fig2, ("final_return", "steps")),
+        *measures_table(data, fig2 + r.all_series["extra"], ("final_return", "steps")),
         "",
     ]
+    if r.all_series["extra"]:
+        lines += [
+            "The rows of bootdqn and of ipblr with a DeepSea option are outside the "
+            "claims (their section, below).",
+            "",
+        ]
     lines += aggregate_table(data, fig2, norm)
     lines += ["ipblr against each of the paper's baselines, per env:", ""]
     lines += paper_and_dqn_tables(rows)

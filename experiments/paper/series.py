@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import folder, records
-from experiments.paper import settings
+from experiments.paper import extra, settings
 from experiments.report import diverged_steps
 from experiments.suite import EXTENSION, PAPER_AGENTS
 
@@ -187,7 +187,7 @@ def series_of(
 ) -> dict[str, list[Series]]:
     """Every figure's series, with the tuned values read from the tuning folders."""
     out: dict[str, list[Series]] = {
-        k: [] for k in ("fig2", "ablation", "fig4a", "target", "fig3")
+        k: [] for k in ("fig2", "ablation", "fig4a", "target", "fig3", "extra")
     }
     for env in envs:
         try:
@@ -203,6 +203,25 @@ def series_of(
             out["target"] += target_series(env)
         if env in settings.FIG3_ENVS:
             out["fig3"] += fig3_series(root, env, fig2[0])
+        out["extra"] += extra_series(root, env)
+    return out
+
+
+def extra_series(root: Path, env: str) -> list[Series]:
+    """Outside the claims: bootdqn (once its tuning has finished) and ipblr with its
+    DeepSea option (once the DeepSea study has chosen it)."""
+    out = []
+    try:
+        extra.tuned(root, env)
+        out.append(Series(extra.AGENT, env, "bootdqn", f"{env}-{extra.AGENT}"))
+    except ValueError:
+        pass
+    try:
+        suffix, _ = extra.variant(root)
+        name = extra.variant_name(suffix)
+        out.append(Series(name, env, "deep", f"{env}-ipblr{suffix}"))
+    except ValueError:
+        pass
     return out
 
 

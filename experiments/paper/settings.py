@@ -16,9 +16,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from experiments import folder, records
+from experiments.paper import extra
 from experiments.suite import PAPER_AGENTS, TUNING_GRID, Cell, make_cell, point_values
 
-FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
+FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")  # the claims'
+# The command's figures: the claims', then those outside them (experiments.paper.extra).
+ALL_FIGURES = FIGURES + extra.FIGURES
 ENVS = ("Acrobot", "CartPole", "MountainCar")
 PROTOCOL = {
     "tuning": {"seeds": 3, "seed": 0, "episodes": 300},
@@ -53,7 +56,7 @@ def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
 def figure_envs(figure: str, envs: Sequence[str] | None) -> tuple[str, ...]:
     """The envs ``figure`` runs on, narrowed to ``envs``."""
     chosen = FIG3_ENVS if figure == "fig3" else ("CartPole",)
-    if figure in ("tuning", "fig2", "ablation"):
+    if figure in ("tuning", "fig2", "ablation", *extra.FIGURES):
         chosen = ENVS
     if envs is None:
         return chosen
@@ -70,9 +73,17 @@ def cells(
 ) -> list[Cell]:
     """The cells of ``figure``, in run order (env by env); ``blr_size`` is the M in
     effect, of which the reference BDQN refits on ``REFERENCE_ROWS`` times."""
-    if figure not in FIGURES:
-        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(FIGURES)}")
+    if figure not in ALL_FIGURES:
+        raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(ALL_FIGURES)}")
     chosen_envs = figure_envs(figure, envs)
+    if figure in extra.FIGURES:
+        return extra.cells(
+            figure,
+            root,
+            chosen_envs,
+            PROTOCOL,
+            lambda env: tuned(root, env, "ipblr"),
+        )
     if figure == "tuning":
         return [
             make_cell(

@@ -1,0 +1,107 @@
+"""Beyond the paper's claims, on its three envs at Figure 2's protocol: what a user
+would pick instead, and what deep exploration costs the BLR head there.
+
+* ``bootdqn-tuning``: bootdqn (Bootstrapped DQN with randomized prior functions, the
+  DeepSea study's positive control) tuned like the paper's agents: base seed 0, 3
+  seeds, 300 episodes, ``prior_scale`` over :data:`experiments.suite.TUNING_GRID`.
+* ``bootdqn``: bootdqn at its tuned ``prior_scale``, base seed 10000, 1000 episodes.
+  Its K = 20 members cost about 20 dqns (docs/performance.md: about 250 env steps/s
+  summed over 10 seeds on this 2-core CPU), so a cell runs :data:`FIRST_SEEDS` seeds
+  first and ``bootdqn extend=true`` the next ones (``<cell>-more``), which the report
+  reads after the cell's own: each half fits in one working session.
+* ``deep``: ipblr with the option series that the DeepSea study chose for it
+  (:func:`experiments.deepsea.deep.best_variant`, read from the DeepSea study's folder
+  beside this one), on ipblr's tuned sigma for the env, base seed 10000, 10 seeds,
+  1000 episodes: against Figure 2's ipblr it measures what the option costs on the
+  paper's envs.
+
+None of these is in any of the paper's claims (a)-(f); the report shows them apart.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from experiments import folder, records
+from experiments.deepsea import deep
+from experiments.deepsea.deep_report import NAMES
+from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
+
+FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
+AGENT = "bootdqn"
+FIRST_SEEDS = 5  # the bootdqn cells' first seeds; extend=true runs the rest
+
+
+def deepsea_root(root: Path) -> Path:
+    """The DeepSea study's folder beside ``root`` (results/deepsea)."""
+    return root.parent / "deepsea"
+
+
+def tuned(root: Path, env: str) -> dict[str, float]:
+    """bootdqn's tuned values on ``env``: its tuning point with the highest mean
+    ``final_return`` (the paper study's rule)."""
+    out = root / "bootdqn-tuning" / f"{env}-{AGENT}"
+    try:
+        summary = records.read_json(out / folder.SUMMARY)
+        config = records.read_json(out / folder.CONFIG)
+    except (OSError, ValueError):
+        raise ValueError(
+            f"no finished tuning run in {out}: run `python -m experiments.paper "
+            f"bootdqn-tuning root={root}` first"
+        ) from None
+    best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
+    return point_values(best, config, AGENT)
+
+
+def variant(root: Path) -> tuple[str, dict]:
+    """ipblr's chosen DeepSea option series: its suffix and the run keys it adds
+    (with the draw held for an episode, as every DeepSea deep cell holds it)."""
+    sea = deepsea_root(root)
+    suffix = deep.best_variant(sea)
+    return suffix, {**deep.HELD, **deep.variant_values(sea, "ipblr", suffix)}
+
+
+def variant_name(suffix: str) -> str:
+    return f"ipblr {NAMES[suffix]}"
+
+
+def cells(figure: str, root: Path, envs, protocol, best_ipblr) -> list[Cell]:
+    """The cells of one of :data:`FIGURES` on ``envs``; ``protocol`` maps "tuning"
+    and "report" to their words, ``best_ipblr(env)`` is ipblr's tuned values."""
+    if figure == "bootdqn-tuning":
+        return [
+            make_cell(
+                figure,
+                f"{env}-{AGENT}",
+                env,
+                AGENT,
+                protocol["tuning"],
+                **TUNING_GRID[AGENT],
+            )
+            for env in envs
+        ]
+    if figure == "bootdqn":
+        first = {**protocol["report"], "seeds": FIRST_SEEDS}
+        return [
+            make_cell(figure, f"{env}-{AGENT}", env, AGENT, first, **tuned(root, env))
+            for env in envs
+        ]
+    suffix, values = variant(root)
+    return [
+        make_cell(
+            figure,
+            f"{env}-ipblr{suffix}",
+            env,
+            "ipblr",
+            protocol["report"],
+            **best_ipblr(env),
+            **values,
+        )
+        for env in envs
+    ]
+
+
+def flagged(root: Path, envs) -> set[tuple[str, str]]:
+    """The bootdqn cells, whose next seeds ``extend=true`` runs (``<cell>-more``;
+    once finished, it is listed as such)."""
+    return {("bootdqn", f"{env}-{AGENT}") for env in envs}

@@ -1,0 +1,163 @@
+"""The reproduction report's section outside the paper's claims: bootdqn (what a user
+would pick instead) and ipblr with its DeepSea deep-exploration option (what that
+option costs on the paper's envs), each read against Figure 2's ipblr by the report's
+own comparison rule (:func:`experiments.paper.measures.comparisons`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from experiments import folder, records
+from experiments.paper import extra, measures, settings
+from experiments.paper.series import Data, Series, key
+from experiments.paper.tables import comparison_table, measures_table
+from experiments.report import interval
+from experiments.suite import EXTENSION
+
+COMPARED = ("final_return", "auc")
+
+
+def tuning_lines(root: Path) -> list[str]:
+    lines = [
+        "| env | configurations (final_return mean over 3 tuning seeds) | chosen |",
+        "|---|---|---|",
+    ]
+    for env in settings.ENVS:
+        out = root / "bootdqn-tuning" / f"{env}-{extra.AGENT}"
+        try:
+            summary = records.read_json(out / folder.SUMMARY)
+            chosen = extra.tuned(root, env)
+        except (OSError, ValueError):
+            lines.append(f"| {env} | not run | |")
+            continue
+        points = "; ".join(
+            f"{p['label'].removeprefix(extra.AGENT).strip() or '-'}: "
+            f"{p['final_return']['mean']:.1f}"
+            for p in summary["points"]
+        )
+        text = ", ".join(f"{k}={v:g}" for k, v in chosen.items())
+        lines.append(f"| {env} | {points} | {text} |")
+    return lines
+
+
+def within_ci(data: Mapping[str, Data], x: str, y: str) -> str | None:
+    """Where the mean final_return of ``x`` lies against the 95% CI of ``y``'s mean:
+    "inside", "below" or "above" (``None`` while either is missing)."""
+    if x not in data or y not in data:
+        return None
+    mean = float(data[x].measure("final_return").mean())
+    low, high = interval(data[y].measure("final_return"), reps=measures.REPS)["ci95"]
+    return "below" if mean < low else "above" if mean > high else "inside"
+
+
+def variant_state(root: Path) -> str | None:
+    """The chosen option's suffix, or ``None`` while the DeepSea study has not chosen."""
+    try:
+        return extra.variant(root)[0]
+    except ValueError:
+        return None
+
+
+def section(
+    root: Path, data: Mapping[str, Data], fig2: Sequence[Series], extra_series
+) -> list[str]:
+    """The whole section: protocol, tuning, measures, comparisons and the two
+    readings (bootdqn against the paper's agents; the option's cost)."""
+    suffix = variant_state(root)
+    lines = [
+        "## Outside the claims: bootdqn, and ipblr's deep-exploration option",
+        "",
+        "Neither is in any claim above; both run on Figure 2's protocol (base seed",
+        "10000, 1000 episodes, the paper's network) through the same code.",
+        "",
+        "- **bootdqn** (Bootstrapped DQN with randomized prior functions, K = 20, the",
+        "  DeepSea study's positive control): what a user would pick instead. Tuned like",
+        "  the paper's agents (`python -m experiments.paper bootdqn-tuning`: base seed 0,",
+        "  3 seeds, 300 episodes, prior_scale in {1, 3, 5, 10}); its cells run",
+        f"  {extra.FIRST_SEEDS} seeds first (`python -m experiments.paper bootdqn`, its",
+        "  K members cost about K dqns) and the next ones with `bootdqn extend=true`.",
+        "- **ipblr with the DeepSea option** (`python -m experiments.paper deep`):",
+        "  ipblr's tuned sigma with the option series the DeepSea study chose for it",
+        "  (most seeds solved at N = 20, then the sooner), draw held for an episode.",
+        "  Chosen: "
+        + (
+            f"`{extra.variant_name(suffix)}`."
+            if suffix is not None
+            else "not yet (the DeepSea deep cells it reads have not all finished)."
+        ),
+        "",
+        "bootdqn's tuning:",
+        "",
+        *tuning_lines(root),
+        "",
+    ]
+    ipblr = [s for s in fig2 if s.name == "ipblr"]
+    dqn = [s for s in fig2 if s.name == "dqn"]
+    shown = [
+        s for env in settings.ENVS for s in ipblr + dqn + extra_series if s.env == env
+    ]
+    if not extra_series:
+        return lines + ["No run of this section has finished yet.", ""]
+    lines += [
+        *measures_table(data, shown, ("final_return", "auc", "steps")),
+        "",
+        *seed_notes(root, data, extra_series),
+    ]
+    pairs = []
+    for s in extra_series:
+        for other in [*ipblr, *dqn]:
+            if other.env == s.env:
+                pairs.append((key(s), key(other)))
+    rows = [r for m in COMPARED for r in measures.comparisons(data, pairs, m)]
+    if rows:
+        lines += [*comparison_table(rows), ""]
+    lines += cost_lines(data, extra_series, suffix)
+    return lines
+
+
+def seed_notes(root: Path, data: Mapping[str, Data], extra_series) -> list[str]:
+    """Which bootdqn rows still have only their first seeds."""
+    short = [
+        s.env
+        for s in extra_series
+        if s.figure == "bootdqn"
+        and key(s) in data
+        and not (root / s.figure / f"{s.cell}{EXTENSION}" / folder.SUMMARY).is_file()
+    ]
+    if not short:
+        return []
+    return [
+        f"bootdqn on {', '.join(short)}: its first {extra.FIRST_SEEDS} seeds only; "
+        "`python -m experiments.paper bootdqn extend=true` runs the next.",
+        "",
+    ]
+
+
+def cost_lines(data: Mapping[str, Data], extra_series, suffix: str | None) -> list[str]:
+    """The option's cost: per env, is its mean final_return inside the 95% CI of
+    Figure 2's ipblr (the deep-exploration issue's goal)."""
+    if suffix is None:
+        return []
+    name = extra.variant_name(suffix)
+    results = {
+        env: within_ci(data, f"{env}/{name}", f"{env}/ipblr") for env in settings.ENVS
+    }
+    done = {env: r for env, r in results.items() if r is not None}
+    if not done:
+        return [f"`{name}` on the paper's envs: not run yet.", ""]
+    inside = [env for env, r in done.items() if r == "inside"]
+    text = (
+        f"**What the option costs:** `{name}`'s mean final_return lies inside the 95% "
+        f"CI of Figure 2's ipblr on {len(inside)} of {len(done)} envs run"
+    )
+    if inside:
+        text += f" ({', '.join(inside)})"
+    for side in ("below", "above"):
+        envs = [env for env, r in done.items() if r == side]
+        if envs:
+            text += f"; {side} it on {', '.join(envs)}"
+    pending = [env for env in settings.ENVS if env not in done]
+    if pending:
+        text += f"; not run on {', '.join(pending)}"
+    return [text + ".", ""]

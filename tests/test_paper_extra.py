@@ -1,0 +1,178 @@
+"""The reproduction's figures outside the paper's claims (``experiments.paper.extra``):
+bootdqn's tuning and cells, ipblr's DeepSea option, and their report section, on the
+committed tiny CartPole fixture."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import paper
+from experiments.deepsea import deep
+from experiments.paper import extra, extra_report, measures, settings
+from experiments.paper import report as paper_report
+from experiments.paper import series as paper_series
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURE = ROOT / "tests" / "fixtures" / "paper"
+sys.path.insert(0, str(ROOT / "tests"))
+from make_paper_fixture import FIXTURE_VARIANT, SCALE, TINY  # noqa: E402
+
+
+@pytest.fixture
+def root(tmp_path, monkeypatch) -> Path:
+    """A copy of the paper fixture, with the fixture's stand-in for the DeepSea
+    study's choice of ipblr's option series."""
+    out = tmp_path / "paper"
+    shutil.copytree(FIXTURE, out)
+    monkeypatch.setattr(extra, "variant", lambda root: FIXTURE_VARIANT)
+    return out
+
+
+def test_the_fixture_is_what_todays_commands_make(root, capsys):
+    for words in (*[(f,) for f in extra.FIGURES], ("bootdqn", "extend=true")):
+        code = paper.main([*words, f"root={root}", *SCALE, *TINY, "dry_run=true"])
+        out = capsys.readouterr().out
+        assert code == 0
+        lines = out.splitlines()
+        assert lines and all(line.startswith("[finished]") for line in lines), out
+
+
+def winner(root: Path) -> float:
+    """bootdqn's tuned prior_scale, read independently of extra.tuned."""
+    out = root / "bootdqn-tuning" / "CartPole-bootdqn"
+    summary = json.loads((out / "summary.json").read_text())
+    means = [p["final_return"]["mean"] for p in summary["points"]]
+    return summary["points"][int(np.argmax(means))]["hparams"]["prior_scale"]
+
+
+def test_the_cells_follow_the_protocol(root):
+    words = {
+        f: {c.name: set(c.words) for c in settings.cells(f, root, ["CartPole"])}
+        for f in extra.FIGURES
+    }
+    assert list(words["bootdqn-tuning"]) == ["CartPole-bootdqn"]
+    assert {
+        "agent=bootdqn",
+        "prior_scale=[1,3,5,10]",
+        "seeds=3",
+        "seed=0",
+        "episodes=300",
+    } <= words["bootdqn-tuning"]["CartPole-bootdqn"]
+    cell = words["bootdqn"]["CartPole-bootdqn"]
+    assert {f"prior_scale={winner(root):g}", "seeds=5", "seed=10000"} <= cell
+    assert "episodes=1000" in cell
+    ipblr = {c.name: set(c.words) for c in settings.cells("fig2", root, ["CartPole"])}
+    deep_cell = words["deep"]["CartPole-ipblr-targets"]
+    # Figure 2's ipblr cell, plus the option's keys and nothing else
+    assert deep_cell - ipblr["CartPole-ipblr"] == {"draw=episode", "targets=draw"}
+    assert ipblr["CartPole-ipblr"] - deep_cell == set()
+    every = [
+        c.out(root)
+        for f in settings.ALL_FIGURES
+        for c in settings.cells(f, root, ["CartPole"])
+    ]
+    assert len(every) == len(set(every))
+    assert len(settings.cells("bootdqn-tuning", root)) == 3  # every env
+
+
+def test_the_variant_is_the_deepsea_studys_choice(tmp_path, monkeypatch):
+    seen = []
+
+    def best(sea):
+        seen.append(sea)
+        return "-both"
+
+    def values(sea, agent, suffix):
+        seen.append((sea, agent, suffix))
+        return {"beta_prior_nu": 100.0, "beta_prior_s0": 0.1, "targets": "draw"}
+
+    monkeypatch.setattr(deep, "best_variant", best)
+    monkeypatch.setattr(deep, "variant_values", values)
+    suffix, words = extra.variant(tmp_path / "paper")
+    sea = tmp_path / "deepsea"
+    assert seen == [sea, (sea, "ipblr", "-both")]
+    assert suffix == "-both"
+    assert words == {
+        "draw": "episode",
+        "beta_prior_nu": 100.0,
+        "beta_prior_s0": 0.1,
+        "targets": "draw",
+    }
+    assert extra.variant_name("-both") == "ipblr + both"
+
+
+def test_without_its_inputs_a_figure_is_one_line_and_exit_2(tmp_path, capsys):
+    empty = tmp_path / "paper"
+    empty.mkdir()
+    for figure, needs in (("bootdqn", "bootdqn-tuning"), ("deep", "deepsea")):
+        assert paper.main([figure, f"root={empty}", "dry_run=true"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needs in err, err
+
+
+def test_extend_runs_the_next_seeds_of_bootdqn_cells_only(root, capsys):
+    shutil.rmtree(root / "bootdqn" / "CartPole-bootdqn-more")
+    words = [f"root={root}", "envs=[CartPole]", "dry_run=true"]
+    code = paper.main(["bootdqn", "extend=true", *words])
+    (line,) = capsys.readouterr().out.splitlines()
+    assert code == 0
+    assert line.startswith("[new]")
+    assert "first_seed=5" in line and "seeds=5" in line
+    assert line.endswith("bootdqn/CartPole-bootdqn-more")
+    assert paper.main(["deep", "extend=true", *words]) == 0
+    assert "nothing to extend" in capsys.readouterr().out
+
+
+def test_the_report_section(root, monkeypatch):
+    monkeypatch.setattr(measures, "REPS", 100)
+    all_series, data = paper_series.load_all(root)
+    names = [(s.env, s.name, s.figure) for s in all_series["extra"]]
+    assert names == [
+        ("CartPole", "bootdqn", "bootdqn"),
+        ("CartPole", "ipblr + draw targets", "deep"),
+    ]
+    boot = data["CartPole/bootdqn"]
+    assert boot.seeds == 4  # the cell's 2 seeds and its -more folder's 2
+    text = paper_report.build_report(root)
+    section = text[text.index("## Outside the claims") :]
+    assert "Chosen: `ipblr + draw targets`." in section
+    assert f"prior_scale={winner(root):g} |" in section
+    for row in (
+        "| CartPole | bootdqn | 4 |",
+        "| CartPole | ipblr + draw targets | 2 |",
+    ):
+        assert row in section
+    x, y = "CartPole/ipblr + draw targets", "CartPole/ipblr"
+    assert f"| {x} | {y} | final_return |" in section
+    assert "| CartPole/bootdqn | CartPole/dqn | auc |" in section
+    # the cost line, against the two runs' own numbers
+    mine = data[x].measure("final_return").mean()
+    ci = extra_report.interval(data[y].measure("final_return"), reps=100)["ci95"]
+    if ci[0] <= mine <= ci[1]:
+        expected = "CI of Figure 2's ipblr on 1 of 1 envs run (CartPole)"
+    else:
+        side = "below" if mine < ci[0] else "above"
+        expected = f"CI of Figure 2's ipblr on 0 of 1 envs run; {side} it on CartPole"
+    assert expected in section
+    # Figure 2's table lists them below the paper's series
+    claim_a = text[text.index("## (a)") : text.index("## (b)")]
+    assert "| CartPole | ipblr + draw targets |" in claim_a
+
+
+def test_the_section_waits_for_its_runs(tmp_path):
+    root = tmp_path / "paper"
+    shutil.copytree(FIXTURE, root)
+    for figure in extra.FIGURES:
+        shutil.rmtree(root / figure)
+    all_series, data = paper_series.load_all(root)
+    assert all_series["extra"] == []
+    lines = extra_report.section(root, data, all_series["fig2"], [])
+    text = "\n".join(lines)
+    assert "Chosen: not yet" in text and "| CartPole | not run | |" in text
+    assert "No run of this section has finished yet." in text
