@@ -14,7 +14,7 @@ import pytest
 
 from experiments import paper
 from experiments.deepsea import deep
-from experiments.paper import extra, extra_report, measures, settings
+from experiments.paper import extra, extra_report, measures, settings, tables
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
 
@@ -176,3 +176,12 @@ def test_the_section_waits_for_its_runs(tmp_path):
     text = "\n".join(lines)
     assert "Chosen: not yet" in text and "| CartPole | not run | |" in text
     assert "No run of this section has finished yet." in text
+
+
+def test_wall_times_list_the_figures_outside_the_claims(root):
+    rows = {r.split(" | ")[0]: r for r in tables.wall_times(root)}
+    # the fixture's CartPole bootdqn cell has its next seeds; the other envs' cells
+    # cannot be formed (their tuning is not there)
+    assert rows["| bootdqn"].startswith("| bootdqn | 1 / 1 |")
+    assert rows["| bootdqn"].split(" | ")[3] == "1"
+    assert rows["| deep"].startswith("| deep | 1 / 1 |")

@@ -87,7 +87,7 @@ def wall_times(root: Path) -> list[str]:
             / 60
         )
 
-    for figure in settings.FIGURES:
+    for figure in settings.ALL_FIGURES:
         cells = []
         for env in settings.ENVS:  # the envs whose tuning is there
             try:
