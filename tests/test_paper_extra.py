@@ -72,6 +72,10 @@ def test_the_cells_follow_the_protocol(root):
     # Figure 2's ipblr cell, plus the option's keys and nothing else
     assert deep_cell - ipblr["CartPole-ipblr"] == {"draw=episode", "targets=draw"}
     assert ipblr["CartPole-ipblr"] - deep_cell == set()
+    held = words["deep"]["CartPole-ipblr-episode"]  # the held draw alone
+    assert held - ipblr["CartPole-ipblr"] == {"draw=episode"}
+    assert ipblr["CartPole-ipblr"] - held == set()
+    assert list(words["deep"]) == ["CartPole-ipblr-targets", "CartPole-ipblr-episode"]
     every = [
         c.out(root)
         for f in settings.ALL_FIGURES
@@ -136,6 +140,7 @@ def test_the_report_section(root, monkeypatch):
     assert names == [
         ("CartPole", "bootdqn", "bootdqn"),
         ("CartPole", "ipblr + draw targets", "deep"),
+        ("CartPole", "ipblr, draw held for an episode", "deep"),
     ]
     boot = data["CartPole/bootdqn"]
     assert boot.seeds == 4  # the cell's 2 seeds and its -more folder's 2
@@ -149,8 +154,23 @@ def test_the_report_section(root, monkeypatch):
     ):
         assert row in section
     x, y = "CartPole/ipblr + draw targets", "CartPole/ipblr"
-    assert f"| {x} | {y} | final_return |" in section
-    assert "| CartPole/bootdqn | CartPole/dqn | auc |" in section
+    held = "CartPole/ipblr, draw held for an episode"
+    compared = [
+        line.split(" | ")[:3]
+        for line in section.splitlines()
+        if line.startswith("| CartPole/")
+    ]
+    assert compared == [
+        [f"| {a}", b, m]
+        for m in ("final_return", "auc")
+        for a, b in (
+            ("CartPole/bootdqn", y),
+            ("CartPole/bootdqn", "CartPole/dqn"),
+            (x, y),
+            (held, y),
+            (x, held),
+        )
+    ]
     # the cost line, against the two runs' own numbers
     mine = data[x].measure("final_return").mean()
     ci = extra_report.interval(data[y].measure("final_return"), reps=100)["ci95"]
@@ -159,7 +179,11 @@ def test_the_report_section(root, monkeypatch):
     else:
         side = "below" if mine < ci[0] else "above"
         expected = f"CI of Figure 2's ipblr on 0 of 1 envs run; {side} it on CartPole"
-    assert expected in section
+    assert (
+        f"`ipblr + draw targets`'s mean final_return lies inside the 95% {expected}"
+        in section
+    )
+    assert "Beside it, `ipblr, draw held for an episode`'s mean" in section
     # Figure 2's table lists them below the paper's series
     claim_a = text[text.index("## (a)") : text.index("## (b)")]
     assert "| CartPole | ipblr + draw targets |" in claim_a
@@ -184,4 +208,4 @@ def test_wall_times_list_the_figures_outside_the_claims(root):
     # cannot be formed (their tuning is not there)
     assert rows["| bootdqn"].startswith("| bootdqn | 1 / 1 |")
     assert rows["| bootdqn"].split(" | ")[3] == "1"
-    assert rows["| deep"].startswith("| deep | 1 / 1 |")
+    assert rows["| deep"].startswith("| deep | 2 / 2 |")

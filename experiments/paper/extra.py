@@ -13,7 +13,8 @@ would pick instead, and what deep exploration costs the BLR head there.
   (:func:`experiments.deepsea.deep.best_variant`, read from the DeepSea study's folder
   beside this one), on ipblr's tuned sigma for the env, base seed 10000, 10 seeds,
   1000 episodes: against Figure 2's ipblr it measures what the option costs on the
-  paper's envs.
+  paper's envs; beside it, ipblr with only the draw held for an episode
+  (:data:`HELD_ONLY`), which tells the option's cost from the held draw's.
 
 None of these is in any of the paper's claims (a)-(f); the report shows them apart.
 """
@@ -30,6 +31,11 @@ from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
 FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
 AGENT = "bootdqn"
 FIRST_SEEDS = 5  # the bootdqn cells' first seeds; extend=true runs the rest
+# The deep figure's second cell per env: ipblr with only the draw held for an episode
+# (as every DeepSea deep cell holds it), which tells the option's own cost from the
+# held draw's. Added after the option's first rows showed a cost on CartPole.
+HELD_ONLY = "-episode"
+HELD_ONLY_NAME = "ipblr, draw held for an episode"
 
 
 def deepsea_root(root: Path) -> Path:
@@ -90,14 +96,15 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr) -> list[Cell]:
     return [
         make_cell(
             figure,
-            f"{env}-ipblr{suffix}",
+            f"{env}-ipblr{name}",
             env,
             "ipblr",
             protocol["report"],
             **best_ipblr(env),
-            **values,
+            **words,
         )
         for env in envs
+        for name, words in ((suffix, values), (HELD_ONLY, deep.HELD))
     ]
 
 

@@ -16,6 +16,14 @@ from experiments.report import interval
 from experiments.suite import EXTENSION
 
 COMPARED = ("final_return", "auc")
+# (X, Y) series names compared per env; "variant" is ipblr with the chosen option.
+PAIRS = (
+    (extra.AGENT, "ipblr"),
+    (extra.AGENT, "dqn"),
+    ("variant", "ipblr"),
+    (extra.HELD_ONLY_NAME, "ipblr"),
+    ("variant", extra.HELD_ONLY_NAME),
+)
 
 
 def tuning_lines(root: Path) -> list[str]:
@@ -79,7 +87,9 @@ def section(
         "  K members cost about K dqns) and the next ones with `bootdqn extend=true`.",
         "- **ipblr with the DeepSea option** (`python -m experiments.paper deep`):",
         "  ipblr's tuned sigma with the option series the DeepSea study chose for it",
-        "  (most seeds solved at N = 20, then the sooner), draw held for an episode.",
+        "  (most seeds solved at N = 20, then the sooner), draw held for an episode;",
+        "  beside it, ipblr with only the draw held (added after the option's first",
+        "  rows showed a cost), which tells the option's own cost from the held draw's.",
         "  Chosen: "
         + (
             f"`{extra.variant_name(suffix)}`."
@@ -105,10 +115,10 @@ def section(
         *seed_notes(root, data, extra_series),
     ]
     pairs = []
-    for s in extra_series:
-        for other in [*ipblr, *dqn]:
-            if other.env == s.env:
-                pairs.append((key(s), key(other)))
+    for env in settings.ENVS:
+        for x, y in PAIRS:
+            x = f"{env}/{x if x != 'variant' else extra.variant_name(suffix or '')}"
+            pairs.append((x, f"{env}/{y}"))
     rows = [r for m in COMPARED for r in measures.comparisons(data, pairs, m)]
     if rows:
         lines += [*comparison_table(rows), ""]
@@ -135,21 +145,31 @@ def seed_notes(root: Path, data: Mapping[str, Data], extra_series) -> list[str]:
 
 
 def cost_lines(data: Mapping[str, Data], extra_series, suffix: str | None) -> list[str]:
-    """The option's cost: per env, is its mean final_return inside the 95% CI of
-    Figure 2's ipblr (the deep-exploration issue's goal)."""
+    """The option's cost: per env, where the mean final_return of ipblr with the
+    option, and of ipblr with only the draw held, lies against the 95% CI of Figure
+    2's ipblr (the deep-exploration issue's goal: inside)."""
     if suffix is None:
         return []
-    name = extra.variant_name(suffix)
+    lines = []
+    for name, what in (
+        (extra.variant_name(suffix), "**What the option costs:**"),
+        (extra.HELD_ONLY_NAME, "Beside it,"),
+    ):
+        lines += [cost_text(data, name, what), ""]
+    return lines
+
+
+def cost_text(data: Mapping[str, Data], name: str, what: str) -> str:
     results = {
         env: within_ci(data, f"{env}/{name}", f"{env}/ipblr") for env in settings.ENVS
     }
     done = {env: r for env, r in results.items() if r is not None}
     if not done:
-        return [f"`{name}` on the paper's envs: not run yet.", ""]
+        return f"{what} `{name}` on the paper's envs: not run yet."
     inside = [env for env, r in done.items() if r == "inside"]
     text = (
-        f"**What the option costs:** `{name}`'s mean final_return lies inside the 95% "
-        f"CI of Figure 2's ipblr on {len(inside)} of {len(done)} envs run"
+        f"{what} `{name}`'s mean final_return lies inside the 95% CI of Figure 2's "
+        f"ipblr on {len(inside)} of {len(done)} envs run"
     )
     if inside:
         text += f" ({', '.join(inside)})"
@@ -160,4 +180,4 @@ def cost_lines(data: Mapping[str, Data], extra_series, suffix: str | None) -> li
     pending = [env for env in settings.ENVS if env not in done]
     if pending:
         text += f"; not run on {', '.join(pending)}"
-    return [text + ".", ""]
+    return text + "."

@@ -220,6 +220,8 @@ def extra_series(root: Path, env: str) -> list[Series]:
         suffix, _ = extra.variant(root)
         name = extra.variant_name(suffix)
         out.append(Series(name, env, "deep", f"{env}-ipblr{suffix}"))
+        held = f"{env}-ipblr{extra.HELD_ONLY}"
+        out.append(Series(extra.HELD_ONLY_NAME, env, "deep", held))
     except ValueError:
         pass
     return out
