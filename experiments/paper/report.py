@@ -165,8 +165,8 @@ def claim_a_section(r: Loaded) -> tuple[list[str], Verdict]:
     ]
     if r.all_series["extra"]:
         lines += [
-            "The rows of bootdqn and of ipblr with a DeepSea option are outside the "
-            "claims (their section, below).",
+            "The rows after Figure 2's own (bootdqn, and ipblr as the DeepSea study "
+            "runs it) are outside the claims (their section, below).",
             "",
         ]
     lines += aggregate_table(data, fig2, norm)
