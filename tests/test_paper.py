@@ -790,11 +790,13 @@ def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
     assert capped.seeds == 3
 
 
-def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root):
+def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root, monkeypatch):
     flagged = {("fig2", "CartPole-ipblr"), ("fig3", "CartPole-ipblr-D2-tanh")}
     assert paper.SUITE.flagged is paper.flagged  # the paper flags its ties, and
     boot = {("bootdqn", f"{env}-bootdqn") for env in settings.ENVS}  # bootdqn's cells
-    assert paper.flagged(paper_root) == verdicts.undecided(paper_root) | boot
+    with monkeypatch.context() as m:
+        m.setattr(verdicts, "undecided", lambda root: flagged)
+        assert paper.flagged(paper_root) == flagged | boot
     for figure, first in (("fig2", 10), ("fig3", 5)):
         todo = settings.cells(figure, paper_root, ["CartPole"], blr_size=32)
         (cell,) = suite.extensions(todo, flagged)

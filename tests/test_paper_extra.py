@@ -14,7 +14,7 @@ import pytest
 
 from experiments import paper
 from experiments.deepsea import deep
-from experiments.paper import extra, extra_report, measures, settings, tables
+from experiments.paper import extra, extra_report, measures, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
 
@@ -31,6 +31,9 @@ def root(tmp_path, monkeypatch) -> Path:
     out = tmp_path / "paper"
     shutil.copytree(FIXTURE, out)
     monkeypatch.setattr(extra, "variant", lambda root: FIXTURE_VARIANT)
+    # extend=true's ties of the claims (tested in test_paper.py) cost a minute of
+    # bootstrap on every call; none of them is a cell of these figures
+    monkeypatch.setattr(verdicts, "undecided", lambda root: set())
     return out
 
 
