@@ -47,7 +47,7 @@ def test_the_fixture_is_what_todays_commands_make(root, capsys):
 
 
 def winner(root: Path) -> float:
-    """bootdqn's tuned prior_scale, read independently of extra.tuned."""
+    """bootdqn's tuned prior_scale, read independently of settings.tuned."""
     out = root / "bootdqn-tuning" / "CartPole-bootdqn"
     summary = json.loads((out / "summary.json").read_text())
     means = [p["final_return"]["mean"] for p in summary["points"]]

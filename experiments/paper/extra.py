@@ -23,10 +23,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments import folder, records
 from experiments.deepsea import deep
 from experiments.deepsea.deep_report import NAMES
-from experiments.suite import TUNING_GRID, Cell, make_cell, point_values
+from experiments.suite import TUNING_GRID, Cell, make_cell
 
 FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
 AGENT = "bootdqn"
@@ -43,22 +42,6 @@ def deepsea_root(root: Path) -> Path:
     return root.parent / "deepsea"
 
 
-def tuned(root: Path, env: str) -> dict[str, float]:
-    """bootdqn's tuned values on ``env``: its tuning point with the highest mean
-    ``final_return`` (the paper study's rule)."""
-    out = root / "bootdqn-tuning" / f"{env}-{AGENT}"
-    try:
-        summary = records.read_json(out / folder.SUMMARY)
-        config = records.read_json(out / folder.CONFIG)
-    except (OSError, ValueError):
-        raise ValueError(
-            f"no finished tuning run in {out}: run `python -m experiments.paper "
-            f"bootdqn-tuning root={root}` first"
-        ) from None
-    best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
-    return point_values(best, config, AGENT)
-
-
 def variant(root: Path) -> tuple[str, dict]:
     """ipblr's chosen DeepSea option series: its suffix and the run keys it adds
     (with the draw held for an episode, as every DeepSea deep cell holds it)."""
@@ -71,9 +54,10 @@ def variant_name(suffix: str) -> str:
     return f"ipblr {NAMES[suffix]}"
 
 
-def cells(figure: str, root: Path, envs, protocol, best_ipblr) -> list[Cell]:
+def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cell]:
     """The cells of one of :data:`FIGURES` on ``envs``; ``protocol`` maps "tuning"
-    and "report" to their words, ``best_ipblr(env)`` is ipblr's tuned values."""
+    and "report" to their words, ``best_ipblr(env)`` and ``best(env)`` are ipblr's
+    and bootdqn's tuned values (``experiments.paper.settings.tuned``)."""
     if figure == "bootdqn-tuning":
         return [
             make_cell(
@@ -89,7 +73,7 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr) -> list[Cell]:
     if figure == "bootdqn":
         first = {**protocol["report"], "seeds": FIRST_SEEDS}
         return [
-            make_cell(figure, f"{env}-{AGENT}", env, AGENT, first, **tuned(root, env))
+            make_cell(figure, f"{env}-{AGENT}", env, AGENT, first, **best(env))
             for env in envs
         ]
     suffix, values = variant(root)

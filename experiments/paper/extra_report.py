@@ -35,7 +35,7 @@ def tuning_lines(root: Path) -> list[str]:
         out = root / "bootdqn-tuning" / f"{env}-{extra.AGENT}"
         try:
             summary = records.read_json(out / folder.SUMMARY)
-            chosen = extra.tuned(root, env)
+            chosen = settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
         except (OSError, ValueError):
             lines.append(f"| {env} | not run | |")
             continue

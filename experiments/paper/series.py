@@ -212,7 +212,7 @@ def extra_series(root: Path, env: str) -> list[Series]:
     DeepSea option (once the DeepSea study has chosen it)."""
     out = []
     try:
-        extra.tuned(root, env)
+        settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
         out.append(Series(extra.AGENT, env, "bootdqn", f"{env}-{extra.AGENT}"))
     except ValueError:
         pass

@@ -37,17 +37,18 @@ FIG4A_BETAS = (0.1, 1, 100, 10000)
 ROOT = Path("results") / "paper"
 
 
-def tuned(root: Path, env: str, agent: str) -> dict[str, float]:
-    """The tuned values of ``agent`` on ``env``: its tuning folder's point with the
-    highest mean ``final_return``, as ``{key: value}`` over ``TUNED_KEYS[agent]``."""
-    out = root / "tuning" / f"{env}-{agent}"
+def tuned(root: Path, env: str, agent: str, figure: str = "tuning") -> dict[str, float]:
+    """The tuned values of ``agent`` on ``env``: the point of its tuning folder (in
+    ``figure``) with the highest mean ``final_return``, as ``{key: value}`` over
+    ``TUNED_KEYS[agent]``."""
+    out = root / figure / f"{env}-{agent}"
     try:
         summary = records.read_json(out / folder.SUMMARY)
         config = records.read_json(out / folder.CONFIG)
     except (OSError, ValueError):
         raise ValueError(
             f"no finished tuning run in {out}: run `python -m experiments.paper "
-            f"tuning root={root}` first"
+            f"{figure} root={root}` first"
         ) from None
     best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
     return point_values(best, config, agent)
@@ -83,6 +84,7 @@ def cells(
             chosen_envs,
             PROTOCOL,
             lambda env: tuned(root, env, "ipblr"),
+            lambda env: tuned(root, env, extra.AGENT, "bootdqn-tuning"),
         )
     if figure == "tuning":
         return [
