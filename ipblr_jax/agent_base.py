@@ -140,11 +140,14 @@ class Agent:
         key_online, key_target = jax.random.split(key)
         q_all = self.q_values(params, state.posterior, batch.obs, key_online)
         q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
-        next_q = self.q_values(
-            state.target_params, state.posterior, batch.next_obs, key_target
-        )
+        next_q = self.bootstrap_q(state, batch.next_obs, key_target)
         target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
         return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
+
+    def bootstrap_q(self, state: AgentState, next_obs: jax.Array, key) -> jax.Array:
+        """The TD loss's target values ``[N, A]`` at ``next_obs [N, obs]``: the target
+        network's, with the posterior mean head."""
+        return self.q_values(state.target_params, state.posterior, next_obs, key)
 
     def head_update(
         self, state: AgentState, hp: HParams, batch: Batch, valid=None, key=None

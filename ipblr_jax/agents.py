@@ -60,17 +60,12 @@ class BLRAgent(Agent):
             return state
         return state._replace(target_draw=jnp.zeros_like(state.posterior.mean))
 
-    def td_loss(self, params, state, hp, batch, key):
-        """Algorithm 1's TD loss; with ``targets=draw`` its targets bootstrap from the
+    def bootstrap_q(self, state, next_obs, key):
+        """Algorithm 1's TD targets' values; with ``targets=draw`` they come from the
         head drawn at the last refit (``state.target_draw``), not the mean."""
         if self.static.targets != "draw":
-            return super().td_loss(params, state, hp, batch, key)
-        q_all = self.q_values(params, state.posterior, batch.obs)
-        q = jnp.take_along_axis(q_all, batch.action[:, None], -1)[:, 0]
-        next_q = self.module.apply(state.target_params, batch.next_obs)
-        next_q = next_q @ state.target_draw.T
-        target = td_targets(batch.reward, batch.terminated, hp.gamma, next_q)
-        return jnp.mean((jax.lax.stop_gradient(target) - q) ** 2)
+            return super().bootstrap_q(state, next_obs, key)
+        return self.module.apply(state.target_params, next_obs) @ state.target_draw.T
 
     def head_update(self, state, hp, batch, valid=None, key=None):
         """Refit the head on a fresh training set ``batch`` (``[M, ...]``).

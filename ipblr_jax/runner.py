@@ -266,7 +266,7 @@ class Run:
             and self.history.all_solved(self.num_points, solve)
         ):
             return True  # looked at chunk ends, after at least one chunk
-        if self.spec.episodes:
+        if self.spec.episodes and self.chunks_done:  # a run trains at least one block
             counts = self.history.episode_counts()[: self.num_points]
             return bool(np.all(counts >= self.spec.episodes))
         return False

@@ -154,6 +154,16 @@ def test_key_reuse_is_clean():
         run_tiny(static, seeds=1, steps=128)
 
 
+def test_an_episode_budget_met_in_the_warmup_still_trains_one_chunk():
+    # 64 warm-up steps hold at least 12 episodes of 5 steps: the budget of 2 episodes
+    # is met before any learning, and the run still trains and reports its blocks
+    run = run_tiny(tiny(max_steps_in_episode=5), seeds=1, steps=320, episodes=2)
+    assert run.chunks_done == 1
+    metrics = run.metrics()
+    assert metrics["blr_failures"].shape == (1, 1)
+    assert np.isfinite(metrics["loss"]).any()
+
+
 # ----------------------------------------------------------------------------- gymnax 1.0
 
 

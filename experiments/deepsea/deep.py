@@ -90,6 +90,18 @@ def short_of_seeds(root: Path) -> set[tuple[str, str]]:
     return settings.short_of_seeds(root) | large
 
 
+def finished_points(out: Path, what: str, figure: str, root: Path) -> list[dict]:
+    """:func:`seed_learning_times` of ``out``; a ValueError, naming ``what`` and the
+    command that makes it, when ``out`` holds no finished run."""
+    try:
+        return seed_learning_times(out)
+    except (OSError, ValueError):
+        raise ValueError(
+            f"no finished {what} in {out}: run `python -m experiments.deepsea "
+            f"{figure} root={root}` first"
+        ) from None
+
+
 def pilot_cells(root: Path) -> list[Cell]:
     best = tuned(root, "ipblr")
     return [
@@ -116,13 +128,7 @@ def pilot_choice(root: Path) -> str:
         total = 0.0
         for size in PILOT_SIZES:
             out = root / "pilot" / f"N{size}-ipblr-{targets}"
-            try:
-                (point,) = seed_learning_times(out)
-            except (OSError, ValueError):
-                raise ValueError(
-                    f"no finished pilot run in {out}: run `python -m "
-                    f"experiments.deepsea pilot root={root}` first"
-                ) from None
+            (point,) = finished_points(out, "pilot run", "pilot", root)
             total += score(point["learning_times"], settings.EPISODES)
         totals[targets] = total
     return min(PILOT_TARGETS, key=lambda t: totals[t])  # min keeps the first of a tie
@@ -149,13 +155,7 @@ def hyperprior_tuning_cells(root: Path) -> list[Cell]:
 def tuned_nu(root: Path, agent: str) -> float:
     """The hyperprior tuning's ``nu`` with the lowest mean learning time."""
     out = root / "pilot" / f"N{TUNING_SIZE}-{agent}-hyperprior"
-    try:
-        points = seed_learning_times(out)
-    except (OSError, ValueError):
-        raise ValueError(
-            f"no finished hyperprior tuning in {out}: run `python -m "
-            f"experiments.deepsea pilot root={root}` first"
-        ) from None
+    points = finished_points(out, "hyperprior tuning", "pilot", root)
     best = min(points, key=lambda p: score(p["learning_times"], settings.EPISODES))
     return float(best["hparams"]["beta_prior_nu"])
 
@@ -168,13 +168,7 @@ def best_variant(root: Path, agent: str = "ipblr") -> str:
         key = []
         for size in CHOICE_SIZES:
             out = root / "deep" / f"N{size}-{agent}{suffix}"
-            try:
-                (point,) = seed_learning_times(out)
-            except (OSError, ValueError):
-                raise ValueError(
-                    f"no finished deep run in {out}: run `python -m "
-                    f"experiments.deepsea deep root={root}` first"
-                ) from None
+            (point,) = finished_points(out, "deep run", "deep", root)
             times = point["learning_times"]
             if not key:
                 key.append(-sum(t is not None for t in times))
