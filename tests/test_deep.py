@@ -406,3 +406,47 @@ def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():
         2,
     )
     np.testing.assert_array_equal(restored["beta"], data["beta"])
+
+
+def test_the_deep_verdict_reads_reach_and_goal_from_the_cells(monkeypatch):
+    from experiments.deepsea import deep_report
+
+    def cell(times):
+        return {"times": times, "budget": 10_000}
+
+    never = [None] * 10
+    cells = {
+        ("ipblr", "", 10): cell(never),
+        ("ipblr", "", 20): cell(never),
+        ("ipblr", "-targets", 10): cell([100] * 10),
+        ("ipblr", "-targets", 20): cell([200] * 5 + [None] * 5),  # half: the goal
+        ("bdqn", "", 10): cell([5000] * 10),
+        ("bdqn", "-both", 10): cell([5000] * 10),
+        ("bdqn", "-both", 20): cell([200] * 4 + [None] * 6),  # short of half
+    }
+    monkeypatch.setattr(deep_report, "deep_cells", lambda root: cells)
+    lines = deep_report.deep_lines(FIXTURE)
+    # N = 10: all ten seeds against none, so sooner there; N = 20 cannot go the other
+    # way (5 solved against none)
+    assert lines[1].startswith(
+        "- **ipblr + draw targets, against as is: it learns sooner ("
+    )
+    assert "in 0 more neither solves" in lines[1]
+    assert lines[2] == (
+        "- ipblr, the largest size at least half its seeds solve: as is none; "
+        "+ draw targets N = 20."
+    )
+    assert lines[3].startswith(
+        "- **bdqn + both, against as is: no measurable difference"
+    )
+    assert lines[4] == (
+        "- bdqn, the largest size at least half its seeds solve: as is N = 10; "
+        "+ both N = 10."
+    )
+    assert lines[5] == (
+        "- **The goal (a BLR agent solving N = 20 on at least half its seeds): met by "
+        "ipblr + draw targets.**"
+    )
+    assert len(lines) == 6  # no line for a series that has not run
+    del cells[("ipblr", "-targets", 20)]
+    assert deep_report.goal_lines(cells)[0].endswith("not met by any series run.**")

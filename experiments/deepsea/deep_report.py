@@ -152,6 +152,7 @@ def deep_lines(root: Path) -> list[str]:
                 lines.append(
                     f"- **{agent} {NAMES[suffix]}, against as is: {verdict}.**"
                 )
+        reaches = []
         for suffix in SERIES:
             by_size = {
                 (agent, size): c
@@ -160,10 +161,15 @@ def deep_lines(root: Path) -> list[str]:
             }
             got = reach(by_size, agent)
             if by_size:
-                lines.append(
-                    f"  - {NAMES[suffix]}: the largest size at least half its seeds "
-                    f"solve is {'none' if got is None else f'N = {got}'}."
+                reaches.append(
+                    f"{NAMES[suffix]} {'none' if got is None else f'N = {got}'}"
                 )
+        if reaches:
+            lines.append(
+                f"- {agent}, the largest size at least half its seeds solve: "
+                + "; ".join(reaches)
+                + "."
+            )
     return lines + goal_lines(cells)
 
 
