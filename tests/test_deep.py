@@ -426,6 +426,17 @@ def test_the_deep_verdict_reads_reach_and_goal_from_the_cells(monkeypatch):
     }
     monkeypatch.setattr(deep_report, "deep_cells", lambda root: cells)
     lines = deep_report.deep_lines(FIXTURE)
+    rows = [line for line in lines if line.startswith(("| ipblr", "| bdqn"))]
+    assert [r.split(" | ")[1:3] for r in rows] == [
+        ["+ draw targets", "10"],
+        ["+ draw targets", "20"],
+        ["+ both", "10"],  # bdqn as is has not run at N = 20: no pair there
+    ]
+    assert rows[0].endswith("| 1.00 [1.00, 1.00] | better |")
+    assert rows[2].endswith("| 0.50 [0.50, 0.50] | tie |")  # the same times
+    verdict = next(i for i, line in enumerate(lines) if line.startswith("- "))
+    assert lines[verdict - 2] == rows[-1] and lines[verdict - 1] == ""
+    lines = ["", *lines[verdict:]]
     # N = 10: all ten seeds against none, so sooner there; N = 20 cannot go the other
     # way (5 solved against none)
     assert lines[1].startswith(

@@ -134,19 +134,48 @@ def deep_section(root: Path, ctl: Mapping) -> list[str]:
     ]
 
 
+def option_effect(cells: Mapping) -> list[dict]:
+    """Per agent, option series and size: P(the series learns sooner than the agent
+    as is) [95% CI], unsolved = budget + 1."""
+    return [
+        {
+            "agent": agent,
+            "suffix": suffix,
+            "size": size,
+            **sooner(cells[(agent, suffix, size)], cells[(agent, "", size)]),
+        }
+        for agent in DEEP_AGENTS
+        for suffix in list(SERIES)[1:]
+        for size in DEEP_SIZES
+        if (agent, suffix, size) in cells and (agent, "", size) in cells
+    ]
+
+
+def option_table(rows: list[dict]) -> list[str]:
+    return [
+        "Each option against the agent as is, learning time:",
+        "",
+        "| agent | series | N | P(it learns sooner) [95% CI] | outcome |",
+        "|---|---|---|---|---|",
+        *(
+            f"| {r['agent']} | {NAMES[r['suffix']]} | {r['size']} | {r['poi']:.2f} "
+            f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
+            for r in rows
+        ),
+    ]
+
+
 def deep_lines(root: Path) -> list[str]:
-    """The verdict: each option against the agent as is, and the goal."""
+    """The verdict: each option against the agent as is (its table, then a line per
+    series), each agent's reach per series, and the goal."""
     cells = deep_cells(root)
     if not cells:
         return ["", "- The deep-exploration options have not run yet."]
-    lines = [""]
+    effect = option_effect(cells)
+    lines = ["", *(option_table(effect) + [""] if effect else [])]
     for agent in DEEP_AGENTS:
         for suffix in list(SERIES)[1:]:
-            rows = [
-                sooner(cells[(agent, suffix, s)], cells[(agent, "", s)])
-                for s in DEEP_SIZES
-                if (agent, suffix, s) in cells and (agent, "", s) in cells
-            ]
+            rows = [r for r in effect if r["agent"] == agent and r["suffix"] == suffix]
             if rows:
                 verdict = tally(rows, "it learns sooner", "it learns later")
                 lines.append(
