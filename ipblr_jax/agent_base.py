@@ -146,7 +146,7 @@ class Agent:
 
     def bootstrap_q(self, state: AgentState, next_obs: jax.Array, key) -> jax.Array:
         """The TD loss's target values ``[N, A]`` at ``next_obs [N, obs]``: the target
-        network's, with the posterior mean head."""
+        network's (a BLR head at its posterior mean)."""
         return self.q_values(state.target_params, state.posterior, next_obs, key)
 
     def head_update(
