@@ -259,14 +259,12 @@ class Run:
     def finished(self) -> bool:
         if self.chunks_done >= self.spec.num_chunks:
             return True
+        if not self.chunks_done:
+            return False  # a run trains at least one chunk, whatever the budgets
         solve = self.spec.solve_return
-        if (
-            solve is not None
-            and self.chunks_done
-            and self.history.all_solved(self.num_points, solve)
-        ):
-            return True  # looked at chunk ends, after at least one chunk
-        if self.spec.episodes and self.chunks_done:  # a run trains at least one block
+        if solve is not None and self.history.all_solved(self.num_points, solve):
+            return True  # looked at chunk ends
+        if self.spec.episodes:
             counts = self.history.episode_counts()[: self.num_points]
             return bool(np.all(counts >= self.spec.episodes))
         return False

@@ -261,6 +261,7 @@ import shutil  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from experiments.deepsea import deep as deepsea_deep  # noqa: E402
+from experiments.deepsea import deep_report  # noqa: E402
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "deepsea"
 
@@ -409,8 +410,6 @@ def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():
 
 
 def test_the_deep_verdict_reads_reach_and_goal_from_the_cells(monkeypatch):
-    from experiments.deepsea import deep_report
-
     def cell(times):
         return {"times": times, "budget": 10_000}
 

@@ -172,7 +172,7 @@ def deep_lines(root: Path) -> list[str]:
     if not cells:
         return ["", "- The deep-exploration options have not run yet."]
     effect = option_effect(cells)
-    lines = ["", *(option_table(effect) + [""] if effect else [])]
+    lines = [""] + (option_table(effect) + [""] if effect else [])
     for agent in DEEP_AGENTS:
         for suffix in list(SERIES)[1:]:
             rows = [r for r in effect if r["agent"] == agent and r["suffix"] == suffix]
