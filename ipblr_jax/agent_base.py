@@ -24,7 +24,9 @@ class Batch(NamedTuple):
     """Transitions ``(s_t, a_t, r_t, s_{t+1}, terminated)``; ``[N, ...]`` fields.
 
     ``mask``: ``[N, K]`` bool, which members learn from each row (bootdqn with
-    ``mask_prob < 1``); None (no leaf) otherwise.
+    ``mask_prob < 1``); None (no leaf) otherwise. ``prior_q``, ``next_prior_q``:
+    ``[N, K, A]``, bootdqn's frozen prior values at ``obs`` and ``next_obs``, stored
+    with the row (``prior_cache``); None (no leaf) otherwise.
     """
 
     obs: jax.Array
@@ -33,6 +35,8 @@ class Batch(NamedTuple):
     next_obs: jax.Array
     terminated: jax.Array
     mask: jax.Array | None = None
+    prior_q: jax.Array | None = None
+    next_prior_q: jax.Array | None = None
 
 
 class AgentState(NamedTuple):

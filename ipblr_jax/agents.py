@@ -179,7 +179,9 @@ class EnsembleAgent(Agent):
     (Osband et al., 2018, eq 5): ``f`` the trainable network and ``p`` a frozen random
     network of the same shape (dqn's torso and linear head), ``beta = prior_scale``.
     Member params are stacked ``[K, ...]`` and the members are vmapped. It acts greedily
-    on one member, held for the episode; its greedy values are the ensemble mean.
+    on one member, held for the episode; its greedy values are the ensemble mean. With
+    ``static.prior_cache`` the buffer stores each row's prior values
+    (:meth:`prior_q_values`), which the TD loss reads.
     """
 
     def init(self, key: jax.Array, obs_dim: int, hp: HParams) -> AgentState:
@@ -201,13 +203,29 @@ class EnsembleAgent(Agent):
             prior_params=prior,
         )
 
-    def member_q_values(self, params, prior_params, obs: jax.Array) -> jax.Array:
+    def member_q_values(
+        self, params, prior_params, obs: jax.Array, prior_q: jax.Array | None = None
+    ) -> jax.Array:
         """Every member's values ``[K, ..., A]`` for observations ``[..., obs]`` (or
-        one-hot indices ``[...]``)."""
+        one-hot indices ``[...]``). ``prior_q``: the priors' values ``[..., K, A]`` at
+        ``obs``, as the buffer stores them (``prior_cache``); None: computed here."""
         apply = jax.vmap(self.module.apply, in_axes=(0, None))
-        q = apply(params, obs) + apply(prior_params, obs)
+        if prior_q is None:
+            prior = apply(prior_params, obs)
+        else:
+            prior = jnp.moveaxis(prior_q, -2, 0)
+        q = apply(params, obs) + prior
         chex.assert_shape(q, (self.static.ensemble_size, *obs_batch_shape(obs), None))
         return q
+
+    def prior_q_values(self, prior_params, obs: jax.Array) -> jax.Array:
+        """The frozen priors' values ``[..., K, A]`` at observations ``[..., obs]`` (or
+        one-hot indices ``[...]``), in the buffer's layout (``prior_cache``)."""
+        apply = jax.vmap(self.module.apply, in_axes=(0, None))
+        prior = jnp.moveaxis(apply(prior_params, obs), 0, -2)
+        size = self.static.ensemble_size
+        chex.assert_shape(prior, (*obs_batch_shape(obs), size, None))
+        return prior
 
     def greedy_q(self, state: AgentState, obs: jax.Array) -> jax.Array:
         """The ensemble mean ``[..., A]`` of the members' values."""
@@ -233,14 +251,17 @@ class EnsembleAgent(Agent):
 
         Member ``k``: the mean squared TD error of ``Q_k`` against its own target
         ``r + gamma (1 - terminated) max_a Q_k^-(s', a)``, over the rows in its
-        bootstrap sample (``batch.mask``; all rows without a mask). The sum gives
+        bootstrap sample (``batch.mask``; all rows without a mask). The priors' part
+        of ``Q_k`` and ``Q_k^-`` is read from the batch where it carries it
+        (``prior_cache``). The sum gives
         each member the gradient of its own loss, so one Adam step on the stacked
         params is ``K`` independent Adam steps (Adam acts per parameter).
         """
         del key
-        q_all = self.member_q_values(params, state.prior_params, batch.obs)
+        prior = state.prior_params
+        q_all = self.member_q_values(params, prior, batch.obs, batch.prior_q)
         next_q = self.member_q_values(
-            state.target_params, state.prior_params, batch.next_obs
+            state.target_params, prior, batch.next_obs, batch.next_prior_q
         )  # [K, N, A]
         q = jnp.take_along_axis(q_all, batch.action[None, :, None], -1)[..., 0]
         targets = jax.vmap(td_targets, in_axes=(None, None, None, 0))

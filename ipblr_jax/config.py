@@ -125,6 +125,12 @@ class StaticConfig:
         mask_prob: bootdqn: the probability that a member learns from a transition,
             drawn per transition and member when it enters the buffer, in (0, 1]
             (bsuite: 1, every member learns from every transition).
+        prior_cache: bootdqn: store each transition's frozen prior values, ``[K, A]`` at
+            ``s_t`` and at ``s_{t+1}``, in the buffer when it enters, so that the TD
+            loss reads them instead of running the K priors on the minibatch twice a
+            step (the same values, computed on one row instead of on the batch; a
+            third less work a step). null: on, except on DeepSea, whose committed
+            control ran without it. Only for bootdqn.
         mapping: DeepSea's action mapping (which action means "right" in each cell):
             seed (drawn from each point's seed key, fixed for its run, in training and
             evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
@@ -161,6 +167,7 @@ class StaticConfig:
     draw: str | None = None
     ensemble_size: int = 20
     mask_prob: float = 1.0
+    prior_cache: bool | None = None
     mapping: str | None = None
     targets: str = "mean"
 
@@ -186,6 +193,8 @@ class StaticConfig:
             resolve("prior", None)
             resolve("beta_rule", None)
         resolve("draw", self.draw or ("episode" if self.agent == "bootdqn" else "step"))
+        if self.agent == "bootdqn" and self.prior_cache is None:
+            resolve("prior_cache", self.env_id not in envs.MAPPED)
         if self.env_id in envs.MAPPED:
             resolve("mapping", self.mapping or "seed")
             choices["mapping"] = MAPPINGS
@@ -264,6 +273,15 @@ class StaticConfig:
             )
         if self.noisy_sigma_0 <= 0:
             raise ValueError(f"noisy_sigma_0 must be > 0, got {self.noisy_sigma_0!r}")
+        if self.prior_cache is not None and self.agent != "bootdqn":
+            raise ValueError(
+                f"prior_cache stores bootdqn's prior values; agent {self.agent} has "
+                "no priors: leave it null"
+            )
+        if self.prior_cache is not None and not isinstance(self.prior_cache, bool):
+            raise ValueError(
+                f"prior_cache must be true, false or null, got {self.prior_cache!r}"
+            )
         if not 0 < self.mask_prob <= 1:
             raise ValueError(f"mask_prob must be in (0, 1], got {self.mask_prob!r}")
 

@@ -98,6 +98,9 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.start(key_env, key_mapping)
     held = (size, *env.obs_shape)  # one-hot envs: an int32 index per row
+    priors = None  # bootdqn with prior_cache: its priors' values, [K, A] a row
+    if setup.static.prior_cache:
+        priors = jnp.zeros((*rows, env.num_actions))
     buffer = Batch(
         obs=jnp.zeros(held, env.obs_dtype),
         action=jnp.zeros((size,), jnp.int32),
@@ -105,6 +108,8 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
         next_obs=jnp.zeros(held, env.obs_dtype),
         terminated=jnp.zeros((size,), bool),
         mask=jnp.zeros(rows, bool) if setup.static.bootstrap_masked else None,
+        prior_q=priors,
+        next_prior_q=priors,
     )
     return TrainState(
         agent=agent_state,
@@ -165,13 +170,20 @@ def train_step(
     )
     key, mask = agents.bootstrap_mask(static, key)  # bootdqn's, if mask_prob < 1
     # On truncation gymnax has already reset: bootstrap from the final observation.
+    next_obs = env.encode(info["final_observation"])
+    prior_q = next_prior_q = None
+    if static.prior_cache:  # bootdqn: its frozen priors' values, stored with the row
+        rows = jnp.stack([state.obs, next_obs])
+        prior_q, next_prior_q = agent.prior_q_values(state.agent.prior_params, rows)
     transition = Batch(
         state.obs,
         action,
         jnp.asarray(reward, jnp.float32),
-        env.encode(info["final_observation"]),
+        next_obs,
         jnp.asarray(terminated, bool),
         mask,
+        prior_q,
+        next_prior_q,
     )
     buffer = _write(state.buffer, state.step % static.buffer_size, transition)
     step = state.step + 1

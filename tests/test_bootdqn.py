@@ -59,6 +59,20 @@ def random_batch(rng, rows: int) -> agents.Batch:
     )
 
 
+def numpy_priors(prior_params, obs: np.ndarray, activation: str) -> np.ndarray:
+    """The frozen priors' values ``[N, K, A]`` at float rows ``obs [N, obs]``, in
+    float64 numpy: each member's torso and (scaled) head, written out apart."""
+    p = jax.tree.map(lambda x: np.asarray(x, np.float64), prior_params["params"])
+    torso, head = p["torso"], p["head"]
+    hidden = np.einsum("ni,kio->kno", obs, torso["hidden"]["kernel"])
+    hidden = np.maximum(hidden + torso["hidden"]["bias"][:, None], 0)
+    phi = np.einsum("kni,kio->kno", hidden, torso["features"]["kernel"])
+    phi = phi + torso["features"]["bias"][:, None]
+    phi = np.tanh(phi) if activation == "tanh" else np.maximum(phi, 0)
+    q = np.einsum("kni,kio->kno", phi, head["kernel"]) + head["bias"][:, None]
+    return q.transpose(1, 0, 2)
+
+
 def loss_and_grad(agent):
     """The jitted TD loss and its gradient w.r.t. the params (the first argument)."""
     return jax.jit(jax.value_and_grad(agent.td_loss))
@@ -87,6 +101,15 @@ def test_config_resolves_and_checks_the_options():
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match=r"mask_prob must be in \(0, 1\]"):
             tiny(mask_prob=bad)
+    assert tiny().prior_cache is True  # the priors' values are stored with each row
+    assert tiny(prior_cache=False).prior_cache is False
+    deepsea = StaticConfig(env_id="DeepSea", size=4, agent="bootdqn")
+    assert deepsea.prior_cache is False  # as its committed control ran
+    assert StaticConfig(agent="dqn").prior_cache is None
+    with pytest.raises(ValueError, match="prior_cache stores bootdqn's prior values"):
+        StaticConfig(agent="dqn", prior_cache=True)
+    with pytest.raises(ValueError, match="prior_cache must be true, false or null"):
+        tiny(prior_cache="yes")
     HParams(prior_scale=0.0).validate()  # no prior: plain bootstrapped DQN
     with pytest.raises(ValueError, match="prior_scale must be >= 0"):
         HParams(prior_scale=-1.0).validate()
@@ -103,7 +126,8 @@ def test_other_agents_keep_their_state_layout(agent):
         jax.random.key(0),
     )
     names = list(snapshot.named_leaves(shapes, "state"))
-    assert names and not [n for n in names if "prior_params" in n or "mask" in n]
+    added = ("prior_params", "mask", "prior_q")
+    assert names and not [n for n in names if any(a in n for a in added)]
 
 
 # ----------------------------------------------------------------------------- loss
@@ -209,6 +233,39 @@ def test_one_adam_over_the_stack_is_one_adam_per_member():
         assert leaves_equal(member(updates), own), k
 
 
+def test_the_stored_prior_values_give_the_recomputed_loss():
+    """A batch that carries its priors' values (``prior_cache``) gives the loss and
+    gradient of one that does not, and the loss reads them: other values, another
+    loss."""
+    agent = agents.make_agent(tiny(), ACTIONS)
+    hp = HParams(gamma=0.9, prior_scale=3.0).as_arrays()
+    state = agent.init(jax.random.key(12), OBS_DIM, hp)
+    batch = random_batch(np.random.default_rng(13), 16)
+    values = jax.jit(agent.prior_q_values)
+    stored = batch._replace(
+        prior_q=values(state.prior_params, batch.obs),
+        next_prior_q=values(state.prior_params, batch.next_obs),
+    )
+    assert stored.prior_q.shape == (16, 4, ACTIONS)
+    np.testing.assert_allclose(
+        stored.prior_q,
+        numpy_priors(state.prior_params, np.asarray(batch.obs), "tanh"),
+        rtol=1e-5,
+        atol=1e-5,
+    )
+    grad = loss_and_grad(agent)
+    loss, grads = grad(state.params, state, hp, batch, None)
+    cached_loss, cached_grads = grad(state.params, state, hp, stored, None)
+    np.testing.assert_allclose(cached_loss, loss, rtol=1e-6)
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+        cached_grads,
+        grads,
+    )
+    shifted = stored._replace(next_prior_q=stored.next_prior_q + 1.0)
+    assert abs(float(grad(state.params, state, hp, shifted, None)[0] - loss)) > 1e-3
+
+
 def test_prior_is_scaled_by_prior_scale():
     """``Q_k = f_k + prior_scale p_k``: the same key at two scales differs by the
     difference of the scales times the prior net's output."""
@@ -277,6 +334,49 @@ def test_priors_never_change_and_members_stay_apart(runs, start):
         )
 
 
+def test_the_buffer_holds_each_rows_prior_values(runs):
+    """Every written row holds its priors' values at ``obs`` and ``next_obs`` (a
+    float64 numpy forward of the frozen nets); the unwritten rows hold zeros."""
+    run, _, static = runs
+    buffer, written = run.state.buffer, run.state.step[0]
+    assert written == 320 < static.buffer_size
+    for p in range(2):
+        prior = jax.tree.map(lambda x, p=p: x[p], run.state.agent.prior_params)
+        for obs, stored in (
+            (buffer.obs, buffer.prior_q),
+            (buffer.next_obs, buffer.next_prior_q),
+        ):
+            rows = np.asarray(obs[p, :written], np.float64)
+            truth = numpy_priors(prior, rows, static.activation)
+            np.testing.assert_allclose(stored[p, :written], truth, rtol=1e-5, atol=1e-5)
+            assert not np.asarray(stored[p, written:]).any()
+
+
+def test_deepsea_stores_the_prior_values_of_its_cells():
+    """On DeepSea (index observations) the stored values are the priors' at the
+    cell's one-hot row; the index ``W``, the all-zeros observation, included."""
+    static = StaticConfig(
+        **{**TINY, "env_id": "DeepSea", "size": 4, "prior_cache": True},
+    )
+    setup = Setup.make(static)
+    hp = HParams(prior_scale=2.0).as_arrays()
+    fill = jax.jit(
+        lambda s: jax.lax.scan(
+            lambda s, _: (train_step(setup, hp, s, learn=False)[0], None), s, length=30
+        )[0]
+    )
+    state = fill(init_state(setup, hp, jax.random.key(14)))
+    width = setup.env.obs_dim
+    one_hot = np.eye(width + 1)[:, :width]  # row W: the all-zeros observation
+    for obs, stored in (
+        (state.buffer.obs, state.buffer.prior_q),
+        (state.buffer.next_obs, state.buffer.next_prior_q),
+    ):
+        index = np.asarray(obs[:30])
+        truth = numpy_priors(state.agent.prior_params, one_hot[index], "tanh")
+        np.testing.assert_allclose(stored[:30], truth, rtol=1e-5, atol=1e-5)
+
+
 def test_same_seed_is_bitwise_equal_and_seeds_differ(runs, start):
     first, second, static = runs
     a, b = first.metrics(), second.metrics()
@@ -304,7 +404,10 @@ def test_memory_estimate_counts_the_ensemble(runs):
     assert parts["params"] == 3 * members * net * 4
     assert 2 * members * net * 4 <= parts["optimizer"] < 2 * members * net * 4 + 64
     row = (2 * OBS_DIM + 2) * 4 + 1  # obs, next_obs, action, reward, terminated
+    row += 2 * members * ACTIONS * 4  # the priors' values at obs and next_obs
     assert parts["buffer"] == static.buffer_size * row
+    uncached = state_bytes_per_point(tiny(prior_cache=False))
+    assert uncached["buffer"] == static.buffer_size * (row - 2 * members * ACTIONS * 4)
     masked = state_bytes_per_point(tiny(mask_prob=0.5))
     assert masked["buffer"] == static.buffer_size * (row + members)
     spec = RunSpec(static, (HParams(),), seeds=3, steps=320)
