@@ -253,9 +253,9 @@ class EnsembleAgent(Agent):
         ``r + gamma (1 - terminated) max_a Q_k^-(s', a)``, over the rows in its
         bootstrap sample (``batch.mask``; all rows without a mask). The priors' part
         of ``Q_k`` and ``Q_k^-`` is read from the batch where it carries it
-        (``prior_cache``). The sum gives
-        each member the gradient of its own loss, so one Adam step on the stacked
-        params is ``K`` independent Adam steps (Adam acts per parameter).
+        (``prior_cache``). The sum gives each member the gradient of its own loss, so
+        one Adam step on the stacked params is ``K`` independent Adam steps (Adam
+        acts per parameter).
         """
         del key
         prior = state.prior_params

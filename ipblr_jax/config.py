@@ -129,8 +129,8 @@ class StaticConfig:
             ``s_t`` and at ``s_{t+1}``, in the buffer when it enters, so that the TD
             loss reads them instead of running the K priors on the minibatch twice a
             step (the same values, computed on one row instead of on the batch; a
-            third less work a step). null: on, except on DeepSea, whose committed
-            control ran without it. Only for bootdqn.
+            third of the loss's arithmetic). null: on, except on DeepSea, whose
+            committed control ran without it. Only for bootdqn.
         mapping: DeepSea's action mapping (which action means "right" in each cell):
             seed (drawn from each point's seed key, fixed for its run, in training and
             evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
@@ -301,7 +301,8 @@ class StaticConfig:
 def upgrade_static(fields: Mapping[str, Any]) -> dict[str, Any]:
     """A saved ``StaticConfig``'s fields, with each field added since then that has no
     behaviour-keeping default set to the value that keeps the old behaviour: a
-    DeepSea config without ``mapping`` ran gymnax's shared mapping."""
+    DeepSea config without ``mapping`` ran gymnax's shared mapping, and a bootdqn
+    config without ``prior_cache`` ran its priors on the minibatch."""
     fields = dict(fields)
     try:
         env_id = envs.resolve_env_id(fields.get("env_id", StaticConfig.env_id))
@@ -309,6 +310,8 @@ def upgrade_static(fields: Mapping[str, Any]) -> dict[str, Any]:
         return fields
     if env_id in envs.MAPPED and "mapping" not in fields:
         fields["mapping"] = "shared"
+    if fields.get("agent") == "bootdqn" and "prior_cache" not in fields:
+        fields["prior_cache"] = False
     return fields
 
 

@@ -8,6 +8,7 @@ never move; the held member changes at episode ends only; the probes' closed-for
 from __future__ import annotations
 
 import functools
+import json
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +17,7 @@ import optax
 import pytest
 
 from ipblr_jax import agents, resources, snapshot
-from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax.config import HParams, StaticConfig, upgrade_static
 from ipblr_jax.runner import Run, RunSpec
 from ipblr_jax.train import Setup, init_state, state_bytes_per_point, train_step
 
@@ -111,6 +112,26 @@ def test_config_resolves_and_checks_the_options():
     with pytest.raises(ValueError, match="prior_cache must be true, false or null"):
         tiny(prior_cache="yes")
     HParams(prior_scale=0.0).validate()  # no prior: plain bootstrapped DQN
+
+
+def test_a_bootdqn_config_without_prior_cache_reads_as_off():
+    """A bootdqn config.json (or checkpoint) written before the field ran its priors
+    on the minibatch: it reads back so, and still matches its plan."""
+    from experiments import folder, plan
+
+    new = plan.parse_plan(["env=CartPole", "agent=bootdqn", "prior_cache=false"])
+    new = new.config()
+    old = json.loads(json.dumps(new))
+    for run in old["runs"]:
+        del run["static"]["prior_cache"]
+    assert folder.upgrade(old) == new
+    assert (
+        upgrade_static({"env_id": "CartPole", "agent": "bootdqn"})["prior_cache"]
+        is False
+    )
+    kept = upgrade_static({"agent": "bootdqn", "prior_cache": True})
+    assert kept["prior_cache"] is True
+    assert "prior_cache" not in upgrade_static({"env_id": "CartPole", "agent": "dqn"})
     with pytest.raises(ValueError, match="prior_scale must be >= 0"):
         HParams(prior_scale=-1.0).validate()
 
