@@ -98,9 +98,8 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.start(key_env, key_mapping)
     held = (size, *env.obs_shape)  # one-hot envs: an int32 index per row
-    priors = None  # bootdqn with prior_cache: its priors' values, [K, A] a row
-    if setup.static.prior_cache:
-        priors = jnp.zeros((*rows, env.num_actions))
+    # bootdqn with prior_cache: its priors' values, [K, A] a row
+    priors = jnp.zeros((*rows, env.num_actions)) if setup.static.prior_cache else None
     buffer = Batch(
         obs=jnp.zeros(held, env.obs_dtype),
         action=jnp.zeros((size,), jnp.int32),

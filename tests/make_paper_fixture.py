@@ -82,6 +82,8 @@ def make_extra() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "paper"
         shutil.copytree(fixture, root)
+        for figure in extra.FIGURES:  # remade, not resumed: today's configs
+            shutil.rmtree(root / figure, ignore_errors=True)
         for run in EXTRA_RUNS:
             if paper.main([*run, f"root={root}", *SCALE, *TINY]) != 0:
                 raise SystemExit(f"experiments.paper {' '.join(run)} failed")
