@@ -394,7 +394,9 @@ def test_deepsea_stores_the_prior_values_of_its_cells():
         (state.buffer.next_obs, state.buffer.next_prior_q),
     ):
         index = np.asarray(obs[:30])
-        truth = numpy_priors(state.agent.prior_params, one_hot[index], "tanh")
+        truth = numpy_priors(
+            state.agent.prior_params, one_hot[index], static.activation
+        )
         np.testing.assert_allclose(stored[:30], truth, rtol=1e-5, atol=1e-5)
 
 
