@@ -4,8 +4,9 @@ A key's value is, in this order: the one on the command line; the env's tuned va
 (:data:`TUNED`); the agent's preset on that env (:data:`ENV_PRESETS`), then anywhere
 (:data:`AGENT_PRESETS`); the dataclass default
 (``HParams``' are ipblr's). :data:`TUNED` is what the reproduction's tuning chose, in
-``results/paper/tuning`` (base seed 0, 3 seeds, 300 episodes, 4 configurations per agent
-and env, the best mean ``final_return``); a test checks the table against those folders.
+``results/paper/tuning`` (bootdqn's in ``results/paper/bootdqn-tuning``; base seed 0,
+3 seeds, 300 episodes, 4 configurations per agent and env, the best mean
+``final_return``); a test checks the table against those folders.
 Envs without a tuning (DeepSea, the probes) keep the presets.
 
 This module is data: it knows no study, so the generic command can read it.
@@ -16,28 +17,32 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-# results/paper/tuning/<env>-<agent>: the chosen point of each folder.
+# results/paper/tuning/<env>-<agent> (bootdqn: results/paper/bootdqn-tuning/<env>-bootdqn):
+# the chosen point of each folder.
 TUNED: dict[str, dict[str, dict[str, float]]] = {
     "Acrobot-v1": {
         "ipblr": {"sigma": 0.3},
         "bdqn": {"sigma": 1.0, "beta": 100.0},
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+        "bootdqn": {"prior_scale": 1.0},
     },
     "CartPole-v1": {
         "ipblr": {"sigma": 3.0},
         "bdqn": {"sigma": 0.1, "beta": 100.0},
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+        "bootdqn": {"prior_scale": 3.0},
     },
     "MountainCar-v0": {
         "ipblr": {"sigma": 0.3},
         "bdqn": {"sigma": 0.3, "beta": 100.0},
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+        "bootdqn": {"prior_scale": 3.0},
     },
 }
-TUNING_SOURCE = "results/paper/tuning"
+TUNING_SOURCE = "results/paper/tuning and, for bootdqn, results/paper/bootdqn-tuning"
 
 # Where no tuning applies. bdqn: the paper's beta = 100 and the small sigma it needs
 # (with beta = 100 and sigma >= 1 its head refits plain least squares and Q grows);

@@ -133,6 +133,9 @@ def test_each_agent_takes_its_own_defaults_unless_set():
     assert (boot.batch_size, boot.buffer_size, boot.warmup) == (128, 10_000, 128)
     assert boot.target_period == 4 and boot.ensemble_size == 20
     assert bootdqn.hparams[0].prior_scale == 5.0
+    # On the paper's envs bootdqn's prior_scale is its tuning's (bootdqn-tuning).
+    (boot,) = plan.parse_plan(["env=CartPole", "agent=bootdqn"]).runs
+    assert boot.hparams[0].prior_scale == 3.0 and boot.hparams[0].lr == 1e-3
     assert (ipblr.static.feature_dim, ipblr.static.batch_size) == (256, 64)
     (boot,) = plan.parse_plan(["env=DeepSea", "agent=bootdqn", "batch_size=32"]).runs
     assert boot.static.batch_size == 32 and boot.static.buffer_size == 10_000

@@ -893,14 +893,17 @@ def test_wall_times_count_the_extra_seed_cells(paper_root, tmp_path):
 
 
 def test_the_commands_defaults_are_the_tuning_folders_choices():
-    """experiments/defaults.py's table is what results/paper/tuning chose."""
+    """experiments/defaults.py's table is what results/paper/tuning chose (bootdqn's:
+    results/paper/bootdqn-tuning)."""
     from experiments import defaults
+    from experiments.paper import extra
     from ipblr_jax import envs
 
     root = ROOT / "results" / "paper"
     table = {
         envs.resolve_env_id(env): {
-            agent: settings.tuned(root, env, agent) for agent in suite.PAPER_AGENTS
+            **{agent: settings.tuned(root, env, agent) for agent in suite.PAPER_AGENTS},
+            extra.AGENT: settings.tuned(root, env, extra.AGENT, "bootdqn-tuning"),
         }
         for env in settings.ENVS
     }
