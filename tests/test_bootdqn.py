@@ -448,8 +448,10 @@ def test_the_command_line_runs_and_load_agents_reads_it(runs, tmp_path):
 
     words = [f"{k}={v}" for k, v in TINY.items() if k != "env_id"]
     out = tmp_path / "boot"
-    argv = ["env=CartPole", *words, "lr=1e-2", "seeds=2", "steps=320", f"out={out}"]
-    assert run_cli.main(argv) == 0
+    # The fixture's HParams default prior_scale, not CartPole's tuned one.
+    scale = f"prior_scale={HParams().prior_scale:g}"
+    argv = ["env=CartPole", *words, "lr=1e-2", scale, "seeds=2", "steps=320"]
+    assert run_cli.main([*argv, f"out={out}"]) == 0
     loaded = load_agents(out)
     assert [a.seed_index for a in loaded] == [0, 1]
     for p, trained in enumerate(loaded):
