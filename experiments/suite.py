@@ -6,7 +6,9 @@ each, with its own folder ``ROOT/<figure>/<cell>``. :func:`main` runs the cells 
 order, each in its own process, and skips every cell whose folder already holds a
 finished run, so an interrupted figure goes on where it stopped (an interrupted cell
 resumes from its checkpoint). ``extend=true`` runs the next seeds of the cells the
-study flags, in ``<cell>-more``.
+study flags, in ``<cell>-more``. ``parts=N`` runs each chosen cell as N runs of
+consecutive seeds (``<cell>-part<i>of<N>``), each short enough for one working session;
+:func:`seed_folders` reads them back as the cell once all have finished.
 
 Each study package defines ``SUITE``, a :class:`Suite`; :func:`study_of` finds the
 study of a results folder, for ``python -m experiments.report ROOT``. This module
@@ -20,6 +22,7 @@ import fnmatch
 import importlib
 import os
 import pkgutil
+import re
 import signal
 import subprocess
 import sys
@@ -34,6 +37,7 @@ from experiments.args import RUN, Key, fmt
 from ipblr_jax.config import field_docs
 
 EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
+PART = "-part{index}of{count}"  # one of a cell's parts=N runs: <cell>-part2of3
 # Every study tunes each agent over 4 configurations of its own free hyperparameters
 # (equal tuning effort); the paper's value is kept where it gives one (BDQN's beta).
 TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
@@ -83,6 +87,12 @@ class Options:
             ("20 seeds where the CI at 10 straddles") and every Figure 3 cell of an
             env where claim (e) is a tie ("10 where a verdict is borderline");
             experiments.deepsea flags the sizes cells at N >= 30 (5 seeds first).
+        parts: run each chosen cell (or, with extend, its extension) as this many
+            runs of consecutive seeds, as even as can be, each its own folder
+            <cell>-part<i>of<parts>, so that each fits in one working session (on a
+            2-device CPU, 2 seeds a run, one per device, is the fastest per seed);
+            the reports read the parts as the cell once every one has finished. A
+            cell whose own folder holds a finished run is left as it is.
     """
 
     root: str | None = None
@@ -92,6 +102,7 @@ class Options:
     episodes: int | None = None
     dry_run: bool = False
     extend: bool = False
+    parts: int = 1
 
 
 OPTION_KEYS = {
@@ -102,6 +113,7 @@ OPTION_KEYS = {
     "episodes": Key("episodes", RUN, int, None, ""),
     "dry_run": Key("dry_run", RUN, bool, False, ""),
     "extend": Key("extend", RUN, bool, False, ""),
+    "parts": Key("parts", RUN, int, 1, ""),
 }
 for _name, _help in field_docs(Options).items():
     OPTION_KEYS[_name] = dataclasses.replace(OPTION_KEYS[_name], help=_help)
@@ -235,11 +247,69 @@ def extensions(todo: Sequence[Cell], flagged: set[tuple[str, str]]) -> list[Cell
     return out
 
 
+def part_cells(cell: Cell, count: int) -> list[Cell]:
+    """``cell`` as ``count`` runs of consecutive seeds (the first ``seeds % count``
+    one seed longer), named ``<cell>-part<i>of<count>``: together the cell's seeds,
+    each with its own seed keys (``first_seed``), so they equal the cell's run up to
+    the last bits of XLA:CPU's batched kernels."""
+    words = dict(w.partition("=")[::2] for w in cell.words)
+    seeds = int(words["seeds"])
+    if not 1 <= count <= seeds:
+        raise ValueError(
+            f"parts={count}: {cell.figure}/{cell.name} has {seeds} seeds; "
+            f"parts is 1 to {seeds}"
+        )
+    if count == 1:
+        return [cell]
+    out, first = [], int(words.get("first_seed", 0))
+    for index in range(count):
+        size = seeds // count + (index < seeds % count)
+        part = with_overrides(cell, {"first_seed": first, "seeds": size})
+        name = cell.name + PART.format(index=index + 1, count=count)
+        out.append(dataclasses.replace(part, name=name))
+        first += size
+    return out
+
+
+def _part_counts(path: Path) -> list[int]:
+    """The N of every ``parts=N`` run begun for the cell whose folder is ``path``."""
+    pattern = re.compile(re.escape(path.name) + r"-part\d+of(\d+)")
+    return sorted(
+        {
+            int(match.group(1))
+            for p in path.parent.glob(path.name + "-part*of*")
+            if (match := pattern.fullmatch(p.name))
+        }
+    )
+
+
+def _parts_of(path: Path, count: int) -> list[Path]:
+    return [
+        path.with_name(path.name + PART.format(index=i, count=count))
+        for i in range(1, count + 1)
+    ]
+
+
+def seed_folders(path: Path) -> list[Path]:
+    """The folders holding the seeds of the cell whose folder is ``path``, once they
+    have finished: ``[path]`` when it holds a finished run; else, in seed order, the
+    parts of a ``parts=N`` run (:func:`part_cells`) once all N have finished (the
+    smallest such N); else ``[]``."""
+    if (path / folder.SUMMARY).is_file():
+        return [path]
+    for count in _part_counts(path):
+        parts = _parts_of(path, count)
+        if all((p / folder.SUMMARY).is_file() for p in parts):
+            return parts
+    return []
+
+
 def chosen_cells(
     suite: Suite, figure: str, options: Options, overrides, passed, root: Path
 ) -> list[Cell]:
     """The figure's cells that the options select, with the overrides and passed
-    words; with ``extend``, their flagged cells' extensions instead."""
+    words; with ``extend``, their flagged cells' extensions instead; each as the
+    runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
     m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
     todo = [
@@ -254,7 +324,21 @@ def chosen_cells(
             raise ValueError(f"no cell of {figure} matches {', '.join(options.cells)}")
     if options.extend:
         todo = extensions(todo, suite.flagged(root))
-    return todo
+    return [part for cell in todo for part in _as_run(cell, options.parts, root)]
+
+
+def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
+    """The runs that make up ``cell``: those that finished it (its own folder, or its
+    parts); else its ``parts`` parts, or with ``parts=1`` the parts it was begun in,
+    if any, so that the plain figure command goes on with them."""
+    out = cell.out(root)
+    done = seed_folders(out)
+    if done == [out]:
+        return [cell]
+    if done:
+        return part_cells(cell, len(done))
+    begun = _part_counts(out)
+    return part_cells(cell, begun[0] if parts == 1 and begun else parts)
 
 
 def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
