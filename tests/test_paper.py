@@ -693,6 +693,92 @@ def test_deepsea_control_extends_bootdqn_at_large_sizes(deepsea_root, capsys):
     assert names == [f"N{n}-bootdqn-more" for n in (30, 40, 50)]
 
 
+def planned(words: list[str], capsys) -> list[tuple[str, str, int, int]]:
+    """(state, folder name, seeds, first_seed) of each run a dry run lists."""
+    assert deepsea.main([*words, "dry_run=true"]) == 0
+    out = []
+    for line in capsys.readouterr().out.splitlines():
+        found = dict(w.split("=", 1) for w in line.split()[4:])
+        state = line.split("]")[0].strip("[")
+        name = found["out"].rsplit("/", 1)[-1]
+        out.append((state, name, int(found["seeds"]), int(found.get("first_seed", 0))))
+    return out
+
+
+def test_parts_split_a_cell_into_runs_of_consecutive_seeds(deepsea_root, capsys):
+    words = ["control", f"root={deepsea_root}", "cells=[N50-bootdqn]"]
+    runs = planned([*words, "parts=3"], capsys)
+    assert [r[1] for r in runs] == [f"N50-bootdqn-part{i}of3" for i in (1, 2, 3)]
+    assert all(r[0] == "new" for r in runs)
+    # seeds 0-4 of the cell, in order, the first parts one seed longer
+    assert [(r[2], r[3]) for r in runs] == [(2, 0), (2, 2), (1, 4)]
+    more = planned([*words, "parts=2", "extend=true"], capsys)
+    assert [(r[1], r[2], r[3]) for r in more] == [
+        ("N50-bootdqn-more-part1of2", 3, 5),
+        ("N50-bootdqn-more-part2of2", 2, 8),
+    ]
+    # parts=1 is the cell itself; a finished cell stays itself whatever parts asks
+    assert planned(words, capsys) == [("new", "N50-bootdqn", 5, 0)]
+    tiny = [*DEEPSEA_SCALE, *DEEPSEA_TINY]  # the fixture's scale
+    done = planned(
+        ["control", f"root={deepsea_root}", "cells=[N10-dqn]", "parts=2", *tiny],
+        capsys,
+    )
+    assert done == [("finished", "N10-dqn", 2, 0)]
+
+
+@pytest.mark.parametrize("parts", ["0", "6", "-1"])
+def test_parts_outside_one_to_the_seeds_is_one_line_and_exit_2(
+    parts, deepsea_root, capsys
+):
+    words = ["control", f"root={deepsea_root}", "cells=[N50-bootdqn]", f"parts={parts}"]
+    assert deepsea.main([*words, "dry_run=true"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "parts is 1 to 5" in err, err
+
+
+def runs_of(root: Path, cell: str, parts: int = 1) -> list[str]:
+    """The folder names of the runs that make up one control cell."""
+    options = suite.Options(cells=(cell,), parts=parts)
+    chosen = suite.chosen_cells(deepsea.SUITE, "control", options, {}, [], root)
+    return [c.name for c in chosen]
+
+
+def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
+    deepsea_root, tmp_path
+):
+    root = tmp_path / "deepsea"
+    shutil.copytree(deepsea_root, root)
+    cell = root / "control" / "N14-ipblr"
+    alone = deepsea_measures.read_cell(cell)
+    first, second = (cell.with_name(f"N14-ipblr-part{i}of2") for i in (1, 2))
+    shutil.copytree(cell, first)
+    shutil.move(cell, second)
+    (second / "summary.json").rename(second / "summary.json.away")
+    assert suite.seed_folders(cell) == []  # part 2 has not finished
+    assert deepsea_measures.read_cell(cell) is None
+    # the plain figure command goes on with the parts the cell was begun in
+    assert runs_of(root, "N14-ipblr") == [first.name, second.name]
+    assert runs_of(root, "N14-ipblr", parts=3) == [
+        f"N14-ipblr-part{i}of3" for i in (1, 2, 3)
+    ]
+    (second / "summary.json.away").rename(second / "summary.json")
+    assert suite.seed_folders(cell) == [first, second]
+    merged = deepsea_measures.read_cell(cell)
+    assert merged["times"] == alone["times"] * 2  # the same 2 seeds in each part
+    assert merged["episodes"] == alone["episodes"] * 2
+    assert merged["wall_s"] == pytest.approx(2 * alone["wall_s"])
+    # a cell finished in parts is those parts, whatever parts asks
+    assert runs_of(root, "N14-ipblr", parts=3) == [first.name, second.name]
+    # of two complete sets of parts, the one of fewer parts is read
+    shutil.copytree(second, cell.with_name("N14-ipblr-part1of1"))
+    assert suite.seed_folders(cell) == [cell.with_name("N14-ipblr-part1of1")]
+    # a cell's own finished folder is read before any parts
+    shutil.copytree(second, cell)
+    assert suite.seed_folders(cell) == [cell]
+    assert runs_of(root, "N14-ipblr", parts=2) == ["N14-ipblr"]
+
+
 def cell_of(times, budget=10_000):
     return {"times": list(times), "budget": budget}
 
@@ -788,6 +874,26 @@ def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
     np.testing.assert_array_equal(merged.returns[:2], alone.returns)
     capped = paper_series.load(root, dataclasses.replace(series, seeds=3))
     assert capped.seeds == 3
+
+
+def test_a_paper_cell_run_in_parts_loads_as_the_cell(paper_root, tmp_path):
+    root = tmp_path / "paper"
+    shutil.copytree(paper_root, root)
+    series = paper_series.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
+    alone = paper_series.load(root, series)
+    cell = root / "fig2" / "CartPole-ipblr"
+    shutil.copytree(cell, cell.with_name("CartPole-ipblr-part1of2"))
+    shutil.move(cell, cell.with_name("CartPole-ipblr-part2of2"))
+    merged = paper_series.load(root, series)
+    assert merged.seeds == 4
+    np.testing.assert_array_equal(merged.returns[:2], alone.returns)
+    np.testing.assert_array_equal(merged.returns[2:], alone.returns)
+    assert merged.wall_s == pytest.approx(2 * alone.wall_s)
+    (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
+    whole = [r for r in tables.wall_times(paper_root) if r.startswith("| fig2 |")]
+    assert row.split("|")[2] == whole[0].split("|")[2]  # still every cell finished
+    shutil.rmtree(cell.with_name("CartPole-ipblr-part1of2"))
+    assert paper_series.load(root, series) is None
 
 
 def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root, monkeypatch):

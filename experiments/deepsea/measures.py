@@ -20,22 +20,23 @@ from experiments.deepsea.settings import (
     seed_learning_times,
 )
 from experiments.report import compare
-from experiments.suite import EXTENSION
+from experiments.suite import EXTENSION, seed_folders
 
 
 def read_cell(path: Path) -> dict | None:
-    """A finished cell with its ``<cell>-more`` seeds, if any: ``{times, episodes,
+    """A finished cell (its own folder, or its parts: ``suite.seed_folders``) with its
+    ``<cell>-more`` seeds, if any: ``{times, episodes,
     budget, wall_s, diagnostics, curves, beta_max}``, or None when not finished.
 
     ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
     KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median
     over seeds of beta and trace at each refit, over the refits every part ran."""
-    if not (path / folder.SUMMARY).is_file():
+    parts = seed_folders(path)
+    if not parts:
         return None
-    more = path.with_name(path.name + EXTENSION)
-    parts = [path] + [more] * (more / folder.SUMMARY).is_file()
+    parts += seed_folders(path.with_name(path.name + EXTENSION))
     points = [seed_learning_times(p)[0] for p in parts]
-    config = records.read_json(path / folder.CONFIG)["runs"][0]
+    config = records.read_json(parts[0] / folder.CONFIG)["runs"][0]
     arrays = [np.load(p / folder.METRICS) for p in parts]
     finals, curves = {}, {}
     blocks = min(len(a["block_step"]) for a in arrays)

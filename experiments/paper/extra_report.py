@@ -13,7 +13,7 @@ from experiments.paper import extra, measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.tables import comparison_table, measures_table
 from experiments.report import interval
-from experiments.suite import EXTENSION
+from experiments.suite import EXTENSION, seed_folders
 
 COMPARED = ("final_return", "auc")
 # (X, Y) series names compared per env; "variant" is ipblr with the chosen option.
@@ -133,7 +133,7 @@ def seed_notes(root: Path, data: Mapping[str, Data], extra_series) -> list[str]:
         for s in extra_series
         if s.figure == "bootdqn"
         and key(s) in data
-        and not (root / s.figure / f"{s.cell}{EXTENSION}" / folder.SUMMARY).is_file()
+        and not seed_folders(root / s.figure / f"{s.cell}{EXTENSION}")
     ]
     if not short:
         return []

@@ -22,7 +22,7 @@ import numpy as np
 from experiments import folder, records
 from experiments.paper import extra, settings
 from experiments.report import diverged_steps
-from experiments.suite import EXTENSION, PAPER_AGENTS
+from experiments.suite import EXTENSION, PAPER_AGENTS, seed_folders
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 MEASURES = ("final_return", "jumpstart", "auc", "degradation", "steps")
@@ -128,35 +128,43 @@ def _load_folder(out: Path, series: Series) -> Data | None:
     )
 
 
+def _joined(parts: Sequence[Data]) -> Data:
+    """One series' data from runs of different seeds, in order: every seed's first
+    episodes (as many as the shortest run's) and refits."""
+    first = parts[0]
+    episodes = min(d.returns.shape[1] for d in parts)
+    blocks = min(len(d.block_step) for d in parts)
+    return Data(
+        series=first.series,
+        returns=np.concatenate([d.returns[:, :episodes] for d in parts]),
+        lengths=np.concatenate([d.lengths[:, :episodes] for d in parts]),
+        end_steps=np.concatenate([d.end_steps[:, :episodes] for d in parts]),
+        block_step=first.block_step[:blocks],
+        head={
+            k: np.concatenate([d.head[k][:, :blocks] for d in parts])
+            for k in first.head
+        },
+        wall_s=sum(d.wall_s for d in parts),
+        diverged_step=np.concatenate([d.diverged_step for d in parts]),
+    )
+
+
 def load(root: Path, series: Series) -> Data | None:
     """The series' data, or ``None`` while its folder holds no finished run; the extra
     seeds of a finished ``<cell>-more`` folder (``experiments.paper ... extend=true``)
-    come after the cell's own."""
+    come after the cell's own. A cell run in parts (``parts=N``) counts once all its
+    parts have finished (``suite.seed_folders``)."""
     out = root / series.figure / series.cell
-    data = _load_folder(out, series)
-    more = _load_folder(out.with_name(out.name + EXTENSION), series)
-    if data is not None and more is not None:
-        episodes = min(data.returns.shape[1], more.returns.shape[1])
-        blocks = min(len(data.block_step), len(more.block_step))
-        data = Data(
-            series=series,
-            returns=np.concatenate(
-                [data.returns[:, :episodes], more.returns[:, :episodes]]
-            ),
-            lengths=np.concatenate(
-                [data.lengths[:, :episodes], more.lengths[:, :episodes]]
-            ),
-            end_steps=np.concatenate(
-                [data.end_steps[:, :episodes], more.end_steps[:, :episodes]]
-            ),
-            block_step=data.block_step[:blocks],
-            head={
-                k: np.concatenate([v[:, :blocks], more.head[k][:, :blocks]])
-                for k, v in data.head.items()
-            },
-            wall_s=data.wall_s + more.wall_s,
-            diverged_step=np.concatenate([data.diverged_step, more.diverged_step]),
-        )
+    parts = [_load_folder(p, series) for p in seed_folders(out)]
+    more = [
+        _load_folder(p, series)
+        for p in seed_folders(out.with_name(out.name + EXTENSION))
+    ]
+    data = (
+        None
+        if not parts or None in parts
+        else _joined(parts + more * (None not in more))
+    )
     if data is not None and series.seeds is not None:
         data = dataclasses.replace(
             data,
@@ -179,7 +187,7 @@ def fig3_seeds(root: Path, env: str) -> int:
     ``<cell>-more`` extension (``experiments.paper fig3 extend=true``) has finished."""
     seeds = settings.PROTOCOL["fig3"]["seeds"]
     more = root / "fig3" / f"{env}-ipblr-D{settings.FIG3_DIMS[0]}-tanh{EXTENSION}"
-    return 2 * seeds if (more / folder.SUMMARY).is_file() else seeds
+    return 2 * seeds if seed_folders(more) else seeds
 
 
 def series_of(

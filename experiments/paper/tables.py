@@ -12,7 +12,7 @@ from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.verdicts import NOT_IN_PAPER
 from experiments.report import interval
-from experiments.suite import EXTENSION, PAPER_AGENTS
+from experiments.suite import EXTENSION, PAPER_AGENTS, seed_folders
 
 
 def interval_text(values: np.ndarray) -> str:
@@ -79,10 +79,12 @@ def wall_times(root: Path) -> list[str]:
         "|---|---|---|---|---|",
     ]
 
-    def minutes(outs):
+    def minutes(cells):  # each cell's finished folders (its parts, if run in parts)
         return (
             sum(
-                folder.wall_seconds(records.read_json(o / folder.SUMMARY)) for o in outs
+                folder.wall_seconds(records.read_json(o / folder.SUMMARY))
+                for parts in cells
+                for o in parts
             )
             / 60
         )
@@ -95,9 +97,10 @@ def wall_times(root: Path) -> list[str]:
             except ValueError:
                 continue
         outs = [c.out(root) for c in cells]
-        done = [o for o in outs if (o / folder.SUMMARY).is_file()]
-        more = [o.with_name(o.name + EXTENSION) for o in outs]
-        more = [o for o in more if (o / folder.SUMMARY).is_file()]
+        done = [seed_folders(o) for o in outs]
+        done = [parts for parts in done if parts]
+        more = [seed_folders(o.with_name(o.name + EXTENSION)) for o in outs]
+        more = [parts for parts in more if parts]
         lines.append(
             f"| {figure} | {len(done)} / {len(cells)} | {minutes(done):.0f} min | "
             f"{len(more)} | {minutes(more):.0f} min |"
