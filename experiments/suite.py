@@ -8,7 +8,7 @@ finished run, so an interrupted figure goes on where it stopped (an interrupted 
 resumes from its checkpoint). ``extend=true`` runs the next seeds of the cells the
 study flags, in ``<cell>-more``. ``parts=N`` runs each chosen cell as N runs of
 consecutive seeds (``<cell>-part<i>of<N>``), each short enough for one working session;
-:func:`seed_folders` reads them back as the cell once all have finished.
+:mod:`experiments.parts` reads them back as the cell once all have finished.
 
 Each study package defines ``SUITE``, a :class:`Suite`; :func:`study_of` finds the
 study of a results folder, for ``python -m experiments.report ROOT``. This module
@@ -22,7 +22,6 @@ import fnmatch
 import importlib
 import os
 import pkgutil
-import re
 import signal
 import subprocess
 import sys
@@ -34,10 +33,10 @@ import experiments
 from experiments import args, folder
 from experiments import plan as plan_module
 from experiments.args import RUN, Key, fmt
+from experiments.parts import part_cells, part_counts, seed_folders
 from ipblr_jax.config import field_docs
 
 EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
-PART = "-part{index}of{count}"  # one of a cell's parts=N runs: <cell>-part2of3
 # Every study tunes each agent over 4 configurations of its own free hyperparameters
 # (equal tuning effort); the paper's value is kept where it gives one (BDQN's beta).
 TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
@@ -247,63 +246,6 @@ def extensions(todo: Sequence[Cell], flagged: set[tuple[str, str]]) -> list[Cell
     return out
 
 
-def part_cells(cell: Cell, count: int) -> list[Cell]:
-    """``cell`` as ``count`` runs of consecutive seeds (the first ``seeds % count``
-    one seed longer), named ``<cell>-part<i>of<count>``: together the cell's seeds,
-    each with its own seed keys (``first_seed``), so they equal the cell's run up to
-    the last bits of XLA:CPU's batched kernels."""
-    words = dict(w.partition("=")[::2] for w in cell.words)
-    seeds = int(words["seeds"])
-    if not 1 <= count <= seeds:
-        raise ValueError(
-            f"parts={count}: {cell.figure}/{cell.name} has {seeds} seeds; "
-            f"parts is 1 to {seeds}"
-        )
-    if count == 1:
-        return [cell]
-    out, first = [], int(words.get("first_seed", 0))
-    for index in range(count):
-        size = seeds // count + (index < seeds % count)
-        part = with_overrides(cell, {"first_seed": first, "seeds": size})
-        name = cell.name + PART.format(index=index + 1, count=count)
-        out.append(dataclasses.replace(part, name=name))
-        first += size
-    return out
-
-
-def _part_counts(path: Path) -> list[int]:
-    """The N of every ``parts=N`` run begun for the cell whose folder is ``path``."""
-    pattern = re.compile(re.escape(path.name) + r"-part\d+of(\d+)")
-    return sorted(
-        {
-            int(match.group(1))
-            for p in path.parent.glob(path.name + "-part*of*")
-            if (match := pattern.fullmatch(p.name))
-        }
-    )
-
-
-def _parts_of(path: Path, count: int) -> list[Path]:
-    return [
-        path.with_name(path.name + PART.format(index=i, count=count))
-        for i in range(1, count + 1)
-    ]
-
-
-def seed_folders(path: Path) -> list[Path]:
-    """The folders holding the seeds of the cell whose folder is ``path``, once they
-    have finished: ``[path]`` when it holds a finished run; else, in seed order, the
-    parts of a ``parts=N`` run (:func:`part_cells`) once all N have finished (the
-    smallest such N); else ``[]``."""
-    if (path / folder.SUMMARY).is_file():
-        return [path]
-    for count in _part_counts(path):
-        parts = _parts_of(path, count)
-        if all((p / folder.SUMMARY).is_file() for p in parts):
-            return parts
-    return []
-
-
 def chosen_cells(
     suite: Suite, figure: str, options: Options, overrides, passed, root: Path
 ) -> list[Cell]:
@@ -337,7 +279,7 @@ def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
         return [cell]
     if done:
         return part_cells(cell, len(done))
-    begun = _part_counts(out)
+    begun = part_counts(out)
     return part_cells(cell, begun[0] if parts == 1 and begun else parts)
 
 

@@ -17,7 +17,7 @@ import nbformat
 import numpy as np
 import pytest
 
-from experiments import paper, report, suite
+from experiments import paper, parts, report, suite
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
@@ -755,7 +755,7 @@ def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
     shutil.copytree(cell, first)
     shutil.move(cell, second)
     (second / "summary.json").rename(second / "summary.json.away")
-    assert suite.seed_folders(cell) == []  # part 2 has not finished
+    assert parts.seed_folders(cell) == []  # part 2 has not finished
     assert deepsea_measures.read_cell(cell) is None
     # the plain figure command goes on with the parts the cell was begun in
     assert runs_of(root, "N14-ipblr") == [first.name, second.name]
@@ -763,7 +763,7 @@ def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
         f"N14-ipblr-part{i}of3" for i in (1, 2, 3)
     ]
     (second / "summary.json.away").rename(second / "summary.json")
-    assert suite.seed_folders(cell) == [first, second]
+    assert parts.seed_folders(cell) == [first, second]
     merged = deepsea_measures.read_cell(cell)
     assert merged["times"] == alone["times"] * 2  # the same 2 seeds in each part
     assert merged["episodes"] == alone["episodes"] * 2
@@ -772,10 +772,10 @@ def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
     assert runs_of(root, "N14-ipblr", parts=3) == [first.name, second.name]
     # of two complete sets of parts, the one of fewer parts is read
     shutil.copytree(second, cell.with_name("N14-ipblr-part1of1"))
-    assert suite.seed_folders(cell) == [cell.with_name("N14-ipblr-part1of1")]
+    assert parts.seed_folders(cell) == [cell.with_name("N14-ipblr-part1of1")]
     # a cell's own finished folder is read before any parts
     shutil.copytree(second, cell)
-    assert suite.seed_folders(cell) == [cell]
+    assert parts.seed_folders(cell) == [cell]
     assert runs_of(root, "N14-ipblr", parts=2) == ["N14-ipblr"]
 
 

@@ -19,8 +19,9 @@ from experiments.deepsea.settings import (
     SIZES,
     seed_learning_times,
 )
+from experiments.parts import seed_folders
 from experiments.report import compare
-from experiments.suite import EXTENSION, seed_folders
+from experiments.suite import EXTENSION
 
 
 def read_cell(path: Path) -> dict | None:

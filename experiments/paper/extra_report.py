@@ -12,8 +12,9 @@ from experiments import folder, records
 from experiments.paper import extra, measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.tables import comparison_table, measures_table
+from experiments.parts import seed_folders
 from experiments.report import interval
-from experiments.suite import EXTENSION, seed_folders
+from experiments.suite import EXTENSION
 
 COMPARED = ("final_return", "auc")
 # (X, Y) series names compared per env; "variant" is ipblr with the chosen option.

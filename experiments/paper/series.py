@@ -21,8 +21,9 @@ import numpy as np
 
 from experiments import folder, records
 from experiments.paper import extra, settings
+from experiments.parts import seed_folders
 from experiments.report import diverged_steps
-from experiments.suite import EXTENSION, PAPER_AGENTS, seed_folders
+from experiments.suite import EXTENSION, PAPER_AGENTS
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 MEASURES = ("final_return", "jumpstart", "auc", "degradation", "steps")

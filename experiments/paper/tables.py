@@ -11,8 +11,9 @@ from experiments import folder, records
 from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.verdicts import NOT_IN_PAPER
+from experiments.parts import seed_folders
 from experiments.report import interval
-from experiments.suite import EXTENSION, PAPER_AGENTS, seed_folders
+from experiments.suite import EXTENSION, PAPER_AGENTS
 
 
 def interval_text(values: np.ndarray) -> str:
