@@ -90,8 +90,9 @@ class Options:
             runs of consecutive seeds, as even as can be, each its own folder
             <cell>-part<i>of<parts>, so that each fits in one working session (on a
             2-device CPU, 2 seeds a run, one per device, is the fastest per seed);
-            the reports read the parts as the cell once every one has finished. A
-            cell whose own folder holds a finished run is left as it is.
+            the reports read them as the cell once all have finished. A finished
+            cell (its folder or its parts) is left as it is; one begun in parts
+            goes on in them.
     """
 
     root: str | None = None
