@@ -87,7 +87,7 @@ class Options:
             env where claim (e) is a tie ("10 where a verdict is borderline");
             experiments.deepsea flags the sizes cells at N >= 30 (5 seeds first).
         parts: run each chosen cell (or, with extend, its extension) as this many
-            runs (N) of consecutive seeds, as even as can be, folders <cell>-part<i>of<N>,
+            runs (N) of consecutive seeds, as even as can be, in <cell>-part<i>of<N>,
             so that each fits in one working session (on a 2-device CPU, 2 seeds a
             run, one per device, is the fastest per seed); the reports read them as
             the cell once all have finished. A finished cell (its folder or its
