@@ -25,9 +25,9 @@ from experiments.suite import EXTENSION
 
 
 def read_cell(path: Path) -> dict | None:
-    """A finished cell (its own folder, or its parts: ``suite.seed_folders``) with its
-    ``<cell>-more`` seeds, if any: ``{times, episodes,
-    budget, wall_s, diagnostics, curves, beta_max}``, or None when not finished.
+    """A finished cell (its own folder, or its parts: ``parts.seed_folders``) with its
+    ``<cell>-more`` seeds, if any: ``{times, episodes, budget, wall_s, diagnostics,
+    curves, beta_max}``, or None when not finished.
 
     ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
     KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median

@@ -154,7 +154,7 @@ def load(root: Path, series: Series) -> Data | None:
     """The series' data, or ``None`` while its folder holds no finished run; the extra
     seeds of a finished ``<cell>-more`` folder (``experiments.paper ... extend=true``)
     come after the cell's own. A cell run in parts (``parts=N``) counts once all its
-    parts have finished (``suite.seed_folders``)."""
+    parts have finished (``parts.seed_folders``)."""
     out = root / series.figure / series.cell
     parts = [_load_folder(p, series) for p in seed_folders(out)]
     more = [
