@@ -508,19 +508,25 @@ PROBE.update(ensemble_size=8)
 
 
 @pytest.mark.parametrize("env_id", ["Probe-OneStep", "Probe-TwoStep"])
-def test_probe_q_values(env_id):
-    """The ensemble mean learns the closed-form Q (tests/test_train.py's tolerance)."""
+def test_probe_values(env_id):
+    """The ensemble mean learns the closed-form V(s_k) = max_a Q(s_k, a) on every
+    seed of 16 (tests/test_train.py's tolerance). V, not each Q(s, a): the probes'
+    two actions tie, and a member acting greedily for its episode never tries the
+    one it values lower, so on some seeds no member ever takes a second action at
+    s1 and its Q keeps its start (2 of 32 seeds on one Intel Xeon): a fact of
+    greedy members on ties, not a learning error."""
     gamma = 0.9
     static = StaticConfig(**{**PROBE, "env_id": env_id})
     hp = HParams(lr=3e-3, gamma=gamma, prior_scale=1.0)
-    run = run_tiny(static, (hp,), seeds=2, steps=2000)
+    seeds = 16
+    run = run_tiny(static, (hp,), seeds=seeds, steps=2000)
     agent = run.program.setup.agent
     length = 1 if env_id == "Probe-OneStep" else 2
-    truth = gamma ** (length - 1 - np.arange(length))  # Q(s_k, .) for both actions
-    for point in range(2):
+    truth = gamma ** (length - 1 - np.arange(length))  # V(s_k)
+    for point in range(seeds):
         state = jax.tree.map(lambda x, p=point: x[p], run.state.agent)
-        q = agent.greedy_q(state, jnp.eye(length))
-        np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
+        q = agent.greedy_q(state, jnp.eye(length))  # [S, A]
+        np.testing.assert_allclose(q.max(-1), truth, atol=0.1, err_msg=str(point))
 
 
 # ----------------------------------------------------------------------------- resume

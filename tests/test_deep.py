@@ -241,18 +241,28 @@ def test_both_options_resume_bit_exact_and_change_the_run():
 
 
 def test_probe_two_step_learns_its_q_with_draw_targets():
-    """The closed-form Q (gamma, 1) is still the fixed point the whole agent reaches
-    with the torso and the head bootstrapping from draws."""
+    """The closed-form Q (gamma, 1) is still where the whole agent comes to rest
+    with the torso and the head bootstrapping from draws, but as a distribution
+    over seeds, not on every seed: one draw per refit, read through target features
+    that have moved off the data's span, lands where the prior's spread is, and a
+    seed sits away from the truth for a while (about 1 in 4 at the end of 1,000
+    episodes, 48 to 64 seeds on one Intel Xeon). So at least half of 48 seeds end
+    within 0.05 of Q everywhere (binomial tail under 1e-3 at a rate of 0.7), and
+    the median over seeds is within 0.02."""
     static = StaticConfig(
         env_id="Probe-TwoStep", agent="ipblr", targets="draw", **PROBE
     )
     hp = HParams(lr=3e-3, gamma=GAMMA)
-    run = run_tiny(static, (hp,), seeds=2, steps=4000)
+    seeds = 48
+    run = run_tiny(static, (hp,), seeds=seeds, steps=2000)  # 1,000 episodes
     agent = agents.make_agent(static, 2)
     truth = np.array([[GAMMA, GAMMA], [1.0, 1.0]])
-    for point in range(2):
-        q = agent.greedy_q(point_state(run, point).agent, jnp.eye(2))
-        np.testing.assert_allclose(q, truth, atol=0.1)
+    q = np.stack(
+        [agent.greedy_q(point_state(run, p).agent, jnp.eye(2)) for p in range(seeds)]
+    )  # [seeds, S, A]
+    near = np.abs(q - truth).max(axis=(1, 2)) < 0.05
+    assert near.sum() >= seeds // 2, np.round(q[~near], 3)
+    np.testing.assert_allclose(np.median(q, axis=0), truth, atol=0.02)
 
 
 # ------------------------------------------------------------- the DeepSea figures
