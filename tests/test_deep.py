@@ -246,10 +246,10 @@ def test_probe_two_step_learns_its_q_with_draw_targets():
     over seeds, not on every seed: one draw per refit, read through target features
     that have moved off the data's span, lands where the prior's spread is, and a
     seed sits away from the truth for a while (22 to 25% of seeds off by more than
-    0.05 after 1,000 episodes, 16 to 64 seeds on one Intel Xeon). So half of 48 seeds
-    end within 0.05 of Q everywhere (the binomial tail below half is 1e-3 at a rate
-    of 0.7, 5e-6 at the 0.78 measured on 64), and the median over seeds is within
-    0.02."""
+    0.05 after 1,000 episodes, 16 to 64 seeds, one Intel Xeon). So at least half of
+    48 seeds end within 0.05 of Q everywhere (the binomial tail below half is 1e-3
+    at a rate of 0.7, 5e-6 at the 0.78 measured on 64), and the median over seeds
+    is within 0.02."""
     static = StaticConfig(
         env_id="Probe-TwoStep", agent="ipblr", targets="draw", **PROBE
     )
