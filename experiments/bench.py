@@ -224,8 +224,8 @@ def main(argv: list[str]) -> int:
         return 2
     import jax
 
-    from ipblr_jax import resources
-    from ipblr_jax.runner import Run
+    from ipblr_jax.harness import resources
+    from ipblr_jax.harness.runner import Run
 
     report = {
         "device": str(jax.local_devices()[0].platform),
@@ -312,8 +312,8 @@ def scale_table(spec) -> list[dict]:
     as a table, up to the largest count that the memory check lets through."""
     import jax
 
-    from ipblr_jax import resources
-    from ipblr_jax.runner import Run
+    from ipblr_jax.harness import resources
+    from ipblr_jax.harness.runner import Run
     from ipblr_jax.train import state_bytes_per_point
 
     parts = state_bytes_per_point(spec.static)

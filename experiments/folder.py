@@ -35,8 +35,8 @@ import numpy as np
 
 from experiments.plan import Plan, RunPlan, comparable
 from experiments.records import read_json, write_json
-from ipblr_jax import checkpoint, distributed
 from ipblr_jax.config import upgrade_static
+from ipblr_jax.harness import checkpoint, distributed
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"

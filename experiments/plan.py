@@ -2,7 +2,7 @@
 
 The keys are the fields of the config dataclasses, which are the one source of every
 default and of the help text (their ``Attributes:`` docs): :class:`Options` (where the
-command writes), :class:`ipblr_jax.runner.RunSpec` (seeds and budget),
+command writes), :class:`ipblr_jax.harness.runner.RunSpec` (seeds and budget),
 :class:`ipblr_jax.config.StaticConfig` (compiled in) and
 :class:`ipblr_jax.config.HParams` (traced). OmegaConf reads the words: typed values,
 ``null``, quoted strings and lists ``[a,b]``, checked against each field's type.
@@ -37,8 +37,8 @@ from experiments.args import (
 from ipblr_jax import config as config_module
 from ipblr_jax import envs
 from ipblr_jax.config import AGENT_HEAD, HParams, StaticConfig
-from ipblr_jax.distributed import Processes
-from ipblr_jax.runner import NONFINITE, RunSpec
+from ipblr_jax.harness.distributed import Processes
+from ipblr_jax.harness.runner import NONFINITE, RunSpec
 
 # May change when a run is resumed: the budget, and whether a diverged point stops it.
 BUDGET_KEYS = ("steps", "episodes", "nonfinite")

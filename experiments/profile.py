@@ -138,7 +138,7 @@ def profile_run(spec, blocks: int = 1, top: int = 20) -> dict:
 
     import jax
 
-    from ipblr_jax.runner import _COMPILED, Run
+    from ipblr_jax.harness.runner import _COMPILED, Run
 
     spec = dataclasses.replace(spec, chunk_blocks=1)
     chunks = blocks

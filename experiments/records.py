@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ipblr_jax import checkpoint
+from ipblr_jax.harness import checkpoint
 
 
 def write_json(path: Path, value: Any) -> None:

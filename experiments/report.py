@@ -34,7 +34,7 @@ import numpy as np
 
 from experiments import suite
 from experiments.plan import Plan, RunPlan
-from ipblr_jax.history import learning_time
+from ipblr_jax.harness.history import learning_time
 
 FINAL_WINDOW = 100  # final_return: the mean of the last 100 training episodes
 BOOTSTRAP_REPS = 10_000

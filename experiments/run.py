@@ -20,7 +20,7 @@ if __name__ == "__main__":
 
 import sys  # noqa: E402
 
-from ipblr_jax import distributed  # noqa: E402  (imports jax only, not gymnax)
+from ipblr_jax.harness import distributed  # noqa: E402  (imports jax only, not gymnax)
 
 # jax.distributed starts before gymnax is imported: importing gymnax starts XLA.
 if __name__ == "__main__" and not {"-h", "--help"} & set(sys.argv[1:]):
@@ -42,8 +42,8 @@ import jax  # noqa: E402
 from experiments import folder, plots, report  # noqa: E402
 from experiments.args import HelpRequested  # noqa: E402
 from experiments.plan import Plan, help_text, parse_plan  # noqa: E402
-from ipblr_jax import resources  # noqa: E402
-from ipblr_jax.runner import Callbacks, Interrupted, NonFiniteLoss, Run  # noqa: E402
+from ipblr_jax.harness import resources  # noqa: E402
+from ipblr_jax.harness.runner import Callbacks, Interrupted, NonFiniteLoss, Run  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3

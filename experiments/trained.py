@@ -17,7 +17,7 @@ from experiments import folder
 from experiments.plan import RunPlan
 from ipblr_jax.agents import Agent, AgentState
 from ipblr_jax.config import HParams
-from ipblr_jax.snapshot import agent_states
+from ipblr_jax.harness.snapshot import agent_states
 from ipblr_jax.train import Setup
 
 

@@ -2,7 +2,7 @@
 
 A *point* is one (hyperparameter point, seed) pair; ``P = H * S`` points run in one
 compiled call, sharded along the point axis over every device (of every process,
-under ``jax.distributed``: :mod:`ipblr_jax.distributed`).
+under ``jax.distributed``: :mod:`ipblr_jax.harness.distributed`).
 
 Loop shape (DESIGN.md section 2):
 

@@ -105,7 +105,7 @@ def _free_compiled_programs():
     yield
     import jax
 
-    from ipblr_jax import runner
+    from ipblr_jax.harness import runner
 
     runner._COMPILED.clear()
     jax.clear_caches()

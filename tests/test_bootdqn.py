@@ -16,9 +16,10 @@ import numpy as np
 import optax
 import pytest
 
-from ipblr_jax import agents, resources, snapshot
+from ipblr_jax import agents
 from ipblr_jax.config import HParams, StaticConfig, upgrade_static
-from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.harness import resources, snapshot
+from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import Setup, init_state, state_bytes_per_point, train_step
 
 # Every static field the command line would pass, so that its run reuses the compile.

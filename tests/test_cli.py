@@ -277,7 +277,7 @@ def test_strange_out_paths_are_one_line_and_leave_nothing(out, tmp_path, capsys)
 
 
 def test_memory_estimate_counts_the_state():
-    from ipblr_jax import resources
+    from ipblr_jax.harness import resources
 
     (run,) = plan.parse_plan(with_args("seeds=3")).runs
     estimate = resources.memory_estimate(run.spec)

@@ -206,7 +206,7 @@ def test_beta_prior_bad_input():
 from test_train import PROBE, point_state, run_tiny, tiny  # noqa: E402
 
 from ipblr_jax import agents  # noqa: E402
-from ipblr_jax.runner import Run, RunSpec  # noqa: E402
+from ipblr_jax.harness.runner import Run, RunSpec  # noqa: E402
 
 
 def test_both_options_resume_bit_exact_and_change_the_run():
@@ -404,7 +404,7 @@ def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():
     """History saved without ``beta_bound`` (checkpoints made before it): NaN for
     the blocks it holds, the other metrics as saved."""
     from ipblr_jax.agents import HeadMetrics
-    from ipblr_jax.history import History
+    from ipblr_jax.harness.history import History
 
     old = History(2)
     old.block_step = [100, 200]

@@ -23,7 +23,7 @@ import pytest
 from experiments import plan
 from ipblr_jax import agents, envs
 from ipblr_jax.config import HParams, StaticConfig, upgrade_static
-from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import (
     Setup,
     evaluate,
@@ -131,7 +131,7 @@ def test_a_short_run_on_deepsea_flattens_the_grid():
 
 
 def test_learning_time_is_bsuites_rule_by_hand():
-    from ipblr_jax.history import learning_time
+    from ipblr_jax.harness.history import learning_time
 
     # bad fractions: 1, 1, 2/3 -> first below 0.9 at episode 3
     assert learning_time([0, 0, 0.99, 0.99], 0.5) == 3

@@ -18,7 +18,7 @@ from test_cli import run_command, subprocess_env, with_args
 
 from experiments import folder
 from experiments import run as run_cli
-from ipblr_jax.distributed import Processes
+from ipblr_jax.harness.distributed import Processes
 
 ROOT = Path(__file__).resolve().parents[1]
 # Long enough (20 chunks) that the kill lands mid-run; tiny, so it compiles fast.

@@ -21,7 +21,7 @@ import pytest
 from test_cli import run_command, subprocess_env, with_args
 
 from experiments import run as run_cli
-from ipblr_jax import checkpoint
+from ipblr_jax.harness import checkpoint
 
 CHUNKS = 20  # 2 blocks of 200 steps each, after a warm-up of 200
 RESUME = with_args(

@@ -15,7 +15,7 @@ from conftest import xla_flags
 
 from ipblr_jax import agents
 from ipblr_jax.config import AGENTS, HParams, StaticConfig
-from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import Setup, build_program
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -208,7 +208,7 @@ def test_two_devices_match_one(ipblr_runs, tmp_path):
     script = f"""
 import json, numpy as np, jax
 from ipblr_jax.config import StaticConfig, HParams
-from ipblr_jax.runner import Run, RunSpec
+from ipblr_jax.harness.runner import Run, RunSpec
 assert jax.local_device_count() == 2
 static = StaticConfig(**json.loads({json.dumps(json.dumps(static.__dict__))}))
 run = Run(RunSpec(static, (HParams(),), seeds=2, steps=320, eval_every=10**9))

@@ -14,7 +14,7 @@ from experiments.deepsea.settings import (
     PRIOR_SIZES,
     SIZES,
 )
-from ipblr_jax.history import BAD_FRACTION
+from ipblr_jax.harness.history import BAD_FRACTION
 
 
 def plot(make, path: Path, *args) -> None:

@@ -54,7 +54,7 @@ from experiments.deepsea.settings import (
     seed_learning_times,
 )
 from experiments.suite import point_values
-from ipblr_jax.history import BAD_FRACTION
+from ipblr_jax.harness.history import BAD_FRACTION
 
 VERDICT = "## Verdict"
 SUMMARY = "## Summary"  # the README copies this section

@@ -18,7 +18,7 @@ import numpy as np
 
 from experiments import folder, records
 from experiments.suite import PAPER_AGENTS, TUNING_GRID, Cell, make_cell, point_values
-from ipblr_jax.history import learning_time
+from ipblr_jax.harness.history import learning_time
 
 ROOT = Path("results") / "deepsea"
 FIGURES = ("tuning", "sizes", "prior", "draw", "control")

@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ipblr_jax import distributed, snapshot
 from ipblr_jax.config import HParams, StaticConfig
-from ipblr_jax.history import SHARED, History
+from ipblr_jax.harness import distributed, snapshot
+from ipblr_jax.harness.history import SHARED, History
 from ipblr_jax.train import Program, TrainState, build_program, point_sharding
 
 EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key

@@ -12,10 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ipblr_jax import distributed
 from ipblr_jax.agents import AgentState, HeadMetrics
 from ipblr_jax.config import HParams
-from ipblr_jax.history import History
+from ipblr_jax.harness import distributed
+from ipblr_jax.harness.history import History
 from ipblr_jax.train import Setup
 
 BUFFER = "state/buffer/"  # the replay buffer's entries, left out of a finished run
