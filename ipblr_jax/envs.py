@@ -7,6 +7,7 @@ The probe environments have Q-values known in closed form, for tests of the lear
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 from typing import Any
 
@@ -25,7 +26,7 @@ ALIASES = {
 }
 # Envs built with a size (gymnax's ``make(env_id, size=N)``), and the sizes allowed.
 SIZED = {"DeepSea-bsuite": range(2, 101)}
-# Envs whose action mapping is drawn (``StaticConfig.mapping``) and whose observations
+# Envs whose action mapping is drawn (``DeepSeaOptions.mapping``) and whose observations
 # are one-hot rows of a grid, stored as the cell's index (``one_hot_width``).
 MAPPED = ("DeepSea-bsuite",)
 PAPER_MAX_STEPS = {"CartPole-v1": 1000, "MountainCar-v0": 1000, "Acrobot-v1": 500}
@@ -135,37 +136,80 @@ def make_env(
     return env, params
 
 
-def env_size(env_id: str, size: int | None) -> int | None:
-    """The size of a sized env (``size``, or the env's own), checked; else ``None``,
-    and ``ValueError`` if a size is given to an env that takes none."""
-    if env_id not in SIZED:
-        if size is not None:
+@dataclasses.dataclass(frozen=True)
+class NoEnvOptions:
+    """The options of an env that has none of its own."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DeepSeaOptions:
+    """DeepSea's own options (bsuite's ``deep_sea``).
+
+    Attributes:
+        size: N, an N x N grid and N steps per episode, in [2, 100]; null: the env's
+            own (gymnax: 10).
+        mapping: the action mapping (which action means "right" in each cell): seed
+            (drawn from each point's seed key, fixed for its run, in training and
+            evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
+            key(0), for every seed and run).
+    """
+
+    size: int | None = None
+    mapping: str = "seed"
+
+    def __post_init__(self) -> None:
+        allowed = SIZED["DeepSea-bsuite"]
+        size = self.size
+        if size is not None and (
+            isinstance(size, bool) or not isinstance(size, int) or size not in allowed
+        ):
             raise ValueError(
-                f"size applies to {', '.join(SIZED)} only, not to env {env_id!r}"
+                f"size of DeepSea-bsuite must be an integer in [{allowed.start}, "
+                f"{allowed.stop - 1}], got {size!r}"
             )
-        return None
-    if size is None:
-        return int(make_env(env_id)[0].size)
-    allowed = SIZED[env_id]
-    if not isinstance(size, int) or size not in allowed:
-        raise ValueError(
-            f"size of {env_id} must be an integer in [{allowed.start}, "
-            f"{allowed.stop - 1}], got {size!r}"
+        if self.mapping not in MAPPINGS:
+            raise ValueError(
+                f"mapping must be one of {', '.join(MAPPINGS)}, got {self.mapping!r}"
+            )
+
+
+MAPPINGS = ("seed", "shared")
+ENV_OPTIONS = {"DeepSea-bsuite": DeepSeaOptions}
+
+
+def options_class(env_id: str) -> type:
+    """The class of ``env_id``'s own options (``NoEnvOptions`` where it has none)."""
+    return ENV_OPTIONS.get(env_id, NoEnvOptions)
+
+
+def env_config(env_id: str, max_steps_in_episode: int | None = None, **options):
+    """The resolved :class:`ipblr_jax.config.EnvConfig` of an env name or id: the
+    defaults that depend on the env set once, here, from the env itself (the paper's
+    episode limit where it gives one, else the env's own; DeepSea's own size).
+
+    ``options`` are the env's own (DeepSea: ``size``, ``mapping``); one that the env
+    does not have is a ``ValueError`` naming it.
+    """
+    from ipblr_jax.config import EnvConfig, build_group
+
+    env_id = resolve_env_id(env_id)
+    group = build_group(options_class(env_id), f"env {env_id}", options)
+    size = getattr(group, "size", None)
+    env, params = make_env(env_id, size=size)
+    if isinstance(group, DeepSeaOptions) and size is None:
+        group = dataclasses.replace(group, size=int(env.size))
+    if max_steps_in_episode is None:
+        max_steps_in_episode = PAPER_MAX_STEPS.get(
+            env_id, int(params.max_steps_in_episode)
         )
-    return size
+    return EnvConfig(env_id, max_steps_in_episode, group)
 
 
-def default_max_steps(env_id: str, size: int | None = None) -> int:
-    """The paper's episode limit where it gives one, else the env's own default."""
-    if env_id in PAPER_MAX_STEPS:
-        return PAPER_MAX_STEPS[env_id]
-    return int(make_env(env_id, size=size)[1].max_steps_in_episode)
-
-
-def one_hot_width(env_id: str, size: int | None) -> int | None:
+def one_hot_width(env) -> int | None:
     """The width ``W`` of an env's one-hot observations (DeepSea: ``N * N`` cells),
     which the program stores as an int32 index in ``[0, W]`` (``W``: the all-zeros
-    observation after the last row); ``None`` for every other env."""
-    if env_id not in MAPPED:
+    observation after the last row); ``None`` for every other env. ``env``: an
+    :class:`ipblr_jax.config.EnvConfig`."""
+    if env.env_id not in MAPPED:
         return None
-    return env_size(env_id, size) ** 2
+    return env.options.size**2

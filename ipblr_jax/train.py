@@ -1,35 +1,38 @@
 """The training program: Algorithm 1 as one jitted ``lax.scan``, vmapped over points.
 
 A *point* is one (hyperparameter point, seed) pair; ``P = H * S`` points run in one
-compiled call, sharded along the point axis over every device (of every process,
-under ``jax.distributed``: :mod:`ipblr_jax.harness.distributed`).
+compiled call, sharded along the point axis over the devices.
 
-Loop shape (DESIGN.md section 2):
+Loop shape:
 
 * ``warmup``: ``static.warmup`` env steps that act with the initial policy and fill the
   replay buffer, with no learning;
-* a *block*: one BLR head update (Algorithm 2, between two scans, never under a
-  ``lax.cond``) followed by ``static.blr_every`` env steps, each with one Thompson draw,
-  one env step, one buffer write and one Adam step on a minibatch;
-* a *chunk*: ``lax.scan`` over ``chunk_blocks`` blocks; the host loops over chunks.
+* a *block*: the agent's refit (for a BLR head Algorithm 2, between two scans, never
+  under a ``lax.cond``; a no-op for the others) followed by ``static.block_steps`` env
+  steps, each with one action (a Thompson draw for the BLR agents), one env step, one
+  buffer write and one Adam step on a minibatch;
+* a *chunk*: ``lax.scan`` over ``chunk_blocks`` blocks.
 
-So the first BLR update runs right after the warm-up, and then every ``blr_every`` steps.
+:func:`make_train` scans every block in one call, for a fixed budget of env steps:
+``train(key, hparams)`` is pure, jittable and vmappable. The harness
+(``ipblr_jax.harness.runner``) calls :func:`chunk` instead, one chunk at a time, for
+its checkpoints, history and early stopping; both scan the same :func:`train_step`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from jax import lax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ipblr_jax import agents
+from ipblr_jax import agents, replay
 from ipblr_jax.agents import Batch, HeadMetrics
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.train_env import Env
@@ -40,7 +43,7 @@ PyTree = Any
 class TrainState(NamedTuple):
     """One point's whole training state (a vmapped axis is added in front)."""
 
-    agent: agents.AgentState  # params, target params, posterior, beta
+    agent: Any  # the agent's own state: its params, target params and the rest
     opt_state: PyTree
     buffer: Batch  # ring buffer, [buffer_size, ...]
     env_state: PyTree
@@ -67,7 +70,7 @@ class StepMetrics(NamedTuple):
 class BlockMetrics(NamedTuple):
     head: HeadMetrics  # the BLR update that opens the block
     loss: jax.Array  # [] mean TD loss over the block's steps
-    steps: StepMetrics  # [blr_every] per step
+    steps: StepMetrics  # [block_steps] per step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,35 +83,30 @@ class Setup:
 
     @classmethod
     def make(cls, static: StaticConfig) -> Setup:
-        env = Env.make(static)
+        env = Env.make(static.env)
         return cls(static, env, agents.make_agent(static, env.num_actions))
 
 
 def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
     """A fresh state for one point; ``key`` is that point's seed key."""
     key, key_net, key_env = jax.random.split(key, 3)
-    key_draw = None  # draw=step: no held noise (and the same keys as before it existed)
-    if setup.static.draw == "episode":
+    key_draw = None  # noise drawn at every step: no held key
+    if setup.static.options.held_draw:
         key, key_draw = jax.random.split(key)
     env, size = setup.env, setup.static.buffer_size
     key_mapping = None  # mapping=seed only: this run's DeepSea action mapping
     if env.mapping == "seed":
         key, key_mapping = jax.random.split(key)
-    rows = (size, setup.static.ensemble_size)  # bootdqn's bootstrap mask, if any
     agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.start(key_env, key_mapping)
     held = (size, *env.obs_shape)  # one-hot envs: an int32 index per row
-    # bootdqn with prior_cache: its priors' values, [K, A] a row
-    priors = jnp.zeros((*rows, env.num_actions)) if setup.static.prior_cache else None
     buffer = Batch(
         obs=jnp.zeros(held, env.obs_dtype),
         action=jnp.zeros((size,), jnp.int32),
         reward=jnp.zeros((size,)),
         next_obs=jnp.zeros(held, env.obs_dtype),
         terminated=jnp.zeros((size,), bool),
-        mask=jnp.zeros(rows, bool) if setup.static.bootstrap_masked else None,
-        prior_q=priors,
-        next_prior_q=priors,
+        **setup.agent.buffer_extras(size),
     )
     return TrainState(
         agent=agent_state,
@@ -123,29 +121,6 @@ def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
         blr_failures=jnp.zeros((), jnp.int32),
         episode_key=key_draw,
     )
-
-
-def _write(buffer: Batch, index, transition: Batch) -> Batch:
-    return jax.tree.map(lambda b, x: b.at[index].set(x), buffer, transition)
-
-
-def _sample_minibatch(buffer: Batch, filled, key, size: int) -> Batch:
-    # randint, never a permutation: the minibatch is the hot path (DESIGN.md section 4).
-    index = jax.random.randint(key, (size,), 0, filled)
-    return jax.tree.map(lambda b: b[index], buffer)
-
-
-def _sample_training_set(
-    buffer: Batch, filled, key, size: int
-) -> tuple[Batch, jax.Array]:
-    """``size`` distinct transitions, uniform over the filled part of the buffer, and
-    ``valid [size]``: False on the rows drawn from the unfilled part, which only
-    happens while ``filled < size`` (the training set is then the whole filled part)."""
-    capacity = buffer.reward.shape[0]
-    noise = jax.random.uniform(key, (capacity,))
-    noise = jnp.where(jnp.arange(capacity) < filled, noise, 2.0)
-    _, index = lax.top_k(-noise, size)
-    return jax.tree.map(lambda b: b[index], buffer), index < filled
 
 
 def train_step(
@@ -167,29 +142,24 @@ def train_step(
     obs, env_state, reward, terminated, truncated, info = env.step(
         key_env, state.env_state, action
     )
-    key, mask = agents.bootstrap_mask(static, key)  # bootdqn's, if mask_prob < 1
     # On truncation gymnax has already reset: bootstrap from the final observation.
     next_obs = env.encode(info["final_observation"])
-    prior_q = next_prior_q = None
-    if static.prior_cache:  # bootdqn: its frozen priors' values, stored with the row
-        rows = jnp.stack([state.obs, next_obs])
-        prior_q, next_prior_q = agent.prior_q_values(state.agent.prior_params, rows)
+    # The agent's own fields of the row (bootdqn: its mask and its priors' values).
+    key, extras = agent.row_extras(state.agent, key, state.obs, next_obs)
     transition = Batch(
         state.obs,
         action,
         jnp.asarray(reward, jnp.float32),
         next_obs,
         jnp.asarray(terminated, bool),
-        mask,
-        prior_q,
-        next_prior_q,
+        **extras,
     )
-    buffer = _write(state.buffer, state.step % static.buffer_size, transition)
+    buffer = replay.write(state.buffer, state.step % static.buffer_size, transition)
     step = state.step + 1
     params, opt_state, loss = state.agent.params, state.opt_state, jnp.zeros(())
     if learn:
         filled = jnp.minimum(step, static.buffer_size)
-        batch = _sample_minibatch(buffer, filled, key_batch, static.batch_size)
+        batch = replay.sample_minibatch(buffer, filled, key_batch, static.batch_size)
         loss, grads = jax.value_and_grad(agent.td_loss)(
             params, state.agent, hp, batch, key_loss
         )
@@ -236,23 +206,13 @@ def _select_key(pred, on_true: jax.Array, on_false: jax.Array) -> jax.Array:
     return jax.random.wrap_key_data(data, impl=jax.random.key_impl(on_true))
 
 
-def blr_step(
+def refit_step(
     setup: Setup, hp: HParams, state: TrainState
 ) -> tuple[TrainState, HeadMetrics]:
-    """The BLR head update of one point (a no-op for noisynet and dqn)."""
-    static = setup.static
-    if not static.is_blr:  # no head to refit, no training set to sample
-        return state, setup.agent.head_update(state.agent, hp, None)[1]
-    key, key_sample = jax.random.split(state.key)
-    key_draw = None
-    if static.targets != "mean":  # targets=mean keeps its key stream bit for bit
-        key_sample, key_draw = jax.random.split(key_sample)
-    filled = jnp.minimum(state.step, static.buffer_size)
-    batch, valid = _sample_training_set(
-        state.buffer, filled, key_sample, static.blr_size
-    )
-    agent_state, metrics = setup.agent.head_update(
-        state.agent, hp, batch, valid, key_draw
+    """The agent's refit that opens a block (a no-op for noisynet, dqn, bootdqn)."""
+    filled = jnp.minimum(state.step, setup.static.buffer_size)
+    agent_state, metrics, key = setup.agent.refit(
+        state.agent, hp, state.buffer, filled, state.key
     )
     state = state._replace(
         agent=agent_state,
@@ -272,22 +232,20 @@ def warmup(setup: Setup, hp: HParams, state: TrainState):
 
 
 def chunk(setup: Setup, chunk_blocks: int, hp: HParams, state: TrainState):
-    """``chunk_blocks`` blocks: each a BLR update, then ``blr_every`` learning steps."""
+    """``chunk_blocks`` blocks: each a refit, then ``block_steps`` learning steps."""
 
     def steps(state, _):
         return train_step(setup, hp, state, learn=True)
 
     def block(state, _):
-        state, head = blr_step(setup, hp, state)
-        state, step_metrics = lax.scan(steps, state, length=setup.static.blr_every)
+        state, head = refit_step(setup, hp, state)
+        state, step_metrics = lax.scan(steps, state, length=setup.static.block_steps)
         return state, BlockMetrics(head, jnp.mean(step_metrics.loss), step_metrics)
 
     return lax.scan(block, state, length=chunk_blocks)
 
 
-def evaluate(
-    setup: Setup, agent_state: agents.AgentState, run_env_state, key: jax.Array
-):
+def evaluate(setup: Setup, agent_state, run_env_state, key: jax.Array):
     """Greedy returns ``[eval_episodes]``: posterior mean / noise-free net / epsilon 0,
     on the env of ``run_env_state`` (the point's training env state: its DeepSea
     action mapping)."""
@@ -317,84 +275,97 @@ def evaluate(
     return jax.vmap(episode)(keys)
 
 
-class Program(NamedTuple):
-    """The jitted, vmapped functions of one static config (all over the point axis)."""
-
-    init: Any
-    warmup: Any
-    chunk: Any
-    evaluate: Any
-    setup: Setup
-
-
-def _point_mesh() -> Mesh:
-    # All devices of all processes (jax.distributed), ordered by process: each
-    # process holds one contiguous block of points. With one process: its devices.
-    return Mesh(np.asarray(jax.devices()), ("points",))
-
-
-def _per_device(fn, num_args: int):
-    """``shard_map(vmap(fn))``: each device runs its own block of points.
-
-    The points never talk to each other, so ``shard_map`` states what automatic
-    partitioning might miss: no collective, no resharding of the buffer, ever.
-    """
-    specs = (PartitionSpec("points"),) * num_args
-    return jax.shard_map(
-        jax.vmap(fn),
-        mesh=_point_mesh(),
-        in_specs=specs,
-        out_specs=PartitionSpec("points"),
-        check_vma=False,  # no collectives: nothing to check
-    )
-
-
-def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
-    """The program of one static config: every function maps over the point axis,
-    sharded over every device (of every process). Nothing compiles here; ``Run`` compiles each
-    function once per shape and keeps it in its cache."""
-    setup = Setup.make(static)
-    bind = functools.partial
-    return Program(
-        init=jax.jit(_per_device(bind(init_state, setup), 2)),
-        warmup=jax.jit(_per_device(bind(warmup, setup), 2), donate_argnums=1),
-        chunk=jax.jit(
-            _per_device(bind(chunk, setup, chunk_blocks), 2), donate_argnums=1
-        ),
-        evaluate=jax.jit(_per_device(bind(evaluate, setup), 3)),
-        setup=setup,
-    )
-
-
-def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
-    """The sharding of the point axis over all devices, and the padded size."""
-    mesh = _point_mesh()
-    padded = -(-num_points // mesh.size) * mesh.size
-    return NamedSharding(mesh, PartitionSpec("points")), padded
-
-
-def state_bytes_per_point(static: StaticConfig) -> dict[str, int]:
+def state_bytes_per_point(static: StaticConfig, hp: HParams) -> dict[str, int]:
     """Bytes of one point's training state, by part (traced only, nothing compiles).
 
-    Keys: ``buffer``, ``params`` (online, target, bootdqn's priors), ``optimizer``,
-    ``posterior``, ``other`` (env state, keys, counters) and ``total``.
+    Keys: ``buffer``, ``params`` (online and target), ``agent`` (the rest of the
+    agent's state: a BLR head's posterior, bootdqn's priors), ``optimizer``, ``other``
+    (env state, keys, counters) and ``total``.
     """
     setup = Setup.make(static)
     shapes = jax.eval_shape(
-        functools.partial(init_state, setup), HParams().as_arrays(), jax.random.key(0)
+        functools.partial(init_state, setup), hp.as_arrays(), jax.random.key(0)
     )
 
     def size(tree) -> int:
         return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
 
+    params = size((shapes.agent.params, shapes.agent.target_params))
     parts = {
         "buffer": size(shapes.buffer),
-        "params": size(
-            (shapes.agent.params, shapes.agent.target_params, shapes.agent.prior_params)
-        ),
+        "params": params,
+        "agent": size(shapes.agent) - params,
         "optimizer": size(shapes.opt_state),
-        "posterior": size((shapes.agent.posterior, shapes.agent.beta)),
     }
     parts["other"] = size(shapes) - sum(parts.values())
     parts["total"] = size(shapes)
     return parts
+
+
+class TrainOutput(NamedTuple):
+    """What :func:`make_train`'s ``train`` returns for one point.
+
+    Attributes:
+        state: the final :class:`TrainState` (``state.agent`` is the trained agent).
+        warmup: the warm-up's :class:`StepMetrics`, ``[warmup]`` each.
+        blocks: every block's :class:`BlockMetrics`, ``[num_blocks, ...]``; the
+            episodes that ended at each step are in ``blocks.steps``.
+    """
+
+    state: TrainState
+    warmup: StepMetrics
+    blocks: BlockMetrics
+
+
+def num_blocks(static: StaticConfig, num_steps: int) -> int:
+    """The blocks that a budget of ``num_steps`` env steps (warm-up included) takes,
+    rounded up to whole blocks, at least one."""
+    return max(1, math.ceil((num_steps - static.warmup) / static.block_steps))
+
+
+def make_train(config: StaticConfig, num_steps: int):
+    """The whole training program for one point, on PureJaxRL's shape.
+
+    Returns ``train(key, hparams) -> TrainOutput``: ``key`` a typed PRNG key ``[]``
+    (the point's seed), ``hparams`` an :class:`HParams` of scalars. It is pure, so
+    ``jax.jit(jax.vmap(train))`` runs many seeds (and hyperparameter points, with
+    ``in_axes``) in one compiled call. It runs the warm-up and then
+    :func:`num_blocks` blocks, ``warmup + blocks * block_steps`` env steps in all
+    (``num_steps`` rounded up to whole blocks), with :func:`chunk`'s step function.
+    """
+    if isinstance(num_steps, bool) or not isinstance(num_steps, int):
+        raise ValueError(f"num_steps must be an integer, got {num_steps!r}")
+    if num_steps <= config.warmup:
+        raise ValueError(
+            f"num_steps must exceed the warm-up ({config.warmup}), got {num_steps}"
+        )
+    setup = Setup.make(config)
+    blocks = num_blocks(config, num_steps)
+
+    def train(key: jax.Array, hparams: HParams) -> TrainOutput:
+        chex.assert_shape(key, ())
+        chex.assert_tree_shape_prefix(hparams, ())
+        state = init_state(setup, hparams, key)
+        state, warmup_metrics = warmup(setup, hparams, state)
+        state, block_metrics = chunk(setup, blocks, hparams, state)
+        return TrainOutput(state, warmup_metrics, block_metrics)
+
+    return train
+
+
+def episode_returns(output: TrainOutput) -> tuple[jax.Array, jax.Array]:
+    """``(returns, done)``, each ``[..., steps]``: every step's finished episode's
+    return and whether one finished there, the warm-up's steps first."""
+    blocks = output.blocks.steps
+    lead = blocks.done.shape[:-2]
+    done = jnp.concatenate(
+        [output.warmup.done, jnp.reshape(blocks.done, (*lead, -1))], -1
+    )
+    returns = jnp.concatenate(
+        [
+            output.warmup.episode_return,
+            jnp.reshape(blocks.episode_return, (*lead, -1)),
+        ],
+        -1,
+    )
+    return returns, done

@@ -5,7 +5,7 @@
   int32 index ``[]`` of the cell in ``[0, W]``, ``W`` standing for the all-zeros
   observation after the last row. The networks' first layer takes either
   (:mod:`ipblr_jax.networks`), with the same result.
-* DeepSea's action mapping (``StaticConfig.mapping``): ``shared`` is gymnax's, drawn
+* DeepSea's action mapping (``envs.DeepSeaOptions.mapping``): ``shared`` is gymnax's, drawn
   from ``key(0)`` once for every seed and run; ``seed`` draws one from the point's
   seed key at init (bsuite draws one per run) and holds it in the env state. gymnax's
   auto-reset puts its own mapping back at every episode end, so :meth:`Env.step`
@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ipblr_jax import envs
-from ipblr_jax.config import StaticConfig
+from ipblr_jax.config import EnvConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,18 +47,18 @@ class Env:
     mapping: str | None = None
 
     @classmethod
-    def make(cls, static: StaticConfig) -> Env:
-        env, params = envs.make_env(
-            static.env_id, static.max_steps_in_episode, static.size
-        )
+    def make(cls, config: EnvConfig) -> Env:
+        """The env of a resolved :class:`ipblr_jax.config.EnvConfig`."""
+        size = getattr(config.options, "size", None)
+        env, params = envs.make_env(config.env_id, config.max_steps_in_episode, size)
         obs_shape = env.observation_space(params).shape
         return cls(
             env,
             params,
             int(np.prod(obs_shape)),
             int(env.action_space(params).n),
-            envs.one_hot_width(static.env_id, static.size),
-            static.mapping,
+            envs.one_hot_width(config),
+            getattr(config.options, "mapping", None),
         )
 
     @property

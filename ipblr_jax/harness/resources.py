@@ -25,7 +25,7 @@ def memory_estimate(spec) -> dict:
         the host's memory, so all of this process's points count against what the host has
     available.
     """
-    per_point = state_bytes_per_point(spec.static)
+    per_point = state_bytes_per_point(spec.static, spec.hparams[0])
     devices = jax.local_devices()
     # The points are sharded over the devices of every process (jax.distributed).
     per_device = -(-spec.num_points // jax.device_count())

@@ -20,7 +20,8 @@ import numpy as np
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.harness import distributed, snapshot
 from ipblr_jax.harness.history import SHARED, History
-from ipblr_jax.train import Program, TrainState, build_program, point_sharding
+from ipblr_jax.harness.program import Program, build_program, point_sharding
+from ipblr_jax.train import TrainState
 
 EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key
 POLL_S = 0.02  # how often a stop request is looked at while a compiled call runs
@@ -83,10 +84,11 @@ class RunSpec:
                 raise ValueError(
                     f"{name} must be an integer >= {low}, got {getattr(self, name)}"
                 )
-        if self.steps < self.static.warmup + self.static.blr_every:
+        least = self.static.warmup + self.static.block_steps
+        if self.steps < least:
             raise ValueError(
-                f"steps must be >= warmup + blr_every = "
-                f"{self.static.warmup + self.static.blr_every}, got {self.steps}"
+                f"steps must be >= warmup + one block of {self.static.block_steps} "
+                f"steps = {least}, got {self.steps}"
             )
         if self.nonfinite not in NONFINITE:
             raise ValueError(
@@ -99,7 +101,7 @@ class RunSpec:
 
     @property
     def num_blocks(self) -> int:
-        return math.ceil((self.steps - self.static.warmup) / self.static.blr_every)
+        return math.ceil((self.steps - self.static.warmup) / self.static.block_steps)
 
     @property
     def blocks_per_chunk(self) -> int:
@@ -114,7 +116,7 @@ class RunSpec:
     @property
     def total_steps(self) -> int:
         blocks = self.num_chunks * self.blocks_per_chunk
-        return self.static.warmup + blocks * self.static.blr_every
+        return self.static.warmup + blocks * self.static.block_steps
 
     @property
     def num_points(self) -> int:
@@ -178,9 +180,7 @@ class Run:
         """``[P_padded]`` stacked hyperparameters; point ``p = h * seeds + s``."""
         rows = [hp for hp in self.spec.hparams for _ in range(self.spec.seeds)]
         rows += [rows[0]] * (self.padded - len(rows))
-        stacked = HParams(
-            *(np.asarray(col, np.float32) for col in zip(*rows, strict=True))
-        )
+        stacked = jax.tree.map(lambda *col: np.asarray(col, np.float32), *rows)
         return jax.tree.map(
             lambda col: distributed.global_array(col, self.sharding), stacked
         )
@@ -237,9 +237,9 @@ class Run:
         start_step = self.steps_done
         self.state, blocks = self._call("chunk", self.point_hparams(), self.state)
         blocks = distributed.to_host(blocks)
-        self.history.add_blocks(blocks, start_step, self.spec.static.blr_every)
+        self.history.add_blocks(blocks, start_step, self.spec.static.block_steps)
         self.chunks_done += 1
-        self.steps_done += self.spec.blocks_per_chunk * self.spec.static.blr_every
+        self.steps_done += self.spec.blocks_per_chunk * self.spec.static.block_steps
         if self.steps_done // self.spec.eval_every > start_step // self.spec.eval_every:
             self.evaluate()
 
@@ -329,11 +329,9 @@ class Run:
         point, block = (int(v) for v in bad[0])
         h, s = divmod(point, self.spec.seeds)
         step = block_steps[block]
-        hparams = " ".join(
-            f"{k}={v:g}" for k, v in self.spec.hparams[h]._asdict().items()
-        )
+        hparams = " ".join(f"{k}={v:g}" for k, v in self.spec.hparams[h].flat().items())
         raise NonFiniteLoss(
-            f"non-finite loss at env steps {step}-{step + self.spec.static.blr_every}: "
+            f"non-finite loss at env steps {step}-{step + self.spec.static.block_steps}: "
             f"seed index {self.spec.first_seed + s} (base seed {self.spec.seed}), "
             f"hyperparameter point {h} "
             f"({hparams})"
@@ -370,7 +368,7 @@ class Run:
         self.compile_s, self.run_s = (float(v) for v in data["seconds"])
         self.steps_done = int(data["counters"][1])
         static = self.spec.static
-        blocks_done = (self.steps_done - static.warmup) // static.blr_every
+        blocks_done = (self.steps_done - static.warmup) // static.block_steps
         self.chunks_done = blocks_done // self.spec.blocks_per_chunk
         if not any(k.startswith(snapshot.BUFFER) for k in data):
             if not self.finished:

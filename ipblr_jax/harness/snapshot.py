@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ipblr_jax.agents import AgentState, HeadMetrics
-from ipblr_jax.config import HParams
+from ipblr_jax.agents import HeadMetrics
+from ipblr_jax.config import default_hparams
 from ipblr_jax.harness import distributed
 from ipblr_jax.harness.history import History
 from ipblr_jax.train import Setup
@@ -126,13 +126,14 @@ def restore_tree(template, data, prefix: str, rows: int | None = None, wrap=True
     return jax.tree.unflatten(jax.tree.structure(template), leaves)
 
 
-def agent_states(setup: Setup, data, num_points: int) -> AgentState:
+def agent_states(setup: Setup, data, num_points: int):
     """The trained agents ``[P, ...]`` in a snapshot's arrays (with or without the
     buffer), as ``setup.agent``'s methods take them."""
 
     def init(key, hp):
         return setup.agent.init(key, setup.env.obs_dim, hp)
 
-    hp = jax.tree.map(lambda v: jnp.full((num_points,), v, jnp.float32), HParams())
+    defaults = default_hparams(setup.static.agent)
+    hp = jax.tree.map(lambda v: jnp.full((num_points,), v, jnp.float32), defaults)
     keys = jax.random.split(jax.random.key(0), num_points)
     return restore_tree(jax.eval_shape(jax.vmap(init), keys, hp), data, "state/agent")
