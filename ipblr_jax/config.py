@@ -290,3 +290,39 @@ def env_from_dict(data: Mapping[str, Any]) -> EnvConfig:
 def hparams_from_dict(agent: str, data: Mapping[str, Any]) -> HParams:
     """The inverse of ``HParams.flat()`` for ``agent``, strict."""
     return default_hparams(agent, **dict(data))
+
+
+SHARED_STATIC = tuple(
+    f.name
+    for f in dataclasses.fields(StaticConfig)
+    if f.name not in ("env", "agent", "options")
+)
+
+
+def make_config(env: str, agent: str = "ipblr", **values) -> StaticConfig:
+    """A :class:`StaticConfig` from flat keyword values, each routed to its owner: the
+    shared fields, ``max_steps_in_episode`` and the env's own options (resolved by
+    :func:`ipblr_jax.envs.env_config`), and the agent's own static options (over its
+    family's defaults). A key that none of them has is a ``ValueError`` naming it.
+    For example ``make_config("DeepSea", "bootdqn", size=20, ensemble_size=10)``.
+    """
+    check_choice("agent", agent, AGENTS)
+    family = agents.FAMILIES[agent]
+    env_id = envs.resolve_env_id(env)
+    env_keys = ("max_steps_in_episode", *group_fields(envs.options_class(env_id)))
+    agent_keys = group_fields(family.Options)
+    shared = {k: v for k, v in values.items() if k in SHARED_STATIC}
+    env_values = {k: v for k, v in values.items() if k in env_keys}
+    own = {k: v for k, v in values.items() if k in agent_keys}
+    rest = [k for k in values if k not in {**shared, **env_values, **own}]
+    if rest:
+        raise ValueError(
+            f"{rest[0]} does not apply to agent {agent} on env {env_id}; they take "
+            f"{', '.join((*SHARED_STATIC, *env_keys, *agent_keys))}"
+        )
+    return StaticConfig(
+        env=envs.env_config(env_id, **env_values),
+        agent=agent,
+        options=family.options(**own),
+        **shared,
+    )

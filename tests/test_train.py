@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 from conftest import xla_flags
 
-from ipblr_jax import agents
-from ipblr_jax.config import AGENTS, HParams, StaticConfig
+from ipblr_jax import agents, posterior_covariance, replay
+from ipblr_jax.config import AGENTS, StaticConfig, default_hparams, make_config
+from ipblr_jax.harness.program import build_program
 from ipblr_jax.harness.runner import Run, RunSpec
-from ipblr_jax.train import Setup, build_program
+from ipblr_jax.train import Setup
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -25,25 +26,36 @@ TINY = dict(
     feature_dim=8,
     buffer_size=512,
     batch_size=16,
-    blr_size=64,
     warmup=64,
-    blr_every=64,
     eval_episodes=2,
     max_steps_in_episode=50,
 )
+BLR_TINY = dict(blr_size=64, blr_every=64)  # the BLR head's own options
+BLR_AGENTS = ("ipblr", "bdqn")
 
 
 def tiny(env_id="CartPole-v1", agent="ipblr", **changes) -> StaticConfig:
-    return StaticConfig(env_id=env_id, agent=agent, **{**TINY, **changes})
+    own = BLR_TINY if agent in BLR_AGENTS else {}
+    return make_config(env_id, agent, **{**TINY, **own, **changes})
 
 
-DEFAULT_HPARAMS = (HParams(),)
+def hparams(agent="ipblr", **values):
+    return default_hparams(agent, **values)
 
 
-def run_tiny(static, hparams=DEFAULT_HPARAMS, seeds=2, steps=320, **kwargs) -> Run:
+def tiny_steps(static, blocks: int) -> int:
+    """The budget of ``blocks`` blocks after the warm-up."""
+    return static.warmup + blocks * static.block_steps
+
+
+DEFAULT_HPARAMS = (hparams(),)
+
+
+def run_tiny(static, points=None, seeds=2, steps=320, **kwargs) -> Run:
+    points = points or (hparams(static.agent),)
     run = Run(
         RunSpec(
-            static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
+            static, tuple(points), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
         )
     )
     run.run()
@@ -61,21 +73,26 @@ PROBE = dict(
     feature_dim=16,
     buffer_size=2000,
     batch_size=32,
-    blr_size=200,
     warmup=200,
-    blr_every=200,
     eval_episodes=2,
     max_steps_in_episode=10,
 )
+PROBE_OWN = {
+    "ipblr": dict(blr_size=200, blr_every=200),
+    "dqn": dict(eps_decay_steps=500.0),
+}
 
 
 @pytest.mark.parametrize("agent", ["dqn", "ipblr"])
 @pytest.mark.parametrize("env_id", ["Probe-OneStep", "Probe-TwoStep"])
 def test_probe_q_values(agent, env_id):
     gamma = 0.9
-    static = StaticConfig(env_id=env_id, agent=agent, **PROBE)
-    hp = HParams(lr=3e-3, gamma=gamma, eps_decay_steps=500.0)
-    run = run_tiny(static, (hp,), seeds=2, steps=4000)
+    static_own = PROBE_OWN[agent] if agent == "ipblr" else {}
+    static = make_config(env_id, agent, **PROBE, **static_own)
+    traced = PROBE_OWN[agent] if agent == "dqn" else {}
+    hp = hparams(agent, lr=3e-3, gamma=gamma, **traced)
+    steps = 4000 if agent == "ipblr" else tiny_steps(static, 2)
+    run = run_tiny(static, (hp,), seeds=2, steps=steps, episodes=0)
     agent = agents.make_agent(static, 2)
     length = 1 if env_id == "Probe-OneStep" else 2
     observations = jnp.eye(length)
@@ -87,8 +104,11 @@ def test_probe_q_values(agent, env_id):
         if agent == "ipblr":
             # the posterior predictive variance at the probe states shrinks from the prior's
             phi = agent.module.apply(state.params, observations)  # [S, D]
-            prior_var = hp.sigma**2 * jnp.sum(phi**2, -1)
-            post_var = jnp.einsum("sd,ade,se->as", phi, state.posterior.cov, phi)
+            prior_var = hp.options.sigma**2 * jnp.sum(phi**2, -1)
+            from ipblr_jax import posterior_covariance
+
+            cov = posterior_covariance(state.posterior)
+            post_var = jnp.einsum("sd,ade,se->as", phi, cov, phi)
             assert jnp.all(post_var < 1e-2 * prior_var)
 
 
@@ -122,7 +142,7 @@ def test_different_seeds_differ(ipblr_runs):
     assert not np.array_equal(returns[0], returns[1], equal_nan=True)
     assert not np.array_equal(metrics["beta"][0, 0], metrics["beta"][0, 1])
     other = Run(
-        RunSpec(static, (HParams(),), seeds=2, seed=1, steps=320, eval_every=10**9)
+        RunSpec(static, DEFAULT_HPARAMS, seeds=2, seed=1, steps=320, eval_every=10**9)
     )
     other.run()
     assert not np.array_equal(other.metrics()["beta"], metrics["beta"])
@@ -131,7 +151,7 @@ def test_different_seeds_differ(ipblr_runs):
 def test_new_hyperparameters_do_not_recompile(ipblr_runs):
     _, _, static = ipblr_runs
     first = ipblr_runs[0].metrics()
-    run = run_tiny(static, (HParams(sigma=0.3, beta=5.0, lr=1e-3, gamma=0.9),))
+    run = run_tiny(static, (hparams(sigma=0.3, beta=5.0, lr=1e-3, gamma=0.9),))
     assert run.compile_s == 0.0, "a new hyperparameter value recompiled the program"
     # and the new values reach the program: not a cached result of the old ones
     assert not np.array_equal(run.metrics()["beta"], first["beta"])
@@ -140,7 +160,7 @@ def test_new_hyperparameters_do_not_recompile(ipblr_runs):
 
 def test_sweep_is_one_call_with_points_in_order(ipblr_runs):
     first, _, static = ipblr_runs
-    sweep = run_tiny(static, (HParams(beta=0.5), HParams()), seeds=2)
+    sweep = run_tiny(static, (hparams(beta=0.5), hparams()), seeds=2)
     metrics = sweep.metrics()
     assert metrics["beta"].shape[:2] == (2, 2)
     # point (h=1, s) is the same computation as the single-point run's seed s
@@ -169,7 +189,7 @@ def test_an_episode_budget_met_in_the_warmup_still_trains_one_chunk():
 
 def test_truncation_bootstraps_from_final_observation():
     static = tiny(max_steps_in_episode=5, warmup=64)
-    run = Run(RunSpec(static, (HParams(),), seeds=1, steps=128, eval_every=10**9))
+    run = Run(RunSpec(static, DEFAULT_HPARAMS, seeds=1, steps=128, eval_every=10**9))
     run.start()
     buffer = jax.tree.map(lambda x: np.asarray(x[0]), run.state.buffer)
     steps = np.arange(64)
@@ -207,11 +227,11 @@ def test_two_devices_match_one(ipblr_runs, tmp_path):
     assert jax.local_device_count() == 1
     script = f"""
 import json, numpy as np, jax
-from ipblr_jax.config import StaticConfig, HParams
+from ipblr_jax.config import default_hparams, static_from_dict
 from ipblr_jax.harness.runner import Run, RunSpec
 assert jax.local_device_count() == 2
-static = StaticConfig(**json.loads({json.dumps(json.dumps(static.__dict__))}))
-run = Run(RunSpec(static, (HParams(),), seeds=2, steps=320, eval_every=10**9))
+static = static_from_dict(json.loads({json.dumps(json.dumps(static.to_dict()))}))
+run = Run(RunSpec(static, (default_hparams("ipblr"),), seeds=2, steps=320, eval_every=10**9))
 np.savez({str(tmp_path / "two.npz")!r}, **run.run())
 """
     env = {**os.environ, "XLA_FLAGS": xla_flags(2)}
@@ -255,24 +275,24 @@ np.savez({str(tmp_path / "two.npz")!r}, **run.run())
     "env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "DeepSea-bsuite"]
 )
 def test_smoke_matrix(agent, env_id):
+    own = dict(blr_size=32, blr_every=32) if agent in BLR_AGENTS else {}
     static = tiny(
         env_id,
         agent,
         feature_dim=4,
         hidden=8,
         buffer_size=256,
-        blr_size=32,
         warmup=32,
-        blr_every=32,
         batch_size=8,
+        **own,
     )
-    run = run_tiny(static, seeds=2, steps=96)
+    run = run_tiny(static, seeds=2, steps=tiny_steps(static, 2))
     metrics = run.metrics()
     assert metrics["loss"].shape == (1, 2, 2)
     assert np.all(np.isfinite(metrics["loss"]))
     assert metrics["eval_return"].shape == (1, 2, 1)
     assert np.all(np.isfinite(metrics["eval_return"]))
-    if static.is_blr:
+    if agent in BLR_AGENTS:
         for key in (
             "beta",
             "mse_prior",
@@ -295,8 +315,8 @@ def test_smoke_matrix(agent, env_id):
 @pytest.mark.parametrize(
     "beta_rule, points",
     [
-        ("paper", (HParams(sigma=1e-3), HParams(sigma=1e3))),
-        ("fixed", (HParams(beta=1e-3), HParams(beta=1e8))),
+        ("paper", (hparams(sigma=1e-3), hparams(sigma=1e3))),
+        ("fixed", (hparams(beta=1e-3), hparams(beta=1e8))),
     ],
 )
 def test_stress_settings_run_without_failure(feature_dim, beta_rule, points):
@@ -311,11 +331,11 @@ def test_stress_settings_run_without_failure(feature_dim, beta_rule, points):
 def test_non_finite_blr_update_keeps_the_previous_posterior():
     static = tiny(feature_dim=4)
     agent = agents.make_agent(static, 2)
-    hp = HParams().as_arrays()
+    hp = hparams().as_arrays()
     state = agent.init(jax.random.key(0), 4, hp)
     posterior = state.posterior._replace(mean=state.posterior.mean + 0.5)
     state = state._replace(posterior=posterior, beta=jnp.float32(2.0))
-    rows = static.blr_size
+    rows = static.options.blr_size
     batch = agents.Batch(
         obs=jnp.ones((rows, 4)),
         action=jnp.arange(rows) % 2,
@@ -336,28 +356,36 @@ def test_non_finite_blr_update_keeps_the_previous_posterior():
 
 @pytest.mark.parametrize("agent", AGENTS)
 def test_make_agent_is_the_one_switch(agent):
-    """Each kind gets its head: the BLR agents' Q is phi @ mean (posterior-driven),
-    noisynet's depends on the noise key, dqn's on neither; bootdqn's greedy Q is its
-    ensemble mean, with its frozen priors."""
+    """Each kind gets its head and only its own state: the BLR agents' Q is phi @ mean
+    (posterior-driven), noisynet's depends on the noise key, dqn's on neither;
+    bootdqn's greedy Q is its ensemble mean, with its frozen priors."""
     static = tiny(agent=agent, feature_dim=4)
     made = agents.make_agent(static, 2)
-    hp = HParams().as_arrays()
+    hp = hparams(agent).as_arrays()
     state = made.init(jax.random.key(1), 4, hp)
     obs = jnp.linspace(-1, 1, 4)
-    assert (state.prior_params is not None) == (agent == "bootdqn")
+    fields = {
+        "ipblr": ("params", "target_params", "posterior", "beta", "target_draw"),
+        "bdqn": ("params", "target_params", "posterior", "beta", "target_draw"),
+        "noisynet": ("params", "target_params"),
+        "dqn": ("params", "target_params"),
+        "bootdqn": ("params", "target_params", "prior_params"),
+    }
+    assert state._fields == fields[agent]
     if agent == "bootdqn":  # its values need its priors: member_q_values (K, A)
         members = made.member_q_values(state.params, state.prior_params, obs)
-        assert members.shape == (static.ensemble_size, 2)
+        assert members.shape == (static.options.ensemble_size, 2)
         np.testing.assert_allclose(made.greedy_q(state, obs), members.mean(0))
         action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
         assert action.dtype == jnp.int32 and 0 <= int(action) < 2
         return
-    shifted = state.posterior._replace(mean=state.posterior.mean + 1.0)
-    moved = made.q_values(state.params, shifted, obs)
-    same = made.q_values(state.params, state.posterior, obs)
-    assert moved.shape == (2,)
-    assert (not np.allclose(moved, same)) == static.is_blr
-    noisy = made.q_values(state.params, state.posterior, obs, jax.random.key(2))
+    same = made.q_values(state, state.params, obs)
+    assert same.shape == (2,)
+    if agent in BLR_AGENTS:
+        shifted = state.posterior._replace(mean=state.posterior.mean + 1.0)
+        moved = made.q_values(state._replace(posterior=shifted), state.params, obs)
+        assert not np.allclose(moved, same)
+    noisy = made.q_values(state, state.params, obs, jax.random.key(2))
     assert (not np.allclose(noisy, same)) == (agent == "noisynet")
     action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
     assert action.dtype == jnp.int32 and 0 <= int(action) < 2
@@ -366,8 +394,6 @@ def test_make_agent_is_the_one_switch(agent):
 def test_training_set_larger_than_the_filled_buffer_fits_only_filled_rows():
     """blr_size > filled (the reference BDQN's 10 x M before the buffer holds it): the
     unfilled rows are drawn but masked, so the fit equals the fit on the filled rows."""
-    from ipblr_jax.train import _sample_training_set
-
     static = tiny(agent="bdqn", feature_dim=4, blr_size=32, buffer_size=64)
     rng = np.random.default_rng(0)
     filled = 20
@@ -378,14 +404,14 @@ def test_training_set_larger_than_the_filled_buffer_fits_only_filled_rows():
         next_obs=jnp.asarray(rng.normal(size=(64, 4)), jnp.float32),
         terminated=jnp.zeros(64, bool),
     )
-    batch, valid = _sample_training_set(buffer, filled, jax.random.key(1), 32)
+    batch, valid = replay.sample_training_set(buffer, filled, jax.random.key(1), 32)
     assert int(valid.sum()) == filled
     np.testing.assert_array_equal(  # every filled row once, no unfilled row kept
         np.sort(np.asarray(batch.reward)[np.asarray(valid)]),
         np.sort(np.asarray(buffer.reward[:filled])),
     )
     agent = agents.make_agent(static, 2)
-    hp = HParams(sigma=1.0, beta=10.0).as_arrays()
+    hp = hparams("bdqn", sigma=1.0, beta=10.0).as_arrays()
     state = agent.init(jax.random.key(0), 4, hp)
     masked, _ = agent.head_update(state, hp, batch, valid)
     exact, _ = agent.head_update(state, hp, jax.tree.map(lambda b: b[:filled], buffer))
@@ -398,7 +424,7 @@ def test_target_period_copies_on_its_schedule_only():
     between them; null keeps the paper's copy at episode ends."""
     static = tiny(agent="dqn", target_period=7, warmup=16, max_steps_in_episode=500)
     setup = Setup.make(static)
-    hp = HParams(lr=1e-2).as_arrays()
+    hp = hparams("dqn", lr=1e-2).as_arrays()
     from ipblr_jax.train import init_state, train_step
 
     state = init_state(setup, hp, jax.random.key(0))
@@ -450,7 +476,7 @@ def test_episode_draw_holds_the_noise_for_an_episode():
 
     static = tiny(agent="bdqn", draw="episode", max_steps_in_episode=5, warmup=16)
     setup = Setup.make(static)
-    hp = HParams(sigma=3.0).as_arrays()
+    hp = hparams("bdqn", sigma=3.0).as_arrays()
     state = init_state(setup, hp, jax.random.key(0))
     step = jax.jit(lambda s: train_step(setup, hp, s, learn=True))
     keys, dones = [], []
@@ -470,8 +496,8 @@ def test_episode_draw_holds_the_noise_for_an_episode():
 
 
 def test_step_draw_keeps_the_state_and_the_checkpoint_layout():
-    """draw=step (the default) adds nothing to the state, so checkpoints written
-    before ``draw`` existed still load; draw=episode adds the held key."""
+    """draw=step (the default) adds nothing to the state; draw=episode adds the
+    held key and nothing else."""
     step_names = run_tiny(tiny(feature_dim=4), seeds=1, steps=128).snapshot().keys()
     assert not [n for n in step_names if "episode_key" in n]
     episode = run_tiny(tiny(feature_dim=4, draw="episode"), seeds=1, steps=128)
@@ -510,5 +536,7 @@ def test_episode_draw_key_reuse_is_clean():
 def test_draw_is_checked():
     with pytest.raises(ValueError, match="draw must be one of step, episode"):
         tiny(draw="block")
-    with pytest.raises(ValueError, match="draw=episode .* dqn explores by epsilon"):
+    with pytest.raises(ValueError, match="draw does not apply to agent dqn"):
         tiny(agent="dqn", draw="episode")
+    with pytest.raises(ValueError, match="draw does not apply to agent bootdqn"):
+        tiny(agent="bootdqn", draw="step")
