@@ -17,35 +17,51 @@ import optax
 import pytest
 
 from ipblr_jax import agents
-from ipblr_jax.config import HParams, StaticConfig, upgrade_static
+from ipblr_jax.agents.base import BLOCK_STEPS
+from ipblr_jax.agents.blr_head import BLROptions
+from ipblr_jax.agents.bootdqn import EnsembleAgent, EnsembleOptions
+from ipblr_jax.config import StaticConfig, default_hparams, make_config
 from ipblr_jax.harness import resources, snapshot
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import Setup, init_state, state_bytes_per_point, train_step
 
-# Every static field the command line would pass, so that its run reuses the compile.
-TINY = dict(
-    env_id="CartPole-v1",
-    agent="bootdqn",
+# The shared static fields of every agent here. The buffer holds more rows than a
+# run writes (one warm-up and one block of BLOCK_STEPS), so that unwritten rows stay.
+SHARED = dict(
     hidden=16,
     feature_dim=8,
-    buffer_size=512,
+    buffer_size=4096,
     batch_size=16,
-    blr_size=64,
     warmup=64,
-    blr_every=64,
     eval_episodes=2,
     max_steps_in_episode=50,
-    ensemble_size=4,
     target_period=4,
 )
+# Every static field the command line would pass, so that its run reuses the compile.
+TINY = {**SHARED, "ensemble_size": 4}
+# The BLR agents' own options, at the sizes of tests/test_train.py.
+BLR = dict(blr_size=64, blr_every=64)
 OBS_DIM, ACTIONS = 4, 2
+# bootdqn never refits: a block is BLOCK_STEPS env steps, and a run at least one.
+STEPS = SHARED["warmup"] + BLOCK_STEPS
 
 
 def tiny(**changes) -> StaticConfig:
-    return StaticConfig(**{**TINY, **changes})
+    return make_config("CartPole", "bootdqn", **{**TINY, **changes})
 
 
-def run_tiny(static, hparams, seeds=2, steps=320, **kwargs) -> Run:
+def other(agent: str, **changes) -> StaticConfig:
+    """Another agent on the same shared fields (the BLR agents with their own)."""
+    own = BLR if agent in ("ipblr", "bdqn") else {}
+    return make_config("CartPole", agent, **{**SHARED, **own, **changes})
+
+
+def boot_hp(**values):
+    """bootdqn's hyperparameters: ``lr``, ``gamma`` and ``prior_scale``."""
+    return default_hparams("bootdqn", **values)
+
+
+def run_tiny(static, hparams, seeds=2, steps=STEPS, **kwargs) -> Run:
     run = Run(RunSpec(static, hparams, seeds, steps=steps, eval_every=10**9, **kwargs))
     run.run()
     return run
@@ -91,65 +107,87 @@ def leaves_equal(a, b) -> bool:
 
 
 def test_config_resolves_and_checks_the_options():
-    assert tiny().draw == "episode"  # the member is held for the episode
-    assert StaticConfig(agent="dqn").draw == "step"  # the others keep theirs
-    assert tiny().prior is None and not tiny().is_blr
-    assert not tiny().bootstrap_masked and tiny(mask_prob=0.5).bootstrap_masked
-    assert not StaticConfig(agent="dqn", mask_prob=0.5).bootstrap_masked
-    with pytest.raises(ValueError, match="draw=step is not offered for bootdqn"):
-        tiny(draw="step")
+    static = tiny()
+    assert type(static.options) is EnsembleOptions
+    assert static.options.held_draw  # the member is held for the episode
+    assert not other("dqn").options.held_draw  # the others keep theirs
+    assert not isinstance(static.options, BLROptions)
+    assert isinstance(agents.make_agent(static, ACTIONS), EnsembleAgent)
+    assert static.block_steps == BLOCK_STEPS  # no refit: the non-BLR block
+    # the BLR head's options are not bootdqn's, nor is the draw (always held)
+    for word in ({"prior": "zero"}, {"blr_every": 64}, {"blr_size": 64}):
+        name = next(iter(word))
+        with pytest.raises(ValueError, match=f"{name} does not apply to agent bootdqn"):
+            tiny(**word)
+    for draw in ("step", "episode"):
+        with pytest.raises(ValueError, match="draw does not apply to agent bootdqn"):
+            tiny(draw=draw)
+    assert not static.options.masked and tiny(mask_prob=0.5).options.masked
+    with pytest.raises(ValueError, match="mask_prob does not apply to agent dqn"):
+        other("dqn", mask_prob=0.5)
     with pytest.raises(ValueError, match="ensemble_size must be an integer >= 1"):
         tiny(ensemble_size=0)
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match=r"mask_prob must be in \(0, 1\]"):
             tiny(mask_prob=bad)
-    assert tiny().prior_cache is True  # the priors' values are stored with each row
-    assert tiny(prior_cache=False).prior_cache is False
-    deepsea = StaticConfig(env_id="DeepSea", size=4, agent="bootdqn")
-    assert deepsea.prior_cache is False  # as its committed control ran
-    assert StaticConfig(agent="dqn").prior_cache is None
-    with pytest.raises(ValueError, match="prior_cache stores bootdqn's prior values"):
-        StaticConfig(agent="dqn", prior_cache=True)
-    with pytest.raises(ValueError, match="prior_cache must be true, false or null"):
+    assert static.options.prior_cache is True  # the priors' values are stored
+    assert tiny(prior_cache=False).options.prior_cache is False
+    # the library's default, on DeepSea too (its command-line presets set false)
+    deepsea = make_config("DeepSea", "bootdqn", size=4)
+    assert deepsea.options.prior_cache is True
+    for agent in ("dqn", "ipblr", "noisynet"):
+        for value in (True, False):
+            with pytest.raises(
+                ValueError, match=f"prior_cache does not apply to agent {agent}"
+            ):
+                other(agent, prior_cache=value)
+    with pytest.raises(ValueError, match="prior_cache must be true or false"):
         tiny(prior_cache="yes")
-    HParams(prior_scale=0.0).validate()  # no prior: plain bootstrapped DQN
-
-
-def test_a_bootdqn_config_without_prior_cache_reads_as_off():
-    """A bootdqn config.json (or checkpoint) written before the field ran its priors
-    on the minibatch: it reads back so, and still matches its plan."""
-    from experiments import folder, plan
-
-    new = plan.parse_plan(["env=CartPole", "agent=bootdqn", "prior_cache=false"])
-    new = new.config()
-    old = json.loads(json.dumps(new))
-    for run in old["runs"]:
-        del run["static"]["prior_cache"]
-    assert folder.upgrade(old) == new
-    assert (
-        upgrade_static({"env_id": "CartPole", "agent": "bootdqn"})["prior_cache"]
-        is False
-    )
-    kept = upgrade_static({"agent": "bootdqn", "prior_cache": True})
-    assert kept["prior_cache"] is True
-    assert "prior_cache" not in upgrade_static({"env_id": "CartPole", "agent": "dqn"})
+    boot_hp(prior_scale=0.0).validate()  # no prior: plain bootstrapped DQN
+    assert boot_hp(prior_scale=2.0).options.prior_scale == 2.0
     with pytest.raises(ValueError, match="prior_scale must be >= 0"):
-        HParams(prior_scale=-1.0).validate()
+        boot_hp(prior_scale=-1.0).validate()
+    for agent in ("dqn", "ipblr", "noisynet"):
+        with pytest.raises(
+            ValueError, match=f"prior_scale does not apply to agent {agent}"
+        ):
+            default_hparams(agent, prior_scale=1.0)
+
+
+def test_the_json_form_reads_back_with_the_ensemble_options():
+    """``to_dict`` nests bootdqn's own options; ``static_from_dict`` reads them back,
+    strictly: a BLR option in them is a ``ValueError``."""
+    from ipblr_jax.config import static_from_dict
+
+    static = tiny(mask_prob=0.5, prior_cache=False)
+    data = json.loads(json.dumps(static.to_dict()))
+    assert data["options"] == {
+        "ensemble_size": 4,
+        "mask_prob": 0.5,
+        "prior_cache": False,
+    }
+    assert static_from_dict(data) == static
+    data["options"]["blr_every"] = 64
+    with pytest.raises(ValueError, match="blr_every does not apply to agent bootdqn"):
+        static_from_dict(data)
 
 
 @pytest.mark.parametrize("agent", ["ipblr", "bdqn", "noisynet", "dqn"])
 def test_other_agents_keep_their_state_layout(agent):
-    """The new fields add no leaf to the other agents' state (their checkpoints still
-    load), even with bootdqn's options set."""
-    static = tiny(agent=agent, mask_prob=0.5, target_period=None)
+    """bootdqn's fields add no leaf to the other agents' state (their checkpoints
+    still load); its options cannot be set on them."""
+    static = other(agent, target_period=None)
     shapes = jax.eval_shape(
         functools.partial(init_state, Setup.make(static)),
-        HParams().as_arrays(),
+        default_hparams(agent).as_arrays(),
         jax.random.key(0),
     )
     names = list(snapshot.named_leaves(shapes, "state"))
     added = ("prior_params", "mask", "prior_q")
     assert names and not [n for n in names if any(a in n for a in added)]
+    for word in ({"mask_prob": 0.5}, {"ensemble_size": 4}, {"prior_cache": True}):
+        with pytest.raises(ValueError, match=f"does not apply to agent {agent}"):
+            other(agent, **word)
 
 
 # ----------------------------------------------------------------------------- loss
@@ -159,8 +197,9 @@ def test_one_member_without_prior_is_dqn():
     """K = 1, prior_scale = 0: the TD loss, its gradient and one Adam step equal dqn's
     on the same batch, from the same params (dqn's built from the member's)."""
     boot = agents.make_agent(tiny(ensemble_size=1), ACTIONS)
-    dqn = agents.make_agent(tiny(agent="dqn", target_period=None), ACTIONS)
-    hp = HParams(prior_scale=0.0, gamma=0.9, lr=1e-2).as_arrays()
+    dqn = agents.make_agent(other("dqn", target_period=None), ACTIONS)
+    hp = boot_hp(prior_scale=0.0, gamma=0.9, lr=1e-2).as_arrays()
+    dqn_hp = default_hparams("dqn", gamma=0.9, lr=1e-2).as_arrays()
     state = boot.init(jax.random.key(0), OBS_DIM, hp)
     rng = np.random.default_rng(7)
     target = jax.tree.map(  # a target network apart from the online one
@@ -168,7 +207,7 @@ def test_one_member_without_prior_is_dqn():
     )
     state = state._replace(target_params=target)
     first = lambda tree: jax.tree.map(lambda x: x[0], tree)  # noqa: E731
-    dqn_state = dqn.init(jax.random.key(1), OBS_DIM, hp)
+    dqn_state = dqn.init(jax.random.key(1), OBS_DIM, dqn_hp)
     dqn_state = dqn_state._replace(
         params=first(state.params), target_params=first(target)
     )
@@ -181,7 +220,7 @@ def test_one_member_without_prior_is_dqn():
     key = jax.random.key(2)
     loss, grads = loss_and_grad(boot)(state.params, state, hp, batch, key)
     dqn_loss, dqn_grads = loss_and_grad(dqn)(
-        dqn_state.params, dqn_state, hp, batch, key
+        dqn_state.params, dqn_state, dqn_hp, batch, key
     )
     np.testing.assert_allclose(loss, dqn_loss, rtol=1e-6)
     jax.tree.map(
@@ -209,7 +248,7 @@ def test_masked_rows_are_dropped_for_their_member_only():
     sample alone: the members' losses are independent and each averages its rows."""
     members, rows = 2, 24
     agent = agents.make_agent(tiny(ensemble_size=members, mask_prob=0.5), ACTIONS)
-    hp = HParams(gamma=0.9).as_arrays()
+    hp = boot_hp(gamma=0.9).as_arrays()
     state = agent.init(jax.random.key(3), OBS_DIM, hp)
     rng = np.random.default_rng(11)
     batch = random_batch(rng, rows)
@@ -234,7 +273,7 @@ def test_one_adam_over_the_stack_is_one_adam_per_member():
     is, bit for bit, each member's own Adam on its own gradient (bsuite keeps one
     optimizer per member)."""
     agent = agents.make_agent(tiny(), ACTIONS)
-    hp = HParams(lr=1e-2).as_arrays()
+    hp = boot_hp(lr=1e-2).as_arrays()
     state = agent.init(jax.random.key(4), OBS_DIM, hp)
     _, grads = loss_and_grad(agent)(
         state.params, state, hp, random_batch(np.random.default_rng(5), 16), None
@@ -249,7 +288,7 @@ def test_one_adam_over_the_stack_is_one_adam_per_member():
         return updates
 
     updates = two_steps(state.params, grads)
-    for k in range(agent.static.ensemble_size):
+    for k in range(agent.options.ensemble_size):
         member = lambda tree, k=k: jax.tree.map(lambda x: x[k], tree)  # noqa: E731
         own = two_steps(member(state.params), member(grads))
         assert leaves_equal(member(updates), own), k
@@ -260,7 +299,7 @@ def test_the_stored_prior_values_give_the_recomputed_loss():
     gradient of one that does not, and the loss reads them: other values, another
     loss."""
     agent = agents.make_agent(tiny(), ACTIONS)
-    hp = HParams(gamma=0.9, prior_scale=3.0).as_arrays()
+    hp = boot_hp(gamma=0.9, prior_scale=3.0).as_arrays()
     state = agent.init(jax.random.key(12), OBS_DIM, hp)
     batch = random_batch(np.random.default_rng(13), 16)
     values = jax.jit(agent.prior_q_values)
@@ -295,7 +334,7 @@ def test_prior_is_scaled_by_prior_scale():
     obs = jnp.asarray(np.random.default_rng(6).normal(size=(5, OBS_DIM)), jnp.float32)
     q = {}
     for scale in (1.0, 5.0):
-        state = agent.init(jax.random.key(8), OBS_DIM, HParams(prior_scale=scale))
+        state = agent.init(jax.random.key(8), OBS_DIM, boot_hp(prior_scale=scale))
         q[scale] = agent.member_q_values(state.params, state.prior_params, obs)
         if scale == 1.0:
             prior_out = jax.vmap(agent.module.apply, (0, None))(state.prior_params, obs)
@@ -309,7 +348,7 @@ def test_prior_is_scaled_by_prior_scale():
 @pytest.fixture(scope="module")
 def runs():
     static = tiny()
-    hp = (HParams(lr=1e-2),)
+    hp = (boot_hp(lr=1e-2),)
     return run_tiny(static, hp), run_tiny(static, hp), static
 
 
@@ -361,7 +400,7 @@ def test_the_buffer_holds_each_rows_prior_values(runs):
     float64 numpy forward of the frozen nets); the unwritten rows hold zeros."""
     run, _, static = runs
     buffer, written = run.state.buffer, run.state.step[0]
-    assert written == 320 < static.buffer_size
+    assert written == STEPS < static.buffer_size
     for p in range(2):
         prior = jax.tree.map(lambda x, p=p: x[p], run.state.agent.prior_params)
         for obs, stored in (
@@ -377,11 +416,9 @@ def test_the_buffer_holds_each_rows_prior_values(runs):
 def test_deepsea_stores_the_prior_values_of_its_cells():
     """On DeepSea (index observations) the stored values are the priors' at the
     cell's one-hot row; the index ``W``, the all-zeros observation, included."""
-    static = StaticConfig(
-        **{**TINY, "env_id": "DeepSea", "size": 4, "prior_cache": True},
-    )
+    static = make_config("DeepSea", "bootdqn", **TINY, size=4, prior_cache=True)
     setup = Setup.make(static)
-    hp = HParams(prior_scale=2.0).as_arrays()
+    hp = boot_hp(prior_scale=2.0).as_arrays()
     fill = jax.jit(
         lambda s: jax.lax.scan(
             lambda s, _: (train_step(setup, hp, s, learn=False)[0], None), s, length=30
@@ -419,22 +456,26 @@ def test_same_seed_is_bitwise_equal_and_seeds_differ(runs, start):
 
 
 def test_memory_estimate_counts_the_ensemble(runs):
-    """The params part holds K online, K target and K prior nets; Adam two moments of
-    the K online ones; the buffer a [K] mask per row only with mask_prob < 1."""
+    """The params part holds K online and K target nets, the agent part the K prior
+    nets; Adam two moments of the K online ones; the buffer the priors' values per row
+    (prior_cache) and a [K] mask per row only with mask_prob < 1."""
     _, _, static = runs
-    members, hidden, dim = static.ensemble_size, static.hidden, static.feature_dim
+    members = static.options.ensemble_size
+    hidden, dim = static.hidden, static.feature_dim
     net = OBS_DIM * hidden + hidden + hidden * dim + dim + dim * ACTIONS + ACTIONS
-    parts = state_bytes_per_point(static)
-    assert parts["params"] == 3 * members * net * 4
+    hp = boot_hp()
+    parts = state_bytes_per_point(static, hp)
+    assert parts["params"] == 2 * members * net * 4
+    assert parts["agent"] == members * net * 4  # the frozen priors
     assert 2 * members * net * 4 <= parts["optimizer"] < 2 * members * net * 4 + 64
     row = (2 * OBS_DIM + 2) * 4 + 1  # obs, next_obs, action, reward, terminated
     row += 2 * members * ACTIONS * 4  # the priors' values at obs and next_obs
     assert parts["buffer"] == static.buffer_size * row
-    uncached = state_bytes_per_point(tiny(prior_cache=False))
+    uncached = state_bytes_per_point(tiny(prior_cache=False), hp)
     assert uncached["buffer"] == static.buffer_size * (row - 2 * members * ACTIONS * 4)
-    masked = state_bytes_per_point(tiny(mask_prob=0.5))
+    masked = state_bytes_per_point(tiny(mask_prob=0.5), hp)
     assert masked["buffer"] == static.buffer_size * (row + members)
-    spec = RunSpec(static, (HParams(),), seeds=3, steps=320)
+    spec = RunSpec(static, (hp,), seeds=3, steps=STEPS)
     estimate = resources.memory_estimate(spec)
     assert estimate["per_point"] == parts
     assert estimate["needed"] == int(parts["total"] * resources.MEMORY_FACTOR * 3)
@@ -447,11 +488,12 @@ def test_the_command_line_runs_and_load_agents_reads_it(runs, tmp_path):
     from experiments import run as run_cli
     from experiments.trained import load_agents
 
-    words = [f"{k}={v}" for k, v in TINY.items() if k != "env_id"]
+    words = [f"{k}={v}" for k, v in TINY.items()]
     out = tmp_path / "boot"
     # The fixture's HParams default prior_scale, not CartPole's tuned one.
-    scale = f"prior_scale={HParams().prior_scale:g}"
-    argv = ["env=CartPole", *words, "lr=1e-2", scale, "seeds=2", "steps=320"]
+    scale = f"prior_scale={boot_hp().options.prior_scale:g}"
+    argv = ["env=CartPole", "agent=bootdqn", *words, "lr=1e-2", scale, "seeds=2"]
+    argv.append(f"steps={STEPS}")
     assert run_cli.main([*argv, f"out={out}"]) == 0
     loaded = load_agents(out)
     assert [a.seed_index for a in loaded] == [0, 1]
@@ -475,7 +517,7 @@ def test_held_member_changes_only_at_episode_ends():
     static = tiny(ensemble_size=5, max_steps_in_episode=5, warmup=16)
     setup = Setup.make(static)
     agent = setup.agent
-    hp = HParams(lr=1e-2).as_arrays()
+    hp = boot_hp(lr=1e-2).as_arrays()
 
     def body(state, _):
         member = agent.held_member(state.episode_key)
@@ -504,8 +546,7 @@ def test_held_member_changes_only_at_episode_ends():
 # ----------------------------------------------------------------------------- probes
 
 PROBE = {**TINY, "feature_dim": 16, "buffer_size": 2000, "batch_size": 32}
-PROBE.update(blr_size=200, warmup=200, blr_every=200, max_steps_in_episode=10)
-PROBE.update(ensemble_size=8)
+PROBE.update(warmup=200, max_steps_in_episode=10, ensemble_size=8)
 
 
 @pytest.mark.parametrize("env_id", ["Probe-OneStep", "Probe-TwoStep"])
@@ -517,10 +558,11 @@ def test_probe_values(env_id):
     s1 and its Q keeps its start (2 of 32 seeds on one Intel Xeon): a fact of
     greedy members on ties, not a learning error."""
     gamma = 0.9
-    static = StaticConfig(**{**PROBE, "env_id": env_id})
-    hp = HParams(lr=3e-3, gamma=gamma, prior_scale=1.0)
+    static = make_config(env_id, "bootdqn", **PROBE)
+    hp = boot_hp(lr=3e-3, gamma=gamma, prior_scale=1.0)
     seeds = 16
-    run = run_tiny(static, (hp,), seeds=seeds, steps=2000)
+    # one block: 2,000 learning steps after the warm-up
+    run = run_tiny(static, (hp,), seeds=seeds, steps=static.warmup + BLOCK_STEPS)
     agent = run.program.setup.agent
     length = 1 if env_id == "Probe-OneStep" else 2
     truth = gamma ** (length - 1 - np.arange(length))  # V(s_k)
@@ -537,15 +579,17 @@ def test_masked_run_is_key_clean_and_resumes_bit_exact():
     """mask_prob < 1 stores each row's mask in the buffer (a checkpoint entry); a run
     restored after one chunk ends bitwise equal to the uninterrupted one."""
     static = tiny(mask_prob=0.5)
+    steps = static.warmup + 2 * static.block_steps  # two chunks of one block
     spec = RunSpec(
-        static, (HParams(),), seeds=2, steps=320, eval_every=10**9, chunk_blocks=1
+        static, (boot_hp(),), seeds=2, steps=steps, eval_every=10**9, chunk_blocks=1
     )
     whole = Run(spec)
     with jax.debug_key_reuse(True):
         whole.run()
-    mask = np.asarray(whole.state.buffer.mask)  # [P, buffer, K], 320 rows written
-    assert mask.shape == (2, 512, 4) and not mask[:, 320:].any()
-    assert abs(mask[:, :320].mean() - 0.5) < 0.05
+    mask = np.asarray(whole.state.buffer.mask)  # [P, buffer, K], `steps` rows written
+    assert steps < static.buffer_size
+    assert mask.shape == (2, static.buffer_size, 4) and not mask[:, steps:].any()
+    assert abs(mask[:, :steps].mean() - 0.5) < 0.05
     part = Run(spec)
     part.start()
     part.run_chunk()

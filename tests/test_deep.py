@@ -13,10 +13,21 @@ import pytest
 from flax import linen as nn
 
 from ipblr_jax import blr
-from ipblr_jax.agents import AgentState, Batch, BLRAgent
-from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax.agents import Batch
+from ipblr_jax.agents.blr_head import BLRAgent, BLRState
+from ipblr_jax.config import HParams, StaticConfig, default_hparams, make_config
 
 GAMMA, SIGMA, BETA, ROWS = 0.9, 10.0, 1e4, 50  # beta n sigma^2 = 5e7: a tight fit
+
+
+def blr_hparams(agent: str = "ipblr", **values) -> HParams:
+    """A BLR agent's hyperparameters: ``lr``, ``gamma`` and the head's own."""
+    return default_hparams(agent, **values)
+
+
+def with_head(hp: HParams, **values) -> HParams:
+    """``hp`` with some of the head's own options (``sigma``, ``beta``, ...) changed."""
+    return hp._replace(options=hp.options._replace(**values))
 
 
 class Identity(nn.Module):
@@ -28,9 +39,7 @@ class Identity(nn.Module):
 
 
 def head_agent(agent: str, num_states: int, num_actions: int, **changes) -> BLRAgent:
-    static = StaticConfig(
-        env_id="Probe-TwoStep", agent=agent, feature_dim=num_states, **changes
-    )
+    static = make_config("Probe-TwoStep", agent, feature_dim=num_states, **changes)
     return BLRAgent(static, Identity(), num_actions)
 
 
@@ -59,7 +68,7 @@ def chain_batch(num_states: int, num_actions: int) -> Batch:
 
 def refits(agent, state, batch, keys, hp=None):
     """The head update at each key: ``(states, metrics)`` stacked over keys."""
-    hp = hp or HParams(gamma=GAMMA, sigma=SIGMA, beta=BETA)
+    hp = hp or blr_hparams(agent.static.agent, gamma=GAMMA, sigma=SIGMA, beta=BETA)
     update = jax.jit(jax.vmap(lambda k: agent.head_update(state, hp, batch, None, k)))
     return update(keys)
 
@@ -81,7 +90,7 @@ def test_draw_targets_carry_the_downstream_spread_up_the_chain():
         belief = posterior([[0.5, 0.8, 1.0]], [[0.1, tau, 0.1]])
         for targets in ("mean", "draw"):
             agent = head_agent("bdqn", 3, 1, targets=targets)
-            state = AgentState({}, {}, belief, jnp.float32(BETA))
+            state = BLRState({}, {}, belief, jnp.float32(BETA))
             if targets == "draw":
                 state = state._replace(target_draw=jnp.zeros((1, 3)))
             new, _ = refits(agent, state, batch, keys)
@@ -119,7 +128,7 @@ def test_probe_two_step_fixed_point_is_the_means_in_expectation():
         belief = posterior(fixed, [[0.01, tau], [0.01, tau]])
         for targets in ("mean", "draw-head"):
             agent = head_agent("ipblr", 2, 2, targets=targets, beta_rule="fixed")
-            state = AgentState({}, {}, belief, jnp.float32(BETA))
+            state = BLRState({}, {}, belief, jnp.float32(BETA))
             new, _ = refits(agent, state, batch, keys)
             mean = np.asarray(new.posterior.mean, np.float64)  # [K, A, D]
             np.testing.assert_allclose(mean[..., 1], 1.0, rtol=1e-6)
@@ -141,10 +150,10 @@ def test_draw_targets_reach_the_torso_loss():
     losses = {}
     for targets in ("mean", "draw-head", "draw"):
         agent = head_agent("ipblr", 2, 1, targets=targets)
-        state = AgentState({}, {}, belief, jnp.float32(BETA))
+        state = BLRState({}, {}, belief, jnp.float32(BETA))
         if targets == "draw":
             state = state._replace(target_draw=drawn)
-        hp = HParams(gamma=GAMMA)
+        hp = blr_hparams(gamma=GAMMA)
         losses[targets] = float(agent.td_loss({}, state, hp, batch, jax.random.key(0)))
     obs, next_obs = np.asarray(batch.obs), np.asarray(batch.next_obs)
     terminal = np.asarray(batch.terminated)
@@ -162,19 +171,19 @@ def test_the_hyperprior_bounds_beta_and_reports_the_bound():
     default, bit for bit."""
     agent = head_agent("ipblr", 3, 1)
     truth = [[GAMMA**2, GAMMA, 1.0]]
-    state = AgentState({}, {}, posterior(truth, [[1.0] * 3]), jnp.float32(1.0))
+    state = BLRState({}, {}, posterior(truth, [[1.0] * 3]), jnp.float32(1.0))
     batch = chain_batch(3, 1)
     rows = 3 * ROWS
     keys = jax.random.split(jax.random.key(0), 1)
-    base = HParams(gamma=GAMMA, sigma=1.0, beta=1.0)
+    base = blr_hparams(gamma=GAMMA, sigma=1.0, beta=1.0)
     _, default = refits(agent, state, batch, keys, base)
-    _, off = refits(agent, state, batch, keys, base._replace(beta_prior_nu=0.0))
+    _, off = refits(agent, state, batch, keys, with_head(base, beta_prior_nu=0.0))
     for name in default._fields:
         np.testing.assert_array_equal(getattr(default, name), getattr(off, name), name)
     assert np.isinf(default.beta_bound).all()
     assert float(default.beta[0]) > 1e5  # the collapse the hyperprior is for
     for nu, s0 in ((10.0, 0.1), (100.0, 0.01)):
-        hp = base._replace(beta_prior_nu=nu, beta_prior_s0=s0)
+        hp = with_head(base, beta_prior_nu=nu, beta_prior_s0=s0)
         _, metrics = refits(agent, state, batch, keys, hp)
         bound = (rows + nu - 2) / (nu * s0**2)
         assert float(metrics.beta_bound[0]) == pytest.approx(bound, rel=1e-6)
@@ -185,28 +194,76 @@ def test_the_hyperprior_bounds_beta_and_reports_the_bound():
 @pytest.mark.parametrize(
     "words, message",
     [
-        ({"agent": "dqn", "targets": "draw"}, "targets=draw draws the BLR head"),
+        ({"agent": "dqn", "targets": "draw"}, "targets does not apply to agent dqn"),
+        ({"agent": "noisynet", "targets": "draw"}, "targets does not apply"),
+        ({"agent": "bootdqn", "targets": "draw-head"}, "targets does not apply"),
         ({"agent": "ipblr", "targets": "sample"}, "targets must be one of mean, draw"),
     ],
 )
 def test_targets_bad_input(words, message):
     with pytest.raises(ValueError, match=message):
-        StaticConfig(**words)
+        make_config("CartPole", **words)
 
 
 def test_beta_prior_bad_input():
-    with pytest.raises(ValueError, match="beta_prior_nu must be >= 0"):
-        HParams(beta_prior_nu=-1.0).validate()
-    with pytest.raises(ValueError, match="beta_prior_s0 must be > 0"):
-        HParams(beta_prior_s0=0.0).validate()
+    for agent in ("ipblr", "bdqn"):
+        with pytest.raises(ValueError, match="beta_prior_nu must be >= 0"):
+            blr_hparams(agent, beta_prior_nu=-1.0).validate()
+        with pytest.raises(ValueError, match="beta_prior_s0 must be > 0"):
+            blr_hparams(agent, beta_prior_s0=0.0).validate()
+    for agent in ("dqn", "noisynet", "bootdqn"):  # the hyperprior is the head's
+        with pytest.raises(
+            ValueError, match=f"beta_prior_nu does not apply to agent {agent}"
+        ):
+            default_hparams(agent, beta_prior_nu=10.0)
 
 
 # ------------------------------------------------------------- in the training loop
 
-from test_train import PROBE, point_state, run_tiny, tiny  # noqa: E402
-
 from ipblr_jax import agents  # noqa: E402
 from ipblr_jax.harness.runner import Run, RunSpec  # noqa: E402
+
+# tests/test_train.py's sizes (its TINY and PROBE), the BLR head's options included.
+TINY = dict(
+    hidden=16,
+    feature_dim=8,
+    buffer_size=512,
+    batch_size=16,
+    blr_size=64,
+    warmup=64,
+    blr_every=64,
+    eval_episodes=2,
+    max_steps_in_episode=50,
+)
+PROBE = dict(
+    hidden=16,
+    feature_dim=16,
+    buffer_size=2000,
+    batch_size=32,
+    blr_size=200,
+    warmup=200,
+    blr_every=200,
+    eval_episodes=2,
+    max_steps_in_episode=10,
+)
+
+
+def tiny(env="CartPole-v1", agent="ipblr", **changes) -> StaticConfig:
+    return make_config(env, agent, **{**TINY, **changes})
+
+
+def run_tiny(static, hparams=None, seeds=2, steps=320, **kwargs) -> Run:
+    hparams = hparams or (default_hparams(static.agent),)
+    spec = RunSpec(
+        static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
+    )
+    run = Run(spec)
+    run.run()
+    return run
+
+
+def point_state(run: Run, point: int):
+    return jax.tree.map(lambda x: x[point], run.state)
 
 
 def test_both_options_resume_bit_exact_and_change_the_run():
@@ -215,7 +272,7 @@ def test_both_options_resume_bit_exact_and_change_the_run():
     drawn head is saved), without reusing a key; the options change the run, and
     the bound is logged."""
     static = tiny(agent="ipblr", draw="episode", feature_dim=4, targets="draw")
-    hp = (HParams(beta_prior_nu=10.0, beta_prior_s0=0.3),)
+    hp = (blr_hparams(beta_prior_nu=10.0, beta_prior_s0=0.3),)
     spec = RunSpec(static, hp, seeds=2, steps=320, eval_every=10**9, chunk_blocks=1)
     with jax.debug_key_reuse(True):
         whole = Run(spec)
@@ -232,7 +289,7 @@ def test_both_options_resume_bit_exact_and_change_the_run():
     for name in a:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
     np.testing.assert_allclose(
-        a["beta_bound"], (static.blr_size + 10 - 2) / (10 * 0.3**2), rtol=1e-6
+        a["beta_bound"], (static.options.blr_size + 10 - 2) / (10 * 0.3**2), rtol=1e-6
     )
     assert np.all(a["beta"] <= a["beta_bound"] * (1 + 1e-5))
     plain = run_tiny(tiny(agent="ipblr", draw="episode", feature_dim=4)).metrics()
@@ -250,10 +307,8 @@ def test_probe_two_step_learns_its_q_with_draw_targets():
     48 seeds end within 0.05 of Q everywhere (the binomial tail below half is 1e-3
     at a rate of 0.7, 5e-6 at the 0.78 measured on 64), and the median over seeds
     is within 0.02."""
-    static = StaticConfig(
-        env_id="Probe-TwoStep", agent="ipblr", targets="draw", **PROBE
-    )
-    hp = HParams(lr=3e-3, gamma=GAMMA)
+    static = make_config("Probe-TwoStep", "ipblr", targets="draw", **PROBE)
+    hp = blr_hparams(lr=3e-3, gamma=GAMMA)
     seeds = 48
     run = run_tiny(static, (hp,), seeds=seeds, steps=2000)  # 1,000 episodes
     agent = agents.make_agent(static, 2)
@@ -271,13 +326,14 @@ def test_probe_two_step_learns_its_q_with_draw_targets():
 import shutil  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from experiments.deepsea import deep as deepsea_deep  # noqa: E402
-from experiments.deepsea import deep_report  # noqa: E402
-
+# The experiments' modules (experiments.deepsea.deep, deep_report) are imported in the
+# tests that use them, so that the library's tests above import without them.
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "deepsea"
 
 
 def test_pilot_cells_hold_the_draw_and_the_mapping_per_seed():
+    from experiments.deepsea import deep as deepsea_deep
+
     cells = {c.name: set(c.words) for c in deepsea_deep.cells("pilot", FIXTURE)}
     assert list(cells) == [
         "N10-ipblr-draw",
@@ -299,6 +355,7 @@ def test_pilot_cells_hold_the_draw_and_the_mapping_per_seed():
 def fake_times(monkeypatch, times: dict[str, list]):
     """seed_learning_times of the folder named ``<cell>``: the given times (a
     folder not given has not finished)."""
+    from experiments.deepsea import deep as deepsea_deep
 
     def read(out):
         if out.name not in times:
@@ -311,6 +368,8 @@ def fake_times(monkeypatch, times: dict[str, list]):
 
 
 def test_the_pilot_picks_the_sooner_variant_and_draw_on_a_tie(monkeypatch):
+    from experiments.deepsea import deep as deepsea_deep
+
     never = [None] * 3
     times = {
         "N10-ipblr-draw": [50, 60, 70],
@@ -325,6 +384,8 @@ def test_the_pilot_picks_the_sooner_variant_and_draw_on_a_tie(monkeypatch):
 
 
 def test_deep_cells_are_the_two_by_two_of_the_options(monkeypatch):
+    from experiments.deepsea import deep as deepsea_deep
+
     fake_times(monkeypatch, _pilot_draw_wins())
     cells = {c.name: set(c.words) for c in deepsea_deep.cells("deep", FIXTURE)}
     series = ("", "-hyperprior", "-targets", "-both")
@@ -362,6 +423,8 @@ def _pilot_draw_wins() -> dict[str, list]:
 
 
 def test_the_best_variant_solves_most_seeds_at_n20_then_is_sooner(monkeypatch):
+    from experiments.deepsea import deep as deepsea_deep
+
     never = [None] * 10
     times = {
         "N20-ipblr-hyperprior": [100] + [None] * 9,
@@ -421,6 +484,8 @@ def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():
 
 
 def test_the_deep_verdict_reads_reach_and_goal_from_the_cells(monkeypatch):
+    from experiments.deepsea import deep_report
+
     def cell(times):
         return {"times": times, "budget": 10_000}
 

@@ -20,9 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments import plan
 from ipblr_jax import agents, envs
-from ipblr_jax.config import HParams, StaticConfig, upgrade_static
+from ipblr_jax.agents.blr_head import BLRAgent
+from ipblr_jax.agents.bootdqn import EnsembleAgent
+from ipblr_jax.config import StaticConfig, default_hparams, make_config
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import (
     Setup,
@@ -33,6 +34,20 @@ from ipblr_jax.train import (
 )
 
 SIZE = 6
+BLR_AGENTS = ("ipblr", "bdqn")
+
+
+def config(env: str, agent: str = "ipblr", **changes) -> StaticConfig:
+    """``make_config`` with the BLR agents' own options of ``BLR`` (tests' sizes)."""
+    own = BLR if agent in BLR_AGENTS else {}
+    return make_config(env, agent, **{**own, **changes})
+
+
+def hparams_of(setup_or_static):
+    """The default hyperparameters of a setup's (or a static config's) agent, as
+    arrays."""
+    static = getattr(setup_or_static, "static", setup_or_static)
+    return default_hparams(static.agent).as_arrays()
 
 
 def play(env, params, policy, key):
@@ -85,29 +100,36 @@ def test_the_action_map_is_fixed_across_resets_and_shared_by_seeds():
 
 
 def test_size_is_a_static_field_with_clear_errors():
-    static = StaticConfig(env_id="DeepSea", size=SIZE)
-    assert (static.env_id, static.size, static.max_steps_in_episode) == (
+    static = make_config("DeepSea", size=SIZE)
+    assert (static.env_id, static.env.options.size, static.max_steps_in_episode) == (
         "DeepSea-bsuite",
         SIZE,
         SIZE,
     )
-    assert StaticConfig(env_id="DeepSea").size == 8  # gymnax's own default
-    assert StaticConfig().size is None
-    with pytest.raises(ValueError, match="size applies to DeepSea-bsuite only"):
-        StaticConfig(size=10)
+    assert make_config("DeepSea").env.options.size == 8  # gymnax's own default
+    assert make_config("CartPole").env.options == envs.NoEnvOptions()  # no size
+    with pytest.raises(
+        ValueError, match="size does not apply to agent ipblr on env CartPole-v1"
+    ):
+        make_config("CartPole", size=10)
     with pytest.raises(ValueError, match=r"must be an integer in \[2, 100\], got 1"):
-        StaticConfig(env_id="DeepSea", size=1)
+        make_config("DeepSea", size=1)
+
+
+def test_the_command_line_sweeps_the_size():
+    from experiments import plan
+
     words = ["env=DeepSea", "size=[4,6]", "episodes=50", "warmup=100", "blr_every=100"]
     runs = plan.parse_plan(words + ["blr_size=100"]).runs
-    assert [(r.label, r.static.size, r.spec.steps) for r in runs] == [
+    assert [(r.label, r.static.env.options.size, r.spec.steps) for r in runs] == [
         ("ipblr size=4", 4, 200),
         ("ipblr size=6", 6, 300),
     ]
 
 
 def test_a_short_run_on_deepsea_flattens_the_grid():
-    static = StaticConfig(
-        env_id="DeepSea",
+    static = make_config(
+        "DeepSea",
         size=4,
         hidden=8,
         feature_dim=4,
@@ -118,7 +140,8 @@ def test_a_short_run_on_deepsea_flattens_the_grid():
         blr_every=32,
         eval_episodes=2,
     )
-    run = Run(RunSpec(static, (HParams(),), seeds=2, steps=96, eval_every=10**9))
+    hp = (default_hparams("ipblr"),)
+    run = Run(RunSpec(static, hp, seeds=2, steps=96, eval_every=10**9))
     metrics = run.run()
     assert run.program.setup.env.obs_dim == 16
     assert np.all(metrics["episode_length"][metrics["episode_length"] > 0] == 4)
@@ -141,39 +164,40 @@ def test_learning_time_is_bsuites_rule_by_hand():
     assert learning_time([], 0.5) is None
 
 
+# The shared fields of every agent here; the BLR agents add their own (BLR).
 PROBE = dict(
     hidden=8,
     feature_dim=8,
     buffer_size=512,
     batch_size=16,
-    blr_size=32,
     warmup=32,
-    blr_every=32,
     eval_episodes=1,
     max_steps_in_episode=4,
 )
+BLR = dict(blr_size=32, blr_every=32)
 
 
 @pytest.mark.parametrize("solve_return, stops_early", [(0.5, True), (2.0, False)])
 def test_a_run_stops_once_every_seed_has_solved(solve_return, stops_early):
     """Probe-OneStep pays 1 every episode: every seed solves at its first episode, so
     the run stops at the first chunk end; a threshold no return reaches runs the
-    whole budget (4 chunks)."""
-    static = StaticConfig(env_id="Probe-OneStep", agent="dqn", **PROBE)
+    whole budget (4 chunks). dqn never refits: its block is the fixed one (2,000
+    steps), so a chunk is one block here."""
+    static = config("Probe-OneStep", "dqn", **PROBE)
     spec = RunSpec(
         static,
-        (HParams(),),
+        (default_hparams("dqn"),),
         seeds=2,
-        steps=32 * 21,
+        steps=static.warmup + 4 * static.block_steps,
         episodes=0,
         solve_return=solve_return,
         eval_every=10**9,
-        chunk_blocks=5,
+        chunk_blocks=1,
     )
     assert spec.num_chunks == 4
     run = Run(spec)
     metrics = run.run()
-    first_chunk = static.warmup + 5 * static.blr_every
+    first_chunk = static.warmup + static.block_steps
     assert run.steps_done == (first_chunk if stops_early else spec.total_steps)
     assert metrics["beta"].shape[:2] == (1, 2)
 
@@ -185,9 +209,8 @@ def test_a_run_stops_once_every_seed_has_solved(solve_return, stops_early):
 DEEPSEA = {k: v for k, v in PROBE.items() if k != "max_steps_in_episode"}
 
 
-def setup_of(**changes):
-    fields = {"env_id": "DeepSea", "size": SIZE, **DEEPSEA, **changes}
-    return Setup.make(StaticConfig(**fields))
+def setup_of(agent="ipblr", **changes):
+    return Setup.make(config("DeepSea", agent, **{"size": SIZE, **DEEPSEA, **changes}))
 
 
 def shared_mapping(size=SIZE):
@@ -195,38 +218,44 @@ def shared_mapping(size=SIZE):
 
 
 def first_mapping(setup, key):
-    state = init_state(setup, HParams().as_arrays(), key)
+    state = init_state(setup, hparams_of(setup), key)
     return np.asarray(state.env_state.action_mapping), state
 
 
 def test_mapping_defaults_to_seed_on_deepsea_only():
-    assert StaticConfig(env_id="DeepSea").mapping == "seed"
-    assert StaticConfig(env_id="DeepSea", mapping="shared").mapping == "shared"
-    assert StaticConfig().mapping is None
-    with pytest.raises(ValueError, match="mapping applies to DeepSea-bsuite only"):
-        StaticConfig(mapping="seed")
+    assert make_config("DeepSea").env.options.mapping == "seed"
+    shared = make_config("DeepSea", mapping="shared")
+    assert shared.env.options.mapping == "shared"
+    assert not hasattr(make_config("CartPole").env.options, "mapping")
+    assert setup_of().env.mapping == "seed"
+    assert Setup.make(config("CartPole", **PROBE)).env.mapping is None
+    with pytest.raises(
+        ValueError, match="mapping does not apply to agent ipblr on env CartPole-v1"
+    ):
+        make_config("CartPole", mapping="seed")
     with pytest.raises(ValueError, match="mapping must be one of seed, shared"):
-        StaticConfig(env_id="DeepSea", mapping="run")
+        make_config("DeepSea", mapping="run")
+
+
+def test_the_json_form_holds_the_env_options():
+    """``to_dict`` nests DeepSea's size and mapping under ``env``; they read back, and
+    an option that DeepSea does not have is a ``ValueError``."""
+    from ipblr_jax.config import static_from_dict
+
+    static = make_config("DeepSea", size=SIZE, mapping="shared")
+    data = json.loads(json.dumps(static.to_dict()))
+    assert data["env"]["options"] == {"size": SIZE, "mapping": "shared"}
+    assert static_from_dict(data) == static
+    data["env"]["options"]["width"] = 3
+    with pytest.raises(ValueError, match="width does not apply to env DeepSea-bsuite"):
+        static_from_dict(data)
+
+
+def test_the_command_line_defaults_mapping_to_seed():
+    from experiments import plan
+
     runs = plan.parse_plan(["env=DeepSea", "size=6"]).runs
-    assert runs[0].static.mapping == "seed"
-
-
-def test_a_config_without_mapping_reads_as_shared():
-    """A DeepSea config.json written before the field ran gymnax's shared mapping."""
-    from experiments import folder
-
-    new = plan.parse_plan(["env=DeepSea", "size=6", "mapping=shared"]).config()
-    old = json.loads(json.dumps(new))
-    for run in old["runs"]:
-        del run["static"]["mapping"]
-    assert folder.upgrade(old) == new
-    assert upgrade_static({"env_id": "DeepSea", "size": 6})["mapping"] == "shared"
-    assert upgrade_static({"env_id": "DeepSea", "mapping": "seed"})["mapping"] == "seed"
-    assert "mapping" not in upgrade_static({"env_id": "CartPole"})
-    cartpole = plan.parse_plan(["env=CartPole"]).config()
-    for run in cartpole["runs"]:
-        del run["static"]["mapping"]
-    assert folder.upgrade(cartpole)["runs"][0]["static"]["mapping"] is None
+    assert runs[0].static.env.options.mapping == "seed"
 
 
 def test_shared_is_gymnax_mapping_from_key_zero():
@@ -242,7 +271,7 @@ def steps_of(setup, state, length):
     """``length`` exploring env steps without learning; the mapping at each."""
 
     def body(state, _):
-        state, metrics = train_step(setup, HParams().as_arrays(), state, learn=False)
+        state, metrics = train_step(setup, hparams_of(setup), state, learn=False)
         return state, (state.env_state.action_mapping, metrics.done)
 
     return jax.lax.scan(body, state, length=length)
@@ -265,9 +294,9 @@ def test_seed_mapping_is_fixed_within_a_seed_and_differs_across_seeds():
 def test_seed_mappings_are_half_ones():
     """Bernoulli(1/2) per cell: over 200 seeds of 10 x 10 cells the fraction of ones
     is within 4 standard deviations (sqrt(1/4 / 20000) = 0.0035) of one half."""
-    setup = Setup.make(StaticConfig(env_id="DeepSea", size=10, **DEEPSEA))
+    setup = Setup.make(config("DeepSea", size=10, **DEEPSEA))
     keys = jax.random.split(jax.random.key(7), 200)
-    maps = jax.vmap(lambda k: init_state(setup, HParams().as_arrays(), k))(keys)
+    maps = jax.vmap(lambda k: init_state(setup, hparams_of(setup), k))(keys)
     ones = np.asarray(maps.env_state.action_mapping).mean()
     assert abs(ones - 0.5) < 4 * np.sqrt(0.25 / 20_000)
 
@@ -335,7 +364,8 @@ def test_observations_are_held_as_cell_indices():
     grid = jnp.eye(SIZE * SIZE).reshape(-1, SIZE, SIZE)
     np.testing.assert_array_equal(jax.vmap(env.encode)(grid), np.arange(SIZE * SIZE))
     assert int(env.encode(jnp.zeros((SIZE, SIZE)))) == SIZE * SIZE  # after the last row
-    cartpole = Setup.make(StaticConfig(**PROBE | {"max_steps_in_episode": 50})).env
+    cartpole = Setup.make(config("CartPole", **PROBE | {"max_steps_in_episode": 50}))
+    cartpole = cartpole.env
     assert (cartpole.obs_shape, cartpole.one_hot_width) == ((4,), None)
 
 
@@ -344,11 +374,11 @@ COMPACT_AGENTS = ["dqn", "ipblr", "noisynet", "bootdqn"]
 
 def forward(agent, params, state, obs, key):
     """The network's output for every agent: Q-values, or the BLR torso's features."""
-    if isinstance(agent, agents.EnsembleAgent):
+    if isinstance(agent, EnsembleAgent):
         return agent.member_q_values(params, state.prior_params, obs)
-    if isinstance(agent, agents.BLRAgent):
+    if isinstance(agent, BLRAgent):
         return agent.module.apply(params, obs)
-    return agent.q_values(params, state.posterior, obs, key)
+    return agent.q_values(state, params, obs, key)
 
 
 def assert_gradients_match(by_index, by_matmul):
@@ -366,7 +396,8 @@ def assert_gradients_match(by_index, by_matmul):
 
 
 def compact_setup(agent_name):
-    return setup_of(agent=agent_name, ensemble_size=3, hidden=16, feature_dim=8)
+    own = {"ensemble_size": 3} if agent_name == "bootdqn" else {}
+    return setup_of(agent_name, hidden=16, feature_dim=8, **own)
 
 
 @pytest.mark.parametrize("noise", [False, True])
@@ -380,7 +411,7 @@ def test_the_row_lookup_is_the_one_hot_matmul(agent_name, noise):
         pytest.skip("only noisynet has noise in its first layer")
     setup = compact_setup(agent_name)
     agent, width = setup.agent, setup.env.one_hot_width
-    state = agent.init(jax.random.key(0), width, HParams().as_arrays())
+    state = agent.init(jax.random.key(0), width, hparams_of(setup))
     rng = np.random.default_rng(2024)
     index = jnp.asarray(np.r_[rng.integers(0, width, 60), [width] * 4], jnp.int32)
     one_hot = jax.nn.one_hot(index, width, dtype=jnp.float32)  # width: all zeros
@@ -397,7 +428,7 @@ def test_the_row_lookup_is_the_one_hot_matmul(agent_name, noise):
 def test_the_td_loss_gradient_is_the_one_hot_one(agent_name):
     setup = compact_setup(agent_name)
     agent, width = setup.agent, setup.env.one_hot_width
-    hp = HParams().as_arrays()
+    hp = hparams_of(setup)
     state = agent.init(jax.random.key(0), width, hp)
     rng = np.random.default_rng(7)
     obs = jnp.asarray(rng.integers(0, width, 32), jnp.int32)
@@ -431,21 +462,25 @@ def test_the_first_layer_keeps_dense_params_and_init():
     dense = nn.Dense(16).init(jax.random.key(4), obs)
     lookup = OneHotDense(16, 36).init(jax.random.key(4), obs)
     chex.assert_trees_all_equal(dense, lookup)
-    plain = Setup.make(StaticConfig(**PROBE | {"max_steps_in_episode": 50}))
+    plain = Setup.make(config("CartPole", **PROBE | {"max_steps_in_episode": 50}))
     assert plain.agent.module.one_hot_width is None  # other envs: nn.Dense, unchanged
 
 
 def test_the_state_at_size_50_is_small():
     for agent in ("dqn", "ipblr"):
-        static = StaticConfig(
-            env_id="DeepSea", size=50, agent=agent, buffer_size=10_000
-        )
-        parts = state_bytes_per_point(static)
+        static = make_config("DeepSea", agent, size=50, buffer_size=10_000)
+        parts = state_bytes_per_point(static, default_hparams(agent))
         assert parts["total"] < 20 * 2**20, parts
         assert parts["buffer"] == 10_000 * (4 + 4 + 4 + 4 + 1)  # 2 indices, a, r, done
 
 
 def test_seed_mapping_run_is_key_clean():
-    static = StaticConfig(env_id="DeepSea", size=4, agent="dqn", **DEEPSEA)
+    static = config("DeepSea", "dqn", size=4, **DEEPSEA)
+    # one block (dqn's is fixed), with an evaluation at its end
+    steps, every = static.warmup + static.block_steps, static.block_steps
+    hp = (default_hparams("dqn"),)
+    spec = RunSpec(static, hp, seeds=1, steps=steps, eval_every=every)
     with jax.debug_key_reuse(True):
-        Run(RunSpec(static, (HParams(),), seeds=1, steps=64, eval_every=32)).run()
+        run = Run(spec)
+        run.run()
+    assert list(run.history.eval_step) == [steps]
