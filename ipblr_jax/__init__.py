@@ -2,8 +2,11 @@
 
 The top level holds the pure, flax-free core that other JAX agents import:
 Bayesian linear regression with an informative prior (``ipblr_jax.blr``) and TD targets
-(``ipblr_jax.targets``). The agents and the training program live in
-``ipblr_jax.networks``, ``ipblr_jax.agents`` and ``ipblr_jax.train`` (flax, gymnax).
+(``ipblr_jax.targets``). The training program (``make_train``, ``make_config``,
+``default_hparams``, ``HParams``, ``StaticConfig``, ``episode_returns``) is imported
+from here on first use, with flax and gymnax: importing the BLR functions alone
+pulls in neither. The agents live in ``ipblr_jax.agents``, the networks in
+``ipblr_jax.networks``, the envs in ``ipblr_jax.envs``.
 """
 
 from ipblr_jax.blr import (
@@ -25,6 +28,13 @@ __all__ = [
     "RULES",
     "BLRPosterior",
     "FixedPointHistory",
+    "HParams",
+    "StaticConfig",
+    "TrainOutput",
+    "default_hparams",
+    "episode_returns",
+    "make_config",
+    "make_train",
     "beta_fixed_point",
     "blr_update",
     "kl_posterior_prior",
@@ -33,5 +43,25 @@ __all__ = [
     "td_targets",
     "thompson_sample",
 ]
+
+# The training program's names, imported on first use (PEP 562): module by name.
+_LAZY = {
+    "make_train": "ipblr_jax.train",
+    "episode_returns": "ipblr_jax.train",
+    "TrainOutput": "ipblr_jax.train",
+    "make_config": "ipblr_jax.config",
+    "default_hparams": "ipblr_jax.config",
+    "HParams": "ipblr_jax.config",
+    "StaticConfig": "ipblr_jax.config",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'ipblr_jax' has no attribute {name!r}")
+
 
 __version__ = "0.1.0"

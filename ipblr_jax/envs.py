@@ -147,7 +147,7 @@ class DeepSeaOptions:
 
     Attributes:
         size: N, an N x N grid and N steps per episode, in [2, 100]; null: the env's
-            own (gymnax: 10).
+            own (gymnax: 8).
         mapping: the action mapping (which action means "right" in each cell): seed
             (drawn from each point's seed key, fixed for its run, in training and
             evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
