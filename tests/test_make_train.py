@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ipblr_jax import default_hparams, episode_returns, make_config, make_train
+from ipblr_jax import default_hparams, make_config, make_train
 from ipblr_jax.harness.runner import Run, RunSpec
 
 README = Path(__file__).parents[1] / "README.md"
