@@ -1,8 +1,9 @@
-"""What a BLR posterior is used for: Thompson draws and the PAC-Bayes diagnostics.
+"""What a BLR posterior is used for: Thompson draws, the PAC-Bayes diagnostics, and its
+covariance on demand.
 
 Pure functions of a :class:`ipblr_jax.blr.BLRPosterior` (jax and chex only), in the
 same two layouts as :mod:`ipblr_jax.blr`: one regression, or one agent's per-action
-set ``[A, ...]``.
+set ``[A, ...]``. The prior is an :class:`ipblr_jax.priors.IsotropicPrior`.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from ipblr_jax._spectrum import HIGHEST
-from ipblr_jax.blr import BLRPosterior, _check_layout, _check_scalar
+from ipblr_jax.blr import BLRPosterior, _check_layout
+from ipblr_jax.priors import IsotropicPrior, check_prior, check_scalar
 
 
 def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
@@ -36,9 +38,35 @@ def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
     return posterior.mean + offset.astype(posterior.mean.dtype)
 
 
-def kl_posterior_prior(
-    posterior: BLRPosterior, prior_mean: ArrayLike, sigma: ArrayLike
-) -> jax.Array:
+def posterior_covariance(posterior: BLRPosterior) -> jax.Array:
+    """The posterior covariance ``S' = V diag(stddev^2) V^T``, formed on demand.
+
+    ``S' = (I / sigma^2 + beta Phi^T Phi)^-1`` of paper eq (7), from the eigenbasis the
+    posterior keeps: one ``D^3`` product per regression, which the refit itself no
+    longer pays.
+
+    Args:
+        posterior: ``mean [..., D]``, ``eigvecs [..., D, D]``, ``stddev [..., D]``.
+
+    Returns:
+        ``[..., D, D]`` the covariance, in the dtype of ``posterior.eigvecs``.
+    """
+    mean_shape = jnp.shape(posterior.mean)
+    expected = {"eigvecs": mean_shape + mean_shape[-1:], "stddev": mean_shape}
+    for name, shape in expected.items():
+        if jnp.shape(getattr(posterior, name)) != shape:
+            raise ValueError(
+                f"posterior.{name} must have shape {shape} for posterior.mean of "
+                f"shape {mean_shape}, got {jnp.shape(getattr(posterior, name))}"
+            )
+    eigvecs = jnp.asarray(posterior.eigvecs)
+    var = jnp.asarray(posterior.stddev, eigvecs.dtype) ** 2
+    return jnp.einsum(
+        "...ij,...j,...kj->...ik", eigvecs, var, eigvecs, precision=HIGHEST
+    )
+
+
+def kl_posterior_prior(posterior: BLRPosterior, prior: IsotropicPrior) -> jax.Array:
     """``KL(N(m', S') || N(m_p, sigma^2 I))``, the PAC-Bayes complexity term (paper eq 2).
 
     ``1/2 sum_i [r_i - 1 - log r_i] + ||m' - m_p||^2 / (2 sigma^2)`` with ``r_i`` the
@@ -46,29 +74,21 @@ def kl_posterior_prior(
 
     Args:
         posterior: ``mean [..., D]``.
-        prior_mean: ``[..., D]``.
-        sigma: scalar prior standard deviation.
+        prior: ``IsotropicPrior(mean=m_p, scale=sigma)``, ``mean [..., D]`` and a
+            scalar ``sigma > 0``.
 
     Returns:
         ``[...]`` one KL per regression (``[A]`` in the per-action layout).
     """
-    _check_scalar("sigma", sigma)
-    if jnp.shape(prior_mean) != posterior.mean.shape:
-        raise ValueError(
-            f"prior_mean must have shape {posterior.mean.shape}, got {jnp.shape(prior_mean)}"
-        )
-    var = jnp.asarray(sigma, posterior.mean.dtype) ** 2
+    prior = check_prior(prior, posterior.mean.shape, " like posterior.mean")
+    var = jnp.asarray(prior.scale, posterior.mean.dtype) ** 2
     ratio = posterior.stddev**2 / var
-    mean_term = jnp.sum((posterior.mean - prior_mean) ** 2, axis=-1) / var
+    mean_term = jnp.sum((posterior.mean - prior.mean) ** 2, axis=-1) / var
     return 0.5 * (jnp.sum(ratio - 1 - jnp.log(ratio), axis=-1) + mean_term)
 
 
 def kl_predictive(
-    phi: ArrayLike,
-    posterior: BLRPosterior,
-    prior_mean: ArrayLike,
-    sigma: ArrayLike,
-    beta: ArrayLike,
+    phi: ArrayLike, posterior: BLRPosterior, prior: IsotropicPrior, beta: ArrayLike
 ) -> jax.Array:
     """``KL(P_q || J_q)`` per state-action: posterior vs prior predictive (paper eq 8).
 
@@ -78,20 +98,19 @@ def kl_predictive(
     Args:
         phi: ``[N, D]`` (or ``[A, N, D]`` with a per-action posterior) features.
         posterior: the posterior, ``mean [D]`` (or ``[A, D]``).
-        prior_mean: ``[D]`` (or ``[A, D]``).
-        sigma: scalar prior standard deviation.
+        prior: ``IsotropicPrior(mean=m_p, scale=sigma)``, ``mean [D]`` (or ``[A, D]``)
+            and a scalar ``sigma > 0``.
         beta: scalar noise precision.
 
     Returns:
         ``[N]`` (or ``[A, N]``) one KL per row.
     """
     phi = jnp.asarray(phi)
-    _check_layout(phi, phi[..., 0], prior_mean, None)
-    _check_scalar("sigma", sigma)
-    _check_scalar("beta", beta)
-    if posterior.mean.shape != jnp.shape(prior_mean):
+    _check_layout(phi, None, prior, None)
+    check_scalar("beta", beta)
+    if posterior.mean.shape != jnp.shape(prior.mean):
         raise ValueError(
-            f"posterior.mean must have shape {jnp.shape(prior_mean)}, "
+            f"posterior.mean must have shape {jnp.shape(prior.mean)}, "
             f"got {posterior.mean.shape}"
         )
     dtype = posterior.mean.dtype
@@ -101,8 +120,9 @@ def kl_predictive(
     var_post = noise_var + jnp.sum(
         (coords * posterior.stddev[..., None, :]) ** 2, axis=-1
     )
-    var_prior = noise_var + jnp.asarray(sigma, dtype) ** 2 * jnp.sum(phi**2, axis=-1)
+    prior_var = jnp.asarray(prior.scale, dtype) ** 2
+    var_prior = noise_var + prior_var * jnp.sum(phi**2, axis=-1)
     shift = jnp.einsum(
-        "...nd,...d->...n", phi, posterior.mean - prior_mean, precision=HIGHEST
+        "...nd,...d->...n", phi, posterior.mean - prior.mean, precision=HIGHEST
     )
     return 0.5 * (jnp.log(var_prior / var_post) + (var_post + shift**2) / var_prior - 1)

@@ -22,18 +22,21 @@ from ipblr_jax import (
     BETA_MAX,
     BETA_MIN,
     RULES,
+    BetaPrior,
+    BLRPosterior,
+    IsotropicPrior,
     beta_fixed_point,
     blr_update,
     kl_posterior_prior,
     kl_predictive,
     log_evidence,
+    posterior_covariance,
     thompson_sample,
 )
 
-fixed_point = jax.jit(
-    beta_fixed_point, static_argnames=("num_iters", "rule", "beta_min", "beta_max")
-)
+fixed_point = jax.jit(beta_fixed_point, static_argnames=("num_iters", "rule"))
 update = jax.jit(blr_update)
+covariance = jax.jit(posterior_covariance)
 evidence = jax.jit(log_evidence)
 kl_prior = jax.jit(kl_posterior_prior)
 kl_rows = jax.jit(kl_predictive)
@@ -43,12 +46,18 @@ draws = jax.jit(jax.vmap(thompson_sample, in_axes=(0, None)))
 BETA_RTOL = 1e-4  # beta, and the history's beta, MSE and trace
 MEAN_RTOL = 1e-4  # ||m - m_ref|| / ||m_ref||
 COV_TOL = 1e-3  # max |S - S_ref| / max |S_ref|
+COV64_TOL = 1e-12  # the same, the library in float64 (x64); observed up to 2e-14
 EVIDENCE_RTOL = 1e-4  # |L - L_ref| / (|L_ref| + M)
 KL_RTOL = 1e-4  # |KL - KL_ref| / (KL_ref + 1)
 
 
 def f32(*arrays):
     return tuple(np.float32(a) for a in arrays)
+
+
+def p32(prior_mean, sigma, beta):
+    """``(IsotropicPrior(prior_mean, sigma), beta)``, sigma and beta in float32."""
+    return IsotropicPrior(prior_mean, np.float32(sigma)), np.float32(beta)
 
 
 def relative(a, b):
@@ -98,13 +107,51 @@ ORACLE_CASES = {
 def test_blr_update_matches_reference(case, rng):
     kind, sigma, beta = ORACLE_CASES[case]
     phi, y, prior_mean = make_regression(rng, 1000, 256, kind)
-    post = update(phi, y, prior_mean, *f32(sigma, beta))
+    post = update(phi, y, *p32(prior_mean, sigma, beta))
     post_ref = ref.blr_update(phi, y, prior_mean, sigma, beta)
     assert_mean_close(post.mean, post_ref.mean)
-    assert_cov_close(post.cov, post_ref.cov)
-    # The eigenbasis and the covariance describe the same matrix.
+    assert_cov_close(covariance(post), post_ref.cov)
+    # The eigenbasis the posterior keeps is the reference covariance's, by hand too.
     rebuilt = np.einsum("ij,j,kj->ik", post.eigvecs, post.stddev**2, post.eigvecs)
     assert_cov_close(rebuilt, post_ref.cov)
+
+
+@pytest.mark.parametrize("layout", ["single", "per_action"])
+def test_posterior_covariance_matches_reference(layout, rng):
+    """The posterior keeps no covariance; ``posterior_covariance`` rebuilds ``S'`` from
+    its eigenbasis. Against the reference's explicit inverse of
+    ``I / sigma^2 + beta G`` (float64): within COV_TOL of its largest entry in float32,
+    COV64_TOL with the library in float64."""
+    assert BLRPosterior._fields == ("mean", "eigvecs", "stddev")
+    if layout == "single":
+        (phi, y, prior_mean), mask = make_regression(rng, 1000, 256, "tanh"), None
+    else:
+        phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
+    for sigma, beta in [(0.01, 0.1), (10.0, 1e4), (1.0, 3.0)]:
+        cov_ref = ref.blr_update(phi, y, prior_mean, sigma, beta, mask=mask).cov
+        cov = covariance(update(phi, y, *p32(prior_mean, sigma, beta), mask=mask))
+        assert cov.shape == cov_ref.shape and cov.dtype == jnp.float32
+        for a in np.ndindex(cov.shape[:-2]):
+            assert_cov_close(cov[a], cov_ref[a])
+        with jax.enable_x64(True):
+            prior = IsotropicPrior(np.float64(prior_mean), sigma)
+            post = update(np.float64(phi), np.float64(y), prior, beta, mask=mask)
+            cov64 = np.asarray(covariance(post))
+        assert cov64.dtype == np.float64
+        for a in np.ndindex(cov.shape[:-2]):
+            assert_cov_close(cov64[a], cov_ref[a], tol=COV64_TOL)
+
+
+def test_posterior_covariance_checks_the_posterior(rng):
+    phi, y, prior_mean, mask = make_per_action(rng, 2, 20, 4)
+    post = blr_update(phi, y, IsotropicPrior(prior_mean, 1.0), 1.0, mask)
+    bad = {
+        "eigvecs": post._replace(eigvecs=post.eigvecs[..., :3]),
+        "stddev": post._replace(stddev=post.stddev[0]),
+    }
+    for name, posterior in bad.items():
+        with pytest.raises(ValueError, match=f"posterior.{name} must have shape"):
+            posterior_covariance(posterior)
 
 
 @pytest.mark.parametrize("rule", RULES)
@@ -114,7 +161,7 @@ def test_beta_fixed_point_matches_reference(case, rule, rng):
     phi, y, prior_mean = make_regression(rng, 1000, 256, kind)
     with_evidence = case in ("tanh-s1-b1", "gauss-s10-b1e4")
     beta_out, post, history = fixed_point(
-        phi, y, prior_mean, *f32(sigma, beta), num_iters=20, rule=rule
+        phi, y, *p32(prior_mean, sigma, beta), num_iters=20, rule=rule
     )
     beta_ref, post_ref, history_ref = ref.beta_fixed_point(
         phi,
@@ -128,7 +175,7 @@ def test_beta_fixed_point_matches_reference(case, rule, rng):
     )
     assert relative(beta_out, beta_ref) <= BETA_RTOL
     assert_mean_close(post.mean, post_ref.mean)
-    assert_cov_close(post.cov, post_ref.cov)
+    assert_cov_close(covariance(post), post_ref.cov)
     assert_history_close(history, history_ref, 1000, evidence_too=with_evidence)
 
 
@@ -140,7 +187,7 @@ def test_per_action_shared_beta_matches_reference(rule, seed):
     phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
     sigma, beta = [(1.0, 1.0), (0.1, 300.0)][seed]
     beta_out, post, history = fixed_point(
-        phi, y, prior_mean, *f32(sigma, beta), mask=mask, num_iters=20, rule=rule
+        phi, y, *p32(prior_mean, sigma, beta), mask=mask, num_iters=20, rule=rule
     )
     beta_ref, post_ref, history_ref = ref.beta_fixed_point(
         phi,
@@ -154,10 +201,11 @@ def test_per_action_shared_beta_matches_reference(rule, seed):
         with_evidence=rule == "paper",
     )
     assert relative(beta_out, beta_ref) <= BETA_RTOL
-    assert post.mean.shape == (2, 256) and post.cov.shape == (2, 256, 256)
+    cov = covariance(post)
+    assert post.mean.shape == (2, 256) and cov.shape == (2, 256, 256)
     for a in range(2):
         assert_mean_close(post.mean[a], post_ref.mean[a])
-        assert_cov_close(post.cov[a], post_ref.cov[a])
+        assert_cov_close(cov[a], post_ref.cov[a])
     assert_history_close(history, history_ref, mask.sum(), evidence_too=rule == "paper")
 
 
@@ -180,19 +228,20 @@ def test_per_action_skewed_actions_match_reference(case, rule, rng):
     mask[3, rng.choice(300, 5, replace=False)] = 1
     assert mask[2].sum() == 0 and mask[3].sum() == 5
     beta_out, post, history = fixed_point(
-        phi, y, prior_mean, *f32(sigma, beta), mask=mask, num_iters=20, rule=rule
+        phi, y, *p32(prior_mean, sigma, beta), mask=mask, num_iters=20, rule=rule
     )
     beta_ref, post_ref, history_ref = ref.beta_fixed_point(
         phi, y, prior_mean, sigma, beta, mask=mask, num_iters=20, rule=rule
     )
     assert relative(beta_out, beta_ref) <= BETA_RTOL
+    cov = covariance(post)
     for a in range(4):
         assert_mean_close(post.mean[a], post_ref.mean[a])
-        assert_cov_close(post.cov[a], post_ref.cov[a])
+        assert_cov_close(cov[a], post_ref.cov[a])
     assert_history_close(history, history_ref, mask.sum())
     # The action without data keeps its prior exactly.
     np.testing.assert_array_equal(post.mean[2], prior_mean[2])
-    np.testing.assert_allclose(post.cov[2], sigma**2 * np.eye(16), rtol=1e-6)
+    np.testing.assert_allclose(cov[2], sigma**2 * np.eye(16), rtol=1e-6)
 
 
 @pytest.mark.parametrize("layout", ["single", "per_action"])
@@ -203,7 +252,7 @@ def test_log_evidence_matches_reference(layout, rng):
     else:
         phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
     for sigma, beta in [(0.01, 0.1), (10.0, 1e4), (1.0, 3.0)]:
-        value = evidence(phi, y, prior_mean, *f32(sigma, beta), mask=mask)
+        value = evidence(phi, y, *p32(prior_mean, sigma, beta), mask=mask)
         value_ref = ref.log_evidence(phi, y, prior_mean, sigma, beta, mask=mask)
         scale = abs(value_ref) + mask.sum()
         assert abs(float(value) - value_ref) <= EVIDENCE_RTOL * scale, (
@@ -220,15 +269,15 @@ def test_kl_divergences_match_reference(layout, rng):
     else:
         phi, y, prior_mean, mask = make_per_action(rng, 2, 1000, 256, "tanh")
     for sigma, beta in [(0.01, 0.1), (10.0, 1e4), (1.0, 3.0)]:
-        post = update(phi, y, prior_mean, *f32(sigma, beta), mask=mask)
+        post = update(phi, y, *p32(prior_mean, sigma, beta), mask=mask)
         post_ref = ref.blr_update(phi, y, prior_mean, sigma, beta, mask=mask)
-        kl = kl_prior(post, prior_mean, np.float32(sigma))
+        kl = kl_prior(post, IsotropicPrior(prior_mean, np.float32(sigma)))
         kl_ref = ref.kl_posterior_prior(post_ref, prior_mean, sigma)
         assert kl.shape == kl_ref.shape
         np.testing.assert_array_less(np.abs(kl - kl_ref) / (kl_ref + 1), KL_RTOL)
         # Per-row predictive KL on the first 100 rows of each regression.
         rows = phi[..., :100, :]
-        kl_q = kl_rows(rows, post, prior_mean, *f32(sigma, beta))
+        kl_q = kl_rows(rows, post, *p32(prior_mean, sigma, beta))
         kl_q_ref = ref.kl_predictive(rows, post_ref, prior_mean, sigma, beta)
         assert kl_q.shape == kl_q_ref.shape == rows.shape[:-1]
         np.testing.assert_array_less(np.abs(kl_q - kl_q_ref) / (kl_q_ref + 1), KL_RTOL)
@@ -239,11 +288,11 @@ def test_x64_policy_float64_in_float64_out(rng):
     phi, y, prior_mean = make_regression(rng, 300, 32, "network")
     phi, y, prior_mean = (np.float64(a) for a in (phi, y, prior_mean))
     with jax.enable_x64(True):
-        beta_out, post, history = fixed_point(
-            phi, y, prior_mean, 1.0, 1.0, num_iters=20
-        )
-        value = evidence(phi, y, prior_mean, 1.0, 1.0)
-    for array in (beta_out, post.mean, post.cov, history.log_evidence, value):
+        prior = IsotropicPrior(prior_mean, 1.0)
+        beta_out, post, history = fixed_point(phi, y, prior, 1.0, num_iters=20)
+        value = evidence(phi, y, prior, 1.0)
+        cov = covariance(post)
+    for array in (beta_out, post.mean, cov, history.log_evidence, value):
         assert array.dtype == jnp.float64
     beta_ref, post_ref, history_ref = ref.beta_fixed_point(phi, y, prior_mean, 1.0, 1.0)
     np.testing.assert_allclose(beta_out, beta_ref, rtol=1e-9)
@@ -253,7 +302,7 @@ def test_x64_policy_float64_in_float64_out(rng):
     )
     # float32 inputs stay float32, even with x64 on.
     with jax.enable_x64(True):
-        post32 = update(*f32(phi, y, prior_mean), 1.0, 1.0)
+        post32 = update(*f32(phi, y), IsotropicPrior(np.float32(prior_mean), 1.0), 1.0)
     assert post32.mean.dtype == jnp.float32
 
 
@@ -267,7 +316,7 @@ def test_float32_accuracy_on_ill_conditioned_network_features(rng):
     """
     phi, y, prior_mean = make_regression(rng, 1000, 256, "network")
     for sigma, beta in [(1.0, 1.0), (10.0, 1e4)]:
-        beta_out, post, history = fixed_point(phi, y, prior_mean, *f32(sigma, beta))
+        beta_out, post, history = fixed_point(phi, y, *p32(prior_mean, sigma, beta))
         beta_ref, post_ref, history_ref = ref.beta_fixed_point(
             phi, y, prior_mean, sigma, beta, with_evidence=False
         )
@@ -299,9 +348,8 @@ def _float64_fixed_point(phi, y, prior_mean, mask=None, **kwargs):
     """``fixed_point`` in float64 (under x64), with the float32 tests' sigma and beta."""
     cast = lambda a: None if a is None else np.float64(a)  # noqa: E731
     with jax.enable_x64(True):
-        out = fixed_point(
-            *map(cast, (phi, y, prior_mean)), 0.5, 2.0, mask=cast(mask), **kwargs
-        )
+        prior = IsotropicPrior(cast(prior_mean), 0.5)
+        out = fixed_point(cast(phi), cast(y), prior, 2.0, mask=cast(mask), **kwargs)
         return jax.tree.map(np.asarray, out)
 
 
@@ -314,7 +362,8 @@ def _assert_float32_matches_reference(out, phi, y, prior_mean, mask=None, rule="
         phi, y, prior_mean, 0.5, 2.0, mask=mask, rule=rule
     )
     assert relative(beta_out, beta_ref) <= BETA_RTOL
-    means, covs = np.reshape(post.mean, (-1, 8)), np.reshape(post.cov, (-1, 8, 8))
+    means = np.reshape(post.mean, (-1, 8))
+    covs = np.reshape(covariance(post), (-1, 8, 8))
     for a in range(len(means)):
         assert_mean_close(means[a], np.reshape(post_ref.mean, (-1, 8))[a])
         assert_cov_close(covs[a], np.reshape(post_ref.cov, (-1, 8, 8))[a])
@@ -344,20 +393,21 @@ def test_masked_row_is_a_dropped_row(rule, rng):
         np.testing.assert_allclose(
             leaf_masked, leaf, rtol=IDENTITY_RTOL, atol=IDENTITY_ATOL
         )
-    args = f32(0.5, 2.0)
-    out32 = fixed_point(phi_junk, y_junk, prior_mean, *args, rule=rule, mask=mask)
+    args = p32(prior_mean, 0.5, 2.0)
+    out32 = fixed_point(phi_junk, y_junk, *args, rule=rule, mask=mask)
     _assert_float32_matches_reference(out32, phi, y, prior_mean, rule=rule)
     with jax.enable_x64(True):
+        prior64 = IsotropicPrior(np.float64(prior_mean), 0.5)
         ev_masked, ev = (
-            float(evidence(*map(np.float64, (p, t, prior_mean)), 0.5, 2.0, mask=m))
+            float(evidence(np.float64(p), np.float64(t), prior64, 2.0, mask=m))
             for p, t, m in ((phi_junk, y_junk, np.float64(mask)), (phi, y, None))
         )
     np.testing.assert_allclose(ev_masked, ev, rtol=IDENTITY_RTOL)
-    err = abs(float(evidence(phi_junk, y_junk, prior_mean, *args, mask=mask)) - ev)
+    err = abs(float(evidence(phi_junk, y_junk, *args, mask=mask)) - ev)
     assert err <= EVIDENCE_RTOL * (abs(ev) + len(y))
     # A 0/1 float mask and a bool mask are the same thing.
-    post_bool = update(phi_junk, y_junk, prior_mean, *args, mask=mask > 0)
-    post_float = update(phi_junk, y_junk, prior_mean, *args, mask=mask)
+    post_bool = update(phi_junk, y_junk, *args, mask=mask > 0)
+    post_float = update(phi_junk, y_junk, *args, mask=mask)
     np.testing.assert_array_equal(post_bool.mean, post_float.mean)
 
 
@@ -373,14 +423,14 @@ def test_permuting_rows_changes_nothing(rng):
         np.testing.assert_allclose(
             leaf_perm, leaf, rtol=IDENTITY_RTOL, atol=IDENTITY_ATOL
         )
-    out32 = fixed_point(*permuted[:3], *f32(0.5, 2.0), mask=permuted[3])
+    out32 = fixed_point(*permuted[:2], *p32(prior_mean, 0.5, 2.0), mask=permuted[3])
     _assert_float32_matches_reference(out32, phi, y, prior_mean, mask)
 
 
 def test_covariance_is_symmetric_positive_definite(rng):
     phi, y, prior_mean = make_regression(rng, 1000, 256, "tanh")
-    post = update(phi, y, prior_mean, *f32(1.0, 1.0))
-    cov = np.asarray(post.cov, np.float64)
+    post = update(phi, y, *p32(prior_mean, 1.0, 1.0))
+    cov = np.asarray(covariance(post), np.float64)
     np.testing.assert_allclose(cov, cov.T, atol=1e-6 * np.abs(cov).max())
     np.linalg.cholesky(cov)  # raises unless positive definite
     eigvecs = np.asarray(post.eigvecs, np.float64)
@@ -390,10 +440,10 @@ def test_covariance_is_symmetric_positive_definite(rng):
 
 def test_thompson_draws_have_the_posterior_mean_and_cov(rng):
     phi, y, prior_mean = make_regression(rng, 30, 4)
-    post = update(phi, y, prior_mean, *f32(1.0, 0.5))
+    post = update(phi, y, *p32(prior_mean, 1.0, 0.5))
     num_draws = 40_000
     w = np.asarray(draws(jax.random.split(jax.random.key(0), num_draws), post), float)
-    mean, cov = np.asarray(post.mean, float), np.asarray(post.cov, float)
+    mean, cov = ref.blr_update(phi, y, prior_mean, 1.0, 0.5)  # the float64 posterior
     # Whitened draws should be N(0, I): mean within 5 standard errors, cov within 0.05.
     white = np.linalg.solve(np.linalg.cholesky(cov), (w - mean).T).T
     assert np.all(np.abs(white.mean(0)) < 5 / np.sqrt(num_draws))
@@ -402,7 +452,7 @@ def test_thompson_draws_have_the_posterior_mean_and_cov(rng):
 
 def test_thompson_sample_is_deterministic_in_its_key(rng):
     phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
-    post = update(phi, y, prior_mean, *f32(1.0, 1.0), mask=mask)
+    post = update(phi, y, *p32(prior_mean, 1.0, 1.0), mask=mask)
     sample = jax.jit(thompson_sample)
     a = sample(jax.random.key(3), post)
     b = sample(jax.random.key(3), post)
@@ -425,17 +475,19 @@ def test_sequential_updates_equal_one_batch_update(rng):
     phi1 = np.float32(np.sqrt(scale) * q.T)
     y1 = np.float32(rng.normal(size=dim))
     phi2, y2, prior_mean = make_regression(rng, 40, dim)
-    first = update(phi1, y1, prior_mean, *f32(sigma, beta))
+    first = update(phi1, y1, *p32(prior_mean, sigma, beta))
     sigma1 = (1 / sigma**2 + beta * scale) ** -0.5
-    np.testing.assert_allclose(first.cov, sigma1**2 * np.eye(dim), atol=1e-6)
-    second = update(phi2, y2, first.mean, *f32(sigma1, beta))
-    both = update(np.r_[phi1, phi2], np.r_[y1, y2], prior_mean, *f32(sigma, beta))
+    np.testing.assert_allclose(covariance(first), sigma1**2 * np.eye(dim), atol=1e-6)
+    second = update(phi2, y2, *p32(first.mean, sigma1, beta))
+    both = update(np.r_[phi1, phi2], np.r_[y1, y2], *p32(prior_mean, sigma, beta))
     np.testing.assert_allclose(second.mean, both.mean, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(second.cov, both.cov, rtol=1e-5, atol=1e-7)
-    chained = evidence(phi1, y1, prior_mean, *f32(sigma, beta)) + evidence(
-        phi2, y2, first.mean, *f32(sigma1, beta)
+    np.testing.assert_allclose(
+        covariance(second), covariance(both), rtol=1e-5, atol=1e-7
     )
-    joint = evidence(np.r_[phi1, phi2], np.r_[y1, y2], prior_mean, *f32(sigma, beta))
+    chained = evidence(phi1, y1, *p32(prior_mean, sigma, beta)) + evidence(
+        phi2, y2, *p32(first.mean, sigma1, beta)
+    )
+    joint = evidence(np.r_[phi1, phi2], np.r_[y1, y2], *p32(prior_mean, sigma, beta))
     np.testing.assert_allclose(chained, joint, rtol=1e-5)
 
 
@@ -460,8 +512,8 @@ def _float64_climb(phi, y, prior_mean, sigma, beta, **hyperprior):
     """30 iterations of eq (16) in float64 (under x64): the history."""
     with jax.enable_x64(True):
         _, _, history = fixed_point(
-            *map(np.float64, (phi, y, prior_mean)),
-            sigma,
+            *map(np.float64, (phi, y)),
+            IsotropicPrior(np.float64(prior_mean), sigma),
             beta,
             num_iters=30,
             **hyperprior,
@@ -477,7 +529,7 @@ def test_evidence_never_drops_over_the_iterations(case, rng):
     steps = np.diff(np.asarray(history.log_evidence))
     assert np.all(steps >= -1e-9 * np.abs(history.log_evidence[:-1])), steps.min()
     # float32, with a tolerance of float32 rounding of the evidence.
-    _, _, history32 = fixed_point(phi, y, prior_mean, *f32(sigma, beta), num_iters=30)
+    _, _, history32 = fixed_point(phi, y, *p32(prior_mean, sigma, beta), num_iters=30)
     ev32 = np.asarray(history32.log_evidence, np.float64)
     assert np.all(np.diff(ev32) >= -1e-5 * (np.abs(ev32[:-1]) + len(y)))
 
@@ -491,7 +543,7 @@ def test_beta_satisfies_its_own_fixed_point(case, rng):
     betas = {}
     for rule, num_iters in (("paper", 400), ("mackay", 100)):
         beta_out, _, history = fixed_point(
-            phi, y, prior_mean, *f32(sigma, beta), num_iters=num_iters, rule=rule
+            phi, y, *p32(prior_mean, sigma, beta), num_iters=num_iters, rule=rule
         )
         num_rows = len(y)
         balance = beta_out * (history.trace[-1] + history.mse[-1] * num_rows) / num_rows
@@ -528,8 +580,7 @@ def _converged(phi, y, prior_mean, sigma, mask=None, **hyperprior):
         beta_out, _, history = fixed_point(
             phi,
             y,
-            prior_mean,
-            *f32(sigma, 1.0),
+            *p32(prior_mean, sigma, 1.0),
             mask=mask,
             num_iters=num_iters,
             rule=rule,
@@ -564,7 +615,7 @@ def test_hyperprior_fixed_point_maximises_evidence_plus_log_prior(layout, nu, s0
     phi, y, prior_mean, mask = _oracle_problem(rng, layout)
     best = _evidence_maximum(phi, y, prior_mean, 0.5, mask=mask, nu=nu, s0=s0)
     num_rows = len(y) if mask is None else mask.sum()
-    hyperprior = dict(beta_prior_nu=np.float32(nu), beta_prior_s0=np.float32(s0))
+    hyperprior = dict(beta_prior=BetaPrior(np.float32(nu), np.float32(s0)))
     for rule, beta_out, history in _converged(
         phi, y, prior_mean, 0.5, mask, **hyperprior
     ):
@@ -579,21 +630,14 @@ def test_hyperprior_bounds_beta_where_the_data_fit_exactly(rng):
     (the collapse of the posterior); with one it stays under (M + nu - 2) / (nu s0^2)."""
     phi, _, prior_mean = make_regression(rng, 200, 16, "tanh")
     y = (phi.astype(np.float64) @ prior_mean).astype(np.float32)
-    args = f32(1.0, 1.0)
-    beta_free, _, _ = fixed_point(phi, y, prior_mean, *args, num_iters=100)
+    args = p32(prior_mean, 1.0, 1.0)
+    beta_free, _, _ = fixed_point(phi, y, *args, num_iters=100)
     assert float(beta_free) == BETA_MAX
     nu, s0 = 100.0, 0.1
     bound = (200 + nu - 2) / (nu * s0**2)
     for rule in RULES:
         beta_out, _, _ = fixed_point(
-            phi,
-            y,
-            prior_mean,
-            *args,
-            num_iters=400,
-            rule=rule,
-            beta_prior_nu=nu,
-            beta_prior_s0=s0,
+            phi, y, *args, num_iters=400, rule=rule, beta_prior=BetaPrior(nu, s0)
         )
         # T = sum sigma^2 lam / (1 + x) is about D / beta once x >> 1: beta nu s0^2
         # is then M + nu - 2 - D, just under the bound.
@@ -607,7 +651,7 @@ def test_hyperprior_evidence_plus_log_prior_never_drops(case, rng):
     phi, y, prior_mean, sigma, beta = _climb_problem(rng, case)
     nu, s0 = 50.0, 0.5
     history = _float64_climb(
-        phi, y, prior_mean, sigma, beta, beta_prior_nu=nu, beta_prior_s0=s0
+        phi, y, prior_mean, sigma, beta, beta_prior=BetaPrior(nu, s0)
     )
     objective = np.asarray(history.log_evidence) + _log_beta_prior(
         np.asarray(history.beta), nu, s0
@@ -620,24 +664,23 @@ def test_no_hyperprior_is_bit_for_bit_the_plain_update(rng):
     """nu = 0, traced or not, changes no bit: the pseudo-rows and sums are exact zeros."""
     phi, y, prior_mean, mask = make_per_action(rng, 2, 200, 16, "tanh")
     for rule in RULES:
-        plain = fixed_point(phi, y, prior_mean, *f32(0.5, 2.0), mask=mask, rule=rule)
+        plain = fixed_point(phi, y, *p32(prior_mean, 0.5, 2.0), mask=mask, rule=rule)
         traced = fixed_point(
             phi,
             y,
-            prior_mean,
-            *f32(0.5, 2.0),
+            *p32(prior_mean, 0.5, 2.0),
             mask=mask,
             rule=rule,
-            beta_prior_nu=np.float32(0.0),
-            beta_prior_s0=np.float32(7.0),
+            beta_prior=BetaPrior(np.float32(0.0), np.float32(7.0)),
         )
         for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(traced), strict=True):
             assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
     # Plain values are checked (traced ones are not read, as for sigma and beta).
-    with pytest.raises(ValueError, match="beta_prior_nu must be >= 0, got -1.0"):
-        beta_fixed_point(phi, y, prior_mean, 0.5, 2.0, beta_prior_nu=-1.0)
-    with pytest.raises(ValueError, match="beta_prior_s0 must be a positive number"):
-        beta_fixed_point(phi, y, prior_mean, 0.5, 2.0, beta_prior_s0=0.0)
+    prior = IsotropicPrior(prior_mean, 0.5)
+    with pytest.raises(ValueError, match="beta_prior.nu must be >= 0, got -1.0"):
+        beta_fixed_point(phi, y, prior, 2.0, beta_prior=BetaPrior(nu=-1.0))
+    with pytest.raises(ValueError, match="beta_prior.s0 must be a positive number"):
+        beta_fixed_point(phi, y, prior, 2.0, beta_prior=BetaPrior(s0=0.0))
 
 
 def test_fixed_point_is_the_evidence_maximum_on_a_bimodal_evidence():
@@ -664,7 +707,7 @@ def test_fixed_point_is_the_evidence_maximum_on_a_bimodal_evidence():
     with jax.enable_x64(True):
         for start, target in starts.items():
             beta_out, _, history = fixed_point(
-                phi, y, prior_mean, sigma, start, num_iters=400
+                phi, y, IsotropicPrior(prior_mean, sigma), start, num_iters=400
             )
             ev = np.asarray(history.log_evidence)
             assert np.all(np.diff(ev) >= -1e-9 * np.abs(ev[:-1])), start
@@ -699,7 +742,7 @@ def test_posterior_residual_never_exceeds_the_prior_means(rng):
                     np.float32(np.pad(y, (0, pad))),
                 )
                 _, post, history = fixed_point(
-                    *args, np.zeros(dim, np.float32), *f32(sigma, beta), mask=mask
+                    *args, *p32(np.zeros(dim, np.float32), sigma, beta), mask=mask
                 )
                 label = (name, target, sigma, beta)
                 prior_mse = float(history.prior_mse)
@@ -713,17 +756,21 @@ def test_posterior_is_at_the_returned_beta(rng):
     phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
     for rule in RULES:
         beta_out, post, history = fixed_point(
-            phi, y, prior_mean, *f32(0.5, 10.0), mask=mask, rule=rule
+            phi, y, *p32(prior_mean, 0.5, 10.0), mask=mask, rule=rule
         )
         assert history.beta[-1] == beta_out
-        at_beta = update(phi, y, prior_mean, np.float32(0.5), beta_out, mask=mask)
+        at_beta = update(
+            phi, y, IsotropicPrior(prior_mean, np.float32(0.5)), beta_out, mask=mask
+        )
         for leaf, leaf_at in zip(
             jax.tree.leaves(post), jax.tree.leaves(at_beta), strict=True
         ):
             np.testing.assert_allclose(leaf, leaf_at, rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(
             history.log_evidence[-1],
-            evidence(phi, y, prior_mean, np.float32(0.5), beta_out, mask=mask),
+            evidence(
+                phi, y, IsotropicPrior(prior_mean, np.float32(0.5)), beta_out, mask=mask
+            ),
             rtol=1e-6,
         )
 
@@ -733,7 +780,12 @@ def test_history_shapes_and_start(num_iters, rng):
     phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
     beta0 = np.float32(3.0)
     beta_out, post, history = fixed_point(
-        phi, y, prior_mean, np.float32(0.5), beta0, mask=mask, num_iters=num_iters
+        phi,
+        y,
+        IsotropicPrior(prior_mean, np.float32(0.5)),
+        beta0,
+        mask=mask,
+        num_iters=num_iters,
     )
     for field in ("beta", "mse", "trace", "log_evidence"):
         assert getattr(history, field).shape == (num_iters + 1,), field
@@ -741,18 +793,28 @@ def test_history_shapes_and_start(num_iters, rng):
     assert history.beta[0] == beta0
     if num_iters == 0:
         assert beta_out == beta0
-        at_beta = update(phi, y, prior_mean, np.float32(0.5), beta0, mask=mask)
+        at_beta = update(
+            phi, y, IsotropicPrior(prior_mean, np.float32(0.5)), beta0, mask=mask
+        )
         np.testing.assert_allclose(post.mean, at_beta.mean, rtol=1e-6)
 
 
 def test_initial_beta_is_clipped_to_the_bounds(rng):
     phi, y, prior_mean = make_regression(rng, 60, 8)
     _, _, history = fixed_point(
-        phi, y, prior_mean, np.float32(0.5), np.float32(1e12), num_iters=3
+        phi,
+        y,
+        IsotropicPrior(prior_mean, np.float32(0.5)),
+        np.float32(1e12),
+        num_iters=3,
     )
     assert history.beta[0] == np.float32(BETA_MAX)
     beta_out, _, history = fixed_point(
-        phi, y, prior_mean, *f32(0.5, 1.0), num_iters=3, beta_min=5.0, beta_max=5.0
+        phi,
+        y,
+        *p32(prior_mean, 0.5, 1.0),
+        num_iters=3,
+        beta_prior=BetaPrior(beta_min=5.0, beta_max=5.0),
     )
     assert beta_out == 5.0 and np.all(history.beta == 5.0)
     assert BETA_MIN < BETA_MAX
@@ -773,7 +835,7 @@ def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
     y = (phi @ rng.normal(size=dim)).astype(np.float32)
     prior_mean = np.zeros(dim, np.float32)
     for beta in (1.0, 100.0):
-        paper, _, history = fixed_point(phi, y, prior_mean, *f32(10.0, beta))
+        paper, _, history = fixed_point(phi, y, *p32(prior_mean, 10.0, beta))
         paper_ref, _, _ = ref.beta_fixed_point(
             phi, y, prior_mean, 10.0, beta, with_evidence=False
         )
@@ -781,7 +843,7 @@ def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
         assert relative(paper, paper_ref) < 1e-5
         assert np.all(np.diff(history.beta) > 0)  # crawling up, not standing still
         mackay, _, history = fixed_point(
-            phi, y, prior_mean, *f32(10.0, beta), rule="mackay"
+            phi, y, *p32(prior_mean, 10.0, beta), rule="mackay"
         )
         # The first step jumps; the level it then wanders at is set by the rounding
         # floor of R, so by the CPU's kernels and the compile mode (seen: 660-21,000
@@ -799,19 +861,20 @@ def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
 
 def _everything(phi, y, prior_mean, mask, sigma, beta, key):
     """Every output of the API for one problem, for the NaN/inf stress grid."""
-    out = {}
+    out, prior = {}, IsotropicPrior(prior_mean, sigma)
     for rule in RULES:
         beta_out, post, history = beta_fixed_point(
-            phi, y, prior_mean, sigma, beta, mask=mask, num_iters=20, rule=rule
+            phi, y, prior, beta, mask=mask, num_iters=20, rule=rule
         )
         out[rule] = dict(
             beta=beta_out,
             posterior=post,
+            covariance=posterior_covariance(post),
             history=history,
-            kl_prior=kl_posterior_prior(post, prior_mean, sigma),
-            kl_rows=kl_predictive(phi, post, prior_mean, sigma, beta_out),
+            kl_prior=kl_posterior_prior(post, prior),
+            kl_rows=kl_predictive(phi, post, prior, beta_out),
             sample=thompson_sample(key, post),
-            evidence=log_evidence(phi, y, prior_mean, sigma, beta_out, mask=mask),
+            evidence=log_evidence(phi, y, prior, beta_out, mask=mask),
         )
     return out
 
@@ -887,7 +950,7 @@ def test_no_nan_or_inf_anywhere(dim, rng):
 
 def test_jit_equals_no_jit(rng):
     phi, y, prior_mean, mask = make_per_action(rng, 2, 60, 8)
-    args = (phi, y, prior_mean, np.float32(0.5), np.float32(2.0))
+    args = (phi, y, IsotropicPrior(prior_mean, np.float32(0.5)), np.float32(2.0))
     eager = beta_fixed_point(*args, mask=mask, num_iters=20)
     jitted = fixed_point(*args, mask=mask, num_iters=20)
     for leaf, leaf_jit in zip(
@@ -901,16 +964,16 @@ def test_vmap_over_seeds_equals_a_loop(rng):
     problems = [make_per_action(np.random.default_rng(s), 2, 60, 8) for s in range(5)]
     stacked = [np.stack(c) for c in zip(*problems, strict=True)]
     sigma, beta = np.float32(0.5), np.float32([0.1, 1.0, 10.0, 100.0, 1e3])
+    # The prior is a pytree: vmapped with the data, a scale per seed.
+    prior = IsotropicPrior(stacked[2], np.full(5, sigma))
 
-    def one(phi, y, prior_mean, mask, beta):
-        return beta_fixed_point(
-            phi, y, prior_mean, sigma, beta, mask=mask, num_iters=20
-        )
+    def one(phi, y, prior, mask, beta):
+        return beta_fixed_point(phi, y, prior, beta, mask=mask, num_iters=20)
 
-    batched = jax.jit(jax.vmap(one))(*stacked, beta)
+    batched = jax.jit(jax.vmap(one))(stacked[0], stacked[1], prior, stacked[3], beta)
     for s, (phi, y, prior_mean, mask) in enumerate(problems):
         single = fixed_point(
-            phi, y, prior_mean, sigma, beta[s], mask=mask, num_iters=20
+            phi, y, IsotropicPrior(prior_mean, sigma), beta[s], mask=mask, num_iters=20
         )
         for leaf, leaf_s in zip(
             jax.tree.leaves(batched), jax.tree.leaves(single), strict=True
@@ -922,7 +985,7 @@ def test_new_hyperparameter_values_do_not_recompile(rng):
     phi, y, prior_mean = make_regression(rng, 60, 8)
     fresh = jax.jit(functools.partial(beta_fixed_point, num_iters=5))
     for sigma, beta in [(0.5, 1.0), (3.0, 1e4), (0.01, 1e-2)]:
-        fresh(phi, y, prior_mean, *f32(sigma, beta))
+        fresh(phi, y, *p32(prior_mean, sigma, beta))
     assert fresh._cache_size() == 1
 
 
@@ -934,6 +997,17 @@ def _valid_args(rng):
     return dict(phi=phi, y=y, prior_mean=prior_mean, sigma=1.0, beta=1.0, mask=mask)
 
 
+def _with_prior(kwargs):
+    """``kwargs`` with ``prior_mean`` and ``sigma`` made into one IsotropicPrior."""
+    kwargs = dict(kwargs)
+    kwargs["prior"] = IsotropicPrior(kwargs.pop("prior_mean"), kwargs.pop("sigma"))
+    return kwargs
+
+
+def _assert_one_line(info):
+    assert "\n" not in str(info.value), str(info.value)
+
+
 BAD_ARGUMENTS = {
     "phi-rank": (dict(phi=np.zeros(20)), "phi must be"),
     "phi-rank-4": (dict(phi=np.zeros((1, 2, 20, 4))), "phi must be"),
@@ -941,17 +1015,17 @@ BAD_ARGUMENTS = {
     "y-single-for-per-action": (dict(y=np.zeros(20)), "y must have shape"),
     "prior-mean-shape": (
         dict(prior_mean=np.zeros((2, 5))),
-        "prior_mean must have shape",
+        "prior.mean must have shape",
     ),
     "prior-mean-unbatched": (
         dict(prior_mean=np.zeros(4)),
-        "prior_mean must have shape",
+        "prior.mean must have shape",
     ),
     "mask-shape": (dict(mask=np.ones(20)), "mask must have shape"),
-    "sigma-zero": (dict(sigma=0.0), "sigma must be a positive number"),
-    "sigma-negative": (dict(sigma=-1.0), "sigma must be a positive number"),
-    "sigma-nan": (dict(sigma=float("nan")), "sigma must be a positive number"),
-    "sigma-vector": (dict(sigma=np.ones(2)), "sigma must be a scalar"),
+    "sigma-zero": (dict(sigma=0.0), "prior.scale must be a positive number"),
+    "sigma-negative": (dict(sigma=-1.0), "prior.scale must be a positive number"),
+    "sigma-nan": (dict(sigma=float("nan")), "prior.scale must be a positive number"),
+    "sigma-vector": (dict(sigma=np.ones(2)), "prior.scale must be a scalar"),
     "beta-zero": (dict(beta=0), "beta must be a positive number"),
     "beta-negative": (dict(beta=-3.0), "beta must be a positive number"),
     "beta-numpy-scalar": (dict(beta=np.float32(-1)), "beta must be a positive number"),
@@ -961,40 +1035,123 @@ BAD_ARGUMENTS = {
 @pytest.mark.parametrize("case", list(BAD_ARGUMENTS))
 def test_bad_arguments_raise_value_errors_naming_them(case, rng):
     changes, message = BAD_ARGUMENTS[case]
-    kwargs = {**_valid_args(rng), **changes}
+    kwargs = _with_prior({**_valid_args(rng), **changes})
     for function in (beta_fixed_point, blr_update, log_evidence):
-        with pytest.raises(ValueError, match=message):
+        with pytest.raises(ValueError, match=message) as info:
             function(**kwargs)
+        _assert_one_line(info)
 
 
 BAD_ITERATION = {
     "num-iters-negative": (dict(num_iters=-1), "num_iters must be a non-negative int"),
     "num-iters-float": (dict(num_iters=2.0), "num_iters must be a non-negative int"),
     "rule-unknown": (dict(rule="em"), "rule must be one of"),
-    "beta-bounds": (dict(beta_min=2.0, beta_max=1.0), "beta_min <= beta_max"),
+    "beta-bounds": (
+        dict(beta_prior=BetaPrior(beta_min=2.0, beta_max=1.0)),
+        "beta_prior needs beta_min <= beta_max",
+    ),
+    "beta-min-zero": (
+        dict(beta_prior=BetaPrior(beta_min=0.0)),
+        "beta_prior.beta_min must be a positive number",
+    ),
+    "beta-max-vector": (
+        dict(beta_prior=BetaPrior(beta_max=np.ones(2))),
+        "beta_prior.beta_max must be a scalar",
+    ),
+    "beta-prior-nu-vector": (
+        dict(beta_prior=BetaPrior(nu=np.ones(2))),
+        "beta_prior.nu must be a scalar",
+    ),
+    "beta-prior-a-tuple": (
+        dict(beta_prior=(10.0, 1.0)),
+        "beta_prior must be a BetaPrior",
+    ),
 }
 
 
 @pytest.mark.parametrize("case", list(BAD_ITERATION))
 def test_bad_iteration_options_raise_value_errors(case, rng):
     changes, message = BAD_ITERATION[case]
-    with pytest.raises(ValueError, match=message):
-        beta_fixed_point(**_valid_args(rng), **changes)
+    with pytest.raises(ValueError, match=message) as info:
+        beta_fixed_point(**_with_prior(_valid_args(rng)), **changes)
+    _assert_one_line(info)
+
+
+# A bad prior, with the message naming it: (prior from the valid mean, message).
+BAD_PRIORS = {
+    "mean-shape": (
+        lambda m: IsotropicPrior(np.zeros((2, 5)), 1.0),
+        r"prior.mean must have shape \(2, 4\).*, got \(2, 5\)",
+    ),
+    "mean-unbatched": (
+        lambda m: IsotropicPrior(m[0], 1.0),
+        r"prior.mean must have shape \(2, 4\).*, got \(4,\)",
+    ),
+    "scale-vector": (
+        lambda m: IsotropicPrior(m, np.ones(2)),
+        r"prior.scale must be a scalar, got shape \(2,\)",
+    ),
+    "scale-per-action": (
+        lambda m: IsotropicPrior(m, np.ones((2, 1))),
+        r"prior.scale must be a scalar, got shape \(2, 1\)",
+    ),
+    "scale-zero": (
+        lambda m: IsotropicPrior(m, 0.0),
+        "prior.scale must be a positive number, got 0.0",
+    ),
+    "a-bare-mean": (  # the former (prior_mean, sigma) call, one argument short
+        lambda m: m,
+        r"prior must be an IsotropicPrior\(mean, scale\), got an array of shape",
+    ),
+    "a-plain-tuple": (
+        lambda m: (m, 1.0),
+        r"prior must be an IsotropicPrior\(mean, scale\), got tuple",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_PRIORS))
+def test_bad_prior_raises_a_one_line_value_error_naming_it(case, rng):
+    """Every function that takes a prior checks it, eagerly and at trace time (jit),
+    with one line that names the prior's field."""
+    make_prior, message = BAD_PRIORS[case]
+    args = _valid_args(rng)
+    phi, y, mask = args["phi"], args["y"], args["mask"]
+    prior = make_prior(args["prior_mean"])
+    post = blr_update(**_with_prior(args))
+    calls = {
+        "blr_update": lambda f, p: f(blr_update)(phi, y, p, 1.0, mask),
+        "log_evidence": lambda f, p: f(log_evidence)(phi, y, p, 1.0, mask),
+        "beta_fixed_point": lambda f, p: f(beta_fixed_point)(phi, y, p, 1.0),
+        "kl_posterior_prior": lambda f, p: f(kl_posterior_prior)(post, p),
+        "kl_predictive": lambda f, p: f(kl_predictive)(phi, post, p, 1.0),
+    }
+    # Traced values are not read (as for beta): under jit only the shapes are checked.
+    transforms = [lambda fn: fn] + ([jax.jit] if case != "scale-zero" else [])
+    for name, call in calls.items():
+        for transform in transforms:
+            with pytest.raises(ValueError, match=message) as info:
+                call(transform, prior)
+            assert not isinstance(info.value, AssertionError), name
+            _assert_one_line(info)
 
 
 def test_kl_functions_check_their_arguments(rng):
     args = _valid_args(rng)
-    post = blr_update(**args)
-    with pytest.raises(ValueError, match="prior_mean must have shape"):
-        kl_posterior_prior(post, np.zeros((2, 5)), 1.0)
-    with pytest.raises(ValueError, match="sigma must be a positive number"):
-        kl_posterior_prior(post, args["prior_mean"], -1.0)
+    post = blr_update(**_with_prior(args))
+    prior = IsotropicPrior(args["prior_mean"], 1.0)
+    with pytest.raises(ValueError, match="prior.mean must have shape"):
+        kl_posterior_prior(post, IsotropicPrior(np.zeros((2, 5)), 1.0))
+    with pytest.raises(ValueError, match="prior.scale must be a positive number"):
+        kl_posterior_prior(post, IsotropicPrior(args["prior_mean"], -1.0))
     with pytest.raises(ValueError, match="beta must be a positive number"):
-        kl_predictive(args["phi"], post, args["prior_mean"], 1.0, 0.0)
-    with pytest.raises(ValueError, match="prior_mean must have shape"):
-        kl_predictive(args["phi"], post, np.zeros((2, 5)), 1.0, 1.0)
+        kl_predictive(args["phi"], post, prior, 0.0)
+    with pytest.raises(ValueError, match="prior.mean must have shape"):
+        kl_predictive(args["phi"], post, IsotropicPrior(np.zeros((2, 5)), 1.0), 1.0)
     with pytest.raises(ValueError, match="posterior.mean must have shape"):
-        kl_predictive(args["phi"][0], post, args["prior_mean"][0], 1.0, 1.0)
+        kl_predictive(
+            args["phi"][0], post, IsotropicPrior(args["prior_mean"][0], 1.0), 1.0
+        )
 
 
 # ------------------------------------------------------------------------- layering
@@ -1003,7 +1160,7 @@ def test_kl_functions_check_their_arguments(rng):
 def test_importing_blr_pulls_in_neither_flax_nor_gymnax():
     code = (
         "import sys, ipblr_jax.blr, ipblr_jax.blr_posterior, ipblr_jax.linalg, "
-        "ipblr_jax.targets, ipblr_jax; "
+        "ipblr_jax.priors, ipblr_jax.targets, ipblr_jax; "
         "bad = [m for m in ('flax', 'gymnax') if m in sys.modules]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
