@@ -45,7 +45,7 @@ class AgentState(NamedTuple):
     Attributes:
         params: the online network's (or torso's) flax params.
         target_params: the target network's, ``theta^-``.
-        posterior: the BLR head, ``[A, D]`` means and ``[A, D, D]`` covariances (the
+        posterior: the BLR head, ``[A, D]`` means and ``[A, D, D]`` eigenvectors (the
             prior ``N(0, sigma^2 I)`` for agents without a BLR head, never used).
         beta: ``[]`` noise precision, warm-started across BLR updates.
         prior_params: bootdqn: the frozen prior networks' params, ``[K, ...]``, their
@@ -120,9 +120,7 @@ class Agent:
         shape = (self.num_actions, dim)
         eye = jnp.broadcast_to(jnp.eye(dim), shape + (dim,))
         stddev = jnp.full(shape, sigma, jnp.float32)
-        return blr.BLRPosterior(
-            mean=jnp.zeros(shape), cov=eye * sigma**2, eigvecs=eye, stddev=stddev
-        )
+        return blr.BLRPosterior(mean=jnp.zeros(shape), eigvecs=eye, stddev=stddev)
 
     def q_values(self, params, posterior, obs, key=None) -> jax.Array:
         """``[..., A]`` Q-values; ``key`` draws NoisyNet's noise (``None``: noise-free)."""

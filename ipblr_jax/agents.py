@@ -96,29 +96,28 @@ class BLRAgent(Agent):
             if static.prior == "informative"
             else jnp.zeros_like(posterior.mean)
         )
+        prior = blr.IsotropicPrior(prior_mean, hp.sigma)
         adaptive = static.beta_rule != "fixed"
+        beta_prior = blr.BetaPrior(
+            hp.beta_prior_nu if adaptive else 0.0,
+            hp.beta_prior_s0,
+            static.beta_min,
+            static.beta_max,
+        )
         new_beta, new_posterior, history = blr.beta_fixed_point(
             phi_a,
             y_a,
-            prior_mean,
-            hp.sigma,
+            prior,
             state.beta if adaptive else hp.beta,
             num_iters=static.num_iters if adaptive else 0,
             rule=static.beta_rule if adaptive else "paper",
             mask=mask,
-            beta_min=static.beta_min,
-            beta_max=static.beta_max,
-            beta_prior_nu=hp.beta_prior_nu if adaptive else 0.0,
-            beta_prior_s0=hp.beta_prior_s0,
+            beta_prior=beta_prior,
         )
-        kl_rows = blr_posterior.kl_predictive(
-            phi_a, new_posterior, prior_mean, hp.sigma, new_beta
-        )
+        kl_rows = blr_posterior.kl_predictive(phi_a, new_posterior, prior, new_beta)
         leaves = (new_beta, *new_posterior)
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
-        bound = blr.BetaPrior.make(
-            hp.beta_prior_nu if adaptive else 0.0, hp.beta_prior_s0, new_beta.dtype
-        ).bound(jnp.sum(mask))
+        bound = beta_prior.bound(jnp.sum(mask))
         metrics = HeadMetrics(
             beta=new_beta,
             beta_bound=bound,
@@ -127,7 +126,7 @@ class BLRAgent(Agent):
             mse_last=history.mse[-1],
             trace=history.trace[-1],
             kl_posterior_prior=jnp.sum(
-                blr_posterior.kl_posterior_prior(new_posterior, prior_mean, hp.sigma)
+                blr_posterior.kl_posterior_prior(new_posterior, prior)
             ),
             kl_predictive=jnp.sum(kl_rows * mask) / jnp.maximum(jnp.sum(mask), 1),
             failed=(~finite).astype(jnp.int32),

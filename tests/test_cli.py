@@ -284,8 +284,8 @@ def test_memory_estimate_counts_the_state():
     parts = estimate["per_point"]
     # buffer: 2000 rows of obs and next obs (4 floats each), action, reward, terminated
     assert parts["buffer"] == 2000 * (4 * 4 * 2 + 4 + 4 + 1)
-    # posterior: mean and stddev [2, 16], cov and eigvecs [2, 16, 16], beta
-    assert parts["posterior"] == 4 * (2 * 16 * 2 + 2 * 16 * 16 * 2 + 1)
+    # posterior: mean and stddev [2, 16], eigvecs [2, 16, 16], beta
+    assert parts["posterior"] == 4 * (2 * 16 * 2 + 2 * 16 * 16 + 1)
     assert parts["total"] == sum(v for k, v in parts.items() if k != "total")
     assert estimate["needed"] >= 3 * parts["total"]
 

@@ -38,7 +38,7 @@ def posterior(mean, stddev) -> blr.BLRPosterior:
     """``N(mean, diag(stddev^2))`` per action (``[A, D]`` each)."""
     mean, stddev = jnp.asarray(mean, jnp.float32), jnp.asarray(stddev, jnp.float32)
     eye = jnp.broadcast_to(jnp.eye(mean.shape[-1]), mean.shape + mean.shape[-1:])
-    return blr.BLRPosterior(mean, eye * stddev[..., None] ** 2, eye, stddev)
+    return blr.BLRPosterior(mean, eye, stddev)
 
 
 def chain_batch(num_states: int, num_actions: int) -> Batch:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import xla_flags
 
-from ipblr_jax import agents
+from ipblr_jax import agents, posterior_covariance
 from ipblr_jax.config import AGENTS, HParams, StaticConfig
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import Setup, build_program
@@ -84,11 +84,12 @@ def test_probe_q_values(agent, env_id):
         state = point_state(run, point).agent
         q = agent.greedy_q(state, observations)
         np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
-        if agent == "ipblr":
+        if static.agent == "ipblr":  # (``agent`` is the agent object by now)
             # the posterior predictive variance at the probe states shrinks from the prior's
             phi = agent.module.apply(state.params, observations)  # [S, D]
             prior_var = hp.sigma**2 * jnp.sum(phi**2, -1)
-            post_var = jnp.einsum("sd,ade,se->as", phi, state.posterior.cov, phi)
+            cov = posterior_covariance(state.posterior)  # [A, D, D]
+            post_var = jnp.einsum("sd,ade,se->as", phi, cov, phi)
             assert jnp.all(post_var < 1e-2 * prior_var)
 
 
