@@ -29,7 +29,8 @@ $x \\in [0, 6]$, then on $x \\in [4, 10]$. The second fit uses one of three prio
 | (c) | $N(m_{prev}, \\sigma^2 I)$ | IP-BLR: previous posterior mean, isotropic |
 | (d) | $N(m_{prev}, S_{prev})$ | full previous posterior: exact sequential Bayes |
 
-The public API of `ipblr_jax` only takes isotropic priors $N(m_p, \\sigma^2 I)$.
+The public API of `ipblr_jax` takes its prior as one object, and today the one kind
+is isotropic: `IsotropicPrior(mean, scale)`, the prior $N(m_p, \\sigma^2 I)$.
 Panel (d) is therefore computed as one fit on the union of both data sets with the
 non-informative prior. That is the same posterior, exactly: the likelihood of the
 two sets factorises,
@@ -47,7 +48,7 @@ import json
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ipblr_jax import beta_fixed_point, blr_update
+from ipblr_jax import IsotropicPrior, beta_fixed_point, blr_update, posterior_covariance
 
 NOISE_STD = 0.1
 BETA = 1 / NOISE_STD**2  # the true noise precision, 100
@@ -76,19 +77,20 @@ BETA_CHECK = """\
 # beta_fixed_point (Algorithm 2) recovers the noise precision from the first data set;
 # the fits below use the true value so that only their priors differ.
 beta_hat, _, _ = beta_fixed_point(
-    features(x_first), y_first, np.zeros(30), SIGMA, 1.0, num_iters=200
+    features(x_first), y_first, IsotropicPrior(np.zeros(30), SIGMA), 1.0, num_iters=200
 )
 print(f"beta from Algorithm 2 on [0, 6]: {float(beta_hat):.1f} (true {BETA:.0f})")"""
 
 FITS = """\
-zero = np.zeros(len(CENTRES))
-first = blr_update(features(x_first), y_first, zero, SIGMA, BETA)  # panel (a)
+flat = IsotropicPrior(np.zeros(len(CENTRES)), SIGMA)  # N(0, sigma^2 I)
+first = blr_update(features(x_first), y_first, flat, BETA)  # panel (a)
+informative = IsotropicPrior(first.mean, SIGMA)  # N(m_prev, sigma^2 I)
 posteriors = {
-    "non-informative": blr_update(features(x_second), y_second, zero, SIGMA, BETA),
-    "IP-BLR": blr_update(features(x_second), y_second, first.mean, SIGMA, BETA),
+    "non-informative": blr_update(features(x_second), y_second, flat, BETA),
+    "IP-BLR": blr_update(features(x_second), y_second, informative, BETA),
     # N(m_prev, S_prev) as the prior == one fit on both sets from N(0, sigma^2 I).
     "full posterior": blr_update(
-        features(np.r_[x_first, x_second]), np.r_[y_first, y_second], zero, SIGMA, BETA
+        features(np.r_[x_first, x_second]), np.r_[y_first, y_second], flat, BETA
     ),
 }"""
 
@@ -111,7 +113,8 @@ def predictive(post, x):
     \"\"\"Predictive mean and std, sqrt(1/beta + phi^T S' phi), at the inputs x.\"\"\"
     phi = features(x)
     mean = phi @ np.asarray(post.mean)
-    var = 1 / BETA + np.einsum("nd,de,ne->n", phi, np.asarray(post.cov), phi)
+    cov = np.asarray(posterior_covariance(post))  # S', formed on demand
+    var = 1 / BETA + np.einsum("nd,de,ne->n", phi, cov, phi)
     return mean, np.sqrt(var)
 
 
