@@ -5,8 +5,9 @@ per-action layout, ``phi [A, M, D]`` with masks from random actions, vmapped ove
 seeds, next to the floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same
 ``[M, D]`` features and their ``eigh``, also vmapped over the seeds. Both are jitted;
 compilation is excluded (warm-up calls, ``block_until_ready``, median of the repeats).
-The target is a ratio of at most 1.3: the iterations should cost O(M D) each, and the
-posterior covariance ``V diag(s^2) V^T`` one more ``D^3`` product per action. The
+The target is a ratio of at most 1.3: the iterations should cost O(M D) each. The refit
+does not form the posterior covariance ``V diag(s^2) V^T``; the "with cov" row adds
+``posterior_covariance``, one more ``D^3`` product per action, for comparison. The
 last line printed is JSON with every number.
 """
 
@@ -23,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import args
-from ipblr_jax import beta_fixed_point
+from ipblr_jax import IsotropicPrior, beta_fixed_point, posterior_covariance
 
 TARGET_RATIO = 1.3
 
@@ -82,13 +83,14 @@ def make_inputs(config: dict[str, int]):
 
 def blr_call(num_iters: int, outputs: str = "all"):
     def one(phi, y, prior_mean, mask):
+        prior = IsotropicPrior(prior_mean, 1.0)
         beta, posterior, history = beta_fixed_point(
-            phi, y, prior_mean, 1.0, 1.0, mask=mask, num_iters=num_iters, rule="paper"
+            phi, y, prior, 1.0, mask=mask, num_iters=num_iters, rule="paper"
         )
         if outputs == "beta":  # everything else is dead code to XLA
             return beta
-        if outputs == "no_cov":
-            return beta, posterior.mean, posterior.eigvecs, posterior.stddev, history
+        if outputs == "with_cov":
+            return beta, posterior, posterior_covariance(posterior), history
         return beta, posterior, history
 
     return jax.jit(jax.vmap(one))
@@ -122,7 +124,7 @@ def time_calls(calls: dict, repeats: int, warmup: int) -> dict[str, list[float]]
 
 LABELS = {
     "blr": "beta_fixed_point",
-    "blr_no_cov": "  same, cov not returned",
+    "blr_with_cov": "  same, with the covariance",
     "blr_beta_only": "  same, only beta returned",
     "blr_0_iters": "  same, num_iters=0",
     "gram_eigh": "bare Gram + eigh",
@@ -142,7 +144,7 @@ def main(argv: list[str]) -> int:
     iters = config["iters"]
     calls = {
         "blr": (blr_call(iters), data),
-        "blr_no_cov": (blr_call(iters, "no_cov"), data),
+        "blr_with_cov": (blr_call(iters, "with_cov"), data),
         "blr_beta_only": (blr_call(iters, "beta"), data),
         "blr_0_iters": (blr_call(0), data),
         "gram_eigh": (gram_eigh_call(), data[:1]),
