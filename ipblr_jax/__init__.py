@@ -1,17 +1,17 @@
 """ipblr-jax: randomized value functions with an informative prior (IP-BLR DQN) in JAX.
 
 The top level holds the pure, flax-free core that other JAX agents import:
-Bayesian linear regression with an informative prior (``ipblr_jax.blr``) and TD targets
-(``ipblr_jax.targets``). The training program (``make_train``, ``make_config``,
-``default_hparams``, ``HParams``, ``StaticConfig``, ``episode_returns``) is imported
-from here on first use, with flax and gymnax: importing the BLR functions alone
-pulls in neither. The agents live in ``ipblr_jax.agents``, the networks in
-``ipblr_jax.networks``, the envs in ``ipblr_jax.envs``.
+Bayesian linear regression with an informative prior (``ipblr_jax.blr``, its priors in
+``ipblr_jax.priors``, what a posterior is used for in ``ipblr_jax.blr_posterior``) and
+TD targets (``ipblr_jax.targets``). The training program (``make_train``,
+``make_config``, ``default_hparams``, ``HParams``, ``StaticConfig``,
+``episode_returns``) is imported from here on first use, with flax and gymnax:
+importing the BLR functions alone pulls in neither. The agents live in
+``ipblr_jax.agents``, the networks in ``ipblr_jax.networks``, the envs in
+``ipblr_jax.envs``.
 """
 
 from ipblr_jax.blr import (
-    BETA_MAX,
-    BETA_MIN,
     RULES,
     BLRPosterior,
     FixedPointHistory,
@@ -19,7 +19,13 @@ from ipblr_jax.blr import (
     blr_update,
     log_evidence,
 )
-from ipblr_jax.blr_posterior import kl_posterior_prior, kl_predictive, thompson_sample
+from ipblr_jax.blr_posterior import (
+    kl_posterior_prior,
+    kl_predictive,
+    posterior_covariance,
+    thompson_sample,
+)
+from ipblr_jax.priors import BETA_MAX, BETA_MIN, BetaPrior, IsotropicPrior
 from ipblr_jax.targets import td_targets
 
 __all__ = [
@@ -27,6 +33,7 @@ __all__ = [
     "BETA_MIN",
     "RULES",
     "BLRPosterior",
+    "BetaPrior",
     "FixedPointHistory",
     "HParams",
     "StaticConfig",
@@ -35,11 +42,13 @@ __all__ = [
     "episode_returns",
     "make_config",
     "make_train",
+    "IsotropicPrior",
     "beta_fixed_point",
     "blr_update",
     "kl_posterior_prior",
     "kl_predictive",
     "log_evidence",
+    "posterior_covariance",
     "td_targets",
     "thompson_sample",
 ]

@@ -101,13 +101,11 @@ def test_probe_q_values(agent, env_id):
         state = point_state(run, point).agent
         q = agent.greedy_q(state, observations)
         np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
-        if agent == "ipblr":
+        if static.agent == "ipblr":  # (``agent`` is the agent object by now)
             # the posterior predictive variance at the probe states shrinks from the prior's
             phi = agent.module.apply(state.params, observations)  # [S, D]
             prior_var = hp.options.sigma**2 * jnp.sum(phi**2, -1)
-            from ipblr_jax import posterior_covariance
-
-            cov = posterior_covariance(state.posterior)
+            cov = posterior_covariance(state.posterior)  # [A, D, D]
             post_var = jnp.einsum("sd,ade,se->as", phi, cov, phi)
             assert jnp.all(post_var < 1e-2 * prior_var)
 

@@ -142,8 +142,9 @@ class BLRState(NamedTuple):
     Attributes:
         params: the torso's flax params.
         target_params: the target torso's, ``theta^-``.
-        posterior: the head, per action (``[A, D]`` means, eigenvectors and standard
-            deviations).
+        posterior: the head, per action: ``[A, D]`` means, ``[A, D, D]`` eigenvectors
+            and ``[A, D]`` standard deviations (``posterior_covariance`` forms the
+            covariance from them, on demand).
         beta: ``[]`` noise precision, warm-started across refits.
         target_draw: ``targets=draw``: ``[A, D]``, the head drawn at the last refit,
             which the torso's TD targets bootstrap from until the next; None (no
@@ -182,9 +183,7 @@ class BLRAgent(Agent):
         shape = (self.num_actions, dim)
         eye = jnp.broadcast_to(jnp.eye(dim), shape + (dim,))
         stddev = jnp.full(shape, sigma, jnp.float32)
-        return blr.BLRPosterior(
-            mean=jnp.zeros(shape), cov=eye * sigma**2, eigvecs=eye, stddev=stddev
-        )
+        return blr.BLRPosterior(mean=jnp.zeros(shape), eigvecs=eye, stddev=stddev)
 
     def q_values(self, state, params, obs, key=None) -> jax.Array:
         """The head at its posterior mean on the features of ``params``."""
@@ -246,29 +245,28 @@ class BLRAgent(Agent):
             prior_mean = posterior.mean
         else:
             prior_mean = jnp.zeros_like(posterior.mean)
+        prior = blr.IsotropicPrior(prior_mean, own.sigma)
         adaptive = options.adaptive
-        nu = own.beta_prior_nu if adaptive else 0.0
+        beta_prior = blr.BetaPrior(
+            own.beta_prior_nu if adaptive else 0.0,
+            own.beta_prior_s0,
+            options.beta_min,
+            options.beta_max,
+        )
         new_beta, new_posterior, history = blr.beta_fixed_point(
             phi_a,
             y_a,
-            prior_mean,
-            own.sigma,
+            prior,
             state.beta if adaptive else own.beta,
             num_iters=options.num_iters if adaptive else 0,
             rule=options.beta_rule if adaptive else "paper",
             mask=mask,
-            beta_min=options.beta_min,
-            beta_max=options.beta_max,
-            beta_prior_nu=nu,
-            beta_prior_s0=own.beta_prior_s0,
+            beta_prior=beta_prior,
         )
-        kl_rows = blr_posterior.kl_predictive(
-            phi_a, new_posterior, prior_mean, own.sigma, new_beta
-        )
+        kl_rows = blr_posterior.kl_predictive(phi_a, new_posterior, prior, new_beta)
         leaves = (new_beta, *new_posterior)
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves]))
-        beta_prior = blr.BetaPrior.make(nu, own.beta_prior_s0, new_beta.dtype)
-        kl_head = blr_posterior.kl_posterior_prior(new_posterior, prior_mean, own.sigma)
+        kl_head = blr_posterior.kl_posterior_prior(new_posterior, prior)
         rows = jnp.maximum(jnp.sum(mask), 1)
         metrics = HeadMetrics(
             beta=new_beta,
