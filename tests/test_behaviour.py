@@ -62,7 +62,7 @@ def stub_agent(static: StaticConfig, module: nn.Module, num_actions: int = 2):
     return dataclasses.replace(build_agent(static, num_actions), module=module)
 
 
-def agent_state(agent, params, target_params, *, mean=None, beta=1.0, prior=None):
+def agent_state(agent, params, target_params, *, mean=None, prior=None):
     """An agent state with the given online and target params; ``mean [A, D]``: the
     BLR head's posterior mean (its prior ``N(0, I)`` otherwise); ``prior``: bootdqn's
     frozen prior params."""
@@ -73,7 +73,7 @@ def agent_state(agent, params, target_params, *, mean=None, beta=1.0, prior=None
         params=params,
         target_params=target_params,
         posterior=posterior,
-        beta=jnp.asarray(beta, jnp.float32),
+        beta=jnp.float32(1.0),
         prior_params=prior,
     )
 
@@ -116,6 +116,9 @@ def kernel(array) -> dict:
     return {"params": {"kernel": jnp.asarray(array, jnp.float32)}}
 
 
+KEY = jax.random.key(0)  # the TD loss's key (read by noisynet only)
+
+
 def td_loss_and_grads(agent, state, hp, batch):
     """The loss, its gradient in the online params and in the target params."""
 
@@ -129,9 +132,6 @@ def td_loss_and_grads(agent, state, hp, batch):
 
     value, (online, target) = value_and_grads(state, hp, batch)
     return float(value), online, target
-
-
-KEY = jax.random.key(0)
 
 
 # ----------------------------------------------------------------------------- TD loss
@@ -317,12 +317,31 @@ def test_td_loss_matches_float64_reference(case, rng):
         def q_of(params, obs):
             return agent.module.apply(params, obs)[None]
 
-    q_of = jax.jit(q_of)
-    q = q_of(state.params, batch.obs)
+    @jax.jit
+    def library(state, batch):  # the library's loss and gradients, and the Q-values
+        def loss(params, target_params):
+            state_at = state._replace(target_params=target_params)
+            return agent.td_loss(params, state_at, hp, batch, KEY)
+
+        def tied(params):  # theta^- = theta, one argument
+            return loss(params, params)
+
+        value, grads = jax.value_and_grad(loss, (0, 1))(
+            state.params, state.target_params
+        )
+        values = (
+            q_of(state.params, batch.obs),
+            q_of(state.target_params, batch.next_obs),
+            q_of(state.params, batch.next_obs),
+        )
+        return value, grads, jax.grad(tied)(state.params), values
 
     @jax.jit
-    def pullback(cotangent):  # [K, N, A] -> the params' gradient
-        return jax.vjp(lambda p: q_of(p, batch.obs), state.params)[1](cotangent)[0]
+    def pullback(cotangents):  # [2, K, N, A] -> the params' gradients at each
+        _, vjp = jax.vjp(lambda p: q_of(p, batch.obs), state.params)
+        return [vjp(c)[0] for c in cotangents]
+
+    value, (online, target), tied, (q, next_q, next_q_online) = library(state, batch)
 
     def reference_loss(next_q):
         losses, grads = zip(
@@ -332,22 +351,17 @@ def test_td_loss_matches_float64_reference(case, rng):
             ),
             strict=True,
         )
-        return sum(losses), pullback(jnp.asarray(np.stack(grads), jnp.float32))
+        return sum(losses), np.stack(grads)
 
-    expected, expected_grad = reference_loss(q_of(state.target_params, batch.next_obs))
-    value, online, target = td_loss_and_grads(agent, state, hp, batch)
-    assert value == pytest.approx(expected, rel=1e-5)
+    expected, grad_q = reference_loss(next_q)
+    grad_q_tied = reference_loss(next_q_online)[1]
+    expected_grad, expected_tied = pullback(jnp.asarray([grad_q, grad_q_tied]))
+    assert float(value) == pytest.approx(expected, rel=1e-5)
     assert_trees_close(online, expected_grad)
     for leaf in jax.tree.leaves(target):
         np.testing.assert_array_equal(leaf, np.zeros_like(leaf))
-
     # theta^- = theta, one argument: the gradient is still the online part only.
-    tied = jax.jit(
-        jax.grad(
-            lambda p: agent.td_loss(p, state._replace(target_params=p), hp, batch, KEY)
-        )
-    )(state.params)
-    assert_trees_close(tied, reference_loss(q_of(state.params, batch.next_obs))[1])
+    assert_trees_close(tied, expected_tied)
 
 
 def member_rows(batch: agents.Batch, members: int):
@@ -376,25 +390,27 @@ def refit_problem(rng, num_actions=3, rows=40, obs_dim=4):
     return batch, valid, m_prev
 
 
-def refit_reference(agent, state, hp, batch, valid, prior_mean, beta):
-    """float64 (tests/reference.py): the per-action posterior of the regression on
-    ``y = r + gamma (1 - term) max_a m_a^T phi^-(s')`` (``m`` the current head) with
-    the prior ``N(prior_mean, sigma^2 I)`` and noise precision ``beta``."""
-    phi = np.asarray(agent.module.apply(state.params, batch.obs), np.float64)
-    phi_next = np.asarray(
-        agent.module.apply(state.target_params, batch.next_obs), np.float64
+def refit_regression(agent, state, hp, batch, valid):
+    """float64 NumPy: a refit's per-action regression ``(phi [A, M, D], y [A, M],
+    mask [A, M])``: the features ``phi(s)`` of the online torso, the targets
+    ``y = r + gamma (1 - term) max_a m_a^T phi^-(s')`` with the current head ``m`` and
+    the target torso, and each action's valid rows that took it."""
+    features = jax.jit(
+        lambda s, b: (
+            agent.module.apply(s.params, b.obs),
+            agent.module.apply(s.target_params, b.next_obs),
+        )
     )
+    phi, phi_next = (np.asarray(x, np.float64) for x in features(state, batch))
     m = np.asarray(state.posterior.mean, np.float64)
     continues = 1.0 - np.asarray(batch.terminated, np.float64)
-    y = np.asarray(batch.reward, np.float64) + float(hp.gamma) * continues * np.max(
-        phi_next @ m.T, -1
-    )
+    bootstrap = np.max(phi_next @ m.T, -1)
+    y = np.asarray(batch.reward, np.float64) + float(hp.gamma) * continues * bootstrap
     num_actions = m.shape[0]
     action = np.asarray(batch.action)
     mask = (action[None] == np.arange(num_actions)[:, None]) & valid[None]
     phi_a = np.broadcast_to(phi, (num_actions,) + phi.shape)
-    y_a = np.broadcast_to(y, mask.shape)
-    return reference.blr_update(phi_a, y_a, prior_mean, float(hp.sigma), beta, mask)
+    return phi_a, np.broadcast_to(y, mask.shape), mask
 
 
 @pytest.fixture(scope="module")
@@ -412,9 +428,9 @@ def test_refit_prior_mean_is_the_last_posterior_mean_or_zero(prior, refits, rng)
     """One head refit with a known previous mean m_prev against the float64 posterior
     of tests/reference.py, (beta Phi^T Phi + I / sigma^2)^-1 (beta Phi^T y + m_p /
     sigma^2) per action on its valid rows, with m_p = m_prev (informative) or 0
-    (zero), and the targets from m_prev in both: the mean to rtol 1e-4 (atol 1e-4),
-    the covariance to atol 1e-5. The two priors' reference means differ by far more
-    than that, so the wrong prior mean fails."""
+    (zero), and the targets from m_prev in both: the mean to rtol 1e-5 (atol 2e-5),
+    the covariance to atol 2e-6 (seen: errors near 1e-6 and 1e-7). The two priors'
+    reference means differ by far more than that, so the wrong prior mean fails."""
     agent, head_update = refits[prior]
     hp = hparams(gamma=0.9, sigma=0.5, beta=7.0)
     batch, valid, m_prev = refit_problem(rng)
@@ -425,13 +441,14 @@ def test_refit_prior_mean_is_the_last_posterior_mean_or_zero(prior, refits, rng)
     )
     new, metrics = head_update(state, hp, batch, jnp.asarray(valid))
     assert int(metrics.failed) == 0
+    phi, y, mask = refit_regression(agent, state, hp, batch, valid)
     means = {
-        name: refit_reference(agent, state, hp, batch, valid, mean, 7.0)
+        name: reference.blr_update(phi, y, mean, float(hp.sigma), 7.0, mask)
         for name, mean in (("informative", m_prev), ("zero", np.zeros_like(m_prev)))
     }
     expected = means[prior]
-    np.testing.assert_allclose(new.posterior.mean, expected.mean, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(new.posterior.cov, expected.cov, atol=1e-5)
+    np.testing.assert_allclose(new.posterior.mean, expected.mean, rtol=1e-5, atol=2e-5)
+    np.testing.assert_allclose(new.posterior.cov, expected.cov, atol=2e-6)
     other = means["zero" if prior == "informative" else "informative"]
     assert np.abs(other.mean - expected.mean).max() > 0.1
 
@@ -445,7 +462,7 @@ def test_refits_keep_fixed_beta_and_paper_moves_it(rule, rng):
     fixed: every refit's HeadMetrics.beta and the state's beta are exactly 7.0 (bit
     for bit); paper: the refit warm-starts from the state's beta and iterates
     Algorithm 2, so the beta leaves both 3.0 and 7.0 and matches the float64
-    reference's fixed point (tests/reference.py, num_iters=5, rtol 1e-3)."""
+    reference's fixed point (tests/reference.py, num_iters=5, rtol 1e-5)."""
     static = static_config("bdqn", beta_rule=rule, num_iters=5)
     agent = build_agent(static, 3)
     head_update = jax.jit(agent.head_update)
@@ -461,20 +478,11 @@ def test_refits_keep_fixed_beta_and_paper_moves_it(rule, rng):
             continue
         assert float(metrics.beta) == float(state.beta)
         assert float(state.beta) not in (3.0, 7.0)
-        phi = np.asarray(agent.module.apply(before.params, batch.obs), np.float64)
-        m = np.asarray(before.posterior.mean, np.float64)
-        phi_next = np.asarray(
-            agent.module.apply(before.target_params, batch.next_obs), np.float64
-        )
-        y = np.asarray(batch.reward, np.float64) + 0.9 * (
-            1.0 - np.asarray(batch.terminated, np.float64)
-        ) * np.max(phi_next @ m.T, -1)
-        action = np.asarray(batch.action)
-        mask = (action[None] == np.arange(3)[:, None]) & valid[None]
+        phi, y, mask = refit_regression(agent, before, hp, batch, valid)
         beta_ref, _, _ = reference.beta_fixed_point(
-            np.broadcast_to(phi, (3,) + phi.shape),
-            np.broadcast_to(y, mask.shape),
-            np.zeros_like(m),  # bdqn: prior=zero
+            phi,
+            y,
+            np.zeros(phi.shape[::2]),  # bdqn: prior=zero
             0.5,
             float(before.beta),
             num_iters=5,
@@ -482,7 +490,7 @@ def test_refits_keep_fixed_beta_and_paper_moves_it(rule, rng):
             mask=mask,
             with_evidence=False,
         )
-        assert float(state.beta) == pytest.approx(beta_ref, rel=1e-3)
+        assert float(state.beta) == pytest.approx(beta_ref, rel=1e-5)
 
 
 # ----------------------------------------------------------------------------- probes
