@@ -24,7 +24,9 @@ import reference
 from flax import linen as nn
 
 from ipblr_jax import agents
-from ipblr_jax.config import HParams, StaticConfig
+from ipblr_jax.agents.blr_head import BLRState
+from ipblr_jax.agents.bootdqn import EnsembleState
+from ipblr_jax.config import HParams, StaticConfig, default_hparams, make_config
 from ipblr_jax.harness.runner import Run, RunSpec
 
 # ----------------------------------------------------------------------------- helpers
@@ -34,22 +36,23 @@ TINY = dict(
     feature_dim=4,
     buffer_size=64,
     batch_size=8,
-    blr_size=32,
     warmup=32,
-    blr_every=32,
     eval_episodes=1,
     max_steps_in_episode=10,
 )
+BLR_TINY = dict(blr_size=32, blr_every=32)  # the BLR head's own options
+BLR_AGENTS = ("ipblr", "bdqn")
 
 
-def static_config(agent: str, **changes) -> StaticConfig:
+def static_config(agent: str, env_id: str = "CartPole-v1", **changes) -> StaticConfig:
     """A tiny compiled-in config for ``agent`` (CartPole unless ``env_id`` is given)."""
-    return StaticConfig(agent=agent, **{**TINY, **changes})
+    own = BLR_TINY if agent in BLR_AGENTS else {}
+    return make_config(env_id, agent, **{**TINY, **own, **changes})
 
 
-def hparams(**changes) -> HParams:
+def hparams(agent: str = "ipblr", **changes) -> HParams:
     """Traced hyperparameters, as the agents see them inside the program."""
-    return HParams(**changes).as_arrays()
+    return default_hparams(agent, **changes).as_arrays()
 
 
 def build_agent(static: StaticConfig, num_actions: int = 2) -> agents.Agent:
@@ -66,16 +69,14 @@ def agent_state(agent, params, target_params, *, mean=None, prior=None):
     """An agent state with the given online and target params; ``mean [A, D]``: the
     BLR head's posterior mean (its prior ``N(0, I)`` otherwise); ``prior``: bootdqn's
     frozen prior params."""
+    if agent.static.agent == "bootdqn":
+        return EnsembleState(params, target_params, prior)
+    if agent.static.agent not in BLR_AGENTS:
+        return agents.QState(params, target_params)
     posterior = agent.initial_posterior(1.0)
     if mean is not None:
         posterior = posterior._replace(mean=jnp.asarray(mean, jnp.float32))
-    return agents.AgentState(
-        params=params,
-        target_params=target_params,
-        posterior=posterior,
-        beta=jnp.float32(1.0),
-        prior_params=prior,
-    )
+    return BLRState(params, target_params, posterior, beta=jnp.float32(1.0))
 
 
 def fresh_state(agent, hp: HParams, obs_dim: int, seed: int = 0):
@@ -231,7 +232,8 @@ def test_td_loss_hand_table(case):
     1e-6, float32). The target network's params get exactly zero gradient: the
     target is a constant (stop_gradient), whatever theta^- is."""
     agent, state, batch, loss, grad = hand_case(case)
-    value, online, target = td_loss_and_grads(agent, state, hparams(gamma=GAMMA), batch)
+    hp = hparams(agent.static.agent, gamma=GAMMA)
+    value, online, target = td_loss_and_grads(agent, state, hp, batch)
     assert value == pytest.approx(loss, rel=1e-6)
     np.testing.assert_allclose(
         online["params"]["kernel"], np.asarray(grad), rtol=1e-6, atol=1e-6
@@ -291,12 +293,13 @@ def test_td_loss_matches_float64_reference(case, rng):
     either)."""
     gamma, num_actions, obs_dim = 0.9, 3, 4
     agent_name = case.split("-")[0]
-    static = static_config(agent_name, ensemble_size=3)
+    own = dict(ensemble_size=3) if agent_name == "bootdqn" else {}
+    static = static_config(agent_name, **own)
     agent = build_agent(static, num_actions)
-    hp = hparams(gamma=gamma)
+    hp = hparams(agent_name, gamma=gamma)
     state = fresh_state(agent, hp, obs_dim)
     state = state._replace(target_params=perturbed(state.params, rng))
-    members = static.ensemble_size if case == "bootdqn-masked" else 0
+    members = static.options.ensemble_size if case == "bootdqn-masked" else 0
     batch = random_batch(rng, 24, obs_dim, num_actions, members)
 
     if agent_name == "ipblr":
@@ -443,7 +446,7 @@ def test_refit_prior_mean_is_the_last_posterior_mean_or_zero(prior, refits, rng)
     assert int(metrics.failed) == 0
     phi, y, mask = refit_regression(agent, state, hp, batch, valid)
     means = {
-        name: reference.blr_update(phi, y, mean, float(hp.sigma), 7.0, mask)
+        name: reference.blr_update(phi, y, mean, float(hp.options.sigma), 7.0, mask)
         for name, mean in (("informative", m_prev), ("zero", np.zeros_like(m_prev)))
     }
     expected = means[prior]
@@ -466,7 +469,7 @@ def test_refits_keep_fixed_beta_and_paper_moves_it(rule, rng):
     static = static_config("bdqn", beta_rule=rule, num_iters=5)
     agent = build_agent(static, 3)
     head_update = jax.jit(agent.head_update)
-    hp = hparams(gamma=0.9, sigma=0.5, beta=7.0)
+    hp = hparams("bdqn", gamma=0.9, sigma=0.5, beta=7.0)
     state = fresh_state(agent, hp, 4)._replace(beta=jnp.float32(3.0))
     for _ in range(3):
         batch, valid, _ = refit_problem(rng)
@@ -500,13 +503,12 @@ PROBE = dict(
     feature_dim=16,
     buffer_size=2000,
     batch_size=32,
-    blr_size=200,
     warmup=200,
-    blr_every=200,
     eval_episodes=1,
     max_steps_in_episode=10,
 )
-PROBE_STEPS = 2200  # 10 blocks, every step trained: no episode budget
+PROBE_BLR = dict(blr_size=200, blr_every=200)  # bdqn: 10 blocks of 200 steps
+PROBE_STEPS = 2200  # every step trained: no episode budget (noisynet: 1 block)
 PROBE_GAMMA = 0.9
 PROBE_BETA = 7.0  # bdqn's fixed beta (beta_rule=fixed is bdqn's own)
 
@@ -518,8 +520,10 @@ def probe_runs():
 
     def get(agent: str, env_id: str) -> Run:
         if (agent, env_id) not in cache:
-            static = static_config(agent, env_id=env_id, **PROBE)
-            hp = HParams(lr=3e-3, gamma=PROBE_GAMMA, beta=PROBE_BETA)
+            own = PROBE_BLR if agent in BLR_AGENTS else {}
+            static = static_config(agent, env_id=env_id, **PROBE, **own)
+            beta = dict(beta=PROBE_BETA) if agent in BLR_AGENTS else {}
+            hp = default_hparams(agent, lr=3e-3, gamma=PROBE_GAMMA, **beta)
             cache[agent, env_id] = train(static, hp, PROBE_STEPS)
         return cache[agent, env_id]
 
@@ -552,9 +556,9 @@ def test_training_with_fixed_beta_keeps_it(probe_runs):
     refit records HeadMetrics.beta == hp.beta == 7.0 exactly, for all ten blocks
     and both seeds, and each trained state's beta is 7.0."""
     run = probe_runs("bdqn", "Probe-TwoStep")
-    assert run.spec.static.beta_rule == "fixed"
+    assert run.spec.static.options.beta_rule == "fixed"
     beta = run.metrics()["beta"]
-    blocks = (PROBE_STEPS - PROBE["warmup"]) // PROBE["blr_every"]
+    blocks = (PROBE_STEPS - PROBE["warmup"]) // PROBE_BLR["blr_every"]
     assert beta.shape == (1, 2, blocks)
     np.testing.assert_array_equal(beta, np.full_like(beta, PROBE_BETA))
     for point in range(run.spec.num_points):

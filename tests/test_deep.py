@@ -15,7 +15,7 @@ from flax import linen as nn
 from ipblr_jax import blr
 from ipblr_jax.agents import Batch
 from ipblr_jax.agents.blr_head import BLRAgent, BLRState
-from ipblr_jax.config import HParams, StaticConfig, default_hparams, make_config
+from ipblr_jax.config import HParams, default_hparams, make_config
 
 GAMMA, SIGMA, BETA, ROWS = 0.9, 10.0, 1e4, 50  # beta n sigma^2 = 5e7: a tight fit
 
@@ -220,50 +220,10 @@ def test_beta_prior_bad_input():
 
 # ------------------------------------------------------------- in the training loop
 
+from test_train import PROBE, PROBE_OWN, point_state, run_tiny, tiny  # noqa: E402
+
 from ipblr_jax import agents  # noqa: E402
 from ipblr_jax.harness.runner import Run, RunSpec  # noqa: E402
-
-# tests/test_train.py's sizes (its TINY and PROBE), the BLR head's options included.
-TINY = dict(
-    hidden=16,
-    feature_dim=8,
-    buffer_size=512,
-    batch_size=16,
-    blr_size=64,
-    warmup=64,
-    blr_every=64,
-    eval_episodes=2,
-    max_steps_in_episode=50,
-)
-PROBE = dict(
-    hidden=16,
-    feature_dim=16,
-    buffer_size=2000,
-    batch_size=32,
-    blr_size=200,
-    warmup=200,
-    blr_every=200,
-    eval_episodes=2,
-    max_steps_in_episode=10,
-)
-
-
-def tiny(env="CartPole-v1", agent="ipblr", **changes) -> StaticConfig:
-    return make_config(env, agent, **{**TINY, **changes})
-
-
-def run_tiny(static, hparams=None, seeds=2, steps=320, **kwargs) -> Run:
-    hparams = hparams or (default_hparams(static.agent),)
-    spec = RunSpec(
-        static, tuple(hparams), seeds=seeds, steps=steps, eval_every=10**9, **kwargs
-    )
-    run = Run(spec)
-    run.run()
-    return run
-
-
-def point_state(run: Run, point: int):
-    return jax.tree.map(lambda x: x[point], run.state)
 
 
 def test_both_options_resume_bit_exact_and_change_the_run():
@@ -307,7 +267,8 @@ def test_probe_two_step_learns_its_q_with_draw_targets():
     48 seeds end within 0.05 of Q everywhere (the binomial tail below half is 1e-3
     at a rate of 0.7, 5e-6 at the 0.78 measured on 64), and the median over seeds
     is within 0.02."""
-    static = make_config("Probe-TwoStep", "ipblr", targets="draw", **PROBE)
+    own = PROBE_OWN["ipblr"]
+    static = make_config("Probe-TwoStep", "ipblr", targets="draw", **PROBE, **own)
     hp = blr_hparams(lr=3e-3, gamma=GAMMA)
     seeds = 48
     run = run_tiny(static, (hp,), seeds=seeds, steps=2000)  # 1,000 episodes
