@@ -508,15 +508,21 @@ def test_episode_draw_resumes_bit_exact(agent):
     """A draw=episode run snapshotted after one chunk and restored into a fresh run
     ends bitwise equal to the uninterrupted one: the held key is saved."""
     static = tiny(agent=agent, draw="episode", feature_dim=4)
+    blocks = 4 if agent == "ipblr" else 2  # noisynet's blocks are 2000 steps
     spec = RunSpec(
-        static, DEFAULT_HPARAMS, seeds=2, steps=320, eval_every=10**9, chunk_blocks=1
+        static,
+        (hparams(agent),),
+        seeds=2,
+        steps=tiny_steps(static, blocks),
+        eval_every=10**9,
+        chunk_blocks=1,
     )
     whole = Run(spec)
     whole.run()
     part = Run(spec)
     part.start()
     part.run_chunk()
-    assert not part.finished  # 3 of the 4 blocks run after the restore
+    assert not part.finished  # the other blocks run after the restore
     resumed = Run(spec)
     resumed.restore(part.snapshot())
     resumed.run()
