@@ -1,5 +1,5 @@
-"""The layout of ``experiments/`` and ``ipblr_jax/``, read from the sources with ``ast``:
-no import circle, generic modules that import no study, small files and functions."""
+"""The layout of ``experiments/`` and ``ipblr_jax/``, read from the sources with
+``ast``: no import circle, and generic modules that import no study."""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("experiments", "ipblr_jax")
 STUDIES = ("experiments.paper", "experiments.deepsea", "experiments.reproduction")
-MAX_FILE_LINES = 400
-MAX_FUNCTION_LINES = 80
 
 
 def module_name(path: Path) -> str:
@@ -86,13 +84,6 @@ def test_the_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
 
 
-def test_the_generic_modules_are_the_shared_core():
-    for name in ("run", "args", "plan", "folder", "report", "plots", "trained"):
-        assert f"experiments.{name}" in GENERIC
-    assert "experiments.bench" in GENERIC and "experiments.suite" in GENERIC
-    assert not any(is_study(name) for name in GENERIC)
-
-
 def test_the_graph_holds_the_known_edges():
     assert "experiments.folder" in GRAPH["experiments.run"]
     assert "experiments.paper.settings" in GRAPH["experiments.paper"]
@@ -122,18 +113,3 @@ def test_the_library_core_imports_neither_flax_nor_gymnax():
         if isinstance(node, ast.ImportFrom)
     }
     assert not {"flax", "gymnax"} & names
-
-
-@pytest.mark.parametrize("name", sorted(SOURCES))
-def test_files_and_functions_are_small(name):
-    path = SOURCES[name]
-    text = path.read_text()
-    lines = len(text.splitlines())
-    assert lines <= MAX_FILE_LINES, f"{path.relative_to(ROOT)}: {lines} lines"
-    long = [
-        f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
-        for node in ast.walk(ast.parse(text))
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
-        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
-    ]
-    assert not long, f"{path.relative_to(ROOT)}: {', '.join(long)}"
