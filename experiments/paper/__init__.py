@@ -1,4 +1,5 @@
-"""The paper's Section 6, one command per figure: ``python -m experiments.paper FIGURE``.
+"""The paper's Section 6, one command per figure:
+``python -m experiments.paper FIGURE``.
 
 A study on the shared figure layer (:mod:`experiments.suite`): each figure is a list of
 cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``. Cells that

@@ -11,7 +11,13 @@ from pathlib import Path
 from experiments import folder, records
 from experiments.paper import extra, measures, settings
 from experiments.paper.series import Data, Series, key
-from experiments.paper.tables import comparison_table, measures_table
+from experiments.paper.tables import (
+    comparison_table,
+    measures_table,
+    text_lines,
+    tuning_points,
+    values_text,
+)
 from experiments.parts import seed_folders
 from experiments.report import interval
 from experiments.suite import EXTENSION
@@ -40,13 +46,8 @@ def tuning_lines(root: Path) -> list[str]:
         except (OSError, ValueError):
             lines.append(f"| {env} | not run | |")
             continue
-        points = "; ".join(
-            f"{p['label'].removeprefix(extra.AGENT).strip() or '-'}: "
-            f"{p['final_return']['mean']:.1f}"
-            for p in summary["points"]
-        )
-        text = ", ".join(f"{k}={v:g}" for k, v in chosen.items())
-        lines.append(f"| {env} | {points} | {text} |")
+        points = tuning_points(summary, extra.AGENT)
+        lines.append(f"| {env} | {points} | {values_text(chosen)} |")
     return lines
 
 
@@ -57,15 +58,43 @@ def within_ci(data: Mapping[str, Data], x: str, y: str) -> str | None:
         return None
     mean = float(data[x].measure("final_return").mean())
     low, high = interval(data[y].measure("final_return"), reps=measures.REPS)["ci95"]
-    return "below" if mean < low else "above" if mean > high else "inside"
+    if mean < low:
+        return "below"
+    if mean > high:
+        return "above"
+    return "inside"
 
 
 def variant_state(root: Path) -> str | None:
-    """The chosen option's suffix, or ``None`` while the DeepSea study has not chosen."""
+    """The chosen option's suffix, or ``None`` while the DeepSea study has not
+    chosen."""
     try:
         return extra.variant(root)[0]
     except ValueError:
         return None
+
+
+def _introduction(chosen: str) -> str:
+    """The section's title and protocol; ``chosen`` names the DeepSea option."""
+    return f"""\
+## Outside the claims: bootdqn, and ipblr's deep-exploration option
+
+Neither is in any claim above; both run on Figure 2's protocol (base seed
+10000, 1000 episodes, the paper's network) through the same code.
+
+- **bootdqn** (Bootstrapped DQN with randomized prior functions, K = 20, the
+  DeepSea study's positive control): what a user would pick instead. Tuned like
+  the paper's agents (`python -m experiments.paper bootdqn-tuning`: base seed 0,
+  3 seeds, 300 episodes, prior_scale in {{1, 3, 5, 10}}); its cells run
+  {extra.FIRST_SEEDS} seeds first (`python -m experiments.paper bootdqn`, its
+  K members cost about K dqns) and the next ones with `bootdqn extend=true`.
+- **ipblr with the DeepSea option** (`python -m experiments.paper deep`):
+  ipblr's tuned sigma with the option series the DeepSea study chose for it
+  (most seeds solved at N = 20, then the sooner), draw held for an episode;
+  beside it, ipblr with only the draw held (added after the option's first
+  rows showed a cost), which tells the option's own cost from the held draw's.
+  Chosen: {chosen}
+"""
 
 
 def section(
@@ -74,53 +103,34 @@ def section(
     """The whole section: protocol, tuning, measures, comparisons and the two
     readings (bootdqn against the paper's agents; the option's cost)."""
     suffix = variant_state(root)
-    lines = [
-        "## Outside the claims: bootdqn, and ipblr's deep-exploration option",
-        "",
-        "Neither is in any claim above; both run on Figure 2's protocol (base seed",
-        "10000, 1000 episodes, the paper's network) through the same code.",
-        "",
-        "- **bootdqn** (Bootstrapped DQN with randomized prior functions, K = 20, the",
-        "  DeepSea study's positive control): what a user would pick instead. Tuned like",
-        "  the paper's agents (`python -m experiments.paper bootdqn-tuning`: base seed 0,",
-        "  3 seeds, 300 episodes, prior_scale in {1, 3, 5, 10}); its cells run",
-        f"  {extra.FIRST_SEEDS} seeds first (`python -m experiments.paper bootdqn`, its",
-        "  K members cost about K dqns) and the next ones with `bootdqn extend=true`.",
-        "- **ipblr with the DeepSea option** (`python -m experiments.paper deep`):",
-        "  ipblr's tuned sigma with the option series the DeepSea study chose for it",
-        "  (most seeds solved at N = 20, then the sooner), draw held for an episode;",
-        "  beside it, ipblr with only the draw held (added after the option's first",
-        "  rows showed a cost), which tells the option's own cost from the held draw's.",
-        "  Chosen: "
-        + (
-            f"`{extra.variant_name(suffix)}`."
-            if suffix is not None
-            else "not yet (the DeepSea deep cells it reads have not all finished)."
-        ),
-        "",
-        "bootdqn's tuning:",
-        "",
-        *tuning_lines(root),
-        "",
-    ]
+    if suffix is None:
+        chosen = "not yet (the DeepSea deep cells it reads have not all finished)."
+    else:
+        chosen = f"`{extra.variant_name(suffix)}`."
+    lines = text_lines(_introduction(chosen))
+    lines += ["bootdqn's tuning:", "", *tuning_lines(root), ""]
+    if not extra_series:
+        return lines + ["No run of this section has finished yet.", ""]
     ipblr = [s for s in fig2 if s.name == "ipblr"]
     dqn = [s for s in fig2 if s.name == "dqn"]
     shown = [
         s for env in settings.ENVS for s in ipblr + dqn + extra_series if s.env == env
     ]
-    if not extra_series:
-        return lines + ["No run of this section has finished yet.", ""]
     lines += [
         *measures_table(data, shown, ("final_return", "auc", "steps")),
         "",
         *seed_notes(root, data, extra_series),
     ]
+    variant = extra.variant_name(suffix or "")
     pairs = []
     for env in settings.ENVS:
         for x, y in PAIRS:
-            x = f"{env}/{x if x != 'variant' else extra.variant_name(suffix or '')}"
-            pairs.append((x, f"{env}/{y}"))
-    rows = [r for m in COMPARED for r in measures.comparisons(data, pairs, m)]
+            if x == "variant":
+                x = variant
+            pairs.append((f"{env}/{x}", f"{env}/{y}"))
+    rows = []
+    for measure in COMPARED:
+        rows += measures.comparisons(data, pairs, measure)
     if rows:
         lines += [*comparison_table(rows), ""]
     lines += cost_lines(data, extra_series, suffix)
@@ -161,10 +171,11 @@ def cost_lines(data: Mapping[str, Data], extra_series, suffix: str | None) -> li
 
 
 def cost_text(data: Mapping[str, Data], name: str, what: str) -> str:
-    results = {
-        env: within_ci(data, f"{env}/{name}", f"{env}/ipblr") for env in settings.ENVS
-    }
-    done = {env: r for env, r in results.items() if r is not None}
+    done = {}  # env -> where the mean lies, for the envs run
+    for env in settings.ENVS:
+        where = within_ci(data, f"{env}/{name}", f"{env}/ipblr")
+        if where is not None:
+            done[env] = where
     if not done:
         return f"{what} `{name}` on the paper's envs: not run yet."
     inside = [env for env, r in done.items() if r == "inside"]

@@ -48,18 +48,17 @@ def spread_difference(tanh: Sequence[np.ndarray], relu: Sequence[np.ndarray]):
     rng = np.random.default_rng(0)
 
     def spread(groups, resample):
-        means = [
-            (g[rng.integers(0, len(g), len(g))] if resample else g).mean()
-            for g in groups
-        ]
+        means = []
+        for g in groups:
+            if resample:
+                g = g[rng.integers(0, len(g), len(g))]
+            means.append(g.mean())
         return max(means) - min(means)
 
     point = spread(tanh, False) - spread(relu, False)
     boot = [spread(tanh, True) - spread(relu, True) for _ in range(REPS)]
-    return float(point), [
-        float(np.percentile(boot, 2.5)),
-        float(np.percentile(boot, 97.5)),
-    ]
+    ci = [float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))]
+    return float(point), ci
 
 
 def normalised_aggregate(
@@ -71,29 +70,28 @@ def normalised_aggregate(
 
     envs = [env for env in scores if env in normalisers]
     seeds = min(len(scores[env]) for env in envs)
-    table = np.stack(
-        [
-            (scores[env][:seeds] - normalisers[env][0])
-            / (normalisers[env][1] - normalisers[env][0])
-            for env in envs
-        ],
-        axis=1,
-    )  # [S, envs]
+    columns = []
+    for env in envs:
+        low, high = normalisers[env]
+        columns.append((scores[env][:seeds] - low) / (high - low))
+    table = np.stack(columns, axis=1)  # [S, envs]
 
     def both(x):
         return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
 
     with warnings.catch_warnings(), seeded_numpy():
         warnings.simplefilter("ignore", FutureWarning)
-        point, ci = library.get_interval_estimates(
+        points, cis = library.get_interval_estimates(
             {"x": table}, both, reps=REPS, random_state=np.random.RandomState(0)
         )
+    point = points["x"]  # [mean, IQM]
+    low, high = cis["x"]  # [mean, IQM] each
     return {
         "envs": envs,
-        "mean": float(point["x"][0]),
-        "mean_ci": [float(ci["x"][0][0]), float(ci["x"][1][0])],
-        "iqm": float(point["x"][1]),
-        "iqm_ci": [float(ci["x"][0][1]), float(ci["x"][1][1])],
+        "mean": float(point[0]),
+        "mean_ci": [float(low[0]), float(high[0])],
+        "iqm": float(point[1]),
+        "iqm_ci": [float(low[1]), float(high[1])],
     }
 
 
@@ -121,10 +119,12 @@ def random_policy_return(
                 k_step, state, action, params
             )
             total = total + jnp.where(running, reward, 0.0)
-            return (key, state, total, running & ~(terminated | truncated)), None
+            running = running & ~(terminated | truncated)
+            return (key, state, total, running), None
 
         init = (key, state, jnp.zeros(()), jnp.ones((), bool))
-        return jax.lax.scan(body, init, length=max_steps)[0][2]
+        (_, _, total, _), _ = jax.lax.scan(body, init, length=max_steps)
+        return total
 
     keys = jax.random.split(jax.random.key(20240), episodes)
     return float(jax.jit(jax.vmap(episode))(keys).mean())

@@ -9,7 +9,10 @@ from collections.abc import Sequence
 
 PAPER = "every baseline the paper ran (BDQN's three forms and NoisyNet)"
 DQN = "dqn, which the paper did not run, has a table of its own and changes no verdict."
-BOTH = "The claim holds when both parts hold, does not hold when neither does, else partly."
+BOTH = (
+    "The claim holds when both parts hold, does not hold when neither does, "
+    "else partly."
+)
 
 RULES = {
     "a": f"Rule: per env, IP-BLR is *best* there when its final_return is better than, "
@@ -20,13 +23,13 @@ RULES = {
     f"every comparison is better, does not hold when none is, else partly. {BOTH} "
     f"{DQN}",
     "c": "Rule: BDQN in its tuned form against NoisyNet on final_return, per env: "
-    "**holds** when better on at least 2 of the 3 envs and worse on none, **does not "
-    "hold** when better on no more envs than worse, else **partly**; the paper and "
-    "reference forms are shown for context.",
-    "d": "Rule: *more stable* compares adaptive beta's degradation with each fixed beta "
-    "of Figure 4a on CartPole (holds when better than every one, does not hold when "
-    "better than none, else partly); *faster at beta = 100* compares the auc of the "
-    "informative prior with the zero prior's (BDQN), both at fixed beta 100, on "
+    "**holds** when better on at least 2 of the 3 envs and worse on none, "
+    "**does not hold** when better on no more envs than worse, else **partly**; "
+    "the paper and reference forms are shown for context.",
+    "d": "Rule: *more stable* compares adaptive beta's degradation with each fixed "
+    "beta of Figure 4a on CartPole (holds when better than every one, does not hold "
+    "when better than none, else partly); *faster at beta = 100* compares the auc of "
+    "the informative prior with the zero prior's (BDQN), both at fixed beta 100, on "
     f"CartPole (holds when better). {BOTH}",
     "e": "Rule: *the dim matters* where the best feature dim's final_return is better "
     "than the worst's, per env and activation; *ReLU less sensitive* where tanh's "
@@ -50,7 +53,9 @@ def paragraph(claim: str) -> list[str]:
 def and_(names: Sequence[str]) -> str:
     """``a``, ``a and b``, ``a, b and c``."""
     names = list(names)
-    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    if len(names) == 1:
+        return names[0]
+    return ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def of(
@@ -60,6 +65,10 @@ def of(
     notes)``: ``notes`` say why the others are not hits."""
     if len(hits) == total:
         return f"all {total} {unit}"
-    inside = "; ".join([", ".join(hits)] * bool(hits) + list(notes))
     count = f"{len(hits)} of" if hits else "none of"
-    return f"{count} {total} {unit}" + (f" ({inside})" if inside else "")
+    text = f"{count} {total} {unit}"
+    hit_names = [", ".join(hits)] if hits else []
+    inside = "; ".join([*hit_names, *notes])
+    if inside:
+        text += f" ({inside})"
+    return text

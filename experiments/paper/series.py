@@ -3,7 +3,8 @@ per-seed measures.
 
 Measures, per seed (each over the training episodes, the paper's axis):
 
-* ``final_return``: mean of the last 100 of the episodes (the paper's asymptotic return);
+* ``final_return``: mean of the last 100 of the episodes (the paper's asymptotic
+  return);
 * ``jumpstart``: mean of the first 100 episodes;
 * ``auc``: mean over all episodes (learning speed: the area under the curve);
 * ``degradation``: the highest 100-episode moving mean minus ``final_return`` (>= 0);
@@ -100,32 +101,27 @@ def _load_folder(out: Path, series: Series) -> Data | None:
             f"{out}: {len(matches)} points match {dict(series.select)} (expected 1)"
         )
     point = matches[0]
-    prefix = (
-        f"run{point['run']}/" if f"run{point['run']}/episode_count" in arrays else ""
-    )
+    # A folder of several runs keeps each run's arrays under "run<i>/".
+    prefix = f"run{point['run']}/"
+    if prefix + "episode_count" not in arrays:
+        prefix = ""
+
+    def array(name: str) -> np.ndarray:
+        return arrays[prefix + name]
+
     h = point["point"]
-    counts = arrays[prefix + "episode_count"][h]
-    take = int(counts.min())  # every seed's first episodes (all, at the episode budget)
+    take = int(array("episode_count")[h].min())  # every seed's first episodes
+    block_step = array("block_step")
+    diverged = diverged_steps(array("loss")[h], block_step)
     return Data(
         series=series,
-        returns=arrays[prefix + "episode_return"][h, :, :take].astype(np.float64),
-        lengths=arrays[prefix + "episode_length"][h, :, :take],
-        end_steps=arrays[prefix + "episode_end_step"][h, :, :take],
-        block_step=arrays[prefix + "block_step"],
-        head={
-            k: arrays[prefix + k][h]
-            for k in ("beta", "mse_prior", "mse_first", "mse_last")
-        },
+        returns=array("episode_return")[h, :, :take].astype(np.float64),
+        lengths=array("episode_length")[h, :, :take],
+        end_steps=array("episode_end_step")[h, :, :take],
+        block_step=block_step,
+        head={k: array(k)[h] for k in ("beta", "mse_prior", "mse_first", "mse_last")},
         wall_s=folder.wall_seconds(summary),
-        diverged_step=np.array(
-            [
-                -1 if v is None else v
-                for v in diverged_steps(
-                    arrays[prefix + "loss"][h], arrays[prefix + "block_step"]
-                )
-            ],
-            np.int64,
-        ),
+        diverged_step=np.array([-1 if v is None else v for v in diverged], np.int64),
     )
 
 
@@ -156,26 +152,25 @@ def load(root: Path, series: Series) -> Data | None:
     come after the cell's own. A cell run in parts (``parts=N``) counts once all its
     parts have finished (``parts.seed_folders``)."""
     out = root / series.figure / series.cell
+    more_out = out.with_name(out.name + EXTENSION)
     parts = [_load_folder(p, series) for p in seed_folders(out)]
-    more = [
-        _load_folder(p, series)
-        for p in seed_folders(out.with_name(out.name + EXTENSION))
-    ]
-    data = (
-        None
-        if not parts or None in parts
-        else _joined(parts + more * (None not in more))
+    more = [_load_folder(p, series) for p in seed_folders(more_out)]
+    if not parts or None in parts:
+        return None
+    if None not in more:  # the extra seeds count once all their parts have finished
+        parts += more
+    data = _joined(parts)
+    if series.seeds is None:
+        return data
+    seeds = series.seeds
+    return dataclasses.replace(
+        data,
+        returns=data.returns[:seeds],
+        lengths=data.lengths[:seeds],
+        end_steps=data.end_steps[:seeds],
+        head={k: v[:seeds] for k, v in data.head.items()},
+        diverged_step=data.diverged_step[:seeds],
     )
-    if data is not None and series.seeds is not None:
-        data = dataclasses.replace(
-            data,
-            returns=data.returns[: series.seeds],
-            lengths=data.lengths[: series.seeds],
-            end_steps=data.end_steps[: series.seeds],
-            head={k: v[: series.seeds] for k, v in data.head.items()},
-            diverged_step=data.diverged_step[: series.seeds],
-        )
-    return data
 
 
 def key(series: Series) -> str:
@@ -238,11 +233,12 @@ def extra_series(root: Path, env: str) -> list[Series]:
 
 def fig2_series(env: str, best) -> list[Series]:
     """ipblr, BDQN in its three forms, noisynet and dqn."""
-    sigma, bdqn = best["ipblr"]["sigma"], best["bdqn"]
+    ipblr_sigma = best["ipblr"]["sigma"]
+    bdqn_sigma = best["bdqn"]["sigma"]
     return [
         Series("ipblr", env, "fig2", f"{env}-ipblr"),
-        Series("bdqn paper", env, "fig2", f"{env}-bdqn", {"sigma": sigma}),
-        Series("bdqn tuned", env, "fig2", f"{env}-bdqn", {"sigma": bdqn["sigma"]}),
+        Series("bdqn paper", env, "fig2", f"{env}-bdqn", {"sigma": ipblr_sigma}),
+        Series("bdqn tuned", env, "fig2", f"{env}-bdqn", {"sigma": bdqn_sigma}),
         Series("bdqn reference", env, "fig2", f"{env}-bdqn-reference"),
         Series("noisynet", env, "fig2", f"{env}-noisynet"),
         Series("dqn", env, "fig2", f"{env}-dqn"),
@@ -263,38 +259,29 @@ def ablation_series(env: str, fig2: Sequence[Series]) -> list[Series]:
 def fig4a_series(env: str, best, fig2: Sequence[Series], fixed: Series) -> list[Series]:
     """ipblr adaptive and at each fixed beta (BDQN's is the ablation's ``fixed``
     cell), and the paper's bdqn."""
-    ipblr, bdqn_paper, bdqn = fig2[0], fig2[1], best["bdqn"]
+    ipblr, bdqn_paper = fig2[0], fig2[1]
+    bdqn_beta = best["bdqn"]["beta"]
     out = [dataclasses.replace(ipblr, name="ipblr adaptive beta")]
     for beta in settings.FIG4A_BETAS:
-        if beta == bdqn["beta"]:
-            s = dataclasses.replace(fixed, name=f"ipblr beta={beta:g}")
+        name = f"ipblr beta={beta:g}"
+        if beta == bdqn_beta:
+            out.append(dataclasses.replace(fixed, name=name))
         else:
-            s = Series(
-                f"ipblr beta={beta:g}",
-                env,
-                "fig4a",
-                f"{env}-ipblr-fixed",
-                {"beta": beta},
-            )
-        out.append(s)
-    out.append(dataclasses.replace(bdqn_paper, name=f"bdqn beta={bdqn['beta']:g}"))
+            cell = f"{env}-ipblr-fixed"
+            out.append(Series(name, env, "fig4a", cell, {"beta": beta}))
+    out.append(dataclasses.replace(bdqn_paper, name=f"bdqn beta={bdqn_beta:g}"))
     return out
 
 
 def target_series(env: str) -> list[Series]:
     """dqn and noisynet: a target copy at episode ends (Figure 2's) and periodic."""
+    period = settings.TARGET_PERIOD
     out = []
     for agent in ("dqn", "noisynet"):
-        period = f"{env}-{agent}-period{settings.TARGET_PERIOD}"
-        out += [
-            Series(f"{agent}, copy at episode ends", env, "fig2", f"{env}-{agent}"),
-            Series(
-                f"{agent}, copy every {settings.TARGET_PERIOD} steps",
-                env,
-                "target",
-                period,
-            ),
-        ]
+        at_ends = f"{agent}, copy at episode ends"
+        periodic = f"{agent}, copy every {period} steps"
+        out.append(Series(at_ends, env, "fig2", f"{env}-{agent}"))
+        out.append(Series(periodic, env, "target", f"{env}-{agent}-period{period}"))
     return out
 
 

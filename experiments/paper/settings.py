@@ -56,9 +56,12 @@ def tuned(root: Path, env: str, agent: str, figure: str = "tuning") -> dict[str,
 
 def figure_envs(figure: str, envs: Sequence[str] | None) -> tuple[str, ...]:
     """The envs ``figure`` runs on, narrowed to ``envs``."""
-    chosen = FIG3_ENVS if figure == "fig3" else ("CartPole",)
     if figure in ("tuning", "fig2", "ablation", *extra.FIGURES):
         chosen = ENVS
+    elif figure == "fig3":
+        chosen = FIG3_ENVS
+    else:
+        chosen = ("CartPole",)
     if envs is None:
         return chosen
     unknown = [env for env in envs if env not in chosen]
@@ -111,7 +114,10 @@ def fig2_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
     """Every agent; BDQN in its paper form (ipblr's sigma) and tuned form (one run,
     sigma listed), and its reference form refit on ``REFERENCE_ROWS`` x M rows."""
     sigma = best["ipblr"]["sigma"]
-    bdqn_sigmas = sorted({sigma, best["bdqn"]["sigma"]})  # paper form, tuned
+    # The paper form (ipblr's sigma) and the tuned form: one run over both sigmas, or
+    # one sigma where they are the same.
+    bdqn_sigmas = sorted({sigma, best["bdqn"]["sigma"]})
+    bdqn_sigma = bdqn_sigmas if len(bdqn_sigmas) > 1 else sigma
     return [
         make_cell("fig2", f"{env}-ipblr", env, "ipblr", protocol, sigma=sigma),
         make_cell(
@@ -120,7 +126,7 @@ def fig2_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
             env,
             "bdqn",
             protocol,
-            sigma=bdqn_sigmas if len(bdqn_sigmas) > 1 else sigma,
+            sigma=bdqn_sigma,
             beta=best["bdqn"]["beta"],
         ),
         make_cell(

@@ -16,13 +16,21 @@ from experiments.report import interval
 from experiments.suite import EXTENSION, PAPER_AGENTS
 
 
+def text_lines(text: str) -> list[str]:
+    """A block of the report's text as its lines; a last newline ends the block with
+    an empty line."""
+    return text.split("\n")
+
+
 def interval_text(values: np.ndarray) -> str:
     iv = interval(values, reps=measures.REPS)
     if iv["mean"] is None:
         return "n/a"
+    mean_low, mean_high = iv["ci95"]
+    iqm_low, iqm_high = iv["iqm_ci95"]
     return (
-        f"{iv['mean']:.1f} [{iv['ci95'][0]:.1f}, {iv['ci95'][1]:.1f}] | "
-        f"{iv['iqm']:.1f} [{iv['iqm_ci95'][0]:.1f}, {iv['iqm_ci95'][1]:.1f}]"
+        f"{iv['mean']:.1f} [{mean_low:.1f}, {mean_high:.1f}] | "
+        f"{iv['iqm']:.1f} [{iqm_low:.1f}, {iqm_high:.1f}]"
     )
 
 
@@ -30,25 +38,23 @@ def measures_table(
     data: Mapping[str, Data], series: Sequence[Series], measures
 ) -> list[str]:
     """Mean [95% CI] | IQM [95% CI] of each measure, one row per series."""
-    head = "| env | series | n | " + " | ".join(
-        f"{m} mean [CI] | IQM [CI]" for m in measures
-    )
-    lines = [head, "|" + "---|" * (3 + 2 * len(measures))]
+    columns = " | ".join(f"{m} mean [CI] | IQM [CI]" for m in measures)
+    lines = [f"| env | series | n | {columns}", "|" + "---|" * (3 + 2 * len(measures))]
+    notes = []  # the series with a diverged seed
     for s in series:
         d = data.get(key(s))
         if d is None:
-            lines.append(
-                f"| {s.env} | {s.name} | missing: `{s.figure}/{s.cell}` not finished |"
-            )
+            missing = f"missing: `{s.figure}/{s.cell}` not finished"
+            lines.append(f"| {s.env} | {s.name} | {missing} |")
             continue
         cells = " | ".join(interval_text(d.measure(m)) for m in measures)
         lines.append(f"| {s.env} | {s.name} | {d.seeds} | {cells} |")
-    notes = [
-        f"{s.env}/{s.name}: {int((d.diverged_step >= 0).sum())} of {d.seeds} seeds "
-        f"(first at env step {int(d.diverged_step[d.diverged_step >= 0].min()):,})"
-        for s in series
-        if (d := data.get(key(s))) is not None and (d.diverged_step >= 0).any()
-    ]
+        diverged = d.diverged_step[d.diverged_step >= 0]
+        if diverged.size:
+            notes.append(
+                f"{s.env}/{s.name}: {diverged.size} of {d.seeds} seeds "
+                f"(first at env step {int(diverged.min()):,})"
+            )
     if notes:
         lines += [
             "",
@@ -73,23 +79,22 @@ def comparison_table(rows: Sequence[Mapping]) -> list[str]:
     return lines
 
 
+def _minutes(cells: Sequence[Sequence[Path]]) -> float:
+    """The wall time of the cells' finished folders (each cell's parts, if run in
+    parts), in minutes."""
+    seconds = 0
+    for parts in cells:
+        for out in parts:
+            seconds += folder.wall_seconds(records.read_json(out / folder.SUMMARY))
+    return seconds / 60
+
+
 def wall_times(root: Path) -> list[str]:
     lines = [
         "| figure | cells finished | wall time (compile + run, this machine) | "
         "extra-seed cells finished (`extend=true`) | their wall time |",
         "|---|---|---|---|---|",
     ]
-
-    def minutes(cells):  # each cell's finished folders (its parts, if run in parts)
-        return (
-            sum(
-                folder.wall_seconds(records.read_json(o / folder.SUMMARY))
-                for parts in cells
-                for o in parts
-            )
-            / 60
-        )
-
     for figure in settings.ALL_FIGURES:
         cells = []
         for env in settings.ENVS:  # the envs whose tuning is there
@@ -103,15 +108,30 @@ def wall_times(root: Path) -> list[str]:
         more = [seed_folders(o.with_name(o.name + EXTENSION)) for o in outs]
         more = [parts for parts in more if parts]
         lines.append(
-            f"| {figure} | {len(done)} / {len(cells)} | {minutes(done):.0f} min | "
-            f"{len(more)} | {minutes(more):.0f} min |"
+            f"| {figure} | {len(done)} / {len(cells)} | {_minutes(done):.0f} min | "
+            f"{len(more)} | {_minutes(more):.0f} min |"
         )
     return lines
 
 
+def tuning_points(summary: Mapping, agent: str) -> str:
+    """Each tuning point's label and mean final_return: ``sigma=1: 645.7; ...``."""
+    texts = []
+    for point in summary["points"]:
+        label = point["label"].removeprefix(agent).strip() or "-"
+        texts.append(f"{label}: {point['final_return']['mean']:.1f}")
+    return "; ".join(texts)
+
+
+def values_text(values: Mapping[str, float]) -> str:
+    """``sigma=1, beta=100``."""
+    return ", ".join(f"{k}={v:g}" for k, v in values.items())
+
+
 def tuning_table(root: Path) -> list[str]:
     lines = [
-        "| env | agent | configurations (final_return mean over 3 tuning seeds) | chosen |",
+        "| env | agent | configurations (final_return mean over 3 tuning seeds) "
+        "| chosen |",
         "|---|---|---|---|",
     ]
     for env in settings.ENVS:
@@ -123,12 +143,8 @@ def tuning_table(root: Path) -> list[str]:
             except (OSError, ValueError):
                 lines.append(f"| {env} | {agent} | not run | |")
                 continue
-            points = "; ".join(
-                f"{p['label'].removeprefix(agent).strip() or '-'}: {p['final_return']['mean']:.1f}"
-                for p in summary["points"]
-            )
-            text = ", ".join(f"{k}={v:g}" for k, v in chosen.items())
-            lines.append(f"| {env} | {agent} | {points} | {text} |")
+            points = tuning_points(summary, agent)
+            lines.append(f"| {env} | {agent} | {points} | {values_text(chosen)} |")
     return lines
 
 
@@ -143,9 +159,11 @@ def aggregate_table(data: Mapping[str, Data], fig2, norm) -> list[str]:
         }
         if len(scores) == len(settings.ENVS):
             a = measures.normalised_aggregate(scores, norm)
+            mean_low, mean_high = a["mean_ci"]
+            iqm_low, iqm_high = a["iqm_ci"]
             agg_lines.append(
-                f"| {name} | {a['mean']:.3f} [{a['mean_ci'][0]:.3f}, {a['mean_ci'][1]:.3f}] | "
-                f"{a['iqm']:.3f} [{a['iqm_ci'][0]:.3f}, {a['iqm_ci'][1]:.3f}] |"
+                f"| {name} | {a['mean']:.3f} [{mean_low:.3f}, {mean_high:.3f}] | "
+                f"{a['iqm']:.3f} [{iqm_low:.3f}, {iqm_high:.3f}] |"
             )
     if not agg_lines:
         return []

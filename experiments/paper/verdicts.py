@@ -34,12 +34,27 @@ def pair_verdict(outcomes: Sequence[str]) -> str:
     better = sum(o == "better" for o in outcomes)
     if better == len(outcomes):
         return "holds"
-    return "does not hold" if better == 0 else "partly"
+    if better == 0:
+        return "does not hold"
+    return "partly"
 
 
 def scaled_verdict(hits: int, total: int) -> str:
     """holds on all ``total`` units (envs), partly on some, does not hold on none."""
-    return "holds" if hits == total else "partly" if hits else "does not hold"
+    if hits == total:
+        return "holds"
+    if hits:
+        return "partly"
+    return "does not hold"
+
+
+def _interval_outcome(low: float, high: float) -> str:
+    """better when a difference's CI lies above 0, worse when below, else tie."""
+    if low > 0:
+        return "better"
+    if high < 0:
+        return "worse"
+    return "tie"
 
 
 def _combine(*verdicts: str) -> str:
@@ -70,7 +85,8 @@ def _ipblr_rows(data, measure, seeds):
     rows = comparisons(data, pairs, measure, seeds)
     paper = [r for r in rows if not r["y"].endswith(f"/{NOT_IN_PAPER}")]
     extra = [r for r in rows if r["y"].endswith(f"/{NOT_IN_PAPER}")]
-    return rows, paper, extra, len(paper) == len(settings.ENVS) * len(PAPER_BASELINES)
+    complete = len(paper) == len(settings.ENVS) * len(PAPER_BASELINES)
+    return rows, paper, extra, complete
 
 
 def _dqn_text(extra: Sequence[Mapping], what: str = "") -> str:
@@ -115,10 +131,12 @@ def claim_b(data, fig2, seeds=None):
             continue
         better = sum(r["outcome"] == "better" for r in paper)
         worse = [r["y"] for r in paper if r["outcome"] == "worse"]
-        texts.append(
-            f"{measure} better in {better} of {len(paper)} comparisons, worse in "
-            + (f"{len(worse)} ({', '.join(worse)})" if worse else "none")
-        )
+        text = f"{measure} better in {better} of {len(paper)} comparisons, worse in "
+        if worse:
+            text += f"{len(worse)} ({', '.join(worse)})"
+        else:
+            text += "none"
+        texts.append(text)
         if extra:
             dqn.append(_dqn_text(extra, f"on {measure} "))
     verdict = _combine(*verdicts)
@@ -135,43 +153,52 @@ def _tally(outcomes: Mapping[str, str]) -> tuple[int, int]:
     return values.count("better"), values.count("worse")
 
 
+def _env_outcomes(rows: Sequence[Mapping], form: str) -> dict[str, str]:
+    """env -> the outcome of the rows whose X is ``form`` there."""
+    out = {}
+    for r in rows:
+        if r["x"].endswith(f"/{form}"):
+            env = r["x"].split("/")[0]
+            out[env] = r["outcome"]
+    return out
+
+
+def _outcome_envs(outcomes: Mapping[str, str]) -> str:
+    """``better on A and B, worse on C, tied on D`` (``better on no env`` when none
+    is better; worse and tied only where some env is)."""
+    parts = []
+    for word, outcome in (("better", "better"), ("worse", "worse"), ("tied", "tie")):
+        envs = [env for env, found in outcomes.items() if found == outcome]
+        if envs:
+            parts.append(f"{word} on {_and(envs)}")
+        elif outcome == "better":
+            parts.append(f"{word} on no env")
+    return ", ".join(parts)
+
+
 def claim_c(data, fig2, seeds=None):
     """Tuned BDQN against NoisyNet: better on most envs, worse on none."""
     forms = ("bdqn paper", "bdqn tuned", "bdqn reference")
     pairs = [(f"{e}/{f}", f"{e}/noisynet") for f in forms for e in settings.ENVS]
     rows = comparisons(data, pairs, "final_return", seeds)
-    outcomes = {
-        f: {
-            r["x"].split("/")[0]: r["outcome"] for r in rows if r["x"].endswith(f"/{f}")
-        }
-        for f in forms
-    }
+    outcomes = {form: _env_outcomes(rows, form) for form in forms}
     tuned = outcomes["bdqn tuned"]
     if len(tuned) < len(settings.ENVS):
         return rows, "pending", PENDING
     better, worse = _tally(tuned)
-    verdict = (
-        "holds"
-        if better >= 2 and worse == 0
-        else "does not hold"
-        if better <= worse
-        else "partly"
-    )
-    found = {
-        o: [e for e, t in tuned.items() if t == o] for o in ("better", "worse", "tie")
-    }
-    words = (("better", "better"), ("worse", "worse"), ("tied", "tie"))
-    reason = "tuned BDQN against NoisyNet: " + ", ".join(
-        f"{word} on {_and(found[o]) if found[o] else 'no env'}"
-        for word, o in words
-        if found[o] or o == "better"
-    )
-    others = [
-        f"the {f.split()[1]} form {_tally(outcomes[f])[0]} better, "
-        f"{_tally(outcomes[f])[1]} worse"
-        for f in forms
-        if f != "bdqn tuned" and outcomes[f]
-    ]
+    if better >= 2 and worse == 0:
+        verdict = "holds"
+    elif better <= worse:
+        verdict = "does not hold"
+    else:
+        verdict = "partly"
+    reason = f"tuned BDQN against NoisyNet: {_outcome_envs(tuned)}"
+    others = []
+    for form in forms:
+        if form != "bdqn tuned" and outcomes[form]:
+            form_better, form_worse = _tally(outcomes[form])
+            name = form.split()[1]
+            others.append(f"the {name} form {form_better} better, {form_worse} worse")
     if others:
         reason += f" ({'; '.join(others)})"
     return rows, verdict, reason
@@ -180,11 +207,12 @@ def claim_c(data, fig2, seeds=None):
 def _against(rows: Sequence[Mapping], name) -> str:
     """``better than A, tied with B and C, worse than D`` over the rows' Ys."""
     words = {"better": "better than", "tie": "tied with", "worse": "worse than"}
-    return ", ".join(
-        f"{word} {_and(names)}"
-        for outcome, word in words.items()
-        if (names := [name(r["y"]) for r in rows if r["outcome"] == outcome])
-    )
+    parts = []
+    for outcome, word in words.items():
+        names = [name(r["y"]) for r in rows if r["outcome"] == outcome]
+        if names:
+            parts.append(f"{word} {_and(names)}")
+    return ", ".join(parts)
 
 
 def claim_d(data, fig4a, seeds=None):
@@ -200,22 +228,26 @@ def claim_d(data, fig4a, seeds=None):
         (f"{e}/informative, fixed beta", f"{e}/zero, fixed beta") for e in settings.ENVS
     ]
     speed = comparisons(data, pairs, "auc", seeds)
+    rows = stab + final + speed
     cart = [r["outcome"] for r in speed if r["x"].startswith("CartPole/")]
-    faster = (
-        ("holds" if cart[0] == "better" else "does not hold") if cart else "pending"
-    )
+    if not cart:
+        faster = "pending"
+    elif cart[0] == "better":
+        faster = "holds"
+    else:
+        faster = "does not hold"
     verdict = _combine(stable, faster)
     if verdict == "pending":
-        return stab + final + speed, verdict, [stable, faster], PENDING
+        return rows, verdict, [stable, faster], PENDING
     better = sum(r["outcome"] == "better" for r in stab)
     word = {"better": "better than", "tie": "tied with", "worse": "worse than"}[cart[0]]
+    betas = _against(stab, lambda y: y.split()[-1])  # "...fixed beta=100" -> "beta=100"
     reason = (
         f"adaptive beta's degradation better than {better or 'none'} of {len(stab)} "
-        "fixed betas "
-        f"({_against(stab, lambda y: y.split()[-1])}); on CartPole the informative "
-        f"prior's auc at beta = 100 is {word} the zero prior's"
+        f"fixed betas ({betas}); on CartPole the informative prior's auc at "
+        f"beta = 100 is {word} the zero prior's"
     )
-    return stab + final + speed, verdict, [stable, faster], reason
+    return rows, verdict, [stable, faster], reason
 
 
 def claim_e(data, fig3, seeds=None):
@@ -230,23 +262,32 @@ def claim_e(data, fig3, seeds=None):
                 continue
             values = [data[k].measure("final_return")[:seeds] for k in ks]
             means = [v.mean() for v in values]
-            best, worst = ks[int(np.argmax(means))], ks[int(np.argmin(means))]
-            r = comparisons(data, [(best, worst)], "final_return", seeds)
-            rows += r
-            matters.append(r[0]["outcome"])
+            best = ks[int(np.argmax(means))]
+            worst = ks[int(np.argmin(means))]
+            found = comparisons(data, [(best, worst)], "final_return", seeds)
+            rows += found
+            matters.append(found[0]["outcome"])
             spreads[act] = values
         if len(spreads) == 2:
             diff, ci = spread_difference(spreads["tanh"], spreads["relu"])
-            outcome = "better" if ci[0] > 0 else "worse" if ci[1] < 0 else "tie"
+            outcome = _interval_outcome(ci[0], ci[1])
             spread_rows.append({"env": env, "diff": diff, "ci": ci, "outcome": outcome})
-    dims = "pending" if "pending" in matters or not matters else pair_verdict(matters)
+    if "pending" in matters or not matters:
+        dims = "pending"
+    else:
+        dims = pair_verdict(matters)
     relu = pair_verdict([r["outcome"] for r in spread_rows])
     if len(spread_rows) < len(settings.FIG3_ENVS):
         relu = "pending"
     verdict = _combine(dims, relu)
     if verdict == "pending":
         return rows, spread_rows, verdict, [dims, relu], PENDING
-    matter = [  # "MountainCar/D=256 tanh" -> "MountainCar tanh"
+    return rows, spread_rows, verdict, [dims, relu], _claim_e_reason(rows, spread_rows)
+
+
+def _claim_e_reason(rows: Sequence[Mapping], spread_rows: Sequence[Mapping]) -> str:
+    # "MountainCar/D=256 tanh" -> "MountainCar tanh"
+    matter = [
         r["x"].split("/")[0] + " " + r["x"].split()[-1]
         for r in rows
         if r["outcome"] == "better"
@@ -255,12 +296,11 @@ def claim_e(data, fig3, seeds=None):
     others = [
         f"{r['env']}: {r['outcome']}" for r in spread_rows if r["env"] not in less
     ]
-    reason = (
+    return (
         f"the best dim better than the worst for "
         f"{_of(matter, len(rows), '(env, activation) pairs')}; relu's spread below "
         f"tanh's on {_of(less, len(spread_rows), notes=others)}"
     )
-    return rows, spread_rows, verdict, [dims, relu], reason
 
 
 def _mse_rows(d, env: str, seeds) -> list[dict]:
@@ -268,10 +308,16 @@ def _mse_rows(d, env: str, seeds) -> list[dict]:
     from the first iteration and from the prior mean: its CI below 0 is *better*."""
     rows = []
     for name, start in (("first -> last", "mse_first"), ("prior -> last", "mse_prior")):
-        logs = np.log(d.head["mse_last"][:seeds] / d.head[start][:seeds]).mean(axis=1)
+        ratios = d.head["mse_last"][:seeds] / d.head[start][:seeds]
+        logs = np.log(ratios).mean(axis=1)
         iv = interval(logs, reps=measures.REPS)
         low, high = iv["ci95"]
-        outcome = "better" if high < 0 else "worse" if low > 0 else "tie"
+        if high < 0:
+            outcome = "better"
+        elif low > 0:
+            outcome = "worse"
+        else:
+            outcome = "tie"
         rows.append({"env": env, "step": name, **iv, "outcome": outcome})
     return rows
 
@@ -285,11 +331,11 @@ def claim_f(data, fig2, seeds=None):
             continue
         beta = d.head["beta"][:seeds]
         ratio = beta.max(axis=1) / beta.min(axis=1)
-        b = len(d.block_step)
-        at = {
-            f: float(np.median(beta[:, max(int(f * b) - 1, 0)]))
-            for f in (0.1, 0.5, 1.0)
-        }
+        refits = len(d.block_step)
+        at = {}  # fraction of training -> the median beta at its last refit
+        for fraction in (0.1, 0.5, 1.0):
+            refit = max(int(fraction * refits) - 1, 0)
+            at[fraction] = float(np.median(beta[:, refit]))
         beta_rows.append({"env": env, "ratio": float(np.median(ratio)), "at": at})
         mse_rows += _mse_rows(d, env, seeds)
     if len(beta_rows) < len(settings.ENVS):
@@ -299,17 +345,20 @@ def claim_f(data, fig2, seeds=None):
     first = [r for r in mse_rows if r["step"] == "first -> last"]
     reduces = pair_verdict([r["outcome"] for r in first])
     lower = [r["env"] for r in first if r["outcome"] == "better"]
-    others = [
-        f"{r['env']}: {'higher' if r['outcome'] == 'worse' else 'tie'}"
-        for r in first
-        if r["outcome"] != "better"
-    ]
+    others = []
+    for r in first:
+        if r["outcome"] == "worse":
+            others.append(f"{r['env']}: higher")
+        elif r["outcome"] != "better":
+            others.append(f"{r['env']}: tie")
+    smallest = min(r["ratio"] for r in beta_rows)
     reason = (
         f"beta's max/min at least 2 on {_of(dynamic_envs, len(beta_rows))} "
-        f"(smallest {min(r['ratio'] for r in beta_rows):.3g}); the last iteration's "
+        f"(smallest {smallest:.3g}); the last iteration's "
         f"MSE below the first's on {_of(lower, len(first), notes=others)}"
     )
-    return beta_rows, mse_rows, _combine(dynamic, reduces), [dynamic, reduces], reason
+    verdict = _combine(dynamic, reduces)
+    return beta_rows, mse_rows, verdict, [dynamic, reduces], reason
 
 
 def undecided(root: Path) -> set[tuple[str, str]]:
@@ -321,8 +370,11 @@ def undecided(root: Path) -> set[tuple[str, str]]:
     has its seeds already."""
     all_series, data = load_all(root)
     by_key = {key(s): s for items in all_series.values() for s in items}
-    rows = claim_a(data, all_series["fig2"])[0] + claim_b(data, all_series["fig2"])[0]
-    rows += claim_c(data, all_series["fig2"])[0] + claim_d(data, all_series["fig4a"])[0]
+    fig2 = all_series["fig2"]
+    rows = claim_a(data, fig2)[0]
+    rows += claim_b(data, fig2)[0]
+    rows += claim_c(data, fig2)[0]
+    rows += claim_d(data, all_series["fig4a"])[0]
     out = set()
     for row in rows:
         if row["outcome"] == "tie":
