@@ -1,14 +1,20 @@
 """Deep exploration on DeepSea (bsuite's ``deep_sea`` protocol), for every agent.
 
-    python -m experiments.deepsea tuning     # N = 10, 4 configs per agent, base seed 0, 3 seeds
-    python -m experiments.deepsea sizes      # N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30)
-    python -m experiments.deepsea sizes extend=true  # the next 5 seeds at N >= 30
-    python -m experiments.deepsea prior      # N in {10, 14, 20}: each beta rule with the other prior
-    python -m experiments.deepsea draw       # N in {10, 14, 20}: the draw held for an episode
-    python -m experiments.deepsea control    # bootdqn at every size, dqn and ipblr at N <= 20, mapping per seed
-    python -m experiments.deepsea pilot      # tuning seeds: targets=draw vs draw-head (N = 10, 14), the hyperprior's nu (N = 10)
-    python -m experiments.deepsea deep       # N in {10, 14, 20, 30}: ipblr, bdqn x {as is, + hyperprior, + draw targets, + both}
-    python -m experiments.deepsea report     # REPORT.md, deepsea.png, deepsea_posterior.png
+    python -m experiments.deepsea FIGURE [key=value ...]
+    python -m experiments.deepsea report  # REPORT.md and its two figures
+
+with FIGURE one of:
+
+* ``tuning``: N = 10, 4 configs per agent, base seed 0, 3 seeds;
+* ``sizes``: N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30);
+  ``sizes extend=true`` runs the next 5 seeds at N >= 30;
+* ``prior``: N in {10, 14, 20}, each beta rule with the other prior;
+* ``draw``: N in {10, 14, 20}, the draw held for an episode;
+* ``control``: bootdqn at every size, dqn and ipblr at N <= 20, mapping per seed;
+* ``pilot``: on tuning seeds, targets=draw vs draw-head (N = 10, 14) and the
+  hyperprior's nu (N = 10);
+* ``deep``: N in {10, 14, 20, 30}, ipblr and bdqn x {as is, + hyperprior, + draw
+  targets, + both}.
 
 The figures are run on the shared figure layer (:mod:`experiments.suite`), like
 ``experiments.paper``'s (one ``experiments.run`` command per cell, finished cells
@@ -59,15 +65,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     """A figure's cells (:func:`experiments.suite.main`), or ``report [root=ROOT]``."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "report":
-        roots = [w.partition("=")[2] for w in argv[1:] if w.startswith("root=")]
-        others = [w for w in argv[1:] if not w.startswith("root=")]
-        if others:
-            print(f"error: report takes only root=, got {others[0]!r}", file=sys.stderr)
-            return 2
-        root = Path(roots[0]) if roots else settings.ROOT
-        if not root.is_dir():
-            print(f"error: no results folder {root}", file=sys.stderr)
-            return 2
-        print(f"wrote {report.write_report(root)}")
-        return 0
+        return _report(argv[1:])
     return suite.main(argv, SUITE)
+
+
+def _report(words: Sequence[str]) -> int:
+    """``report [root=ROOT]``: writes ROOT/REPORT.md and its figures."""
+    roots = [w.partition("=")[2] for w in words if w.startswith("root=")]
+    others = [w for w in words if not w.startswith("root=")]
+    if others:
+        print(f"error: report takes only root=, got {others[0]!r}", file=sys.stderr)
+        return 2
+    root = Path(roots[0]) if roots else settings.ROOT
+    if not root.is_dir():
+        print(f"error: no results folder {root}", file=sys.stderr)
+        return 2
+    print(f"wrote {report.write_report(root)}")
+    return 0

@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from experiments.deepsea.measures import (
+    half_solved,
     reach,
     read_cell,
     scored,
     solved_and_median,
     sooner,
+    sooner_columns,
 )
 from experiments.deepsea.settings import (
     AGENTS,
@@ -29,9 +31,10 @@ Found = Mapping[tuple[str, int], dict]
 
 def control(root: Path) -> dict[tuple[str, int], dict]:
     """``{(agent, size): read_cell(...)}`` of the control figure's finished cells."""
-    wanted = [(CONTROL, size) for size in SIZES] + [
-        (agent, size) for size in CONTROL_PAIR_SIZES for agent in CONTROL_PAIRED
-    ]
+    wanted = [(CONTROL, size) for size in SIZES]
+    for size in CONTROL_PAIR_SIZES:
+        for agent in CONTROL_PAIRED:
+            wanted.append((agent, size))
     out = {}
     for agent, size in wanted:
         found = read_cell(root / "control" / f"N{size}-{agent}")
@@ -47,10 +50,7 @@ def growth(ctl: Found, agent: str = CONTROL) -> dict | None:
     and of ``log T = c + d N`` (an exponential, ``e^d`` per unit of N), with each
     fit's residual sum of squares in log T. None with fewer than 3 such sizes."""
     sizes = sorted(
-        size
-        for (a, size), cell in ctl.items()
-        if a == agent
-        and sum(t is not None for t in cell["times"]) * 2 >= len(cell["times"])
+        size for (a, size), cell in ctl.items() if a == agent and half_solved(cell)
     )
     if len(sizes) < 3:
         return None
@@ -60,23 +60,25 @@ def growth(ctl: Found, agent: str = CONTROL) -> dict | None:
     for name, x in (("polynomial", np.log(n)), ("exponential", n)):
         design = np.stack([np.ones_like(x), x], 1)
         coef, *_ = np.linalg.lstsq(design, log_t, rcond=None)
-        out[name] = {
-            "slope": float(coef[1]),
-            "rss": float(np.sum((design @ coef - log_t) ** 2)),
-        }
+        rss = np.sum((design @ coef - log_t) ** 2)
+        out[name] = {"slope": float(coef[1]), "rss": float(rss)}
     return out
 
 
 def control_table(ctl: Found) -> list[str]:
     """Every control cell: seeds, solved, median learning time, 2^N."""
     lines = [
-        "| agent | N | seeds | solved | median learning time (episodes) | 2^N | wall time |",
+        "| agent | N | seeds | solved | median learning time (episodes) | 2^N "
+        "| wall time |",
         "|---|---|---|---|---|---|---|",
     ]
     order = (CONTROL, *CONTROL_PAIRED)
-    for (agent, size), cell in sorted(
-        ctl.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1])
-    ):
+
+    def agent_then_size(item):
+        (agent, size), _ = item
+        return order.index(agent), size
+
+    for (agent, size), cell in sorted(ctl.items(), key=agent_then_size):
         solved, text = solved_and_median(cell)
         lines.append(
             f"| {agent} | {size} | {len(cell['times'])} | {solved} | {text} | "
@@ -88,16 +90,13 @@ def control_table(ctl: Found) -> list[str]:
 def paired_rows(ctl: Found) -> list[dict]:
     """P(bootdqn learns sooner than each paired agent) at each paired size, on the
     same envs (the mapping per seed)."""
-    return [
-        {
-            "agent": agent,
-            "size": size,
-            **sooner(ctl[(CONTROL, size)], ctl[(agent, size)]),
-        }
-        for size in CONTROL_PAIR_SIZES
-        for agent in CONTROL_PAIRED
-        if (CONTROL, size) in ctl and (agent, size) in ctl
-    ]
+    rows = []
+    for size in CONTROL_PAIR_SIZES:
+        for agent in CONTROL_PAIRED:
+            if (CONTROL, size) in ctl and (agent, size) in ctl:
+                comparison = sooner(ctl[(CONTROL, size)], ctl[(agent, size)])
+                rows.append({"agent": agent, "size": size, **comparison})
+    return rows
 
 
 def control_lines(ctl: Found, found: Found) -> list[str]:
@@ -114,11 +113,7 @@ def control_lines(ctl: Found, found: Found) -> list[str]:
             "",
             "| N | against | P(bootdqn learns sooner) [95% CI] | outcome |",
             "|---|---|---|---|",
-            *[
-                f"| {r['size']} | {r['agent']} | {r['poi']:.2f} "
-                f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
-                for r in rows
-            ],
+            *[f"| {r['size']} | {r['agent']} | {sooner_columns(r)}" for r in rows],
             "",
         ]
     return lines + control_verdict(ctl, found)
@@ -131,26 +126,24 @@ def control_verdict(ctl: Found, found: Found) -> list[str]:
         return ["- The positive control (bootdqn) has not run yet."]
     lines = []
     own = reach(ctl, CONTROL)
-    others = [
-        r
-        for cells in (found, {k: v for k, v in ctl.items() if k[0] != CONTROL})
-        for agent in AGENTS
-        if (r := reach(cells, agent)) is not None
-    ]
+    paired = {k: v for k, v in ctl.items() if k[0] != CONTROL}
+    others = []  # each paper agent's reach, in the sizes figure and in the control's
+    for cells in (found, paired):
+        for agent in AGENTS:
+            r = reach(cells, agent)
+            if r is not None:
+                others.append(r)
     best_other = max(others) if others else None
-    ran = sorted(s for a, s in ctl if a == CONTROL)
-    head = (
-        f"- **The positive control, bootdqn (run at N = {', '.join(map(str, ran))}): "
-        + (
-            f"the largest size it solves on at least half its seeds is N = {own}"
-            if own is not None
-            else "no size is solved by at least half its seeds"
-        )
-        + "; of any paper agent, "
-        + (f"N = {best_other}" if best_other is not None else "none")
-        + ".**"
+    ran = ", ".join(map(str, sorted(s for a, s in ctl if a == CONTROL)))
+    if own is None:
+        own_text = "no size is solved by at least half its seeds"
+    else:
+        own_text = f"the largest size it solves on at least half its seeds is N = {own}"
+    other_text = "none" if best_other is None else f"N = {best_other}"
+    lines.append(
+        f"- **The positive control, bootdqn (run at N = {ran}): {own_text}; "
+        f"of any paper agent, {other_text}.**"
     )
-    lines.append(head)
     if own is not None and (best_other is None or own > best_other):
         lines.append(
             "  The harness can be passed: an agent known to explore deeply solves, "
@@ -170,11 +163,12 @@ def control_verdict(ctl: Found, found: Found) -> list[str]:
         )
     else:
         poly, expo = fit["polynomial"], fit["exponential"]
+        sizes = ", ".join(map(str, fit["sizes"]))
         lines.append(
-            f"  Its median learning time over N = {', '.join(map(str, fit['sizes']))} "
-            f"grows like N^{poly['slope']:.2f} (residual {poly['rss']:.3f} in log T) or "
-            f"{np.exp(expo['slope']):.3f}^N (residual {expo['rss']:.3f}); dithering "
-            "exploration needs about 2^N."
+            f"  Its median learning time over N = {sizes} "
+            f"grows like N^{poly['slope']:.2f} (residual {poly['rss']:.3f} in log T) "
+            f"or {np.exp(expo['slope']):.3f}^N (residual {expo['rss']:.3f}); "
+            "dithering exploration needs about 2^N."
         )
     return lines
 

@@ -20,9 +20,11 @@ from experiments.deepsea.deep import (
 from experiments.deepsea.measures import (
     CELL_COLUMNS,
     cell_columns,
+    half_solved,
     reach,
     read_cell,
     sooner,
+    sooner_columns,
     tally,
 )
 from experiments.deepsea.settings import CONTROL, EPISODES, score, seed_learning_times
@@ -33,11 +35,13 @@ NAMES = {
     "-targets": "+ draw targets",
     "-both": "+ both",
 }
+OPTIONS = list(SERIES)[1:]  # the series with an option on
 GOAL_SIZE = 20
 
 
 def deep_cells(root: Path) -> dict[tuple[str, str, int], dict]:
-    """``{(agent, suffix, size): read_cell(...)}`` of the deep figure's finished cells."""
+    """``{(agent, suffix, size): read_cell(...)}`` of the deep figure's finished
+    cells."""
     out = {}
     for size in DEEP_SIZES:
         for agent in DEEP_AGENTS:
@@ -58,9 +62,8 @@ def pilot_lines(root: Path) -> list[str]:
     for size in PILOT_SIZES:
         for targets in PILOT_TARGETS:
             name = f"N{size}-ipblr-{targets}"
-            lines.append(
-                f"| {name} | " + cell_columns(read_cell(root / "pilot" / name))
-            )
+            columns = cell_columns(read_cell(root / "pilot" / name))
+            lines.append(f"| {name} | {columns}")
     try:
         choice = pilot_choice(root)
         lines += [
@@ -81,13 +84,12 @@ def pilot_lines(root: Path) -> list[str]:
         except (OSError, ValueError):
             lines.append(f"- {agent}: not run yet.")
             continue
-        scores = "; ".join(
-            f"nu={p['hparams']['beta_prior_nu']:g}: "
-            f"{score(p['learning_times'], EPISODES):.0f}"
-            for p in points
-        )
+        scores = []
+        for point in points:
+            nu = point["hparams"]["beta_prior_nu"]
+            scores.append(f"nu={nu:g}: {score(point['learning_times'], EPISODES):.0f}")
         lines.append(
-            f"- {agent} (mean learning time): {scores}; chosen nu = "
+            f"- {agent} (mean learning time): {'; '.join(scores)}; chosen nu = "
             f"{tuned_nu(root, agent):g}."
         )
     return lines
@@ -101,15 +103,11 @@ def deep_table(cells: Mapping, ctl: Mapping) -> list[str]:
     for agent in DEEP_AGENTS:
         for suffix in SERIES:
             for size in DEEP_SIZES:
-                lines.append(
-                    f"| {agent} | {NAMES[suffix]} | {size} | "
-                    + cell_columns(cells.get((agent, suffix, size)))
-                )
+                columns = cell_columns(cells.get((agent, suffix, size)))
+                lines.append(f"| {agent} | {NAMES[suffix]} | {size} | {columns}")
     for size in DEEP_SIZES:
-        lines.append(
-            f"| {CONTROL} (control) | as is | {size} | "
-            + cell_columns(ctl.get((CONTROL, size)))
-        )
+        columns = cell_columns(ctl.get((CONTROL, size)))
+        lines.append(f"| {CONTROL} (control) | as is | {size} | {columns}")
     return lines
 
 
@@ -137,32 +135,31 @@ def deep_section(root: Path, ctl: Mapping) -> list[str]:
 def option_effect(cells: Mapping) -> list[dict]:
     """Per agent, option series and size: P(the series learns sooner than the agent
     as is) [95% CI], unsolved = budget + 1."""
-    return [
-        {
-            "agent": agent,
-            "suffix": suffix,
-            "size": size,
-            **sooner(cells[(agent, suffix, size)], cells[(agent, "", size)]),
-        }
-        for agent in DEEP_AGENTS
-        for suffix in list(SERIES)[1:]
-        for size in DEEP_SIZES
-        if (agent, suffix, size) in cells and (agent, "", size) in cells
-    ]
+    rows = []
+    for agent in DEEP_AGENTS:
+        for suffix in OPTIONS:
+            for size in DEEP_SIZES:
+                option = (agent, suffix, size)
+                as_is = (agent, "", size)
+                if option in cells and as_is in cells:
+                    comparison = sooner(cells[option], cells[as_is])
+                    rows.append(
+                        {"agent": agent, "suffix": suffix, "size": size, **comparison}
+                    )
+    return rows
 
 
 def option_table(rows: list[dict]) -> list[str]:
-    return [
+    lines = [
         "Each option against the agent as is, learning time:",
         "",
         "| agent | series | N | P(it learns sooner) [95% CI] | outcome |",
         "|---|---|---|---|---|",
-        *(
-            f"| {r['agent']} | {NAMES[r['suffix']]} | {r['size']} | {r['poi']:.2f} "
-            f"[{r['ci'][0]:.2f}, {r['ci'][1]:.2f}] | {r['outcome']} |"
-            for r in rows
-        ),
     ]
+    for r in rows:
+        columns = sooner_columns(r)
+        lines.append(f"| {r['agent']} | {NAMES[r['suffix']]} | {r['size']} | {columns}")
+    return lines
 
 
 def deep_lines(root: Path) -> list[str]:
@@ -172,54 +169,57 @@ def deep_lines(root: Path) -> list[str]:
     if not cells:
         return ["", "- The deep-exploration options have not run yet."]
     effect = option_effect(cells)
-    lines = [""] + (option_table(effect) + [""] if effect else [])
+    lines = [""]
+    if effect:
+        lines += [*option_table(effect), ""]
     for agent in DEEP_AGENTS:
-        for suffix in list(SERIES)[1:]:
+        for suffix in OPTIONS:
             rows = [r for r in effect if r["agent"] == agent and r["suffix"] == suffix]
             if rows:
                 verdict = tally(rows, "it learns sooner", "it learns later")
                 lines.append(
                     f"- **{agent} {NAMES[suffix]}, against as is: {verdict}.**"
                 )
-        reaches = []
-        for suffix in SERIES:
-            by_size = {
-                (agent, size): c
-                for (a, s, size), c in cells.items()
-                if a == agent and s == suffix
-            }
-            got = reach(by_size, agent)
-            if by_size:
-                reaches.append(
-                    f"{NAMES[suffix]} {'none' if got is None else f'N = {got}'}"
-                )
+        reaches = _reaches(cells, agent)
         if reaches:
             lines.append(
                 f"- {agent}, the largest size at least half its seeds solve: "
-                + "; ".join(reaches)
-                + "."
+                f"{'; '.join(reaches)}."
             )
     return lines + goal_lines(cells)
+
+
+def _reaches(cells: Mapping, agent: str) -> list[str]:
+    """Each series' :func:`reach` in words (``+ hyperprior N = 14``), of the series
+    that have a finished cell."""
+    out = []
+    for suffix in SERIES:
+        by_size = {
+            (agent, size): c
+            for (a, s, size), c in cells.items()
+            if a == agent and s == suffix
+        }
+        if by_size:
+            got = reach(by_size, agent)
+            out.append(f"{NAMES[suffix]} {'none' if got is None else f'N = {got}'}")
+    return out
 
 
 def goal_lines(cells: Mapping) -> list[str]:
     """Whether a BLR series solves N = GOAL_SIZE on at least half its seeds."""
     if not cells:
         return ["- The deep-exploration options have not run yet."]
-    reached = [
-        (agent, suffix)
-        for agent in DEEP_AGENTS
-        for suffix in SERIES
-        if (c := cells.get((agent, suffix, GOAL_SIZE))) is not None
-        and sum(t is not None for t in c["times"]) * 2 >= len(c["times"])
-    ]
+    reached = []
+    for agent in DEEP_AGENTS:
+        for suffix in SERIES:
+            cell = cells.get((agent, suffix, GOAL_SIZE))
+            if cell is not None and half_solved(cell):
+                reached.append(f"{agent} {NAMES[suffix]}")
+    if reached:
+        met = "met by " + ", ".join(reached)
+    else:
+        met = "not met by any series run"
     return [
         f"- **The goal (a BLR agent solving N = {GOAL_SIZE} on at least half its "
-        "seeds): "
-        + (
-            "met by " + ", ".join(f"{a} {NAMES[s]}" for a, s in reached)
-            if reached
-            else "not met by any series run"
-        )
-        + ".**"
+        f"seeds): {met}.**"
     ]

@@ -38,21 +38,16 @@ def figure(found, control=None):
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     lines = [(agent, agent, found, "-") for agent in AGENTS]
-    lines += [
-        (agent, f"{agent} (mapping per seed)", control or {}, "--")
-        for agent in (CONTROL, *CONTROL_PAIRED)
-    ]
+    for agent in (CONTROL, *CONTROL_PAIRED):
+        lines.append((agent, f"{agent} (mapping per seed)", control or {}, "--"))
     for agent, label, cells, style in lines:
         sizes = sorted(s for a, s in cells if a == agent)
         if not sizes:
             continue
-        scored = [
-            [
-                cells[(agent, s)]["budget"] if t is None else t
-                for t in cells[(agent, s)]["times"]
-            ]
-            for s in sizes
-        ]
+        scored = []  # per size, each seed's learning time (unsolved: the budget)
+        for size in sizes:
+            cell = cells[(agent, size)]
+            scored.append([cell["budget"] if t is None else t for t in cell["times"]])
         median = [np.median(v) for v in scored]
         (line,) = ax.plot(sizes, median, style, marker="o", label=label)
         ax.fill_between(
@@ -79,6 +74,22 @@ def figure(found, control=None):
     return fig
 
 
+def _posterior_series(found, cells) -> list[tuple[str, dict, int, str]]:
+    """The posterior figure's lines: ``(label, cell, size, line style)``."""
+    series = []
+    for agent, style in (("ipblr", "-"), ("bdqn", "--")):
+        for size in SIZES:
+            if (agent, size) in found:
+                label = f"{agent} (N = {size})"
+                series.append((label, found[(agent, size)], size, style))
+    for prior, rule in (("zero", "adaptive"), ("informative", "fixed")):
+        for size in PRIOR_SIZES:
+            if (prior, rule, size) in cells:
+                label = f"{prior} prior, {rule} beta (N = {size})"
+                series.append((label, cells[(prior, rule, size)], size, ":"))
+    return series
+
+
 def posterior_figure(found, cells):
     """Median beta and posterior trace over seeds against env steps: the BLR agents
     of the sizes figure (colour: N) and the prior figure's cells (``PRIOR_SIZES``)."""
@@ -88,22 +99,7 @@ def posterior_figure(found, cells):
     colours = dict(
         zip(SIZES, plt.cm.viridis(np.linspace(0, 0.9, len(SIZES))), strict=True)
     )
-    series = [
-        (f"{agent} (N = {size})", found[(agent, size)], size, style)
-        for agent, style in (("ipblr", "-"), ("bdqn", "--"))
-        for size in SIZES
-        if (agent, size) in found
-    ] + [
-        (
-            f"{prior} prior, {rule} beta (N = {size})",
-            cells[(prior, rule, size)],
-            size,
-            ":",
-        )
-        for prior, rule in (("zero", "adaptive"), ("informative", "fixed"))
-        for size in PRIOR_SIZES
-        if (prior, rule, size) in cells
-    ]
+    series = _posterior_series(found, cells)
     for label, cell, size, style in series:
         curves = cell["curves"]
         if "beta" not in curves:

@@ -117,7 +117,9 @@ def cap_step(cell: Mapping) -> int | None:
     if beta is None or cap is None:
         return None
     hit = np.flatnonzero(beta >= np.float32(cap) * (1 - 1e-6))
-    return int(cell["curves"]["block_step"][hit[0]]) if hit.size else None
+    if not hit.size:
+        return None
+    return int(cell["curves"]["block_step"][hit[0]])
 
 
 def solved_and_median(cell: Mapping) -> tuple[str, str]:
@@ -141,13 +143,15 @@ def machine_text(machine: Mapping | None) -> str | None:
     return f"{machine['devices']} x {machine['device_kind']} ({machine['backend']})"
 
 
+def half_solved(cell: Mapping) -> bool:
+    """Whether at least half of the cell's seeds solved."""
+    solved = sum(t is not None for t in cell["times"])
+    return solved * 2 >= len(cell["times"])
+
+
 def reach(found: Mapping[tuple[str, int], dict], agent: str) -> int | None:
     """The largest size at which at least half of the agent's seeds solved."""
-    sizes = [
-        size
-        for (a, size), r in found.items()
-        if a == agent and sum(t is not None for t in r["times"]) * 2 >= len(r["times"])
-    ]
+    sizes = [size for (a, size), r in found.items() if a == agent and half_solved(r)]
     return max(sizes) if sizes else None
 
 
@@ -179,52 +183,63 @@ def sooner(x: Mapping, y: Mapping) -> dict:
     return out
 
 
+def sooner_columns(row: Mapping) -> str:
+    """A :func:`sooner` row's table columns: ``P [95% CI] | outcome |``."""
+    low, high = row["ci"]
+    return f"{row['poi']:.2f} [{low:.2f}, {high:.2f}] | {row['outcome']} |"
+
+
 def agent_comparison(found) -> list[dict]:
     """ipblr against bdqn per size (the prior and the beta rule together): P(ipblr
     learns sooner), unsolved = budget + 1."""
-    return [
-        {"size": size, **sooner(found[("ipblr", size)], found[("bdqn", size)])}
-        for size in SIZES
-        if ("ipblr", size) in found and ("bdqn", size) in found
-    ]
+    rows = []
+    for size in SIZES:
+        if ("ipblr", size) in found and ("bdqn", size) in found:
+            comparison = sooner(found[("ipblr", size)], found[("bdqn", size)])
+            rows.append({"size": size, **comparison})
+    return rows
 
 
 def prior_effect(cells) -> list[dict]:
     """Per beta rule and size of :func:`factorial`: P(the informative prior learns
     sooner than the zero prior), the beta rule held."""
-    return [
-        {"rule": rule, "size": size, **sooner(cells[i], cells[z])}
-        for rule in ("fixed", "adaptive")
-        for size in PRIOR_SIZES
-        if (i := ("informative", rule, size)) in cells
-        and (z := ("zero", rule, size)) in cells
-    ]
+    rows = []
+    for rule in ("fixed", "adaptive"):
+        for size in PRIOR_SIZES:
+            informative = ("informative", rule, size)
+            zero = ("zero", rule, size)
+            if informative in cells and zero in cells:
+                comparison = sooner(cells[informative], cells[zero])
+                rows.append({"rule": rule, "size": size, **comparison})
+    return rows
 
 
 def draw_effect(cells) -> list[dict]:
     """Per agent and size of :func:`draws`: P(the draw held for an episode learns
     sooner than a draw every step)."""
-    return [
-        {"agent": agent, "size": size, **sooner(cells[e], cells[s])}
-        for agent in DRAW_AGENTS
-        for size in DRAW_SIZES
-        if (e := (agent, "episode", size)) in cells
-        and (s := (agent, "step", size)) in cells
-    ]
+    rows = []
+    for agent in DRAW_AGENTS:
+        for size in DRAW_SIZES:
+            episode = (agent, "episode", size)
+            step = (agent, "step", size)
+            if episode in cells and step in cells:
+                comparison = sooner(cells[episode], cells[step])
+                rows.append({"agent": agent, "size": size, **comparison})
+    return rows
 
 
 def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
     """``better``, ``worse`` or no measurable difference, by the count of better
     against worse comparisons, with the counts."""
     outcomes = [r["outcome"] for r in rows]
-    n_better, n_worse = outcomes.count("better"), outcomes.count("worse")
-    word = (
-        better
-        if n_better > n_worse
-        else worse
-        if n_worse > n_better
-        else "no measurable difference"
-    )
+    n_better = outcomes.count("better")
+    n_worse = outcomes.count("worse")
+    if n_better > n_worse:
+        word = better
+    elif n_worse > n_better:
+        word = worse
+    else:
+        word = "no measurable difference"
     neither = outcomes.count(NEITHER)
     return (
         f"{word} ({n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
@@ -243,6 +258,12 @@ def cell_columns(cell: Mapping | None) -> str:
     if cell is None:
         return "not run yet |||||"
     solved, text = solved_and_median(cell)
-    d = cell["diagnostics"]
-    finals = " | ".join(f"{d[k]:.3g}" if k in d else "-" for k in ("beta", "trace"))
+    diagnostics = cell["diagnostics"]
+    values = []
+    for name in ("beta", "trace"):
+        if name in diagnostics:
+            values.append(f"{diagnostics[name]:.3g}")
+        else:
+            values.append("-")
+    finals = " | ".join(values)
     return f"{len(cell['times'])} | {solved} | {text} | {finals} |"

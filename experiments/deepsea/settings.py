@@ -1,4 +1,5 @@
-"""What the DeepSea study runs: bsuite's ``deep_sea`` protocol, its figures and cells.
+"""What the DeepSea study runs: bsuite's ``deep_sea`` protocol, its figures and
+cells.
 
 The protocol: 10,000 episodes per size; a seed's learning time is the first episode at
 which the fraction of its episodes so far that missed the treasure (return < 0.5)
@@ -84,7 +85,9 @@ CONTROL_MAPPING = "seed"
 
 def at_size(common: dict, size: int) -> dict:
     """``common`` with the CPU budget's seed count at sizes from ``LARGE_SIZE`` on."""
-    return {**common, "seeds": LARGE_SEEDS} if size >= LARGE_SIZE else common
+    if size >= LARGE_SIZE:
+        return {**common, "seeds": LARGE_SEEDS}
+    return common
 
 
 def common_words(figure: str, mapping: str = MAPPING) -> dict:
@@ -105,20 +108,18 @@ def seed_learning_times(out: Path) -> list[dict]:
     arrays = np.load(out / folder.METRICS)
     points = []
     for point in summary["points"]:
-        prefix = (
-            f"run{point['run']}/"
-            if f"run{point['run']}/episode_count" in arrays
-            else ""
-        )
+        # A folder of several runs keeps each run's arrays under "run<i>/".
+        prefix = f"run{point['run']}/"
+        if prefix + "episode_count" not in arrays:
+            prefix = ""
         returns = arrays[prefix + "episode_return"][point["point"]]
         counts = arrays[prefix + "episode_count"][point["point"]]
         times = [
             learning_time(r[:c], SOLVE_RETURN)
             for r, c in zip(returns, counts, strict=True)
         ]
-        points.append(
-            {**point, "learning_times": times, "episodes": [int(c) for c in counts]}
-        )
+        episodes = [int(c) for c in counts]
+        points.append({**point, "learning_times": times, "episodes": episodes})
     return points
 
 
@@ -149,18 +150,7 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
         raise ValueError("envs does not apply to DeepSea; use cells=[N10-*] to narrow")
     common = common_words(figure)
     if figure == "tuning":
-        return [
-            make_cell(
-                figure,
-                f"N{TUNING_SIZE}-{agent}",
-                "DeepSea",
-                agent,
-                common_words(figure, CONTROL_MAPPING if agent == CONTROL else MAPPING),
-                size=TUNING_SIZE,
-                **TUNING_GRID[agent],
-            )
-            for agent in (*AGENTS, CONTROL)
-        ]
+        return tuning_cells()
     if figure == "control":
         return control_cells(root)
     best = {agent: tuned(root, agent) for agent in AGENTS}
@@ -209,36 +199,59 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
     ]
 
 
+def tuning_cells() -> list[Cell]:
+    """Every agent at N = TUNING_SIZE over its grid; bootdqn with the mapping per
+    seed, the paper agents with the shared one."""
+    out = []
+    for agent in (*AGENTS, CONTROL):
+        mapping = CONTROL_MAPPING if agent == CONTROL else MAPPING
+        out.append(
+            make_cell(
+                "tuning",
+                f"N{TUNING_SIZE}-{agent}",
+                "DeepSea",
+                agent,
+                common_words("tuning", mapping),
+                size=TUNING_SIZE,
+                **TUNING_GRID[agent],
+            )
+        )
+    return out
+
+
 def control_cells(root: Path) -> list[Cell]:
     """bootdqn at every size (5 seeds first at N >= LARGE_SIZE, as the sizes figure),
     then dqn and ipblr at CONTROL_PAIR_SIZES, all with the mapping per seed, each
     with its tuned values from N = 10."""
     common = common_words("control", CONTROL_MAPPING)
     best = {agent: tuned(root, agent) for agent in (CONTROL, *CONTROL_PAIRED)}
-    return [
-        make_cell(
-            "control",
-            f"N{size}-{CONTROL}",
-            "DeepSea",
-            CONTROL,
-            at_size(common, size),
-            size=size,
-            **best[CONTROL],
+    out = []
+    for size in SIZES:
+        out.append(
+            make_cell(
+                "control",
+                f"N{size}-{CONTROL}",
+                "DeepSea",
+                CONTROL,
+                at_size(common, size),
+                size=size,
+                **best[CONTROL],
+            )
         )
-        for size in SIZES
-    ] + [
-        make_cell(
-            "control",
-            f"N{size}-{agent}",
-            "DeepSea",
-            agent,
-            common,
-            size=size,
-            **best[agent],
-        )
-        for size in CONTROL_PAIR_SIZES
-        for agent in CONTROL_PAIRED
-    ]
+    for size in CONTROL_PAIR_SIZES:
+        for agent in CONTROL_PAIRED:
+            out.append(
+                make_cell(
+                    "control",
+                    f"N{size}-{agent}",
+                    "DeepSea",
+                    agent,
+                    common,
+                    size=size,
+                    **best[agent],
+                )
+            )
+    return out
 
 
 def short_of_seeds(root: Path) -> set[tuple[str, str]]:
@@ -246,9 +259,9 @@ def short_of_seeds(root: Path) -> set[tuple[str, str]]:
     (N >= 30): those whose ``<cell>-more`` folder ``<figure> extend=true`` runs (a
     finished one is skipped)."""
     del root
-    return {
-        ("sizes", f"N{size}-{agent}")
-        for size in SIZES
-        for agent in AGENTS
-        if size >= LARGE_SIZE
-    } | {("control", f"N{size}-{CONTROL}") for size in SIZES if size >= LARGE_SIZE}
+    out = set()
+    for size in SIZES:
+        if size >= LARGE_SIZE:
+            out |= {("sizes", f"N{size}-{agent}") for agent in AGENTS}
+            out.add(("control", f"N{size}-{CONTROL}"))
+    return out
