@@ -1,9 +1,10 @@
 """Microbenchmark: one BLR update (Algorithm 2) against one bare Gram + eigh.
 
-``python -m experiments.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point`` (``num_iters`` iterations, ``rule="paper"``) in the
-per-action layout, ``phi [A, M, D]`` with masks from random actions, vmapped over
-seeds, next to the floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same
-``[M, D]`` features and their ``eigh``, also vmapped over the seeds. Both are jitted;
+``python -m experiments.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point``
+(``num_iters`` iterations, ``rule="paper"``) in the per-action layout,
+``phi [A, M, D]`` with masks from random actions, vmapped over seeds, next to the
+floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same ``[M, D]``
+features and their ``eigh``, also vmapped over the seeds. Both are jitted;
 compilation is excluded (warm-up calls, ``block_until_ready``, median of the repeats).
 The target is a ratio of at most 1.3: the iterations should cost O(M D) each, and the
 posterior covariance ``V diag(s^2) V^T`` one more ``D^3`` product per action. The
@@ -76,8 +77,7 @@ def make_inputs(config: dict[str, int]):
     taken = rng.integers(0, actions, size=(seeds, 1, rows))
     mask = taken == np.arange(actions)[None, :, None]
     prior_mean = 0.1 * rng.normal(size=(seeds, actions, features))
-    cast = [jnp.asarray(a, jnp.float32) for a in (phi, y, prior_mean, mask)]
-    return cast
+    return [jnp.asarray(a, jnp.float32) for a in (phi, y, prior_mean, mask)]
 
 
 def blr_call(num_iters: int, outputs: str = "all"):

@@ -1,13 +1,14 @@
-"""Each agent's defaults for the values the paper leaves open, and where each comes from.
+"""Each agent's defaults for the values the paper leaves open, and where each comes
+from.
 
 A key's value is, in this order: the one on the command line; the env's tuned value
 (:data:`TUNED`); the agent's preset on that env (:data:`ENV_PRESETS`), then anywhere
-(:data:`AGENT_PRESETS`); the dataclass default
-(``HParams``' are ipblr's). :data:`TUNED` is what the reproduction's tuning chose, in
-``results/paper/tuning`` (bootdqn's in ``results/paper/bootdqn-tuning``; base seed 0,
-3 seeds, 300 episodes, 4 configurations per agent and env, the best mean
-``final_return``); a test checks the table against those folders.
-Envs without a tuning (DeepSea, the probes) keep the presets.
+(:data:`AGENT_PRESETS`); the dataclass default (``HParams``' are ipblr's).
+:data:`TUNED` is what the reproduction's tuning chose, in ``results/paper/tuning``
+(bootdqn's in ``results/paper/bootdqn-tuning``; base seed 0, 3 seeds, 300 episodes, 4
+configurations per agent and env, the best mean ``final_return``); a test checks the
+table against those folders. Envs without a tuning (DeepSea, the probes) keep the
+presets.
 
 This module is data: it knows no study, so the generic command can read it.
 """
@@ -17,8 +18,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-# results/paper/tuning/<env>-<agent> (bootdqn: results/paper/bootdqn-tuning/<env>-bootdqn):
-# the chosen point of each folder.
+# results/paper/tuning/<env>-<agent> (bootdqn:
+# results/paper/bootdqn-tuning/<env>-bootdqn): the chosen point of each folder.
 TUNED: dict[str, dict[str, dict[str, float]]] = {
     "Acrobot-v1": {
         "ipblr": {"sigma": 0.3},
@@ -83,4 +84,5 @@ def agent_defaults(env_id: str, agent: str) -> dict[str, Any]:
 def split(values: Mapping[str, Any], static_names) -> tuple[dict, dict]:
     """``values`` as (static fields, everything else)."""
     static = {k: v for k, v in values.items() if k in static_names}
-    return static, {k: v for k, v in values.items() if k not in static_names}
+    others = {k: v for k, v in values.items() if k not in static_names}
+    return static, others

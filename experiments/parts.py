@@ -29,17 +29,16 @@ def part_cells(cell, count: int) -> list:
         )
     if count == 1:
         return [cell]
-    out, first = [], int(words.get("first_seed", 0))
+    out = []
+    first = int(words.get("first_seed", 0))
     for index in range(count):
-        size = seeds // count + (index < seeds % count)
+        size = seeds // count
+        if index < seeds % count:  # the first seeds % count parts take one more
+            size += 1
         own = {**words, "seeds": str(size), "first_seed": str(first)}
-        out.append(
-            dataclasses.replace(
-                cell,
-                name=cell.name + PART.format(index=index + 1, count=count),
-                words=tuple(f"{k}={v}" for k, v in own.items()),
-            )
-        )
+        name = cell.name + PART.format(index=index + 1, count=count)
+        words_of_part = tuple(f"{k}={v}" for k, v in own.items())
+        out.append(dataclasses.replace(cell, name=name, words=words_of_part))
         first += size
     return out
 
@@ -47,13 +46,12 @@ def part_cells(cell, count: int) -> list:
 def part_counts(path: Path) -> list[int]:
     """The N of every ``parts=N`` run begun for the cell whose folder is ``path``."""
     pattern = re.compile(re.escape(path.name) + r"-part\d+of(\d+)")
-    return sorted(
-        {
-            int(match.group(1))
-            for p in path.parent.glob(path.name + "-part*of*")
-            if (match := pattern.fullmatch(p.name))
-        }
-    )
+    counts = set()
+    for part in path.parent.glob(path.name + "-part*of*"):
+        match = pattern.fullmatch(part.name)
+        if match:
+            counts.add(int(match.group(1)))
+    return sorted(counts)
 
 
 def _parts_of(path: Path, count: int) -> list[Path]:

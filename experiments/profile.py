@@ -10,9 +10,10 @@ compiled HLO's stack frames: ``train.py:train_step``,
 frame in this project, gymnax or optax); an op of a gradient's transpose is marked
 ``(backward)``, and an op with no frame is named by its opcode and shape. Tracing
 adds a fixed cost to every op, so many small ops look dearer than they are: the
-shares rank where the time goes; ``experiments.bench`` measures the throughput. Loops and calls are containers: their own time is
-their children's, so they are left out. Times are summed over the threads of all
-devices, so the shares are shares of the CPU (or GPU) time the ops took.
+shares rank where the time goes; ``experiments.bench`` measures the throughput. Loops
+and calls are containers: their own time is their children's, so they are left out.
+Times are summed over the threads of all devices, so the shares are shares of the CPU
+(or GPU) time the ops took.
 """
 
 from __future__ import annotations
@@ -60,14 +61,15 @@ def hlo_sources(hlo_text: str) -> dict[str, tuple[str, str]]:
         name, rest = match.groups()
         shape, opcode = _type_and_opcode(rest)
         frame = _FRAME.search(rest)
-        label = _frame_label(tables, int(frame.group(1))) if frame else None
+        label = None
+        if frame:
+            label = _frame_label(tables, int(frame.group(1)))
         op_name = _OP_NAME.search(rest)
         if label and op_name and "transpose(" in op_name.group(1):
             label += " (backward)"
-        out[name] = (
-            opcode,
-            label or f"(no source: {opcode} {shape})".replace(" )", ")"),
-        )
+        if not label:  # "(no source: fusion f32[2,64])", "(no source: tuple)"
+            label = f"(no source: {opcode} {shape})".replace(" )", ")")
+        out[name] = (opcode, label)
     return out
 
 
@@ -75,41 +77,53 @@ def _type_and_opcode(rest: str) -> tuple[str, str]:
     """``f32[2,64]`` and ``fusion`` of ``f32[2,64]{1,0} fusion(...), ...``; a tuple
     type ``(s32[], ...)`` is skipped whole, to its closing parenthesis."""
     if rest.startswith("("):
-        depth, end = 0, len(rest)
+        shape = "tuple"
+        depth = 0
+        end = len(rest)
         for index, char in enumerate(rest):
-            depth += {"(": 1, ")": -1}.get(char, 0)
+            if char == "(":
+                depth += 1
+            elif char == ")":
+                depth -= 1
             if depth == 0:
                 end = index + 1
                 break
     else:
         end = rest.find(" ")
+        shape = rest[:end].split("{")[0]
     match = _OPCODE_AFTER_TYPE.match(rest[end:])
-    shape = rest[:end].split("{")[0] if not rest.startswith("(") else "tuple"
-    return shape, match.group(1) if match else "?"
+    opcode = match.group(1) if match else "?"
+    return shape, opcode
 
 
 def _frame_label(tables, frame_id: int) -> str | None:
     """``file.py:function`` of the innermost frame in :data:`OWN_CODE`."""
-    innermost, seen = None, set()
+    innermost = None
+    seen = set()
     while frame_id and frame_id not in seen:
         seen.add(frame_id)
-        fields = dict(_FIELD.findall(tables["StackFrames"].get(frame_id, "")))
-        location = dict(
-            _FIELD.findall(
-                tables["FileLocations"].get(int(fields.get("file_location_id", 0)), "")
-            )
-        )
-        path = tables["FileNames"].get(int(location.get("file_name_id", 0)), "")
-        function = tables["FunctionNames"].get(
-            int(location.get("function_name_id", 0)), "?"
-        )
+        frame = _fields(tables["StackFrames"].get(frame_id, ""))
+        location = _fields(tables["FileLocations"].get(frame["file_location_id"], ""))
+        path = tables["FileNames"].get(location["file_name_id"], "")
+        function = tables["FunctionNames"].get(location["function_name_id"], "?")
         label = f"{Path(path).name}:{function.split('.')[-1]}"
-        innermost = innermost or label
+        if innermost is None:
+            innermost = label
         if any(part in path for part in OWN_CODE):
             return label
-        parent = int(fields.get("parent_frame_id", 0))
-        frame_id = 0 if parent == frame_id else parent
+        parent = frame["parent_frame_id"]
+        if parent == frame_id:
+            break
+        frame_id = parent
     return innermost
+
+
+def _fields(row: str) -> collections.defaultdict[str, int]:
+    """The ``name=number`` fields of a table row; 0 for a field it lacks."""
+    fields = collections.defaultdict(int)
+    for name, value in _FIELD.findall(row):
+        fields[name] = int(value)
+    return fields
 
 
 def op_times(trace_dir: str, sources: dict) -> collections.Counter:

@@ -24,13 +24,13 @@ BLOCKS = {  # marker -> (report, the heading from which on it is copied)
 
 
 def section(report: str, heading: str) -> str:
-    """The text of ``report`` after the line ``heading``, to the next ``## `` heading."""
+    """The text of ``report`` after the line ``heading``, to the next ``## ``
+    heading."""
     lines = report.splitlines()
     start = lines.index(heading) + 1
-    end = next(
-        (i for i in range(start, len(lines)) if lines[i].startswith("## ")),
-        len(lines),
-    )
+    end = start
+    while end < len(lines) and not lines[end].startswith("## "):
+        end += 1
     return "\n".join(lines[start:end]).strip()
 
 
@@ -48,15 +48,22 @@ def block(readme: str, marker: str) -> str:
     return match.group(2).strip()
 
 
+def _replace_block(readme: str, marker: str, text: str) -> str:
+    """``readme`` with ``text`` between ``marker``'s two comments."""
+
+    def between(match: re.Match) -> str:
+        return match.group(1) + text + "\n" + match.group(3)
+
+    return _pattern(marker).sub(between, readme)
+
+
 def main() -> int:
     try:
         readme = README.read_text()
         for marker, (report, heading) in BLOCKS.items():
             text = section(report.read_text(), heading)
             block(readme, marker)  # the markers must be there
-            readme = _pattern(marker).sub(
-                lambda m, text=text: m.group(1) + text + "\n" + m.group(3), readme
-            )
+            readme = _replace_block(readme, marker, text)
     except (OSError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -2,9 +2,9 @@
 
 Intervals over seeds are rliable's (Agarwal et al., 2021): a stratified bootstrap
 (over seeds, the one task being the point) of the mean and of the interquartile mean
-(IQM), 95% percentile intervals, computed vectorized to the same bits (:func:`_bootstrap`). Intervals over fewer than :data:`ROUGH_BELOW` seeds
-are marked rough: they are printed with a ``~``, and ``rough`` is true in
-``summary.json``.
+(IQM), 95% percentile intervals, computed vectorized to the same bits
+(:func:`_bootstrap`). Intervals over fewer than :data:`ROUGH_BELOW` seeds are marked
+rough: they are printed with a ``~``, and ``rough`` is true in ``summary.json``.
 
 A comparison of two sets of seeds is rliable's probability of improvement ``P(X > Y)``
 with a 95% stratified-bootstrap CI (:func:`compare`).
@@ -74,7 +74,8 @@ def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
 
 
 def band(y: np.ndarray, reps: int = 1000) -> tuple[np.ndarray, np.ndarray]:
-    """Pointwise 95% bootstrap band of the mean over seeds: ``y [X, S]`` -> two ``[X]``."""
+    """Pointwise 95% bootstrap band of the mean over seeds: ``y [X, S]`` -> two
+    ``[X]``."""
     _, (low, high) = _bootstrap(y.T, _task_means, reps)
     return low, high
 
@@ -117,8 +118,9 @@ def _bootstrap(scores: np.ndarray, statistic, reps: int, size: float = 0.95):
     resample, as its ``StratifiedBootstrap.update_indices`` does), computes
     ``statistic`` on a block of them at once (``[R, runs, tasks] -> [R, k]``) and takes
     the percentiles as arch's ``conf_int`` does (``np.percentile`` of each column), so
-    the numbers are rliable's, bit for bit (tested against it). One run, or runs all equal: every resample is ``scores``
-    itself, so the interval is the point, without resampling."""
+    the numbers are rliable's, bit for bit (tested against it). One run, or runs all
+    equal: every resample is ``scores`` itself, so the interval is the point, without
+    resampling."""
     point = statistic(scores[None])[0]
     if scores.shape[0] < 2 or bool((scores == scores[:1]).all()):
         return point, (point, point)
@@ -200,17 +202,18 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
                 "blr_failures": int(m["blr_failures"].sum()),
             }
         )
+        has_eval = m["eval_return"].shape[-1] > 0
         for h, label in enumerate(run.point_labels()):
-            has_eval = m["eval_return"].shape[-1] > 0
+            if has_eval:
+                evals = [float(m["eval_return"][h, s, -1]) for s in range(seeds)]
+            else:
+                evals = [math.nan] * seeds
             per_seed = {
                 "final_return": [
                     final_return(m["episode_return"][h, s], m["episode_count"][h, s])
                     for s in range(seeds)
                 ],
-                "eval_return": [
-                    float(m["eval_return"][h, s, -1]) if has_eval else math.nan
-                    for s in range(seeds)
-                ],
+                "eval_return": evals,
                 "episodes": [int(v) for v in m["episode_count"][h]],
                 **_learning_times(run, m, h, seeds),
                 "steps": [result.steps] * seeds,
@@ -287,12 +290,10 @@ def _learning_times(run: RunPlan, m, h: int, seeds: int) -> dict:
     """``learning_time`` per seed (None: not solved) when the run has a solve rule."""
     if run.spec.solve_return is None:
         return {}
-    times = [
-        learning_time(
-            m["episode_return"][h, s, : m["episode_count"][h, s]], run.spec.solve_return
-        )
-        for s in range(seeds)
-    ]
+    times = []
+    for s in range(seeds):
+        returns = m["episode_return"][h, s, : m["episode_count"][h, s]]
+        times.append(learning_time(returns, run.spec.solve_return))
     return {"learning_time": times}
 
 
@@ -328,9 +329,9 @@ def format_table(summary: Mapping[str, Any]) -> str:
         if point.get("diverged"):
             steps = [v for v in point["per_seed"]["diverged_step"] if v is not None]
             rows.append(
-                f"! {point['label']}: {point['diverged']} seed(s) diverged (a non-finite "
-                f"TD loss, first at env step {min(steps)}); they ran on with a NaN "
-                "network"
+                f"! {point['label']}: {point['diverged']} seed(s) diverged "
+                f"(a non-finite TD loss, first at env step {min(steps)}); they ran on "
+                "with a NaN network"
             )
     if any(point["final_return"].get("rough") for point in summary["points"]):
         rows.append(f"~ rough: an interval over fewer than {ROUGH_BELOW} seeds")
@@ -348,7 +349,8 @@ MARKDOWN_HEADER = (
 
 
 def markdown_rows(summary: Mapping[str, Any]) -> list[str]:
-    """A finished folder's rows: every seed's final and eval return, and their means."""
+    """A finished folder's rows: every seed's final and eval return, and their
+    means."""
     lines = []
     for point in summary["points"]:
         per_seed = point["per_seed"]

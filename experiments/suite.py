@@ -164,12 +164,13 @@ def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float
     """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
     hyperparameters or, for a static key, from its run's config."""
     run = config["runs"][point["run"]]
-    return {
-        name: point["hparams"][name]
-        if name in point["hparams"]
-        else run["static"][name]
-        for name in TUNED_KEYS[agent]
-    }
+    values = {}
+    for name in TUNED_KEYS[agent]:
+        if name in point["hparams"]:
+            values[name] = point["hparams"][name]
+        else:
+            values[name] = run["static"][name]
+    return values
 
 
 def words_of(values: Mapping[str, Any]) -> list[str]:
@@ -253,20 +254,20 @@ def chosen_cells(
     words; with ``extend``, their flagged cells' extensions instead; each as the
     runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
-    m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
-    todo = [
-        with_overrides(c, overrides, passed)
-        for c in suite.cells(figure, root, options.envs, blr_size=m)
-    ]
+    blr_size = given.get("blr_size", plan_module.KEYS["blr_size"].default)
+    cells = suite.cells(figure, root, options.envs, blr_size=blr_size)
+    todo = [with_overrides(c, overrides, passed) for c in cells]
     if options.cells is not None:
-        todo = [
-            c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
-        ]
+        patterns = options.cells
+        todo = [c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in patterns)]
         if not todo:
-            raise ValueError(f"no cell of {figure} matches {', '.join(options.cells)}")
+            raise ValueError(f"no cell of {figure} matches {', '.join(patterns)}")
     if options.extend:
         todo = extensions(todo, suite.flagged(root))
-    return [part for cell in todo for part in _as_run(cell, options.parts, root)]
+    runs = []
+    for cell in todo:
+        runs += _as_run(cell, options.parts, root)
+    return runs
 
 
 def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
@@ -280,7 +281,9 @@ def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
     if done:
         return part_cells(cell, len(done))
     begun = part_counts(out)
-    return part_cells(cell, begun[0] if parts == 1 and begun else parts)
+    if parts == 1 and begun:
+        return part_cells(cell, begun[0])
+    return part_cells(cell, parts)
 
 
 def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
@@ -336,13 +339,10 @@ def main(argv: Sequence[str], suite: Suite) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     states = [status(p) for p in plans]
-    bad = [
-        (c, s) for c, s in zip(todo, states, strict=True) if s.startswith("unusable")
-    ]
-    if bad:
-        cell, state = bad[0]
-        print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
-        return 2
+    for cell, state in zip(todo, states, strict=True):
+        if state.startswith("unusable"):
+            print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
+            return 2
     if options.extend and not todo:
         print(f"{figure}: no cell is {suite.flagged_doc}; nothing to extend")
     for cell, state in zip(todo, states, strict=True):
@@ -380,10 +380,12 @@ def run_cells(todo: Sequence[Cell], states: Sequence[str], root: Path) -> int:
 
 
 def help_text(suite: Suite) -> str:
+    figures = ", ".join(suite.figures)
+    reserved = ", ".join(RESERVED)
     lines = [
         f"usage: python -m {suite.program} FIGURE [key=value ...]",
         "",
-        f"FIGURE: one of {', '.join(suite.figures)} (run in this order: each figure after",
+        f"FIGURE: one of {figures} (run in this order: each figure after",
         "tuning reads the tuned values from ROOT/tuning). Runs each cell of the figure",
         "(one experiments.run command, folder ROOT/FIGURE/CELL) that is not finished.",
         "",
@@ -394,7 +396,8 @@ def help_text(suite: Suite) -> str:
     lines += [
         "",
         "Every other key=value (an experiments.run key other than "
-        f"{', '.join(RESERVED)}) is passed to every cell that does not set it itself,",
-        "e.g. for a tiny test; the reference BDQN refits on 10 x the blr_size in effect.",
+        f"{reserved}) is passed to every cell that does not set it itself,",
+        "e.g. for a tiny test; the reference BDQN refits on 10 x the blr_size in "
+        "effect.",
     ]
     return "\n".join(lines)
