@@ -49,8 +49,8 @@ FIGURES = {
     "fig4a": "## Figure 4a: adaptive beta against fixed beta, CartPole",
     "target": "## Target-network sensitivity: dqn and noisynet",
     "fig3": "## Figure 3: the feature dim Omega and the activation",
-    "fig4bc": "## Figures 4b and 4c: beta over training, and the MSE of the prior mean, "
-    "the first and the last iteration of Algorithm 2",
+    "fig4bc": "## Figures 4b and 4c: beta over training, and the MSE of the prior "
+    "mean, the first and the last iteration of Algorithm 2",
 }
 
 

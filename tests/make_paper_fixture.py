@@ -2,17 +2,18 @@
 a tiny size (2 seeds, 8 episodes of at most 16 steps, a tiny network), and
 ``tests/fixtures/deepsea``: ``experiments.deepsea`` tuning, the sizes 10 and 14 and
 the prior and draw figures' N = 10 and the control figure's N = 10 and 14 (2 seeds,
-40 episodes), made by the figure commands
-themselves; only the small files of each run folder are kept.
+40 episodes), made by the figure commands themselves; only the small files of each
+run folder are kept.
 
-The paper fixture also holds the figures outside the claims (``experiments.paper.extra``:
-bootdqn's tuning, its cell and that cell's next seeds, and ipblr's deep cell, for which
-:data:`FIXTURE_VARIANT` stands in for the DeepSea study's choice); ``extra`` remakes
-only those, on the fixture's own tuning.
+The paper fixture also holds the figures outside the claims
+(``experiments.paper.extra``: bootdqn's tuning, its cell and that cell's next seeds,
+and ipblr's deep cell, for which :data:`FIXTURE_VARIANT` stands in for the DeepSea
+study's choice); ``extra`` remakes only those, on the fixture's own tuning.
 
 Run from the repository root: ``python tests/make_paper_fixture.py
-[paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores). ``tests/test_paper.py`` reads the fixtures, and
-checks that their configs are the ones today's commands would write.
+[paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores).
+``tests/test_paper.py`` reads the fixtures, and checks that their configs are the
+ones today's commands would write.
 """
 
 from __future__ import annotations
@@ -103,12 +104,8 @@ def main(which: str = "all") -> None:
     if which in ("all", "paper", "extra"):
         make_extra()
     if which in ("all", "deepsea"):
-        make(
-            "deepsea",
-            "experiments.deepsea",
-            DEEPSEA_RUNS,
-            [*DEEPSEA_SCALE, *DEEPSEA_TINY],
-        )
+        words = [*DEEPSEA_SCALE, *DEEPSEA_TINY]
+        make("deepsea", "experiments.deepsea", DEEPSEA_RUNS, words)
 
 
 if __name__ == "__main__":

@@ -69,7 +69,8 @@ def test_two_processes_match_one_and_resume_after_a_kill(tmp_path, tmp_path_fact
     devices (bit for bit here; float32 rounding is what the issue allows), after
     process 1 is killed mid-run and both are started again."""
     env = subprocess_env(tmp_path_factory)
-    one_out, two_out = tmp_path / "one", tmp_path / "two"
+    one_out = tmp_path / "one"
+    two_out = tmp_path / "two"
     two = launch(two_out, env, tmp_path, "first")
     shard = two_out / "checkpoint.p1of2.step1000.npz"
     deadline = time.monotonic() + 300
@@ -94,16 +95,14 @@ def test_two_processes_match_one_and_resume_after_a_kill(tmp_path, tmp_path_fact
     ]
 
     assert finish(launch(two_out, env, tmp_path, "again")) == [0, 0]
-    one = run_command(
-        [*WORDS, f"out={one_out}"],
-        {**env, "XLA_FLAGS": xla_flags(2)},
-    )
+    one = run_command([*WORDS, f"out={one_out}"], {**env, "XLA_FLAGS": xla_flags(2)})
     assert one.returncode == 0, one.stderr
     log = (tmp_path / "again0.log").read_text()
     resumed = int(log.split("resuming at step ")[1].split()[0])
     assert 1000 <= resumed < 4000
     assert "resuming" not in (tmp_path / "again1.log").read_text()  # only 0 prints
-    a, b = np.load(one_out / folder.METRICS), np.load(two_out / folder.METRICS)
+    a = np.load(one_out / folder.METRICS)
+    b = np.load(two_out / folder.METRICS)
     assert sorted(a.files) == sorted(b.files)
     for key in a.files:
         if a[key].dtype.kind == "f":

@@ -1,4 +1,5 @@
-"""The README and docs/ pages: every relative link resolves, and the README stays short.
+"""The README and docs/ pages: every relative link resolves, and the README stays
+short.
 
 Pure text (no jax): a link ``[text](path)`` or ``[text](path#anchor)`` must name a file
 inside the repository, and an anchor must be a heading of its target, by GitHub's slug
@@ -26,7 +27,10 @@ HEADING = re.compile(r"^#{1,6}[ \t]+(.+?)[ \t]*#*[ \t]*$", re.M)
 def without_indented_code(text: str) -> str:
     """``text`` less its indented code blocks: lines indented by 4 after a blank line,
     outside a list (where the same indent continues an item)."""
-    kept, in_list, after_blank, in_code = [], False, True, False
+    kept = []
+    in_list = False
+    after_blank = True
+    in_code = False
     for line in text.splitlines():
         if not line.strip():
             after_blank = True
@@ -64,7 +68,10 @@ def anchors(page: Path) -> set[str]:
         base = slug(heading)
         count = seen.get(base, 0)
         seen[base] = count + 1
-        found.add(base if count == 0 else f"{base}-{count}")
+        if count == 0:
+            found.add(base)
+        else:
+            found.add(f"{base}-{count}")
     return found
 
 
@@ -100,7 +107,11 @@ def test_slug_follows_githubs_rule():
 
 
 def test_links_in_code_are_not_links():
-    text = "```\n[a](missing.md)\n```\n\n    [b](missing.md)\n\n`[c](missing.md)` [d](x.md)"
+    text = (
+        "```\n[a](missing.md)\n```\n"  # fenced
+        "\n    [b](missing.md)\n"  # indented
+        "\n`[c](missing.md)` [d](x.md)"  # a code span, then a link
+    )
     assert LINK.findall(prose(text)) == ["x.md"]
     listed = "1. an item\n    continued, [e](y.md)\n\n    [f](z.md), still the item"
     assert LINK.findall(prose(listed)) == ["y.md", "z.md"]
@@ -119,8 +130,11 @@ def test_broken_links_are_caught(tmp_path):
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_relative_link_resolves(page):
-    links = relative_links(page)
-    problems = [f"{t}: {why}" for t in links if (why := broken(page, t)) is not None]
+    problems = []
+    for target in relative_links(page):
+        why = broken(page, target)
+        if why is not None:
+            problems.append(f"{target}: {why}")
     assert not problems, f"{page.relative_to(ROOT)}: " + "; ".join(problems)
 
 
@@ -150,16 +164,13 @@ def test_the_defaults_table_is_the_codes():
     def fmt(value: float) -> str:
         return f"{value:g}"
 
-    expected = {
-        env: [
+    expected = {}
+    for env in TUNED:
+        expected[env] = [
             " ".join(f"{k}={fmt(v)}" for k, v in TUNED[env][a].items()) for a in agents
         ]
-        for env in TUNED
-    }
-    found = {
-        cells[0]: cells[1:]
-        for cells in (
-            [c.strip() for c in row.strip("|").split("|")] for row in rows[2:]
-        )
-    }
+    found = {}
+    for row in rows[2:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        found[cells[0]] = cells[1:]
     assert found == expected

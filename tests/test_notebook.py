@@ -38,7 +38,8 @@ def executed():
     nb = nbformat.read(NOTEBOOK, as_version=4)
     for cell in nb.cells:
         if cell.cell_type == "code":
-            cell.outputs, cell.execution_count = [], None
+            cell.outputs = []
+            cell.execution_count = None
     # nbclient raises CellExecutionError if any cell fails.
     return builder.execute(nb, NOTEBOOKS)
 
@@ -58,11 +59,9 @@ def test_stored_notebook_is_the_built_one_with_outputs():
 
 def test_notebook_runs_and_its_numbers_support_its_claims(executed):
     metrics = _metrics(executed)
-    flat, ip, full = (
-        metrics["non-informative"],
-        metrics["IP-BLR"],
-        metrics["full posterior"],
-    )
+    flat = metrics["non-informative"]
+    ip = metrics["IP-BLR"]
+    full = metrics["full posterior"]
     # IP-BLR keeps the mean on [0, 4], which its data never saw.
     assert ip["rmse [0, 4]"] < 0.25 * flat["rmse [0, 4]"]
     # It does not keep the uncertainty: S' does not depend on the prior mean.

@@ -17,7 +17,11 @@ import nbformat
 import numpy as np
 import pytest
 
-from experiments import paper, parts, report, suite
+from experiments import deepsea, paper, parts, report, suite
+from experiments.deepsea import control as deepsea_control
+from experiments.deepsea import measures as deepsea_measures
+from experiments.deepsea import report as deepsea_report
+from experiments.deepsea import settings as deepsea_settings
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
@@ -25,7 +29,13 @@ from experiments.paper import series as paper_series
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"
 sys.path.insert(0, str(ROOT / "tests"))
-from make_paper_fixture import SCALE, TINY  # noqa: E402
+from make_paper_fixture import (  # noqa: E402 (tests/ is on the path from here)
+    DEEPSEA_RUNS,
+    DEEPSEA_SCALE,
+    DEEPSEA_TINY,
+    SCALE,
+    TINY,
+)
 
 
 def paper_command(figure: str, root: Path, *extra: str) -> subprocess.CompletedProcess:
@@ -61,9 +71,8 @@ def test_grid_follows_the_protocol(paper_root):
     tuning = settings.cells("tuning", paper_root, ["CartPole"])
     assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.PAPER_AGENTS]
     assert all("seed=0" in c.words and "episodes=300" in c.words for c in tuning)
-    fig2 = {
-        c.name: c for c in settings.cells("fig2", paper_root, ["CartPole"], blr_size=32)
-    }
+    cells = settings.cells("fig2", paper_root, ["CartPole"], blr_size=32)
+    fig2 = {c.name: c for c in cells}
     assert list(fig2) == [
         "CartPole-ipblr",
         "CartPole-bdqn",
@@ -87,16 +96,14 @@ def test_grid_follows_the_protocol(paper_root):
     sigma = best("ipblr", "sigma")
     assert f"sigma={sigma:g}" in fig2["CartPole-ipblr"].words
     bdqn = sorted({sigma, best("bdqn", "sigma")})
-    listed = (
-        "sigma=[" + ",".join(f"{s:g}" for s in bdqn) + "]"
-        if len(bdqn) > 1
-        else f"sigma={sigma:g}"
-    )
+    if len(bdqn) > 1:
+        listed = "sigma=[" + ",".join(f"{s:g}" for s in bdqn) + "]"
+    else:
+        listed = f"sigma={sigma:g}"
     assert listed in fig2["CartPole-bdqn"].words  # the paper form and the tuned form
     reference = fig2["CartPole-bdqn-reference"].words
-    assert (
-        "blr_size=320" in reference and f"sigma={best('bdqn', 'sigma'):g}" in reference
-    )
+    assert "blr_size=320" in reference
+    assert f"sigma={best('bdqn', 'sigma'):g}" in reference
     noisy = best("noisynet", "noisy_sigma_0")
     assert f"noisy_sigma_0={noisy:g}" in fig2["CartPole-noisynet"].words
     fig4a = settings.cells("fig4a", paper_root)
@@ -236,10 +243,8 @@ def test_tables_name_the_diverged_seeds():
         )
         return series, d
 
-    (a, da), (b, db) = (
-        data("calm", np.array([-1, -1, -1])),
-        data("wild", np.array([-1, 313000, 40000])),
-    )
+    a, da = data("calm", np.array([-1, -1, -1]))
+    b, db = data("wild", np.array([-1, 313000, 40000]))
     lines = tables.measures_table(
         {paper_series.key(a): da, paper_series.key(b): db}, [a, b], ["final_return"]
     )
@@ -249,7 +254,8 @@ def test_tables_name_the_diverged_seeds():
 
 
 def test_comparison_outcomes():
-    high, low = np.arange(10.0) + 100, np.arange(10.0)
+    low = np.arange(10.0)
+    high = low + 100
     assert report.compare(high, low)["outcome"] == "better"
     assert report.compare(low, high)["outcome"] == "worse"
     assert report.compare(low, high, lower_is_better=True)["outcome"] == "better"
@@ -281,10 +287,11 @@ def fake_comparisons(monkeypatch, outcomes: dict[str, dict[str, str]], x="ipblr"
 def envs_table(**special) -> dict[str, dict[str, str]]:
     """ipblr better than every baseline, dqn included, on every env, but where
     ``special`` says: ``Acrobot={"noisynet": "tie"}``."""
-    return {
-        e: {b: "better" for b in (*PAPER, "dqn")} | special.get(e, {})
-        for e in settings.ENVS
-    }
+    table = {}
+    for env in settings.ENVS:
+        table[env] = {b: "better" for b in (*PAPER, "dqn")}
+        table[env].update(special.get(env, {}))
+    return table
 
 
 def test_claim_a_is_best_per_env_against_the_papers_baselines(monkeypatch):
@@ -346,10 +353,8 @@ def test_claim_b_counts_the_papers_baselines_and_states_dqn(monkeypatch):
     )
     table["Acrobot"]["noisynet"] = "worse"
     assert verdicts.claim_b({}, [])[1:3] == ("partly", ["partly", "partly"])
-    assert (
-        "better in 11 of 12 comparisons, worse in 1 (Acrobot/noisynet)"
-        in (verdicts.claim_b({}, [])[3])
-    )
+    reason = verdicts.claim_b({}, [])[3]
+    assert "better in 11 of 12 comparisons, worse in 1 (Acrobot/noisynet)" in reason
     for env in settings.ENVS:
         table[env].update({b: "tie" for b in PAPER})
     assert verdicts.claim_b({}, [])[1] == "does not hold"
@@ -407,29 +412,19 @@ def test_notebook_draws_every_figure_from_the_fixture(paper_root, deepsea_root):
     nb = builder.execute(
         builder.build(), ROOT / "notebooks", results=paper_root, deepsea=deepsea_root
     )
-    text = "".join(
-        o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs
-    )
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    text = "".join(o.get("text", "") for c in code for o in c.outputs)
     for name in [*figures.FIGURE_TITLES, "deepsea", "deepsea_posterior"]:
         assert f"DREW {name}" in text
     assert "8 finished (agent, size) cells" in text  # N = 10, 14 x 4 agents
     assert "| 10 | zero | adaptive | prior/N10-zero-adaptive | 2 |" in text
     assert "| ipblr | 10 | episode | draw/N10-ipblr-episode | 2 |" in text
-    images = sum(
-        "image/png" in o.get("data", {}) for c in nb.cells for o in c.get("outputs", [])
-    )
+    images = sum("image/png" in o.get("data", {}) for c in code for o in c.outputs)
     assert images == len(figures.FIGURE_TITLES) + 2
     assert os.environ.get("IPBLR_RESULTS") is None
 
 
 # --------------------------------------------------------------------------- DeepSea
-
-from make_paper_fixture import DEEPSEA_RUNS, DEEPSEA_SCALE, DEEPSEA_TINY  # noqa: E402
-
-from experiments import deepsea  # noqa: E402
-from experiments.deepsea import measures as deepsea_measures  # noqa: E402
-from experiments.deepsea import report as deepsea_report  # noqa: E402
-from experiments.deepsea import settings as deepsea_settings  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -544,18 +539,15 @@ def test_cap_step_is_the_first_refit_at_beta_max():
     assert deepsea_measures.cap_step(cell) == 5000
     cell["curves"]["beta"] = np.array([2e5, 9.9e7, 5e7, 1e7], np.float32)
     assert deepsea_measures.cap_step(cell) is None
-    assert (
-        deepsea_measures.cap_step({"beta_max": 1e8, "curves": {}}) is None
-    )  # dqn, noisynet
+    no_head = {"beta_max": 1e8, "curves": {}}  # dqn, noisynet
+    assert deepsea_measures.cap_step(no_head) is None
 
 
 def test_two_cells_that_never_solve_are_no_evidence():
     never = {"times": [None] * 5, "budget": 100}
     once = {"times": [None] * 4 + [7], "budget": 100}
-    assert (
-        deepsea_measures.sooner(never, dict(never))["outcome"]
-        == deepsea_measures.NEITHER
-    )
+    outcome = deepsea_measures.sooner(never, dict(never))["outcome"]
+    assert outcome == deepsea_measures.NEITHER
     assert deepsea_measures.sooner(once, never)["outcome"] in ("better", "tie")
     rows = [
         {"outcome": deepsea_measures.NEITHER},
@@ -590,9 +582,8 @@ def test_deepsea_results_append_the_extra_seeds(deepsea_root, tmp_path):
     assert merged["times"] == alone["times"] * 2
     assert merged["episodes"] == alone["episodes"] * 2
     assert merged["diagnostics"] == alone["diagnostics"]  # the same seeds twice
-    assert "| ipblr | 14 | 4 |" in "\n".join(
-        deepsea_report.table({("ipblr", 14): merged})
-    )
+    table = "\n".join(deepsea_report.table({("ipblr", 14): merged}))
+    assert "| ipblr | 14 | 4 |" in table
 
 
 def test_deepsea_report_on_the_fixture(deepsea_root):
@@ -650,9 +641,6 @@ def test_deepsea_report_on_the_fixture(deepsea_root):
         )
 
 
-from experiments.deepsea import control as deepsea_control  # noqa: E402
-
-
 def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     deepsea_root,
 ):
@@ -660,23 +648,21 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
         c.name: set(c.words) for c in deepsea_settings.cells("tuning", deepsea_root)
     }
     assert list(tuning) == [f"N10-{a}" for a in (*deepsea_settings.AGENTS, "bootdqn")]
-    assert {"prior_scale=[1,3,5,10]", "mapping=seed", "agent=bootdqn"} <= tuning[
-        "N10-bootdqn"
-    ]
+    bootdqn = tuning["N10-bootdqn"]
+    assert {"prior_scale=[1,3,5,10]", "mapping=seed", "agent=bootdqn"} <= bootdqn
     assert all("mapping=shared" in w for n, w in tuning.items() if n != "N10-bootdqn")
     control = {c.name: c.words for c in deepsea_settings.cells("control", deepsea_root)}
     sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
-    assert list(control) == [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)] + [
-        f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")
-    ]
+    expected = [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)]
+    expected += [f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")]
+    assert list(control) == expected
     for name, words in control.items():
         size = int(name[1:].split("-")[0])
         assert "mapping=seed" in words and "seed=10000" in words
         assert f"seeds={10 if size < 30 else 5}" in words
         if not name.endswith("bootdqn"):  # the paper agents' cells, remapped
-            assert set(words) - {"mapping=seed"} == set(sizes[name]) - {
-                "mapping=shared"
-            }
+            remapped = set(words) - {"mapping=seed"}
+            assert remapped == set(sizes[name]) - {"mapping=shared"}
     # the tuned prior_scale: the fixture's lowest mean learning time
     best = deepsea_settings.tuned(deepsea_root, "bootdqn")
     assert set(best) == {"prior_scale"}
@@ -751,7 +737,8 @@ def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
     shutil.copytree(deepsea_root, root)
     cell = root / "control" / "N14-ipblr"
     alone = deepsea_measures.read_cell(cell)
-    first, second = (cell.with_name(f"N14-ipblr-part{i}of2") for i in (1, 2))
+    first = cell.with_name("N14-ipblr-part1of2")
+    second = cell.with_name("N14-ipblr-part2of2")
     shutil.copytree(cell, first)
     shutil.move(cell, second)
     (second / "summary.json").rename(second / "summary.json.away")
@@ -1006,11 +993,11 @@ def test_the_commands_defaults_are_the_tuning_folders_choices():
     from ipblr_jax import envs
 
     root = ROOT / "results" / "paper"
-    table = {
-        envs.resolve_env_id(env): {
-            **{agent: settings.tuned(root, env, agent) for agent in suite.PAPER_AGENTS},
-            extra.AGENT: settings.tuned(root, env, extra.AGENT, "bootdqn-tuning"),
+    table = {}
+    for env in settings.ENVS:
+        chosen = {
+            agent: settings.tuned(root, env, agent) for agent in suite.PAPER_AGENTS
         }
-        for env in settings.ENVS
-    }
+        chosen[extra.AGENT] = settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
+        table[envs.resolve_env_id(env)] = chosen
     assert table == defaults.TUNED

@@ -55,10 +55,10 @@ def winner(root: Path) -> float:
 
 
 def test_the_cells_follow_the_protocol(root):
-    words = {
-        f: {c.name: set(c.words) for c in settings.cells(f, root, ["CartPole"])}
-        for f in extra.FIGURES
-    }
+    words = {}  # figure -> cell -> its words
+    for figure in extra.FIGURES:
+        cells = settings.cells(figure, root, ["CartPole"])
+        words[figure] = {c.name: set(c.words) for c in cells}
     assert list(words["bootdqn-tuning"]) == ["CartPole-bootdqn"]
     assert {
         "agent=bootdqn",
@@ -156,24 +156,25 @@ def test_the_report_section(root, monkeypatch):
         "| CartPole | ipblr + draw targets | 2 |",
     ):
         assert row in section
-    x, y = "CartPole/ipblr + draw targets", "CartPole/ipblr"
+    x = "CartPole/ipblr + draw targets"
+    y = "CartPole/ipblr"
     held = "CartPole/ipblr, draw held for an episode"
     compared = [
         line.split(" | ")[:3]
         for line in section.splitlines()
         if line.startswith("| CartPole/")
     ]
-    assert compared == [
-        [f"| {a}", b, m]
-        for m in ("final_return", "auc")
-        for a, b in (
-            ("CartPole/bootdqn", y),
-            ("CartPole/bootdqn", "CartPole/dqn"),
-            (x, y),
-            (held, y),
-            (x, held),
-        )
+    pairs = [
+        ("CartPole/bootdqn", y),
+        ("CartPole/bootdqn", "CartPole/dqn"),
+        (x, y),
+        (held, y),
+        (x, held),
     ]
+    expected = []
+    for measure in ("final_return", "auc"):
+        expected += [[f"| {a}", b, measure] for a, b in pairs]
+    assert compared == expected
     # the cost line, against the two runs' own numbers
     mine = data[x].measure("final_return").mean()
     ci = extra_report.interval(data[y].measure("final_return"), reps=100)["ci95"]

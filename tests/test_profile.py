@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from experiments import profile
 
-HLO = """HloModule jit_chunk, is_scheduled=true
+TABLES = """HloModule jit_chunk, is_scheduled=true
 
 FileNames
 1 "/site-packages/jax/_src/random.py"
@@ -26,13 +26,19 @@ StackFrames
 2 {file_location_id=2 parent_frame_id=1}
 3 {file_location_id=1 parent_frame_id=2}
 
-ENTRY %main {
-  %draw = f32[2,256]{1,0} fusion(%a, %b), kind=kLoop, calls=%f, metadata={op_name="jit(chunk)/normal" stack_frame_id=3}
-  %grad = f32[64,50]{1,0} dot(%c, %d), metadata={op_name="jit(chunk)/transpose(jvp(dense))/dot_general" stack_frame_id=1}
-  %loop = (s32[], f32[2]{0}) while(%t), condition=%cond, body=%body
-  ROOT %copy.3 = f32[1,100000]{1,0} copy(%x)
-}
 """
+ENTRY = [
+    "ENTRY %main {",
+    "  %draw = f32[2,256]{1,0} fusion(%a, %b), kind=kLoop, calls=%f, "
+    'metadata={op_name="jit(chunk)/normal" stack_frame_id=3}',
+    "  %grad = f32[64,50]{1,0} dot(%c, %d), "
+    'metadata={op_name="jit(chunk)/transpose(jvp(dense))/dot_general" '
+    "stack_frame_id=1}",
+    "  %loop = (s32[], f32[2]{0}) while(%t), condition=%cond, body=%body",
+    "  ROOT %copy.3 = f32[1,100000]{1,0} copy(%x)",
+    "}",
+]
+HLO = TABLES + "\n".join(ENTRY) + "\n"
 
 
 def test_ops_are_named_by_their_innermost_own_frame():
