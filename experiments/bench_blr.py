@@ -68,8 +68,10 @@ def parse_args(argv: list[str]) -> dict[str, int]:
 def make_inputs(config: dict[str, int]):
     """Per seed: features ``[A, M, D]`` (one network's features seen by every action),
     TD-like targets ``[A, M]``, prior means ``[A, D]`` and action masks ``[A, M]``."""
-    seeds, actions = config["seeds"], config["actions"]
-    rows, features = config["rows"], config["features"]
+    seeds = config["seeds"]
+    actions = config["actions"]
+    rows = config["rows"]
+    features = config["features"]
     rng = np.random.default_rng(0)
     phi = np.tanh(rng.normal(size=(seeds, 1, rows, features)))
     phi = np.broadcast_to(phi, (seeds, actions, rows, features))

@@ -157,7 +157,12 @@ def compare(
             random_state=np.random.RandomState(0),
         )
     low, high = np.ravel(ci["pair"]).astype(float)
-    outcome = "better" if low > 0.5 else "worse" if high < 0.5 else "tie"
+    if low > 0.5:
+        outcome = "better"
+    elif high < 0.5:
+        outcome = "worse"
+    else:
+        outcome = "tie"
     poi = float(np.ravel(point["pair"])[0])
     return {"poi": poi, "ci": [float(low), float(high)], "outcome": outcome}
 
@@ -310,7 +315,8 @@ def format_table(summary: Mapping[str, Any]) -> str:
     for point in summary["points"]:
         final = point["final_return"]
         if final["mean"] is None:
-            final_text, iqm = "n/a", "n/a"
+            final_text = "n/a"
+            iqm = "n/a"
         else:
             low, high = final["ci95"]
             mark = "~" if final.get("rough") else ""

@@ -68,14 +68,18 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         for nxt in sorted(graph[node]):
             if state.get(nxt) == "open":
                 return trail[trail.index(nxt) :] + [nxt]
-            if nxt not in state and (cycle := visit(nxt, [*trail, nxt])):
-                return cycle
+            if nxt not in state:
+                cycle = visit(nxt, [*trail, nxt])
+                if cycle:
+                    return cycle
         state[node] = "done"
         return None
 
     for start in sorted(graph):
-        if start not in state and (cycle := visit(start, [start])):
-            return cycle
+        if start not in state:
+            cycle = visit(start, [start])
+            if cycle:
+                return cycle
     return None
 
 

@@ -39,7 +39,8 @@ def read_cell(path: Path) -> dict | None:
     points = [seed_learning_times(p)[0] for p in parts]
     config = records.read_json(parts[0] / folder.CONFIG)["runs"][0]
     arrays = [np.load(p / folder.METRICS) for p in parts]
-    finals, curves = {}, {}
+    finals = {}
+    curves = {}
     blocks = min(len(a["block_step"]) for a in arrays)
     for name in ("beta", "trace", "kl_posterior_prior"):
         values = [a[name][0] for a in arrays]  # [S, B] per part

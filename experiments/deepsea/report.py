@@ -196,17 +196,20 @@ def posterior_lines(found) -> list[str]:
             continue
         first = found[(agent, sizes[0])]["diagnostics"]
         last = found[(agent, sizes[-1])]["diagnostics"]
-
-        def change(name, first=first, last=last):
-            return f"{first.get(name, np.nan):.3g} -> {last.get(name, np.nan):.3g}"
-
+        beta = _change(first, last, "beta")
+        trace = _change(first, last, "trace")
+        kl = _change(first, last, "kl_posterior_prior")
         lines.append(
             f"- {agent}'s posterior at its last refit, N = {sizes[0]} -> "
-            f"{sizes[-1]} (medians over seeds): beta {change('beta')}, trace "
-            f"{change('trace')}, KL(posterior, prior) "
-            f"{change('kl_posterior_prior')}."
+            f"{sizes[-1]} (medians over seeds): beta {beta}, trace {trace}, "
+            f"KL(posterior, prior) {kl}."
         )
     return lines
+
+
+def _change(first: Mapping, last: Mapping, name: str) -> str:
+    """``first -> last`` of one diagnostic (nan where a cell has none)."""
+    return f"{first.get(name, np.nan):.3g} -> {last.get(name, np.nan):.3g}"
 
 
 def cap_lines(found, cells) -> list[str]:

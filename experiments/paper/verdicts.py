@@ -252,7 +252,9 @@ def claim_d(data, fig4a, seeds=None):
 
 def claim_e(data, fig3, seeds=None):
     """The best dim beats the worst; relu's spread over dims below tanh's."""
-    rows, spread_rows, matters = [], [], []
+    rows = []  # best against worst dim, per env and activation
+    spread_rows = []  # tanh's spread against relu's, per env
+    matters = []  # the outcome of each best-against-worst comparison, or pending
     for env in settings.FIG3_ENVS:
         spreads = {}
         for act in settings.FIG3_ACTIVATIONS:
@@ -324,7 +326,8 @@ def _mse_rows(d, env: str, seeds) -> list[dict]:
 
 def claim_f(data, fig2, seeds=None):
     """beta's max/min >= 2 on every env; the last iteration's MSE below the first's."""
-    beta_rows, mse_rows = [], []
+    beta_rows = []
+    mse_rows = []
     for env in settings.ENVS:
         d = data.get(f"{env}/ipblr")
         if d is None:
