@@ -1,9 +1,10 @@
 """Microbenchmark: one BLR update (Algorithm 2) against one bare Gram + eigh.
 
-``python -m experiments.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point`` (``num_iters`` iterations, ``rule="paper"``) in the
-per-action layout, ``phi [A, M, D]`` with masks from random actions, vmapped over
-seeds, next to the floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same
-``[M, D]`` features and their ``eigh``, also vmapped over the seeds. Both are jitted;
+``python -m experiments.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point``
+(``num_iters`` iterations, ``rule="paper"``) in the per-action layout,
+``phi [A, M, D]`` with masks from random actions, vmapped over seeds, next to the
+floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same ``[M, D]``
+features and their ``eigh``, also vmapped over the seeds. Both are jitted;
 compilation is excluded (warm-up calls, ``block_until_ready``, median of the repeats).
 The target is a ratio of at most 1.3: the iterations should cost O(M D) each. The refit
 does not form the posterior covariance ``V diag(s^2) V^T``; the "with cov" row adds
@@ -68,8 +69,10 @@ def parse_args(argv: list[str]) -> dict[str, int]:
 def make_inputs(config: dict[str, int]):
     """Per seed: features ``[A, M, D]`` (one network's features seen by every action),
     TD-like targets ``[A, M]``, prior means ``[A, D]`` and action masks ``[A, M]``."""
-    seeds, actions = config["seeds"], config["actions"]
-    rows, features = config["rows"], config["features"]
+    seeds = config["seeds"]
+    actions = config["actions"]
+    rows = config["rows"]
+    features = config["features"]
     rng = np.random.default_rng(0)
     phi = np.tanh(rng.normal(size=(seeds, 1, rows, features)))
     phi = np.broadcast_to(phi, (seeds, actions, rows, features))
@@ -77,8 +80,7 @@ def make_inputs(config: dict[str, int]):
     taken = rng.integers(0, actions, size=(seeds, 1, rows))
     mask = taken == np.arange(actions)[None, :, None]
     prior_mean = 0.1 * rng.normal(size=(seeds, actions, features))
-    cast = [jnp.asarray(a, jnp.float32) for a in (phi, y, prior_mean, mask)]
-    return cast
+    return [jnp.asarray(a, jnp.float32) for a in (phi, y, prior_mean, mask)]
 
 
 def blr_call(num_iters: int, outputs: str = "all"):
