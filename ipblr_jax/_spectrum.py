@@ -54,7 +54,7 @@ class Stats(NamedTuple):
 
 
 def spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Array):
-    """The one Gram matrix and eigendecomposition of a regression (``[N, D]`` inputs)."""
+    """The one Gram matrix and eigendecomposition of a regression, ``phi [N, D]``."""
     chex.assert_rank([phi, y, prior_mean, keep], [2, 1, 1, 1])
     # where(), not a product: a dropped row with inf/NaN features must not leak in.
     phi = jnp.where(keep[:, None], phi, 0)
@@ -65,7 +65,8 @@ def spectrum(phi: jax.Array, y: jax.Array, prior_mean: jax.Array, keep: jax.Arra
     seen = eigvals > tol
     eigvals = jnp.where(seen, eigvals, 0)
     prior_residual = y - jnp.matmul(phi, prior_mean, precision=HIGHEST)
-    # V^T Phi^T (y - Phi m_p) rather than V^T (b - G m_p): no cancellation when m_p fits.
+    # V^T Phi^T (y - Phi m_p) rather than V^T (b - G m_p): no cancellation when m_p
+    # fits.
     proj = jnp.matmul(
         eigvecs.T,
         jnp.matmul(phi.T, prior_residual, precision=HIGHEST),

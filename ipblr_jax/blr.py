@@ -90,9 +90,11 @@ class FixedPointHistory(NamedTuple):
     """Per-iteration record of Algorithm 2; entry ``k`` is taken at ``beta_k``.
 
     Attributes:
-        beta: ``[num_iters + 1]``; ``beta[0]`` is the initial beta, ``beta[-1]`` the result.
+        beta: ``[num_iters + 1]``; ``beta[0]`` is the initial beta, ``beta[-1]`` the
+            result.
         mse: ``[num_iters + 1]`` ``||y - Phi m'(beta_k)||^2 / M``, pooled over actions.
-        trace: ``[num_iters + 1]`` ``T = Tr(Phi S'(beta_k) Phi^T)``, pooled over actions.
+        trace: ``[num_iters + 1]`` ``T = Tr(Phi S'(beta_k) Phi^T)``, pooled over
+            actions.
         log_evidence: ``[num_iters + 1]`` ``log p(y | beta_k)``, summed over actions.
         prior_mse: ``[]`` ``||y - Phi m_p||^2 / M``, the MSE of the prior mean itself.
     """
@@ -202,7 +204,8 @@ def blr_update(
 ) -> BLRPosterior:
     """The IP-BLR posterior, paper eq (7) with the prior ``N(m_p, sigma^2 I)``.
 
-    ``S' = (I / sigma^2 + beta Phi^T Phi)^-1``, ``m' = S' (m_p / sigma^2 + beta Phi^T y)``.
+    ``S' = (I / sigma^2 + beta Phi^T Phi)^-1``,
+    ``m' = S' (m_p / sigma^2 + beta Phi^T y)``.
 
     Args:
         phi: ``[N, D]`` features, or ``[A, N, D]`` for A per-action regressions.
@@ -230,10 +233,11 @@ def log_evidence(
     beta: ArrayLike,
     mask: ArrayLike | None = None,
 ) -> jax.Array:
-    """``log p(y | beta)``, the marginal likelihood ``N(y; Phi m_p, I / beta + sigma^2 Phi Phi^T)``.
+    """``log p(y | beta)``, the marginal likelihood.
 
-    Bishop (2006) eq 3.86 with the prior ``N(m_p, sigma^2 I)``; the corrected reading of
-    paper eq (14). In the per-action layout it is the sum over the A regressions.
+    ``p(y | beta) = N(y; Phi m_p, I / beta + sigma^2 Phi Phi^T)``: Bishop (2006) eq 3.86
+    with the prior ``N(m_p, sigma^2 I)``; the corrected reading of paper eq (14). In the
+    per-action layout it is the sum over the A regressions.
 
     Args: as :func:`blr_update`.
 
@@ -262,9 +266,9 @@ def beta_fixed_point(
     ``rule="paper"`` is eq (16), ``beta <- 2M / (Tr(Sigma_y) + ||y - Phi m'||^2)`` with
     ``Sigma_y = I / beta + Phi S' Phi^T`` (a half-damped EM step in ``1 / beta``; the
     evidence never decreases). ``rule="mackay"`` is ``beta <- (M - gamma) / R`` with
-    ``gamma = sum x / (1 + x)`` (Bishop eq 3.95). Both have the evidence's stationary point
-    ``beta (T + R) = M`` as their fixed point. In the per-action layout one beta is shared,
-    built from sums pooled over the actions. beta is clipped to
+    ``gamma = sum x / (1 + x)`` (Bishop eq 3.95). Both have the evidence's stationary
+    point ``beta (T + R) = M`` as their fixed point. In the per-action layout one beta
+    is shared, built from sums pooled over the actions. beta is clipped to
     ``[beta_prior.beta_min, beta_prior.beta_max]`` (default ``[BETA_MIN, BETA_MAX]``)
     before the first update and after every one.
 
@@ -283,8 +287,8 @@ def beta_fixed_point(
             hyperprior, beta in ``[BETA_MIN, BETA_MAX]``.
 
     Returns:
-        ``(beta, posterior, history)``: the final ``[]`` beta, the posterior AT that beta,
-        and the :class:`FixedPointHistory` with ``[num_iters + 1]`` arrays.
+        ``(beta, posterior, history)``: the final ``[]`` beta, the posterior AT that
+        beta, and the :class:`FixedPointHistory` with ``[num_iters + 1]`` arrays.
     """
     _check_iteration(num_iters, rule)
     per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(

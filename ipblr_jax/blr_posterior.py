@@ -67,8 +67,9 @@ def posterior_covariance(posterior: BLRPosterior) -> jax.Array:
 
 
 def kl_posterior_prior(posterior: BLRPosterior, prior: IsotropicPrior) -> jax.Array:
-    """``KL(N(m', S') || N(m_p, sigma^2 I))``, the PAC-Bayes complexity term (paper eq 2).
+    """``KL(N(m', S') || N(m_p, sigma^2 I))``, the PAC-Bayes complexity term.
 
+    The term of paper eq 2 is
     ``1/2 sum_i [r_i - 1 - log r_i] + ||m' - m_p||^2 / (2 sigma^2)`` with ``r_i`` the
     eigenvalues of ``S' / sigma^2`` (``r_i = 1 / (1 + x_i)`` for the posterior of eq 7).
 

@@ -212,7 +212,9 @@ class StaticConfig:
 
 
 class HParams(NamedTuple):
-    """Scalar hyperparameters, traced (``[]`` each, or ``[P]`` when stacked for a sweep).
+    """Scalar hyperparameters, traced.
+
+    Each is ``[]``, or ``[P]`` when stacked for a sweep.
 
     Attributes:
         lr: Adam learning rate (paper: 3e-4).

@@ -43,7 +43,10 @@ class ProbeParams(environment.EnvParams):
 
 
 class _Probe(environment.Environment[ProbeState, ProbeParams]):
-    """A chain of ``length`` states; reward 1 on leaving the last one, which terminates."""
+    """A chain of ``length`` states.
+
+    Reward 1 on leaving the last one, which terminates.
+    """
 
     length = 1
 
@@ -108,8 +111,9 @@ def resolve_env_id(name: str) -> str:
     close = difflib.get_close_matches(name, known_env_ids(), n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
     raise ValueError(
-        f"unknown env {name!r}{hint}; allowed: CartPole, MountainCar, Acrobot or a gymnax "
-        f"id with discrete actions: {', '.join(sorted(gymnax.registered_envs))}"
+        f"unknown env {name!r}{hint}; allowed: CartPole, MountainCar, Acrobot "
+        "or a gymnax id with discrete actions: "
+        f"{', '.join(sorted(gymnax.registered_envs))}"
     )
 
 

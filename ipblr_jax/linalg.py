@@ -22,7 +22,11 @@ def serial_lapack() -> bool:
 
 @jax.custom_batching.custom_vmap
 def eigh(gram: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(eigvals [..., D], eigvecs [..., D, D])`` of a symmetric ``gram [..., D, D]``."""
+    """The eigendecomposition of a symmetric ``gram [..., D, D]``.
+
+    Returns:
+        ``(eigvals [..., D], eigvecs [..., D, D])``.
+    """
     eigvals, eigvecs = jnp.linalg.eigh(gram)
     return eigvals, eigvecs
 

@@ -26,7 +26,7 @@ def is_index(obs: jax.Array) -> bool:
 
 
 def obs_batch_shape(obs: jax.Array) -> tuple[int, ...]:
-    """The batch shape ``[...]`` of observations ``[..., obs]``, or of indices ``[...]``."""
+    """The batch shape ``[...]`` of observations ``[..., obs]`` or indices ``[...]``."""
     return tuple(obs.shape) if is_index(obs) else tuple(obs.shape[:-1])
 
 
@@ -90,16 +90,20 @@ class QNetwork(nn.Module):
 
 
 def _scaled_noise(key: jax.Array, size: int) -> jax.Array:
-    """``f(x) = sign(x) sqrt(|x|)`` of standard normals (Fortunato et al., 2018, eq 10)."""
+    """``f(x) = sign(x) sqrt(|x|)`` of standard normals.
+
+    Fortunato et al. (2018), eq 10.
+    """
     x = jax.random.normal(key, (size,))
     return jnp.sign(x) * jnp.sqrt(jnp.abs(x))
 
 
 class NoisyDense(nn.Module):
-    """A factorised Gaussian noisy linear layer; ``noise_key=None`` gives the mean layer.
+    """A factorised Gaussian noisy linear layer.
 
-    With ``one_hot_width`` set, an index input ``[...]`` takes the rows of the noisy
-    weight, ``mu_w[i] + sigma_w[i] * eps_in[i] eps_out``, built for those rows only.
+    ``noise_key=None`` gives the mean layer. With ``one_hot_width`` set, an index
+    input ``[...]`` takes the rows of the noisy weight,
+    ``mu_w[i] + sigma_w[i] * eps_in[i] eps_out``, built for those rows only.
     """
 
     features: int

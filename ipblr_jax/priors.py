@@ -20,11 +20,12 @@ agent needs) is to be another kind, with the functions' signatures unchanged:
 3. its reduction to the isotropic case, in ``blr._prepare``: with ``S0 = L L^T`` and
    ``w = m + L u``, the regression of ``y`` on ``phi`` with the prior ``N(m, S0)`` is
    that of ``y - phi m`` on ``phi L`` with the prior ``N(0, I)`` on ``u``. The log
-   evidence, the beta updates and the fixed point's history are the same numbers; the posterior maps back (in
-   ``blr._posterior``) as ``m' = m + L m'_u``, ``S' = (L V) diag(stddev^2) (L V)^T``.
-   ``thompson_sample`` and ``posterior_covariance`` take that factor ``L V`` as it is
-   (they need no orthonormal one); the two KLs in ``blr_posterior`` need the general
-   Gaussian formulas.
+   evidence, the beta updates and the fixed point's history are the same numbers; the
+   posterior maps back (in ``blr._posterior``) as ``m' = m + L m'_u``,
+   ``S' = (L V) diag(stddev^2) (L V)^T``. ``thompson_sample`` and
+   ``posterior_covariance`` take that factor ``L V`` as it is (they need no
+   orthonormal one); the two KLs in ``blr_posterior`` need the general Gaussian
+   formulas.
 """
 
 from __future__ import annotations

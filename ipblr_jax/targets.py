@@ -18,7 +18,8 @@ def td_targets(
 
     ``y = r + gamma * (1 - terminated) * max_a next_q[a]``. Only ``terminated`` (a true
     terminal state) zeroes the bootstrap: a time-limit truncation bootstraps from the
-    final observation's values, so pass ``terminated``, never ``terminated | truncated``.
+    final observation's values, so pass ``terminated``, never
+    ``terminated | truncated``.
 
     Args:
         reward: ``[N]`` rewards ``r_t``.

@@ -5,11 +5,12 @@
   int32 index ``[]`` of the cell in ``[0, W]``, ``W`` standing for the all-zeros
   observation after the last row. The networks' first layer takes either
   (:mod:`ipblr_jax.networks`), with the same result.
-* DeepSea's action mapping (``envs.DeepSeaOptions.mapping``): ``shared`` is gymnax's, drawn
-  from ``key(0)`` once for every seed and run; ``seed`` draws one from the point's
-  seed key at init (bsuite draws one per run) and holds it in the env state. gymnax's
-  auto-reset puts its own mapping back at every episode end, so :meth:`Env.step`
-  keeps the held one, and evaluation's resets take it from the training state.
+* DeepSea's action mapping (``envs.DeepSeaOptions.mapping``): ``shared`` is gymnax's,
+  drawn from ``key(0)`` once for every seed and run; ``seed`` draws one from the
+  point's seed key at init (bsuite draws one per run) and holds it in the env state.
+  gymnax's auto-reset puts its own mapping back at every episode end, so
+  :meth:`Env.step` keeps the held one, and evaluation's resets take it from the
+  training state.
 """
 
 from __future__ import annotations

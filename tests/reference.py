@@ -134,7 +134,7 @@ def next_beta(regs, sigma, beta, rule, beta_min=BETA_MIN, beta_max=BETA_MAX) -> 
     return float(np.clip(new, beta_min, beta_max))
 
 
-def beta_fixed_point(
+def beta_fixed_point(  # noqa: PLR0913 - Algorithm 2's inputs, options by keyword
     phi,
     y,
     prior_mean,

@@ -282,6 +282,83 @@ def perturbed(params, rng, scale=0.3):
     )
 
 
+def q_function(agent, state, rng):
+    """``(state, q_of)``: ``q_of(params, obs)``, the network's Q-values ``[K, N, A]``
+    (K = 1 but for bootdqn's members, each with its frozen prior net added); for
+    ipblr, the state's posterior mean is set to a random one, which ``q_of`` uses."""
+    if agent.static.agent == "ipblr":
+        mean = jnp.asarray(rng.normal(size=state.posterior.mean.shape), jnp.float32)
+        state = state._replace(posterior=state.posterior._replace(mean=mean))
+
+        def q_of(params, obs):  # [1, N, A]
+            return (agent.module.apply(params, obs) @ mean.T)[None]
+
+    elif agent.static.agent == "bootdqn":
+        apply = jax.vmap(agent.module.apply, in_axes=(0, None))
+
+        def q_of(params, obs):  # [K, N, A]
+            return apply(params, obs) + apply(state.prior_params, obs)
+
+    else:
+
+        def q_of(params, obs):
+            return agent.module.apply(params, obs)[None]
+
+    return state, q_of
+
+
+def library_td_loss(agent, state, hp, batch, q_of):
+    """The library's loss, its gradients in ``(theta, theta^-)``, its gradient with
+    theta^- = theta tied into one argument, and the Q-values ``(q, next_q,
+    next_q_online)`` of ``q_of`` at the online, target and online params."""
+
+    @jax.jit
+    def library(state, batch):
+        def loss(params, target_params):
+            state_at = state._replace(target_params=target_params)
+            return agent.td_loss(params, state_at, hp, batch, KEY)
+
+        def tied(params):  # theta^- = theta, one argument
+            return loss(params, params)
+
+        value, grads = jax.value_and_grad(loss, (0, 1))(
+            state.params, state.target_params
+        )
+        values = (
+            q_of(state.params, batch.obs),
+            q_of(state.target_params, batch.next_obs),
+            q_of(state.params, batch.next_obs),
+        )
+        return value, grads, jax.grad(tied)(state.params), values
+
+    return library(state, batch)
+
+
+def reference_td_loss(q, next_q, batch: agents.Batch, gamma: float):
+    """float64 NumPy: the sum over members of :func:`td_reference` on each member's
+    rows, and the gradients ``[K, N, A]`` in ``q``."""
+    losses, grads = zip(
+        *(
+            td_reference(q[k], next_q[k], batch, gamma, rows)
+            for k, rows in enumerate(member_rows(batch, q.shape[0]))
+        ),
+        strict=True,
+    )
+    return sum(losses), np.stack(grads)
+
+
+def pullback(q_of, params, obs, cotangents):
+    """The params' gradients at each of ``cotangents [2, K, N, A]``, pulled back
+    through ``q_of(params, obs)``."""
+
+    @jax.jit
+    def pull(cotangents):
+        _, vjp = jax.vjp(lambda p: q_of(p, obs), params)
+        return [vjp(c)[0] for c in cotangents]
+
+    return pull(cotangents)
+
+
 @pytest.mark.parametrize("case", ["dqn", "ipblr", "bootdqn", "bootdqn-masked"])
 def test_td_loss_matches_float64_reference(case, rng):
     """Real networks at random params: the loss equals the float64 NumPy TD loss
@@ -301,64 +378,16 @@ def test_td_loss_matches_float64_reference(case, rng):
     state = state._replace(target_params=perturbed(state.params, rng))
     members = static.options.ensemble_size if case == "bootdqn-masked" else 0
     batch = random_batch(rng, 24, obs_dim, num_actions, members)
+    state, q_of = q_function(agent, state, rng)
 
-    if agent_name == "ipblr":
-        mean = jnp.asarray(rng.normal(size=state.posterior.mean.shape), jnp.float32)
-        state = state._replace(posterior=state.posterior._replace(mean=mean))
-
-        def q_of(params, obs):  # [1, N, A]
-            return (agent.module.apply(params, obs) @ mean.T)[None]
-
-    elif agent_name == "bootdqn":
-        apply = jax.vmap(agent.module.apply, in_axes=(0, None))
-
-        def q_of(params, obs):  # [K, N, A]
-            return apply(params, obs) + apply(state.prior_params, obs)
-
-    else:
-
-        def q_of(params, obs):
-            return agent.module.apply(params, obs)[None]
-
-    @jax.jit
-    def library(state, batch):  # the library's loss and gradients, and the Q-values
-        def loss(params, target_params):
-            state_at = state._replace(target_params=target_params)
-            return agent.td_loss(params, state_at, hp, batch, KEY)
-
-        def tied(params):  # theta^- = theta, one argument
-            return loss(params, params)
-
-        value, grads = jax.value_and_grad(loss, (0, 1))(
-            state.params, state.target_params
-        )
-        values = (
-            q_of(state.params, batch.obs),
-            q_of(state.target_params, batch.next_obs),
-            q_of(state.params, batch.next_obs),
-        )
-        return value, grads, jax.grad(tied)(state.params), values
-
-    @jax.jit
-    def pullback(cotangents):  # [2, K, N, A] -> the params' gradients at each
-        _, vjp = jax.vjp(lambda p: q_of(p, batch.obs), state.params)
-        return [vjp(c)[0] for c in cotangents]
-
-    value, (online, target), tied, (q, next_q, next_q_online) = library(state, batch)
-
-    def reference_loss(next_q):
-        losses, grads = zip(
-            *(
-                td_reference(q[k], next_q[k], batch, gamma, rows)
-                for k, rows in enumerate(member_rows(batch, q.shape[0]))
-            ),
-            strict=True,
-        )
-        return sum(losses), np.stack(grads)
-
-    expected, grad_q = reference_loss(next_q)
-    grad_q_tied = reference_loss(next_q_online)[1]
-    expected_grad, expected_tied = pullback(jnp.asarray([grad_q, grad_q_tied]))
+    value, (online, target), tied, (q, next_q, next_q_online) = library_td_loss(
+        agent, state, hp, batch, q_of
+    )
+    expected, grad_q = reference_td_loss(q, next_q, batch, gamma)
+    grad_q_tied = reference_td_loss(q, next_q_online, batch, gamma)[1]
+    expected_grad, expected_tied = pullback(
+        q_of, state.params, batch.obs, jnp.asarray([grad_q, grad_q_tied])
+    )
     assert float(value) == pytest.approx(expected, rel=1e-5)
     assert_trees_close(online, expected_grad)
     for leaf in jax.tree.leaves(target):

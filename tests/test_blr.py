@@ -345,7 +345,7 @@ def _with_junk_rows(rng, phi, y, num_junk):
 
 
 def _float64_fixed_point(phi, y, prior_mean, mask=None, **kwargs):
-    """``fixed_point`` in float64 (under x64), with the float32 tests' sigma and beta."""
+    """``fixed_point`` in float64 (under x64) at the float32 tests' sigma and beta."""
     cast = lambda a: None if a is None else np.float64(a)  # noqa: E731
     with jax.enable_x64(True):
         prior = IsotropicPrior(cast(prior_mean), 0.5)
@@ -354,7 +354,10 @@ def _float64_fixed_point(phi, y, prior_mean, mask=None, **kwargs):
 
 
 def _assert_float32_matches_reference(out, phi, y, prior_mean, mask=None, rule="paper"):
-    """A float32 ``fixed_point`` output at the oracle tolerances of the float64 reference."""
+    """A float32 ``fixed_point`` output matches the float64 reference.
+
+    It is checked at the oracle tolerances.
+    """
     beta_out, post, history = out
     for leaf in jax.tree.leaves(out):
         assert np.all(np.isfinite(leaf))
@@ -627,7 +630,8 @@ def test_hyperprior_fixed_point_maximises_evidence_plus_log_prior(layout, nu, s0
 
 def test_hyperprior_bounds_beta_where_the_data_fit_exactly(rng):
     """Targets the prior mean already fits: without a hyperprior beta runs to beta_max
-    (the collapse of the posterior); with one it stays under (M + nu - 2) / (nu s0^2)."""
+    (the collapse of the posterior); with one it stays under (M + nu - 2) / (nu s0^2).
+    """
     phi, _, prior_mean = make_regression(rng, 200, 16, "tanh")
     y = (phi.astype(np.float64) @ prior_mean).astype(np.float32)
     args = p32(prior_mean, 1.0, 1.0)
@@ -661,7 +665,10 @@ def test_hyperprior_evidence_plus_log_prior_never_drops(case, rng):
 
 
 def test_no_hyperprior_is_bit_for_bit_the_plain_update(rng):
-    """nu = 0, traced or not, changes no bit: the pseudo-rows and sums are exact zeros."""
+    """nu = 0, traced or not, changes no bit.
+
+    The pseudo-rows and sums are exact zeros.
+    """
     phi, y, prior_mean, mask = make_per_action(rng, 2, 200, 16, "tanh")
     for rule in RULES:
         plain = fixed_point(phi, y, *p32(prior_mean, 0.5, 2.0), mask=mask, rule=rule)
@@ -828,7 +835,8 @@ def test_interpolating_regression_is_a_neutral_fixed_point_of_eq16(rng):
     iteration). The evidence keeps rising with beta, and MacKay's rule multiplies beta
     by a large factor each step, until ``R`` is at the rounding floor of the residual;
     from there its beta wanders (in float32 somewhere in 1e2-1e5, set by the CPU's
-    kernels), never back down to the start. Both are what the float64 reference does too, for eq (16) exactly.
+    kernels), never back down to the start. Both are what the float64 reference does
+    too, for eq (16) exactly.
     """
     num_rows, dim = 20, 50
     phi = rng.normal(size=(num_rows, dim)).astype(np.float32)

@@ -1,4 +1,7 @@
-"""The training program: probes with known Q, seeds, devices, recompiles, smoke matrix."""
+"""The training program.
+
+Probes with known Q, seeds, devices, recompiles, smoke matrix.
+"""
 
 from __future__ import annotations
 
@@ -102,7 +105,8 @@ def test_probe_q_values(agent, env_id):
         q = agent.greedy_q(state, observations)
         np.testing.assert_allclose(q, np.repeat(truth[:, None], 2, 1), atol=0.1)
         if static.agent == "ipblr":  # (``agent`` is the agent object by now)
-            # the posterior predictive variance at the probe states shrinks from the prior's
+            # the posterior predictive variance at the probe states shrinks from
+            # the prior's
             phi = agent.module.apply(state.params, observations)  # [S, D]
             prior_var = hp.options.sigma**2 * jnp.sum(phi**2, -1)
             cov = posterior_covariance(state.posterior)  # [A, D, D]
@@ -182,7 +186,7 @@ def test_an_episode_budget_met_in_the_warmup_still_trains_one_chunk():
     assert np.isfinite(metrics["loss"]).any()
 
 
-# ----------------------------------------------------------------------------- gymnax 1.0
+# --------------------------------------------------------------------------- gymnax 1.0
 
 
 def test_truncation_bootstraps_from_final_observation():
@@ -229,7 +233,8 @@ from ipblr_jax.config import default_hparams, static_from_dict
 from ipblr_jax.harness.runner import Run, RunSpec
 assert jax.local_device_count() == 2
 static = static_from_dict(json.loads({json.dumps(json.dumps(static.to_dict()))}))
-run = Run(RunSpec(static, (default_hparams("ipblr"),), seeds=2, steps=320, eval_every=10**9))
+hparams = (default_hparams("ipblr"),)
+run = Run(RunSpec(static, hparams, seeds=2, steps=320, eval_every=10**9))
 np.savez({str(tmp_path / "two.npz")!r}, **run.run())
 """
     env = {**os.environ, "XLA_FLAGS": xla_flags(2)}

@@ -1,6 +1,7 @@
 """The training program sharded over devices: every function of
 :mod:`ipblr_jax.train` mapped over the point axis, each device running its own block of
-points (of every process, under ``jax.distributed``: :mod:`ipblr_jax.harness.distributed`).
+points (of every process, under ``jax.distributed``:
+:mod:`ipblr_jax.harness.distributed`).
 """
 
 from __future__ import annotations
@@ -50,8 +51,8 @@ def _per_device(fn, num_args: int):
 
 def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
     """The program of one static config: every function maps over the point axis,
-    sharded over every device (of every process). Nothing compiles here; ``Run`` compiles each
-    function once per shape and keeps it in its cache."""
+    sharded over every device (of every process). Nothing compiles here; ``Run``
+    compiles each function once per shape and keeps it in its cache."""
     setup = Setup.make(static)
     bind = functools.partial
     return Program(

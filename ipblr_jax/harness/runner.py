@@ -53,7 +53,8 @@ class RunSpec:
         nonfinite: what a point's non-finite TD loss does: stop (the run stops after
             that chunk's checkpoint) or record (the point runs on, its network NaN:
             its greedy action is then argmax of NaN, action 0; the summary gives each
-            seed's first such block as diverged_step). The other points are never touched.
+            seed's first such block as diverged_step). The other points are never
+            touched.
     """
 
     static: StaticConfig
@@ -92,7 +93,8 @@ class RunSpec:
             )
         if self.nonfinite not in NONFINITE:
             raise ValueError(
-                f"nonfinite must be one of {', '.join(NONFINITE)}, got {self.nonfinite!r}"
+                f"nonfinite must be one of {', '.join(NONFINITE)}, "
+                f"got {self.nonfinite!r}"
             )
         if self.solve_return is not None and not math.isfinite(self.solve_return):
             raise ValueError(f"solve_return must be finite, got {self.solve_return}")
@@ -160,7 +162,10 @@ _COMPILED: dict[tuple, object] = {}  # (static, blocks per chunk, name, points) 
 
 
 class Run:
-    """A sweep's device state and host-side history; :meth:`run` drives it to the end."""
+    """A sweep's device state and host-side history.
+
+    :meth:`run` drives it to the end.
+    """
 
     def __init__(self, spec: RunSpec):
         self.spec = spec
@@ -331,7 +336,8 @@ class Run:
         step = block_steps[block]
         hparams = " ".join(f"{k}={v:g}" for k, v in self.spec.hparams[h].flat().items())
         raise NonFiniteLoss(
-            f"non-finite loss at env steps {step}-{step + self.spec.static.block_steps}: "
+            "non-finite loss at env steps "
+            f"{step}-{step + self.spec.static.block_steps}: "
             f"seed index {self.spec.first_seed + s} (base seed {self.spec.seed}), "
             f"hyperparameter point {h} "
             f"({hparams})"

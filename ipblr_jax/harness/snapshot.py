@@ -56,7 +56,10 @@ def layout_row(sharding, padded: int) -> np.ndarray:
 
 
 def check_layout(saved, here: np.ndarray, padded: int) -> None:
-    """``ValueError`` unless the ``saved`` layout row (None: one process) is ``here``."""
+    """``ValueError`` unless the ``saved`` layout row is ``here``.
+
+    A ``saved`` of None stands for one process.
+    """
     if saved is not None and np.array_equal(np.asarray(saved), here):
         return
     process, processes, start, stop = (
