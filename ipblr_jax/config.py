@@ -21,7 +21,6 @@ the owner and what the owner allows. :func:`static_from_dict` and
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -29,100 +28,33 @@ import jax
 import jax.numpy as jnp
 
 from ipblr_jax import agents, envs
+from ipblr_jax.envs import EnvConfig
 from ipblr_jax.networks import ACTIVATIONS
+from ipblr_jax.options import (
+    build_group,
+    check_choice,
+    check_int,
+    check_number,
+    group_dict,
+    group_fields,
+)
+
+__all__ = [
+    "AGENTS",
+    "EnvConfig",
+    "HParams",
+    "StaticConfig",
+    "build_group",
+    "default_hparams",
+    "env_from_dict",
+    "group_dict",
+    "group_fields",
+    "hparams_from_dict",
+    "make_config",
+    "static_from_dict",
+]
 
 AGENTS = tuple(agents.FAMILIES)
-
-
-def group_fields(cls) -> tuple[str, ...]:
-    """The field names of an options group (a frozen dataclass or a NamedTuple)."""
-    if dataclasses.is_dataclass(cls):
-        return tuple(field.name for field in dataclasses.fields(cls))
-    return tuple(cls._fields)
-
-
-def build_group(cls, owner: str, values: Mapping[str, Any]):
-    """``cls(**values)``; a key that ``cls`` does not have is a ``ValueError`` that
-    names it, ``owner`` (e.g. ``agent dqn``) and the keys it does have."""
-    allowed = group_fields(cls)
-    unknown = [name for name in values if name not in allowed]
-    if unknown:
-        has = f"its options are {', '.join(allowed)}" if allowed else "it has none"
-        raise ValueError(f"{unknown[0]} does not apply to {owner}; {has}")
-    return cls(**values)
-
-
-def group_dict(group) -> dict[str, Any]:
-    """An options group as plain values, in field order (``()``: none)."""
-    if group == ():
-        return {}
-    return {name: getattr(group, name) for name in group_fields(type(group))}
-
-
-def check_choice(name: str, value: Any, allowed) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
-
-
-def check_bool(name: str, value: Any) -> None:
-    if not isinstance(value, bool):
-        raise ValueError(f"{name} must be true or false, got {value!r}")
-
-
-def check_int(name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-
-
-def is_number(value: Any) -> bool:
-    """A plain finite number (not a bool); traced values are not numbers here."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return False
-    return math.isfinite(value)
-
-
-def check_number(name: str, value: Any, ok, allowed: str) -> None:
-    """``ValueError`` unless a plain ``value`` is a finite number with ``ok(value)``;
-    arrays (traced or not) are left alone."""
-    if isinstance(value, (jax.Array, jnp.ndarray)):
-        return
-    if not is_number(value) or not ok(value):
-        raise ValueError(f"{name} must be {allowed}, got {value!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """The environment: its id, its episode limit and its own options.
-
-    Make one with :func:`ipblr_jax.envs.env_config`, which resolves the defaults that
-    depend on the env (its episode limit, its options' defaults) once.
-
-    Attributes:
-        env_id: gymnax id (or a probe env's id).
-        max_steps_in_episode: episode time limit (truncation, bootstrapped through).
-        options: the env's own options (``envs.DeepSeaOptions`` for DeepSea,
-            ``envs.NoEnvOptions`` for the others).
-    """
-
-    env_id: str
-    max_steps_in_episode: int
-    options: Any = envs.NoEnvOptions()
-
-    def __post_init__(self) -> None:
-        check_int("max_steps_in_episode", self.max_steps_in_episode, 1)
-        want = envs.options_class(self.env_id)
-        if type(self.options) is not want:
-            raise ValueError(
-                f"env {self.env_id} takes {want.__name__}, got "
-                f"{type(self.options).__name__}"
-            )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "env_id": self.env_id,
-            "max_steps_in_episode": self.max_steps_in_episode,
-            "options": group_dict(self.options),
-        }
 
 
 @dataclasses.dataclass(frozen=True)

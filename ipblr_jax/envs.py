@@ -17,6 +17,8 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from ipblr_jax.options import build_group, check_int, group_dict
+
 # The paper's names (Section 6.1) and its episode limits.
 ALIASES = {
     "CartPole": "CartPole-v1",
@@ -181,6 +183,41 @@ MAPPINGS = ("seed", "shared")
 ENV_OPTIONS = {"DeepSea-bsuite": DeepSeaOptions}
 
 
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The environment: its id, its episode limit and its own options.
+
+    Make one with :func:`env_config`, which resolves the defaults that
+    depend on the env (its episode limit, its options' defaults) once.
+
+    Attributes:
+        env_id: gymnax id (or a probe env's id).
+        max_steps_in_episode: episode time limit (truncation, bootstrapped through).
+        options: the env's own options (``envs.DeepSeaOptions`` for DeepSea,
+            ``envs.NoEnvOptions`` for the others).
+    """
+
+    env_id: str
+    max_steps_in_episode: int
+    options: Any = dataclasses.field(default_factory=lambda: NoEnvOptions())
+
+    def __post_init__(self) -> None:
+        check_int("max_steps_in_episode", self.max_steps_in_episode, 1)
+        want = options_class(self.env_id)
+        if type(self.options) is not want:
+            raise ValueError(
+                f"env {self.env_id} takes {want.__name__}, got "
+                f"{type(self.options).__name__}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "env_id": self.env_id,
+            "max_steps_in_episode": self.max_steps_in_episode,
+            "options": group_dict(self.options),
+        }
+
+
 def options_class(env_id: str) -> type:
     """The class of ``env_id``'s own options (``NoEnvOptions`` where it has none)."""
     return ENV_OPTIONS.get(env_id, NoEnvOptions)
@@ -194,8 +231,6 @@ def env_config(env_id: str, max_steps_in_episode: int | None = None, **options):
     ``options`` are the env's own (DeepSea: ``size``, ``mapping``); one that the env
     does not have is a ``ValueError`` naming it.
     """
-    from ipblr_jax.config import EnvConfig, build_group
-
     env_id = resolve_env_id(env_id)
     group = build_group(options_class(env_id), f"env {env_id}", options)
     size = getattr(group, "size", None)

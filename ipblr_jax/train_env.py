@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ipblr_jax import envs
-from ipblr_jax.config import EnvConfig
+from ipblr_jax.envs import EnvConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -117,3 +117,47 @@ def test_the_library_core_imports_neither_flax_nor_gymnax():
         if isinstance(node, ast.ImportFrom)
     }
     assert not {"flax", "gymnax"} & names
+
+
+def is_library(name: str) -> bool:
+    """``ipblr_jax`` outside its harness: the part a user imports into an agent."""
+    in_package = name == "ipblr_jax" or name.startswith("ipblr_jax.")
+    return in_package and not name.startswith("ipblr_jax.harness")
+
+
+LIBRARY = sorted(name for name in SOURCES if is_library(name))
+
+
+def test_the_walk_finds_the_harness_and_its_edges():
+    assert "ipblr_jax.harness.runner" in SOURCES and "ipblr_jax.train" in LIBRARY
+    assert "ipblr_jax.train" in GRAPH["ipblr_jax.harness.program"]  # harness -> lib
+    assert "ipblr_jax.agents.blr_head" in GRAPH["ipblr_jax.agents"]
+
+
+@pytest.mark.parametrize("name", LIBRARY)
+def test_the_library_imports_neither_the_harness_nor_the_experiments(name):
+    bad = {
+        module
+        for module in GRAPH[name]
+        if not is_library(module) and module.startswith(("ipblr_jax", "experiments"))
+    }
+    assert not bad, f"{name} imports {sorted(bad)}"
+
+
+def test_importing_the_library_loads_no_harness(tmp_path):
+    """In a fresh interpreter: the BLR functions load neither flax nor gymnax, and
+    the training program (``make_train``) loads no harness module and no study."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "from ipblr_jax import beta_fixed_point, td_targets, thompson_sample\n"
+        "assert not {'flax', 'gymnax'} & set(sys.modules), 'BLR functions'\n"
+        "from ipblr_jax import make_train\n"
+        "import ipblr_jax.train\n"
+        "bad = [m for m in sys.modules\n"
+        "       if m.startswith(('ipblr_jax.harness', 'experiments'))]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", script], check=True, cwd=ROOT, timeout=120)

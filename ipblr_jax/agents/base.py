@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import optax
 from flax import linen as nn
 
+from ipblr_jax.options import build_group
 from ipblr_jax.targets import td_targets
 
 PyTree = Any
@@ -127,7 +128,6 @@ class Family:
 
     def options(self, **values) -> Any:
         """The static options: this agent's defaults, then ``values``."""
-        from ipblr_jax.config import build_group
 
         return build_group(self.Options, "this agent", {**self.defaults, **values})
 

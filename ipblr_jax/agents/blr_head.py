@@ -27,6 +27,7 @@ from ipblr_jax.agents.base import (
     PyTree,
 )
 from ipblr_jax.networks import Torso
+from ipblr_jax.options import check_choice, check_int, check_number
 from ipblr_jax.targets import td_targets
 
 PRIORS = ("informative", "zero")
@@ -72,7 +73,6 @@ class BLROptions(AgentOptions):
     targets: str = "mean"
 
     def __post_init__(self) -> None:
-        from ipblr_jax.config import check_choice, check_int, check_number
 
         check_choice("prior", self.prior, PRIORS)
         check_choice("beta_rule", self.beta_rule, BETA_RULES)
@@ -128,7 +128,6 @@ class BLRHParams(NamedTuple):
     beta_prior_s0: jax.Array | float = 1.0
 
     def validate(self) -> None:
-        from ipblr_jax.config import check_number
 
         check_number("sigma", self.sigma, lambda v: v > 0, "> 0")
         check_number("beta", self.beta, lambda v: v > 0, "> 0")

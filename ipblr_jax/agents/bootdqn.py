@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from ipblr_jax.agents.base import Agent, AgentOptions, Batch, Family, PyTree
 from ipblr_jax.networks import QNetwork, obs_batch_shape
+from ipblr_jax.options import check_bool, check_int, check_number
 from ipblr_jax.targets import td_targets
 
 
@@ -44,7 +45,6 @@ class EnsembleOptions(AgentOptions):
     prior_cache: bool = True
 
     def __post_init__(self) -> None:
-        from ipblr_jax.config import check_bool, check_int, check_number
 
         check_int("ensemble_size", self.ensemble_size, 1)
         check_number("mask_prob", self.mask_prob, lambda v: 0 < v <= 1, "in (0, 1]")
@@ -71,7 +71,6 @@ class EnsembleHParams(NamedTuple):
     prior_scale: jax.Array | float = 5.0
 
     def validate(self) -> None:
-        from ipblr_jax.config import check_number
 
         check_number("prior_scale", self.prior_scale, lambda v: v >= 0, ">= 0")
 

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 from ipblr_jax.agents.base import Agent, AgentOptions, Family
 from ipblr_jax.networks import QNetwork
+from ipblr_jax.options import check_number
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +32,6 @@ class EpsilonHParams(NamedTuple):
     eps_decay_steps: jax.Array | float = 5_000.0
 
     def validate(self) -> None:
-        from ipblr_jax.config import check_number
 
         for name in ("eps_start", "eps_end"):
             check_number(name, getattr(self, name), lambda v: 0 <= v <= 1, "in [0, 1]")

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from ipblr_jax.agents.base import DRAWS, Agent, AgentOptions, Family, NoHParams
 from ipblr_jax.networks import NoisyQNetwork
+from ipblr_jax.options import check_choice, check_number
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +30,6 @@ class NoisyOptions(AgentOptions):
     draw: str = "step"
 
     def __post_init__(self) -> None:
-        from ipblr_jax.config import check_choice, check_number
 
         check_number("noisy_sigma_0", self.noisy_sigma_0, lambda v: v > 0, "> 0")
         check_choice("draw", self.draw, DRAWS)
