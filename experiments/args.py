@@ -1,17 +1,20 @@
 """``key=value`` words, read by OmegaConf against typed, documented keys.
 
-A key is a field of a config dataclass: its type, its default and its help text (the
-class's ``Attributes:`` docs) come from there. OmegaConf reads each value (ints, floats
+A key is a field of a config class (a dataclass or a NamedTuple): its type, its default
+and its help text (the class's ``Attributes:`` docs, read by :func:`field_docs`) come
+from there. OmegaConf reads each value (ints, floats
 such as ``1e-3``, ``true``/``false``, strings, ``null``, lists ``[a,b]``) and converts
 it to the field's type; our rules come on top: one line per error naming the key, the
 bad value and what is allowed, integral floats (``1e5``) as integers, finite numbers
-only, no nested lists, and lists only where the key's group allows them.
+only, no nested lists, lists only where the key's group allows them, and booleans written
+``true`` or ``false`` (nothing else reads as one).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import textwrap
 import typing
 from collections.abc import Mapping, Sequence
@@ -20,9 +23,6 @@ from typing import Any
 import yaml
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException, ValidationError
-
-from ipblr_jax import config as config_module
-from ipblr_jax.config import field_docs
 
 RUN, STATIC, HPARAM = "run", "static", "hparam"
 _KINDS = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
@@ -39,12 +39,31 @@ class Key:
     help: str
 
 
+def field_docs(cls) -> dict[str, str]:
+    """Each field's text from a Google-style ``Attributes:`` docstring, on one line."""
+    docs: dict[str, str] = {}
+    name = None
+    lines = (cls.__doc__ or "").split("Attributes:", 1)[-1].splitlines()
+    for line in lines:
+        text = line.strip()
+        head, sep, rest = text.partition(": ")
+        if sep and line.startswith(" " * 8) and not line.startswith(" " * 12):
+            name = head
+            docs[name] = rest
+        elif text and name:
+            docs[name] += " " + text
+    return docs
+
+
 def keys_of(cls, group: str, skip: Sequence[str] = (), rename=None) -> list[Key]:
-    """The keys of a config class's fields, typed and documented by the class."""
-    hints = typing.get_type_hints(cls, vars(config_module))
+    """The keys of a config class's fields, typed and documented by the class (the
+    type hints are read in the class's own module)."""
+    hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    defaults = getattr(cls, "_field_defaults", None)  # a NamedTuple's, else fields'
-    defaults = defaults or {f.name: f.default for f in dataclasses.fields(cls)}
+    if hasattr(cls, "_fields"):  # a NamedTuple
+        defaults = cls._field_defaults
+    else:
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
     keys = []
     for name, hint in hints.items():
         if name in skip:
@@ -92,6 +111,8 @@ def _typed(key: Key, text: str) -> Any:
             f"{name}: cannot read {text!r} ({_first_line(error)})"
         ) from None
     items = value if isinstance(value, list) else [value]
+    if key.type is bool:
+        _check_bool_text(name, text)
     if isinstance(value, list):
         if key.group == RUN:
             raise ValueError(
@@ -118,6 +139,19 @@ def _typed(key: Key, text: str) -> Any:
         converted.append(item)
     unique = tuple(dict.fromkeys(converted))
     return unique if isinstance(value, list) else unique[0]
+
+
+_BOOL_ITEM = r"\s*(?:true|false)\s*"
+_BOOL_TEXT = re.compile(
+    rf"{_BOOL_ITEM}|\s*\[{_BOOL_ITEM}(?:,{_BOOL_ITEM})*\]\s*", re.IGNORECASE
+)
+
+
+def _check_bool_text(name: str, text: str) -> None:
+    """A boolean is written ``true`` or ``false`` (or a list of them): YAML's other
+    spellings (``yes``, ``on``) and numbers (``2``) are refused."""
+    if not _BOOL_TEXT.fullmatch(text):
+        raise ValueError(f"{name} must be true or false, got {text.strip()!r}")
 
 
 # Names a newcomer may try first, from other libraries and the paper's symbols.
@@ -173,18 +207,26 @@ def help_text(
     intro: str = "",
     defaults: Mapping[str, str] | None = None,
     notes: Sequence[str] = (),
+    sections: Sequence[tuple[str, Sequence[Key], Mapping[str, str]]] | None = None,
 ) -> str:
     """Every key with its default and its meaning; ``defaults`` overrides the shown
-    default of a key (e.g. with each agent's own)."""
+    default of a key (e.g. with each agent's own). ``sections``: the keys under
+    titles of their own, ``(title, keys, shown defaults)`` each (a key may be in
+    several, with the text of each); else one section per group (:data:`TITLES`)."""
+    if sections is None:
+        sections = [
+            (title, [key for key in keys.values() if key.group == group], {})
+            for group, title in TITLES.items()
+        ]
     lines = [f"usage: python -m {program} key=value ...", ""]
     lines += intro.strip().splitlines()
-    for group, title in TITLES.items():
-        group_keys = [key for key in keys.values() if key.group == group]
-        if group_keys:
+    for title, section_keys, shown in sections:
+        if section_keys:
             lines += ["", f"{title}:"]
-        for key in group_keys:
-            setting = f"{key.name}={(defaults or {}).get(key.name, fmt(key.default))}"
-            wrapped = textwrap.wrap(key.help, 56) or [""]
+        for key in section_keys:
+            default = {**(defaults or {}), **shown}.get(key.name, fmt(key.default))
+            setting = f"{key.name}={default}"
+            wrapped = textwrap.wrap(key.help.replace("``", ""), 56) or [""]
             if len(setting) > 28:  # a long default: the meaning on lines of its own
                 lines.append(f"  {setting}")
                 setting = ""

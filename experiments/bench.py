@@ -104,11 +104,16 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, str | None]:
             )
     values.setdefault("steps", DEFAULT_STEPS)
     values.setdefault("episodes", 0)
-    runs = [plan.build_runs({**values, "agent": agent})[1][0] for agent in agents]
+    # One run per agent; a key of some listed agents' applies to those (plan's rule).
+    runs = [
+        plan.build_runs({**values, "agent": agent}, agents)[1][0] for agent in agents
+    ]
     if deepsea is not None:
         sized = {**values, "env": "DeepSea", "size": deepsea}
         sized["buffer_size"] = DEEPSEA_BUFFER
-        runs += [plan.build_runs({**sized, "agent": agent})[1][0] for agent in agents]
+        runs += [
+            plan.build_runs({**sized, "agent": agent}, agents)[1][0] for agent in agents
+        ]
     return runs, floor, "scale" if scale else "profile" if profile else None
 
 
@@ -152,18 +157,19 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     from ipblr_jax import agents
-    from ipblr_jax.config import HParams
+    from ipblr_jax.config import default_hparams
     from ipblr_jax.train import Setup
 
     setup = Setup.make(static)
     agent, obs_dim, num_actions = setup.agent, setup.env.obs_dim, setup.env.num_actions
-    hp = HParams().as_arrays()
+    hp = default_hparams(static.agent).as_arrays()
 
     def one_seed(key):
         key_init, key_data = jax.random.split(key)
         state = agent.init(key_init, obs_dim, hp)
-        posterior = state.posterior._replace(mean=state.posterior.mean + 0.1)
-        state = state._replace(posterior=posterior)
+        if hasattr(state, "posterior"):  # a BLR head: a nonzero mean, so it trains
+            posterior = state.posterior._replace(mean=state.posterior.mean + 0.1)
+            state = state._replace(posterior=posterior)
         tx = agents.optimizer()
         if setup.env.one_hot_width is None:
             pool = jax.random.normal(key_data, (1024, obs_dim))
@@ -288,7 +294,7 @@ def row_name(run, first) -> str:
     """A row's name: the agent, and the DeepSea size for the ``deepsea=N`` rows."""
     if run.static.env_id == first.static.env_id:
         return run.static.agent
-    return f"{run.static.agent} N={run.static.size}"
+    return f"{run.static.agent} N={run.static.env.options.size}"
 
 
 def ratios(report: dict, runs) -> dict[str, float]:
@@ -316,7 +322,7 @@ def scale_table(spec) -> list[dict]:
     from ipblr_jax.harness.runner import Run
     from ipblr_jax.train import state_bytes_per_point
 
-    parts = state_bytes_per_point(spec.static)
+    parts = state_bytes_per_point(spec.static, spec.hparams[0])
     devices = jax.device_count()
     print(
         f"{spec.static.agent} on {spec.static.env_id}, {devices} device(s); one point's "

@@ -2,8 +2,9 @@
 
 A key's value is, in this order: the one on the command line; the env's tuned value
 (:data:`TUNED`); the agent's preset on that env (:data:`ENV_PRESETS`), then anywhere
-(:data:`AGENT_PRESETS`); the dataclass default
-(``HParams``' are ipblr's). :data:`TUNED` is what the reproduction's tuning chose, in
+(:data:`AGENT_PRESETS`); the agent's own default (its family's option classes, with
+``Family.defaults`` over them: bdqn's prior and beta rule). Every key of a preset is
+one of the agent's (a shared key, or one of its own groups'): a test checks it. :data:`TUNED` is what the reproduction's tuning chose, in
 ``results/paper/tuning`` (bootdqn's in ``results/paper/bootdqn-tuning``; base seed 0,
 3 seeds, 300 episodes, 4 configurations per agent and env, the best mean
 ``final_return``); a test checks the table against those folders.
@@ -53,7 +54,10 @@ AGENT_PRESETS: dict[str, dict[str, float]] = {
 }
 # bsuite's boot_dqn on its own env: MLP [50, 50] (ReLU) members and priors, batch
 # 128, replay 10,000 from 128 transitions on, a target copy every 4 steps (one SGD
-# step per env step). K = 20 and prior_scale = 5 are the field defaults.
+# step per env step). K = 20 and prior_scale = 5 are the field defaults. The priors'
+# values are computed on each minibatch there (prior_cache off): the committed DeepSea
+# control ran so, and the library's default (on) would change its numerics by float
+# rounding.
 ENV_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     ("DeepSea-bsuite", "bootdqn"): {
         "hidden": 50,
@@ -63,6 +67,7 @@ ENV_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "buffer_size": 10_000,
         "warmup": 128,
         "target_period": 4,
+        "prior_cache": False,
     },
 }
 PRESET_SOURCES = {

@@ -3,7 +3,9 @@ the one owner of the resume decision), its lock, its checkpoints and its result 
 
 Files in ``out``:
 
-* ``config.json``: the resolved config of every run, written when the command starts;
+* ``config.json``: the resolved config of every run, written when the command starts
+  (:meth:`experiments.plan.RunPlan.config`); read back strictly (:func:`saved_config`),
+  so a folder written to another schema is refused, naming the field;
 * ``checkpoint.npz`` (one run) or ``checkpoint-run{i}.npz`` (several runs):
   ``Run.snapshot()`` and the run's config, replaced atomically after the warm-up and
   after every chunk; once the run is finished, without the replay buffer unless
@@ -35,7 +37,6 @@ import numpy as np
 
 from experiments.plan import Plan, RunPlan, comparable
 from experiments.records import read_json, write_json
-from ipblr_jax.config import upgrade_static
 from ipblr_jax.harness import checkpoint, distributed
 
 CONFIG = "config.json"
@@ -134,9 +135,45 @@ def inspect(plan: Plan, processes: int = 1) -> FolderState:
     return FolderState(None, tuple(resumable), start_over=False)
 
 
+CONFIG_FIELDS = ("command", "env_id", "runs")
+
+
 def saved_config(out: Path) -> dict | None:
-    """``out``'s ``config.json`` (upgraded), or None when there is none."""
-    return upgrade(read_json(out / CONFIG)) if (out / CONFIG).exists() else None
+    """``out``'s ``config.json``, or None when there is none; ``ValueError`` (one line
+    naming the file and the field) unless every run in it parses strictly
+    (:meth:`experiments.plan.RunPlan.from_config`)."""
+    path = out / CONFIG
+    if not path.exists():
+        return None
+    config = read_json(path)
+    try:
+        check_config(config)
+    except ValueError as error:
+        raise ValueError(
+            f"{path} cannot be read: {error}; move the folder away, or pass "
+            "overwrite=true to replace it"
+        ) from None
+    return config
+
+
+def check_config(config: Any) -> None:
+    """``ValueError`` naming the first field of a saved folder config (``{"command",
+    "env_id", "runs"}``) that is unknown, missing or does not parse."""
+    if not isinstance(config, Mapping):
+        raise ValueError("the config is not a JSON object")
+    unknown = [name for name in config if name not in CONFIG_FIELDS]
+    if unknown:
+        raise ValueError(f"unknown field {unknown[0]!r}")
+    missing = [name for name in CONFIG_FIELDS[1:] if name not in config]
+    if missing:
+        raise ValueError(f"no field {missing[0]!r}")
+    if not isinstance(config["runs"], list) or not config["runs"]:
+        raise ValueError("runs must be a non-empty list")
+    for i, run in enumerate(config["runs"]):
+        try:
+            RunPlan.from_config(run)
+        except ValueError as error:
+            raise ValueError(f"run {i}: {error}") from None
 
 
 def finished_summary(out: Path, saved: Mapping, config: Mapping) -> dict:
@@ -170,7 +207,15 @@ def resumable_run(
     path = _layout_checkpoint(out, index, num_runs, processes)
     if path is None:
         return False
-    difference = budgetless_difference(upgrade(load_checkpoint(path)[1]), run)
+    saved = load_checkpoint(path)[1]
+    try:
+        RunPlan.from_config(saved)
+    except ValueError as error:
+        raise ValueError(
+            f"checkpoint {path} holds a config that cannot be read ({error}); pass "
+            "resume=false to start over, or choose another out"
+        ) from None
+    difference = budgetless_difference(saved, run)
     if difference is not None:
         raise ValueError(
             f"checkpoint {path} holds another config ({difference}); "
@@ -183,20 +228,6 @@ def budgetless_difference(old: Mapping, new: Mapping) -> str | None:
     """How two configs differ, the budget aside (None: they do not)."""
     old, new = comparable(old), comparable(new)
     return None if old == new else describe_difference(old, new)
-
-
-def upgrade(config: Mapping[str, Any]) -> dict[str, Any]:
-    """A config read back from disk, with the fields added since it was written set
-    to their defaults, or where a default changes the behaviour, to the value that
-    keeps it (:func:`ipblr_jax.config.upgrade_static`: DeepSea's ``mapping=shared``),
-    so an older finished run or checkpoint still matches the plan that made it."""
-    try:
-        if "runs" in config:
-            return {**config, "runs": [upgrade(run) for run in config["runs"]]}
-        config = {**config, "static": upgrade_static(config["static"])}
-        return {**config, **RunPlan.from_config(config).config()}
-    except (KeyError, TypeError, ValueError):  # not a config we can read: unchanged
-        return dict(config)
 
 
 def describe_difference(old: Mapping[str, Any], new: Mapping[str, Any]) -> str:

@@ -174,8 +174,9 @@ def metrics_arrays(
     for i, (run, result) in enumerate(zip(runs, results, strict=True)):
         prefix = f"run{i}/" if len(runs) > 1 else ""
         entries = dict(result.metrics)
-        for name in run.hparams[0]._fields:
-            values = [getattr(hp, name) for hp in run.hparams]
+        points = [hp.flat() for hp in run.hparams]
+        for name in points[0]:  # lr, gamma and the agent's own
+            values = [point[name] for point in points]
             entries[f"hparams/{name}"] = np.array(values, np.float64)
         entries["point_labels"] = np.array(run.point_labels())
         arrays.update({prefix + k: np.asarray(v) for k, v in entries.items()})
@@ -218,7 +219,7 @@ def summarize(plan: Plan, results: Sequence[RunResult]) -> dict:
                 "diverged_step": diverged_steps(m["loss"][h], m["block_step"]),
             }
             point = {"label": label, "run": i, "point": h}
-            point["hparams"] = run.hparams[h]._asdict()
+            point["hparams"] = run.hparams[h].flat()  # lr, gamma, the agent's own
             point["per_seed"] = per_seed
             for name in ("final_return", "eval_return", "episodes", "steps"):
                 point[name] = interval(per_seed[name])

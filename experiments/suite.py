@@ -32,9 +32,8 @@ from typing import Any
 import experiments
 from experiments import args, folder
 from experiments import plan as plan_module
-from experiments.args import RUN, Key, fmt
+from experiments.args import RUN, Key, field_docs, fmt
 from experiments.parts import part_cells, part_counts, seed_folders
-from ipblr_jax.config import field_docs
 
 EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
 # Every study tunes each agent over 4 configurations of its own free hyperparameters
@@ -163,11 +162,9 @@ def study_of(root: Path) -> Suite | None:
 def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
     """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
     hyperparameters or, for a static key, from its run's config."""
-    run = config["runs"][point["run"]]
+    static = plan_module.flat_static(config["runs"][point["run"]]["static"])
     return {
-        name: point["hparams"][name]
-        if name in point["hparams"]
-        else run["static"][name]
+        name: point["hparams"][name] if name in point["hparams"] else static[name]
         for name in TUNED_KEYS[agent]
     }
 
@@ -192,16 +189,43 @@ def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
     return Cell(figure, name, tuple(words))
 
 
+def cell_agent(cell: Cell) -> str:
+    """The agent of a cell's command."""
+    words = dict(w.partition("=")[::2] for w in cell.words)
+    return words.get("agent", plan_module.KEYS["agent"].default)
+
+
+def takes(cell: Cell, name: str) -> bool:
+    """Whether ``cell``'s agent takes the key ``name``: any key but another agent's
+    own (the rule of a list of agents, :mod:`experiments.plan`)."""
+    if name not in plan_module.AGENT_OWNED_KEYS:
+        return True
+    return name in plan_module.agent_keys(cell_agent(cell))
+
+
 def with_overrides(
     cell: Cell, overrides: Mapping[str, Any], passed: Sequence[str] = ()
 ) -> Cell:
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
-    ``passed`` words added where the cell does not set the key itself."""
+    ``passed`` words added where the cell does not set the key itself and its agent
+    takes it (``blr_size=32`` goes to the BLR cells only)."""
     words = {w.partition("=")[0]: w for w in cell.words}
     words.update({w.partition("=")[0]: w for w in words_of(overrides)})
     for word in passed:
-        words.setdefault(word.partition("=")[0].strip(), word)
+        name = word.partition("=")[0].strip()
+        if takes(cell, name):
+            words.setdefault(name, word)
     return dataclasses.replace(cell, words=tuple(words.values()))
+
+
+def check_passed(cells: Sequence[Cell], passed: Sequence[str]) -> None:
+    """``ValueError`` for a passed agent key that no agent of ``cells`` takes (from
+    :func:`experiments.plan.check_own`, naming the key and the first cell's agent)."""
+    for word in passed:
+        name, _, value = word.partition("=")
+        name = name.strip()
+        if cells and not any(takes(cell, name) for cell in cells):
+            plan_module.check_own(cell_agent(cells[0]), {name: value})
 
 
 def parse(
@@ -254,10 +278,9 @@ def chosen_cells(
     runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
     m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
-    todo = [
-        with_overrides(c, overrides, passed)
-        for c in suite.cells(figure, root, options.envs, blr_size=m)
-    ]
+    figure_cells = suite.cells(figure, root, options.envs, blr_size=m)
+    check_passed(figure_cells, passed)
+    todo = [with_overrides(c, overrides, passed) for c in figure_cells]
     if options.cells is not None:
         todo = [
             c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
@@ -395,6 +418,8 @@ def help_text(suite: Suite) -> str:
         "",
         "Every other key=value (an experiments.run key other than "
         f"{', '.join(RESERVED)}) is passed to every cell that does not set it itself,",
-        "e.g. for a tiny test; the reference BDQN refits on 10 x the blr_size in effect.",
+        "e.g. for a tiny test; an agent's own key (blr_size, eps_end, ...) only to the",
+        "cells of the agents that have it (an error if none has). The reference BDQN",
+        "refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)

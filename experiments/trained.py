@@ -1,7 +1,8 @@
 """Trained agents from a finished run folder: load them, then act with them (the
-README's "Load a trained agent" shows how). A run keeps its final agents in its checkpoint (params, target params, posterior and
-beta, ``[P, ...]``), with the replay buffer dropped at the end unless
-``keep_buffer=true``.
+README's "Load a trained agent" shows how). A run keeps its final agents in its
+checkpoint, ``[P, ...]``: each agent family's own state (params and target params;
+with them a BLR head's posterior and beta, bootdqn's frozen priors), with the replay
+buffer dropped at the end unless ``keep_buffer=true``.
 """
 
 from __future__ import annotations
@@ -9,13 +10,14 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from experiments import folder
 from experiments.plan import RunPlan
-from ipblr_jax.agents import Agent, AgentState
+from ipblr_jax.agents import Agent
 from ipblr_jax.config import HParams
 from ipblr_jax.harness.snapshot import agent_states
 from ipblr_jax.train import Setup
@@ -28,9 +30,11 @@ class TrainedAgent:
     Attributes:
         label: the point's label, as in ``summary.json``.
         seed_index: ``s`` of ``fold_in(key(seed), s)``.
-        hparams: the point's hyperparameters.
-        agent: the agent object (module, ``A``, head options).
-        state: its params, target params, posterior and beta.
+        hparams: the point's hyperparameters (``hparams.options``: the agent's own,
+            e.g. ``hparams.options.sigma`` for ipblr).
+        agent: the agent object (module, ``A``, its options).
+        state: its family's own state (a NamedTuple: params and target params; a BLR
+            head's posterior and beta; bootdqn's priors).
         obs_dim: the flattened observation size it takes.
     """
 
@@ -38,7 +42,7 @@ class TrainedAgent:
     seed_index: int
     hparams: HParams
     agent: Agent
-    state: AgentState
+    state: Any
     obs_dim: int
 
     def q_values(self, obs: jax.Array) -> jax.Array:
@@ -51,10 +55,12 @@ class TrainedAgent:
 
     def explore(self, key: jax.Array, obs: jax.Array, step: int | None = None):
         """The exploration policy's action ``[]`` for one observation ``[obs_dim]``:
-        a Thompson draw (BLR agents), a noise draw (noisynet), or epsilon-greedy at
-        env step ``step`` (dqn; ``None``: the final epsilon)."""
+        a Thompson draw (BLR agents), a noise draw (noisynet), the member the key
+        draws (bootdqn), or epsilon-greedy at env step ``step`` (dqn; ``None``: the
+        final epsilon, reached at ``eps_decay_steps``)."""
         hp = self.hparams.as_arrays()
-        step = hp.eps_decay_steps if step is None else step
+        if step is None:
+            step = getattr(hp.options, "eps_decay_steps", 0)
         obs = jnp.reshape(jnp.asarray(obs, jnp.float32), (-1,))
         return self.agent.act(self.state, hp, step, key, obs)
 
@@ -68,7 +74,7 @@ def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
     out = Path(out)
     if not (out / folder.CONFIG).is_file():
         raise ValueError(f"{out} holds no run (no {folder.CONFIG})")
-    config = folder.saved_config(out)  # upgraded: an old DeepSea run's mapping
+    config = folder.saved_config(out)  # strict: a config of another schema is refused
     loaded = []
     for i, run_config in enumerate(config["runs"]):
         run = RunPlan.from_config(run_config)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
+from experiments import folder, plan, records
 from experiments.deepsea.settings import (
     AGENTS,
     DRAW_AGENTS,
@@ -63,7 +63,7 @@ def read_cell(path: Path) -> dict | None:
         "budget": config["episodes"],
         "diagnostics": finals,
         "curves": curves,
-        "beta_max": config["static"].get("beta_max"),
+        "beta_max": plan.flat_static(config["static"]).get("beta_max"),
     }
 
 
