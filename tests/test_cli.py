@@ -22,8 +22,9 @@ import numpy as np
 import pytest
 from conftest import xla_flags
 
-from experiments import bench, plan, plots, report
+from experiments import bench, defaults, folder, plan, plots, report
 from experiments import run as run_cli
+from ipblr_jax.agents import FAMILIES
 from ipblr_jax.config import AGENTS
 
 TINY = [
@@ -69,6 +70,21 @@ def with_args(*extra: str) -> list[str]:
     return [w for w in TINY if w.split("=", 1)[0] not in names] + list(extra)
 
 
+# TINY's BLR keys (blr_size, blr_every) are the BLR head's own: another agent's run
+# drops them, and its block is the library's fixed one (2000 steps).
+BLR_ONLY = ("blr_size", "blr_every")
+
+
+def tiny_for(agent: str, *extra: str) -> list[str]:
+    """TINY for ``agent`` (``extra`` may name a list of agents with it instead),
+    without the BLR keys unless ``agent`` has a BLR head."""
+    given = any(word.startswith("agent=") for word in extra)
+    words = with_args(*extra) if given else with_args(f"agent={agent}", *extra)
+    if "blr_every" in plan.agent_keys(agent):
+        return words
+    return [w for w in words if w.split("=", 1)[0] not in BLR_ONLY]
+
+
 def test_help_lists_every_key(capsys):
     assert run_cli.main(["--help"]) == 0
     text = capsys.readouterr().out
@@ -90,7 +106,9 @@ def test_overrides_and_defaults():
     assert run.static.env_id == "CartPole-v1" and run.hparams[0].lr == 1e-3
     assert run.spec.seeds == 2 and run.spec.steps == 1000 and run.spec.episodes == 0
     assert (run.spec.eval_every, run.spec.chunk_blocks) == (10_000, 5)
-    assert run.static.prior == "informative" and run.static.beta_rule == "paper"
+    options = run.static.options
+    assert options.prior == "informative" and options.beta_rule == "paper"
+    assert options.blr_every == run.static.block_steps == 200
     assert parsed.out == Path("x") and parsed.options.resume
     assert not parsed.options.overwrite and not parsed.options.keep_buffer
 
@@ -107,40 +125,57 @@ def test_each_agent_takes_its_own_defaults_unless_set():
     # CartPole: each agent's tuned values (experiments/defaults.py, checked against
     # results/paper/tuning in test_paper).
     ipblr, bdqn, noisynet = plan.parse_plan(
-        with_args("agent=[ipblr,bdqn,noisynet]")
+        with_args("agent=[ipblr,bdqn,noisynet]", "steps=2200")
     ).runs
-    assert (ipblr.hparams[0].sigma, ipblr.hparams[0].beta) == (3.0, 1.0)
-    assert (bdqn.hparams[0].sigma, bdqn.hparams[0].beta) == (0.1, 100.0)
-    assert bdqn.static.prior == "zero" and bdqn.static.beta_rule == "fixed"
-    assert noisynet.static.noisy_sigma_0 == 0.5
+    own = ipblr.hparams[0].options
+    assert (own.sigma, own.beta) == (3.0, 1.0)
+    assert (bdqn.hparams[0].options.sigma, bdqn.hparams[0].options.beta) == (0.1, 100.0)
+    assert bdqn.static.options.prior == "zero"
+    assert bdqn.static.options.beta_rule == "fixed"
+    assert noisynet.static.options.noisy_sigma_0 == 0.5
+    # blr_size and blr_every are the BLR head's: noisynet runs blocks of 2000 steps
+    assert noisynet.static.block_steps == 2000 and ipblr.static.block_steps == 200
     ipblr, bdqn = plan.parse_plan(with_args("agent=[ipblr,bdqn]", "sigma=0.5")).runs
-    assert ipblr.hparams[0].sigma == bdqn.hparams[0].sigma == 0.5
-    # The main job: Acrobot's tuned sigma; other agents keep the keys they were not
-    # tuned on at the dataclass defaults.
+    assert ipblr.hparams[0].options.sigma == bdqn.hparams[0].options.sigma == 0.5
+    # The main job: Acrobot's tuned sigma; dqn has only its own (and the shared) keys.
     (ipblr,) = plan.parse_plan(["env=Acrobot"]).runs
-    assert ipblr.hparams[0].sigma == 0.3
+    assert ipblr.hparams[0].options.sigma == 0.3
     (dqn,) = plan.parse_plan(["env=Acrobot", "agent=dqn"]).runs
-    assert dqn.hparams[0].sigma == 1.0 and dqn.hparams[0].eps_decay_steps == 5000
+    assert dqn.hparams[0].flat() == {
+        "lr": 3e-4,
+        "gamma": 0.99,
+        "eps_start": 1.0,
+        "eps_end": 0.01,
+        "eps_decay_steps": 5000.0,
+    }
     # Envs without a tuning keep the presets; bootdqn takes bsuite's learning rate.
     ipblr, bdqn, bootdqn = plan.parse_plan(
         ["env=DeepSea", "size=10", "agent=[ipblr,bdqn,bootdqn]"]
     ).runs
-    assert (ipblr.hparams[0].sigma, bdqn.hparams[0].sigma) == (1.0, 0.1)
+    sigmas = (ipblr.hparams[0].options.sigma, bdqn.hparams[0].options.sigma)
+    assert sigmas == (1.0, 0.1)
     assert bootdqn.hparams[0].lr == 1e-3
     # bsuite's boot_dqn on DeepSea, unless set; the other agents keep the paper's torso.
     boot = bootdqn.static
     assert (boot.hidden, boot.feature_dim, boot.activation) == (50, 50, "relu")
     assert (boot.batch_size, boot.buffer_size, boot.warmup) == (128, 10_000, 128)
-    assert boot.target_period == 4 and boot.ensemble_size == 20
-    assert bootdqn.hparams[0].prior_scale == 5.0
-    # On the paper's envs bootdqn's prior_scale is its tuning's (bootdqn-tuning).
+    assert boot.target_period == 4 and boot.options.ensemble_size == 20
+    # DeepSea's committed control computed the priors on each minibatch
+    assert boot.options.prior_cache is False
+    assert bootdqn.hparams[0].options.prior_scale == 5.0
+    # On the paper's envs bootdqn's prior_scale is its tuning's (bootdqn-tuning), and
+    # its priors' values are cached (the library's default).
     (boot,) = plan.parse_plan(["env=CartPole", "agent=bootdqn"]).runs
-    assert boot.hparams[0].prior_scale == 3.0 and boot.hparams[0].lr == 1e-3
+    assert boot.hparams[0].options.prior_scale == 3.0 and boot.hparams[0].lr == 1e-3
+    assert boot.static.options.prior_cache is True
     assert (ipblr.static.feature_dim, ipblr.static.batch_size) == (256, 64)
     (boot,) = plan.parse_plan(["env=DeepSea", "agent=bootdqn", "batch_size=32"]).runs
     assert boot.static.batch_size == 32 and boot.static.buffer_size == 10_000
     assert (
-        plan.parse_plan(with_args("agent=bootdqn", "lr=3e-4")).runs[0].hparams[0].lr
+        plan.parse_plan(tiny_for("bootdqn", "lr=3e-4", "steps=2200"))
+        .runs[0]
+        .hparams[0]
+        .lr
         == 3e-4
     )
 
@@ -148,7 +183,7 @@ def test_each_agent_takes_its_own_defaults_unless_set():
 def test_lists_make_sweeps_and_runs():
     parsed = plan.parse_plan(with_args("beta=[0.1,1]", "lr=[1e-3,3e-4]"))
     (run,) = parsed.runs  # one compiled call, H = 4, in the key table's order
-    assert [(hp.lr, hp.beta) for hp in run.hparams] == [
+    assert [(hp.lr, hp.options.beta) for hp in run.hparams] == [
         (1e-3, 0.1),
         (1e-3, 1.0),
         (3e-4, 0.1),
@@ -165,13 +200,67 @@ def test_lists_make_sweeps_and_runs():
         "ipblr feature_dim=6 activation=relu",
     ]
     # dqn has no prior: one dqn run, not two identical ones.
-    parsed = plan.parse_plan(with_args("agent=[ipblr,dqn]", "prior=[informative,zero]"))
+    parsed = plan.parse_plan(
+        with_args("agent=[ipblr,dqn]", "prior=[informative,zero]", "steps=2200")
+    )
     assert [r.label for r in parsed.runs] == [
         "ipblr prior=informative",
         "ipblr prior=zero",
         "dqn",
     ]
     assert re.fullmatch(r"results/CartPole-v1-ipblr\+dqn-[0-9a-f]{8}", str(parsed.out))
+    # A static list on an agent's own key: one run per value, for the agents with it.
+    parsed = plan.parse_plan(
+        tiny_for("dqn", "agent=[bootdqn,dqn]", "ensemble_size=[2,4]", "steps=2200")
+    )
+    assert [r.label for r in parsed.runs] == [
+        "bootdqn ensemble_size=2",
+        "bootdqn ensemble_size=4",
+        "dqn",
+    ]
+    sizes = [r.static.options.ensemble_size for r in parsed.runs[:2]]
+    assert sizes == [2, 4]
+
+
+def test_an_option_applies_to_the_listed_agents_that_have_it():
+    """The rule for a list of agents: a key applies to those of them that have it, the
+    others run as they are (once), and it is an error only when none of them has it."""
+    ipblr, dqn = plan.parse_plan(
+        with_args("agent=[ipblr,dqn]", "prior=zero", "steps=2200")
+    ).runs
+    assert ipblr.static.options.prior == "zero"
+    assert (dqn.label, dqn.static.options) == ("dqn", FAMILIES["dqn"].options())
+    (alone,) = plan.parse_plan(tiny_for("dqn", "steps=2200")).runs
+    assert dqn.config() == alone.config()  # dqn as if the key were not given
+    # a sweep over a key dqn lacks: ipblr's sweep, dqn one point
+    ipblr, dqn = plan.parse_plan(
+        with_args("agent=[ipblr,dqn]", "sigma=[1,3]", "steps=2200")
+    ).runs
+    assert ipblr.sweep == {"sigma": (1.0, 3.0)} and len(ipblr.hparams) == 2
+    assert dqn.sweep == {} and len(dqn.hparams) == 1
+    # draw: one key of two families (the BLR head's and noisynet's)
+    runs = plan.parse_plan(
+        with_args("agent=[ipblr,bdqn,noisynet,dqn]", "draw=episode", "steps=2200")
+    ).runs
+    assert [r.static.options.held_draw for r in runs] == [True, True, True, False]
+    with pytest.raises(ValueError, match="prior does not apply to agent dqn"):
+        plan.parse_plan(tiny_for("dqn", "agent=[dqn,noisynet]", "prior=zero"))
+
+
+def test_every_key_belongs_to_its_owners_groups():
+    """The keys are the groups' fields, and each preset key one of its agent's."""
+    shared = (*plan.SHARED_STATIC_KEYS, *plan.SHARED_HPARAM_KEYS)
+    for agent in FAMILIES:
+        assert set(plan.agent_keys(agent)) <= set(plan.KEYS), agent
+        assert not set(shared) & set(plan.agent_keys(agent)), agent
+    presets = [(agent, v) for agent, v in defaults.AGENT_PRESETS.items()]
+    presets += [(agent, v) for (_, agent), v in defaults.ENV_PRESETS.items()]
+    presets += [
+        (agent, v) for agents in defaults.TUNED.values() for agent, v in agents.items()
+    ]
+    for agent, values in presets:
+        for name in values:
+            assert name in shared or name in plan.agent_keys(agent), (agent, name)
 
 
 def test_default_out_hash_ignores_the_budget_only():
@@ -190,14 +279,30 @@ BAD_INPUTS = {
     "unknown env": (["env=CartPoll"], "unknown env 'CartPoll' (did you mean"),
     "continuous env": (["env=Pendulum-v1"], "has continuous actions"),
     "unknown agent": (["agent=ppo"], "agent must be one of ipblr, bdqn, noisynet, dqn"),
+    "bad bool": (["resume=maybe"], "resume must be true or false"),
+    "bool as a number": (
+        ["keep_buffer=2"],
+        "keep_buffer must be true or false, got '2'",
+    ),
+    "bool as yes": (["overwrite=yes"], "overwrite must be true or false, got 'yes'"),
+    "bool list": (
+        ["agent=bootdqn", "prior_cache=[true,2]"],
+        "prior_cache must be true or false, got '[true,2]'",
+    ),
+    "static bool": (
+        ["agent=bootdqn", "prior_cache=2"],
+        "prior_cache must be true or false, got '2'",
+    ),
     "seeds=abc": (["seeds=abc"], "seeds must be an integer, got 'abc'"),
     "steps=1.5": (["steps=1.5"], "steps must be an integer, got '1.5'"),
-    "bad bool": (["resume=maybe"], "resume must be true or false"),
     "list on seeds": (["seeds=[1,2]"], "seeds takes one value, not a list"),
     "list on env": (["env=[CartPole,Acrobot]"], "env takes one value, not a list"),
     "list on out": (["out=[a,b]"], "out takes one value, not a list"),
     "seeds=0": (["seeds=0"], "seeds must be an integer >= 1, got 0"),
-    "steps below warm-up": (["steps=300"], "steps must be >= warmup + blr_every = 400"),
+    "steps below warm-up": (
+        ["steps=300"],
+        "steps must be >= warmup + one block of 200 steps = 400",
+    ),
     "sigma=0": (["sigma=0"], "sigma must be > 0"),
     "beta<0": (["beta=-1"], "beta must be > 0"),
     "lr=0": (["lr=0"], "lr must be > 0"),
@@ -216,7 +321,49 @@ BAD_INPUTS = {
         "batch_size (3000) must not exceed buffer_size",
     ),
     "activation": (["activation=gelu"], "activation must be one of tanh, relu"),
-    "prior on dqn": (["agent=dqn", "prior=zero"], "prior applies to ipblr and bdqn"),
+    # An agent's or an env's own key elsewhere: build_group's one line.
+    "prior on dqn": (
+        ["agent=dqn", "prior=zero"],
+        "prior does not apply to agent dqn; its options are eps_start, eps_end, "
+        "eps_decay_steps",
+    ),
+    "ensemble_size on dqn": (
+        ["agent=dqn", "ensemble_size=10"],
+        "ensemble_size does not apply to agent dqn; its options are eps_start",
+    ),
+    "sigma sweep on dqn": (
+        ["agent=dqn", "sigma=[1,3]"],
+        "sigma does not apply to agent dqn; its options are",
+    ),
+    "eps_end on ipblr": (
+        ["agent=ipblr", "eps_end=0.3"],
+        "eps_end does not apply to agent ipblr; its options are prior, beta_rule,",
+    ),
+    "mask_prob on ipblr": (
+        ["agent=ipblr", "mask_prob=0.5"],
+        "mask_prob does not apply to agent ipblr",
+    ),
+    "noisy_sigma_0 on dqn": (
+        ["agent=dqn", "noisy_sigma_0=0.3"],
+        "noisy_sigma_0 does not apply to agent dqn",
+    ),
+    "draw on bootdqn": (
+        ["agent=bootdqn", "draw=episode"],
+        "draw does not apply to agent bootdqn; its options are ensemble_size, "
+        "mask_prob, prior_cache, prior_scale",
+    ),
+    "size on CartPole": (
+        ["env=CartPole", "size=20"],
+        "size does not apply to env CartPole-v1; it has none",
+    ),
+    "mapping on Acrobot": (
+        ["env=Acrobot", "mapping=seed"],
+        "mapping does not apply to env Acrobot-v1",
+    ),
+    "none of the agents": (
+        ["agent=[dqn,noisynet]", "prior=zero"],
+        "dqn: prior does not apply to agent dqn",
+    ),
     "in one of the runs": (["agent=[ipblr,dqn]", "gamma=-1"], "ipblr: gamma must be"),
     "twice": (["lr=1", "lr=2"], "lr is given twice"),
     "unreadable list": (["lr=[1,2"], "lr: cannot read '[1,2'"),
@@ -234,6 +381,8 @@ def test_bad_input_is_one_line_exit_2_and_no_folder(name, tmp_path, capsys):
     extra, message = BAD_INPUTS[name]
     out = tmp_path / "out"
     args = with_args(*extra)
+    if any(w in extra for w in ("agent=dqn", "agent=bootdqn", "agent=[dqn,noisynet]")):
+        args = [w for w in args if w.split("=", 1)[0] not in BLR_ONLY]
     if not any(word.startswith("out=") for word in args):
         args.append(f"out={out}")
     assert run_cli.main(args) == 2
@@ -284,10 +433,17 @@ def test_memory_estimate_counts_the_state():
     parts = estimate["per_point"]
     # buffer: 2000 rows of obs and next obs (4 floats each), action, reward, terminated
     assert parts["buffer"] == 2000 * (4 * 4 * 2 + 4 + 4 + 1)
-    # posterior: mean and stddev [2, 16], cov and eigvecs [2, 16, 16], beta
-    assert parts["posterior"] == 4 * (2 * 16 * 2 + 2 * 16 * 16 * 2 + 1)
+    # the agent's own, the BLR head: mean and stddev [2, 16], cov and eigvecs
+    # [2, 16, 16], beta
+    assert parts["agent"] == 4 * (2 * 16 * 2 + 2 * 16 * 16 * 2 + 1)
     assert parts["total"] == sum(v for k, v in parts.items() if k != "total")
     assert estimate["needed"] >= 3 * parts["total"]
+    # dqn holds no head of its own, bootdqn its K frozen priors
+    (dqn,) = plan.parse_plan(tiny_for("dqn", "steps=2200")).runs
+    assert resources.memory_estimate(dqn.spec)["per_point"]["agent"] == 0
+    (boot,) = plan.parse_plan(tiny_for("bootdqn", "steps=2200")).runs
+    boot_parts = resources.memory_estimate(boot.spec)["per_point"]
+    assert boot_parts["agent"] == boot_parts["params"] // 2  # priors: one net each
 
 
 def test_bad_input_through_the_entry_point(tmp_path, tmp_path_factory):
@@ -328,12 +484,15 @@ def test_sweep_is_one_compiled_call_with_its_files(sweep_run):
         2,
     )
     np.testing.assert_array_equal(metrics["hparams/beta"], [0.1, 1.0])
+    assert "hparams/eps_end" not in metrics  # the agent's own hyperparameters only
     assert list(metrics["point_labels"]) == ["ipblr beta=0.1", "ipblr beta=1"]
     assert list(metrics["labels"]) == ["ipblr"]
 
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["runs"]) == 1 and summary["runs"][0]["points"] == 2
     assert [p["hparams"]["beta"] for p in summary["points"]] == [0.1, 1.0]
+    own = {"lr", "gamma", "sigma", "beta", "beta_prior_nu", "beta_prior_s0"}
+    assert all(set(p["hparams"]) == own for p in summary["points"])
     for point in summary["points"]:
         for name in ("final_return", "eval_return", "episodes", "steps"):
             keys = {"mean", "std", "ci95", "iqm", "iqm_ci95", "n", "rough"}
@@ -352,8 +511,16 @@ def test_sweep_is_one_compiled_call_with_its_files(sweep_run):
     config = json.loads((out / "config.json").read_text())
     (run,) = config["runs"]
     assert run["static"]["feature_dim"] == 16 and run["static"]["buffer_size"] == 2000
+    assert run["static"]["env"] == {
+        "env_id": "CartPole-v1",
+        "max_steps_in_episode": 100,
+        "options": {},
+    }
+    assert run["static"]["options"]["blr_every"] == 200
     assert [hp["lr"] for hp in run["hparams"]] == [1e-3, 1e-3]
+    assert all(set(hp) == own for hp in run["hparams"])
     assert run["sweep"] == {"beta": [0.1, 1.0]}
+    assert plan.RunPlan.from_config(run).config() == run  # reads back as itself
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "ipblr beta=0.1" in result.stdout and "ipblr beta=1" in result.stdout
     assert "step 1000/1000" in result.stderr  # the progress line, plain when not a tty
@@ -393,11 +560,13 @@ def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
     there depends on rounding in the torso.)
     """
     out = tmp_path / "out"
-    args = with_args("agent=dqn", "lr=[1e-3,1e30]", "chunk_blocks=2", f"out={out}")
+    args = tiny_for(
+        "dqn", "lr=[1e-3,1e30]", "chunk_blocks=1", "steps=4200", f"out={out}"
+    )
     result = run_command(args, subprocess_env(tmp_path_factory))
     assert result.returncode == 3, result.stderr
     line = result.stderr.strip().splitlines()[-1]
-    assert line.startswith("error: non-finite loss at env steps 200-400")
+    assert line.startswith("error: non-finite loss at env steps 200-2200")
     assert "seed index 0" in line and "hyperparameter point 1 (lr=1e+30" in line
     assert (out / "checkpoint.npz").exists() and not (out / "summary.json").exists()
 
@@ -413,7 +582,7 @@ def test_nonfinite_loss_stops_with_exit_3(tmp_path, tmp_path_factory):
     assert steps[0] == 200  # the seed the stop named, at the block it named
     assert diverged["diverged"] == sum(v is not None for v in steps) >= 1
     metrics = np.load(out / "metrics.npz")
-    assert np.isfinite(metrics["loss"][0]).all() and metrics["block_step"][-1] == 800
+    assert np.isfinite(metrics["loss"][0]).all() and metrics["block_step"][-1] == 2200
     assert not np.isfinite(metrics["loss"][1, 0, 1:]).any()  # NaN ever after
     for returns, count in zip(
         metrics["episode_return"][1], metrics["episode_count"][1], strict=True
@@ -532,6 +701,52 @@ def test_overwrite_replaces_a_finished_run(sweep_run, tmp_path):
     assert [p["hparams"]["beta"] for p in summary["points"]] == [0.5, 2.0]
 
 
+@pytest.mark.parametrize(
+    "damage, field",
+    [
+        (lambda run: run["static"].update(size=None), "unknown field 'size'"),
+        (lambda run: run["static"].pop("options"), "no field 'options'"),
+        (lambda run: run["static"]["options"].update(eps_end=0.1), "eps_end does not"),
+        (lambda run: run["hparams"][0].update(eps_end=0.1), "eps_end does not apply"),
+        (lambda run: run["hparams"][0].pop("sigma"), "no field 'sigma'"),
+        (lambda run: run.pop("nonfinite"), "run config has no field 'nonfinite'"),
+        (lambda run: run["static"]["env"].update(env_id="Nope"), "env_id 'Nope'"),
+    ],
+)
+def test_a_config_that_does_not_parse_is_one_line_naming_it(
+    sweep_run, tmp_path, capsys, damage, field
+):
+    """A folder whose config.json is not today's schema: one line naming the file and
+    the field, exit 2, nothing in the folder written or deleted."""
+    out, args, _, _ = sweep_run
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    config = json.loads((copy / "config.json").read_text())
+    damage(config["runs"][0])
+    (copy / "config.json").write_text(json.dumps(config))
+    before = {p.name: p.read_bytes() for p in copy.iterdir()}
+    args = [w for w in args if not w.startswith("out=")] + [f"out={copy}"]
+    assert run_cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {copy / 'config.json'} cannot be read: run 0: ")
+    assert field in err and len(err.strip().splitlines()) == 1, err
+    assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
+    with pytest.raises(ValueError, match=field.replace("(", r"\(")):
+        folder.saved_config(copy)
+
+
+def test_every_committed_config_parses_strictly():
+    """Every results/**/config.json reads back as itself, run by run."""
+    root = Path(__file__).resolve().parents[1] / "results"
+    paths = sorted(root.glob("**/config.json"))
+    assert len(paths) >= 200
+    for path in paths:
+        config = json.loads(path.read_text())
+        folder.check_config(config)
+        for run in config["runs"]:
+            assert plan.RunPlan.from_config(run).config() == run, path
+
+
 def test_benchmark_plans_one_run_per_agent():
     runs, floor, mode = bench.parse(
         with_args("beta=[0.1,1]", "steps=20000", "episodes=0")
@@ -541,17 +756,23 @@ def test_benchmark_plans_one_run_per_agent():
     assert len(run.hparams) == 2 and run.spec.steps == 20_000 and run.spec.episodes == 0
     assert run.spec.seeds == 2 and run.static.feature_dim == 16 and not floor
     no_steps = [w for w in with_args("agent=all", "floor=true") if "steps=" not in w]
+    no_steps = [w for w in no_steps if w.split("=", 1)[0] not in BLR_ONLY]
     runs, floor, _ = bench.parse(no_steps)
     assert [r.static.agent for r in runs] == list(AGENTS)
     assert floor and runs[0].spec.steps == bench.DEFAULT_STEPS
-    runs, _, _ = bench.parse(with_args("agent=[dqn,ipblr]", "deepsea=20"))
-    assert [(r.static.agent, r.static.size, r.static.buffer_size) for r in runs] == [
+    runs, _, _ = bench.parse(with_args("agent=[dqn,ipblr]", "deepsea=20", "steps=2200"))
+
+    def size(run):
+        return getattr(run.static.env.options, "size", None)
+
+    assert [(r.static.agent, size(r), r.static.buffer_size) for r in runs] == [
         ("dqn", None, runs[0].static.buffer_size),
         ("ipblr", None, runs[0].static.buffer_size),
         ("dqn", 20, bench.DEEPSEA_BUFFER),
         ("ipblr", 20, bench.DEEPSEA_BUFFER),
     ]
-    assert runs[2].static.mapping == "seed"
+    assert runs[2].static.env.options.mapping == "seed"
+    assert runs[1].static.options.blr_every == 200  # the BLR keys go to ipblr only
     with pytest.raises(ValueError, match="feature_dim takes one value in a benchmark"):
         bench.parse(with_args("feature_dim=[2,6]"))
     with pytest.raises(ValueError, match="unknown key 'out'"):

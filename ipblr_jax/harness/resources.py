@@ -57,7 +57,7 @@ def check_memory(spec) -> None:
         f"this run needs about {_gb(estimate['needed'])} of memory but {where} has "
         f"{_gb(available)} available: {spec.num_points} points "
         f"({estimate['points_per_device']} per device) x {_mb(parts['total'])} of state "
-        f"each (buffer {_mb(parts['buffer'])}, posterior {_mb(parts['posterior'])}, "
+        f"each (buffer {_mb(parts['buffer'])}, agent {_mb(parts['agent'])}, "
         f"params and optimizer {_mb(parts['params'] + parts['optimizer'])}) x "
         f"{MEMORY_FACTOR:g} for copies in flight; use fewer seeds or points, or a "
         "smaller buffer_size"
