@@ -218,16 +218,6 @@ def with_overrides(
     return dataclasses.replace(cell, words=tuple(words.values()))
 
 
-def check_passed(cells: Sequence[Cell], passed: Sequence[str]) -> None:
-    """``ValueError`` for a passed agent key that no agent of ``cells`` takes (from
-    :func:`experiments.plan.check_own`, naming the key and the first cell's agent)."""
-    for word in passed:
-        name, _, value = word.partition("=")
-        name = name.strip()
-        if cells and not any(takes(cell, name) for cell in cells):
-            plan_module.check_own(cell_agent(cells[0]), {name: value})
-
-
 def parse(
     argv: Sequence[str], suite: Suite
 ) -> tuple[str, Options, dict[str, Any], list[str]]:
@@ -278,9 +268,10 @@ def chosen_cells(
     runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
     m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
-    figure_cells = suite.cells(figure, root, options.envs, blr_size=m)
-    check_passed(figure_cells, passed)
-    todo = [with_overrides(c, overrides, passed) for c in figure_cells]
+    todo = [
+        with_overrides(c, overrides, passed)
+        for c in suite.cells(figure, root, options.envs, blr_size=m)
+    ]
     if options.cells is not None:
         todo = [
             c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
@@ -419,7 +410,7 @@ def help_text(suite: Suite) -> str:
         "Every other key=value (an experiments.run key other than "
         f"{', '.join(RESERVED)}) is passed to every cell that does not set it itself,",
         "e.g. for a tiny test; an agent's own key (blr_size, eps_end, ...) only to the",
-        "cells of the agents that have it (an error if none has). The reference BDQN",
-        "refits on 10 x the blr_size in effect.",
+        "cells of the agents that have it (so one tiny protocol serves every figure).",
+        "The reference BDQN refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cli import run_command, subprocess_env, with_args
+from test_cli import run_command, subprocess_env, tiny_for, with_args
 
 from experiments import run as run_cli
 from ipblr_jax.harness import checkpoint
@@ -226,6 +226,23 @@ def test_another_config_on_resume_is_an_error(interrupted, tmp_path, capsys):
     assert (out / "checkpoint.npz").read_bytes() == before
 
 
+def test_an_unfinished_folder_of_another_schema_is_one_line(
+    interrupted, tmp_path, capsys
+):
+    """A config.json that does not parse (here: the flat schema's ``prior`` in
+    ``static``) is named with its field; nothing in the folder changes."""
+    out, args = copy_of(interrupted, tmp_path)
+    config = json.loads((out / "config.json").read_text())
+    config["runs"][0]["static"]["prior"] = "informative"
+    (out / "config.json").write_text(json.dumps(config))
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert run_cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {out / 'config.json'} cannot be read: run 0: ")
+    assert "unknown field 'prior'" in err and len(err.strip().splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
 def test_resume_false_starts_over(interrupted, reference, tmp_path, env):
     out, args = copy_of(interrupted, tmp_path)
     result = run_command([*args, "resume=false"], env)
@@ -333,7 +350,7 @@ def test_a_finished_run_keeps_its_agents_not_its_buffer(
     labels = [p["label"] for p in summary["points"] for _ in range(2)]
     assert [a.label for a in agents] == labels  # H = 2 points x 2 seeds
     assert [a.seed_index for a in agents] == [0, 1, 0, 1]
-    assert [a.hparams.beta for a in agents] == [0.1, 0.1, 1.0, 1.0]
+    assert [a.hparams.options.beta for a in agents] == [0.1, 0.1, 1.0, 1.0]
     import jax
 
     obs = np.zeros((3, 4), np.float32)
@@ -360,3 +377,36 @@ def test_a_finished_run_keeps_its_agents_not_its_buffer(
     # and the same agents as kept with the buffer
     for a, b in zip(agents, load_agents(kept), strict=True):
         np.testing.assert_array_equal(a.state.posterior.mean, b.state.posterior.mean)
+
+
+def test_each_familys_trained_agent_is_its_own_state(tmp_path, env):
+    """A dqn folder's agents hold dqn's state (its networks, no head); they act
+    epsilon-greedily, at the final epsilon by default."""
+    from experiments.trained import load_agents
+
+    out = tmp_path / "dqn"
+    result = run_command(tiny_for("dqn", "steps=2200", f"out={out}"), env)
+    assert result.returncode == 0, result.stderr
+    agents = load_agents(out)
+    assert [a.seed_index for a in agents] == [0, 1]
+    obs = np.zeros((3, 4), np.float32)
+    for agent in agents:
+        assert type(agent.state).__name__ == "QState"
+        assert not hasattr(agent.state, "posterior")
+        assert set(agent.hparams.flat()) == {
+            "lr",
+            "gamma",
+            "eps_start",
+            "eps_end",
+            "eps_decay_steps",
+        }
+        q = np.asarray(agent.q_values(obs))
+        assert q.shape == (3, 2) and np.all(np.isfinite(q))
+        np.testing.assert_array_equal(agent.greedy(obs), q.argmax(-1))
+        import jax
+
+        # at the final epsilon (0.01), nearly every action is the greedy one
+        acts = [int(agent.explore(jax.random.key(k), obs[0])) for k in range(50)]
+        assert acts.count(int(agent.greedy(obs)[0])) >= 45
+        acts = [int(agent.explore(jax.random.key(k), obs[0], 0)) for k in range(50)]
+        assert set(acts) == {0, 1}  # epsilon 1 at step 0: uniform actions
