@@ -2,12 +2,12 @@
 
 A key is a field of a config class (a dataclass or a NamedTuple): its type, its default
 and its help text (the class's ``Attributes:`` docs, read by :func:`field_docs`) come
-from there. OmegaConf reads each value (ints, floats
-such as ``1e-3``, ``true``/``false``, strings, ``null``, lists ``[a,b]``) and converts
-it to the field's type; our rules come on top: one line per error naming the key, the
-bad value and what is allowed, integral floats (``1e5``) as integers, finite numbers
-only, no nested lists, lists only where the key's group allows them, and booleans written
-``true`` or ``false`` (nothing else reads as one).
+from there. OmegaConf reads each value (ints, floats such as ``1e-3``,
+``true``/``false``, strings, ``null``, lists ``[a,b]``) and converts it to the field's
+type; our rules come on top: one line per error naming the key, the bad value and what
+is allowed, integral floats (``1e5``) as integers, finite numbers only, no nested
+lists, lists only where the key's group allows them, and booleans written ``true`` or
+``false`` (nothing else reads as one).
 """
 
 from __future__ import annotations

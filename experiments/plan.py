@@ -461,8 +461,8 @@ def _run_label(combo: Mapping[str, Any], varying: Sequence[str]) -> str:
     return " ".join(parts)
 
 
-INTRO = """Trains agents; writes config.json, metrics.npz, summary.json and curves.png to
-out. Values: ints, floats (1e-3), true/false, strings, null, lists [a,b,c]. Rerunning
+INTRO = """Trains agents; writes config.json, metrics.npz, summary.json and curves.png
+to out. Values: ints, floats (1e-3), true/false, strings, null, lists [a,b,c]. Rerunning
 the same command resumes an interrupted run, or prints a finished one's summary.
 
 examples:
@@ -477,10 +477,11 @@ EXIT_CODES = (
 )
 OWNERS_NOTE = (
     "an env's or an agent's own key (its section below the shared ones) applies to "
-    "that env or agent only, and is an error elsewhere (agent=dqn sigma=1, env=CartPole "
-    "size=20). With a list of agents it applies to the listed agents that have it, the "
-    "others running as they are, and is an error only when none of them has it "
-    "(agent=[ipblr,dqn] prior=zero: ipblr with prior=zero, dqn as it is, once)."
+    "that env or agent only, and is an error elsewhere (agent=dqn sigma=1, "
+    "env=CartPole size=20). With a list of agents it applies to the listed agents "
+    "that have it, the others running as they are, and is an error only when none "
+    "of them has it (agent=[ipblr,dqn] prior=zero: ipblr with prior=zero, dqn as it "
+    "is, once)."
 )
 
 STATIC_TITLE = "compiled in; a list makes one run per combination"

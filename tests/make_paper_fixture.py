@@ -1,14 +1,17 @@
 """Makes ``tests/fixtures/paper``: every figure of ``experiments.paper`` on CartPole at
-a tiny size (2 seeds, 8 episodes of at most 16 steps, a tiny network), and
+a tiny size (2 seeds, 128 episodes of at most 16 steps, a tiny network), and
 ``tests/fixtures/deepsea``: ``experiments.deepsea`` tuning, the sizes 10 and 14 and
 the prior and draw figures' N = 10 and the control figure's N = 10 and 14 (2 seeds,
-40 episodes), made by the figure commands
-themselves; only the small files of each run folder are kept.
+210 episodes), made by the figure commands
+themselves; only the small files of each run folder are kept. The budgets are the
+least that hold a warm-up and one block of an agent without a BLR head (2000 env
+steps: its block is fixed); the BLR cells refit every 32 steps (``blr_every`` and
+``blr_size`` are the BLR head's own keys, passed to those cells only).
 
-The paper fixture also holds the figures outside the claims (``experiments.paper.extra``:
-bootdqn's tuning, its cell and that cell's next seeds, and ipblr's deep cell, for which
-:data:`FIXTURE_VARIANT` stands in for the DeepSea study's choice); ``extra`` remakes
-only those, on the fixture's own tuning.
+The paper fixture also holds the figures outside the claims
+(``experiments.paper.extra``: bootdqn's tuning, its cell and that cell's next seeds,
+and ipblr's deep cell, for which :data:`FIXTURE_VARIANT` stands in for the DeepSea
+study's choice); ``extra`` remakes only those, on the fixture's own tuning.
 
 Run from the repository root: ``python tests/make_paper_fixture.py
 [paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores). ``tests/test_paper.py`` reads the fixtures, and
@@ -37,9 +40,9 @@ TINY = [
     "eval_every=100000",
     "max_steps_in_episode=16",
 ]
-SCALE = ["envs=[CartPole]", "seeds=2", "episodes=8"]
+SCALE = ["envs=[CartPole]", "seeds=2", "episodes=128"]  # 2048 steps >= 32 + 2000
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")
-DEEPSEA_SCALE = ["seeds=2", "episodes=40"]
+DEEPSEA_SCALE = ["seeds=2", "episodes=210"]  # N = 10: 2100 steps >= 32 + 2000
 DEEPSEA_TINY = [w for w in TINY if not w.startswith("max_steps")]  # DeepSea: N steps
 DEEPSEA_RUNS = (
     ("tuning",),

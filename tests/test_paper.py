@@ -21,6 +21,7 @@ from experiments import paper, parts, report, suite
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
+from experiments.plan import flat_static
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"
@@ -82,7 +83,7 @@ def test_grid_follows_the_protocol(paper_root):
         if name in point["hparams"]:
             return point["hparams"][name]
         config = json.loads((out / "config.json").read_text())
-        return config["runs"][point["run"]]["static"][name]
+        return flat_static(config["runs"][point["run"]]["static"])[name]
 
     sigma = best("ipblr", "sigma")
     assert f"sigma={sigma:g}" in fig2["CartPole-ipblr"].words
@@ -121,9 +122,14 @@ def test_cells_ran_at_their_seed_count_and_config(paper_root):
             )
             config = json.loads((out / "config.json").read_text())
             static = config["runs"][0]["static"]
-            assert static["hidden"] == 8 and static["max_steps_in_episode"] == 16
+            assert static["hidden"] == 8
+            assert static["env"]["max_steps_in_episode"] == 16
+            blr = "blr_every" in static["options"]  # TINY's BLR keys: BLR cells only
+            assert static["options"].get("blr_every", 32) == 32 and (
+                blr == (static["agent"] in ("ipblr", "bdqn"))
+            )
             if cell.name.endswith("-reference"):
-                assert static["blr_size"] == 320  # 10 x the M in effect
+                assert static["options"]["blr_size"] == 320  # 10 x the M in effect
 
 
 def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
