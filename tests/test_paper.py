@@ -58,6 +58,27 @@ def test_fixture_is_what_todays_commands_make(paper_root, capsys):
         assert lines and all(line.startswith("[finished]") for line in lines), out
 
 
+def test_passed_words_go_to_the_cells_whose_agent_has_the_key():
+    """A word given to a figure command: every cell takes a shared key, and an
+    agent's own key goes to the cells of the agents that have it, so that one tiny
+    protocol (blr_every=32) serves the dqn cells too."""
+    ipblr = suite.Cell("f", "a", ("env=CartPole", "agent=ipblr"))
+    dqn = suite.Cell("f", "b", ("env=CartPole", "agent=dqn"))
+    passed = ["blr_every=32", "eps_end=0.1", "hidden=8"]
+    assert suite.with_overrides(ipblr, {}, passed).words == (
+        "env=CartPole",
+        "agent=ipblr",
+        "blr_every=32",
+        "hidden=8",
+    )
+    assert suite.with_overrides(dqn, {}, passed).words == (
+        "env=CartPole",
+        "agent=dqn",
+        "eps_end=0.1",
+        "hidden=8",
+    )
+
+
 def test_grid_follows_the_protocol(paper_root):
     tuning = settings.cells("tuning", paper_root, ["CartPole"])
     assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.PAPER_AGENTS]
