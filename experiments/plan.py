@@ -145,17 +145,11 @@ def _owned_keys() -> list[Key]:
 
 
 _OWNED = _owned_keys()
-
-
-def _env_option_names() -> tuple[str, ...]:
-    return tuple(
-        dict.fromkeys(
-            name for cls in ENV_OPTION_CLASSES.values() for name in group_fields(cls)
-        )
+ENV_OPTION_KEYS = tuple(
+    dict.fromkeys(
+        name for cls in ENV_OPTION_CLASSES.values() for name in group_fields(cls)
     )
-
-
-ENV_OPTION_KEYS = _env_option_names()
+)
 _ALL_KEYS = (
     [ENV_KEY]
     + keys_of(RunSpec, RUN, skip=("static", "hparams"))
