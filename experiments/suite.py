@@ -162,10 +162,13 @@ def study_of(root: Path) -> Suite | None:
 def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
     """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
     hyperparameters or, for a static key, from its run's config."""
+    names = TUNED_KEYS[agent]
+    if all(name in point["hparams"] for name in names):
+        return {name: point["hparams"][name] for name in names}
     static = plan_module.flat_static(config["runs"][point["run"]]["static"])
     return {
         name: point["hparams"][name] if name in point["hparams"] else static[name]
-        for name in TUNED_KEYS[agent]
+        for name in names
     }
 
 
