@@ -32,9 +32,8 @@ from typing import Any
 import experiments
 from experiments import args, folder
 from experiments import plan as plan_module
-from experiments.args import RUN, Key, fmt
+from experiments.args import RUN, Key, field_docs, fmt
 from experiments.parts import part_cells, part_counts, seed_folders
-from ipblr_jax.config import field_docs
 
 EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
 # Every study tunes each agent over 4 configurations of its own free hyperparameters
@@ -163,13 +162,16 @@ def study_of(root: Path) -> Suite | None:
 def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
     """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
     hyperparameters or, for a static key, from its run's config."""
-    run = config["runs"][point["run"]]
+    names = TUNED_KEYS[agent]
+    if all(name in point["hparams"] for name in names):
+        return {name: point["hparams"][name] for name in names}
+    static = plan_module.flat_static(config["runs"][point["run"]]["static"])
     values = {}
-    for name in TUNED_KEYS[agent]:
+    for name in names:
         if name in point["hparams"]:
             values[name] = point["hparams"][name]
         else:
-            values[name] = run["static"][name]
+            values[name] = static[name]
     return values
 
 
@@ -193,15 +195,32 @@ def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
     return Cell(figure, name, tuple(words))
 
 
+def cell_agent(cell: Cell) -> str:
+    """The agent of a cell's command."""
+    words = dict(w.partition("=")[::2] for w in cell.words)
+    return words.get("agent", plan_module.KEYS["agent"].default)
+
+
+def takes(cell: Cell, name: str) -> bool:
+    """Whether ``cell``'s agent takes the key ``name``: any key but another agent's
+    own (the rule of a list of agents, :mod:`experiments.plan`)."""
+    if name not in plan_module.AGENT_OWNED_KEYS:
+        return True
+    return name in plan_module.agent_keys(cell_agent(cell))
+
+
 def with_overrides(
     cell: Cell, overrides: Mapping[str, Any], passed: Sequence[str] = ()
 ) -> Cell:
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
-    ``passed`` words added where the cell does not set the key itself."""
+    ``passed`` words added where the cell does not set the key itself and its agent
+    takes it (``blr_size=32`` goes to the BLR cells only)."""
     words = {w.partition("=")[0]: w for w in cell.words}
     words.update({w.partition("=")[0]: w for w in words_of(overrides)})
     for word in passed:
-        words.setdefault(word.partition("=")[0].strip(), word)
+        name = word.partition("=")[0].strip()
+        if takes(cell, name):
+            words.setdefault(name, word)
     return dataclasses.replace(cell, words=tuple(words.values()))
 
 
@@ -397,7 +416,8 @@ def help_text(suite: Suite) -> str:
         "",
         "Every other key=value (an experiments.run key other than "
         f"{reserved}) is passed to every cell that does not set it itself,",
-        "e.g. for a tiny test; the reference BDQN refits on 10 x the blr_size in "
-        "effect.",
+        "e.g. for a tiny test; an agent's own key (blr_size, eps_end, ...) only to the",
+        "cells of the agents that have it (so one tiny protocol serves every figure).",
+        "The reference BDQN refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)

@@ -25,6 +25,7 @@ from experiments.deepsea import settings as deepsea_settings
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
+from experiments.plan import flat_static
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"
@@ -67,6 +68,27 @@ def test_fixture_is_what_todays_commands_make(paper_root, capsys):
         assert lines and all(line.startswith("[finished]") for line in lines), out
 
 
+def test_passed_words_go_to_the_cells_whose_agent_has_the_key():
+    """A word given to a figure command: every cell takes a shared key, and an
+    agent's own key goes to the cells of the agents that have it, so that one tiny
+    protocol (blr_every=32) serves the dqn cells too."""
+    ipblr = suite.Cell("f", "a", ("env=CartPole", "agent=ipblr"))
+    dqn = suite.Cell("f", "b", ("env=CartPole", "agent=dqn"))
+    passed = ["blr_every=32", "eps_end=0.1", "hidden=8"]
+    assert suite.with_overrides(ipblr, {}, passed).words == (
+        "env=CartPole",
+        "agent=ipblr",
+        "blr_every=32",
+        "hidden=8",
+    )
+    assert suite.with_overrides(dqn, {}, passed).words == (
+        "env=CartPole",
+        "agent=dqn",
+        "eps_end=0.1",
+        "hidden=8",
+    )
+
+
 def test_grid_follows_the_protocol(paper_root):
     tuning = settings.cells("tuning", paper_root, ["CartPole"])
     assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.PAPER_AGENTS]
@@ -91,7 +113,7 @@ def test_grid_follows_the_protocol(paper_root):
         if name in point["hparams"]:
             return point["hparams"][name]
         config = json.loads((out / "config.json").read_text())
-        return config["runs"][point["run"]]["static"][name]
+        return flat_static(config["runs"][point["run"]]["static"])[name]
 
     sigma = best("ipblr", "sigma")
     assert f"sigma={sigma:g}" in fig2["CartPole-ipblr"].words
@@ -128,9 +150,14 @@ def test_cells_ran_at_their_seed_count_and_config(paper_root):
             )
             config = json.loads((out / "config.json").read_text())
             static = config["runs"][0]["static"]
-            assert static["hidden"] == 8 and static["max_steps_in_episode"] == 16
+            assert static["hidden"] == 8
+            assert static["env"]["max_steps_in_episode"] == 16
+            blr = "blr_every" in static["options"]  # TINY's BLR keys: BLR cells only
+            assert static["options"].get("blr_every", 32) == 32 and (
+                blr == (static["agent"] in ("ipblr", "bdqn"))
+            )
             if cell.name.endswith("-reference"):
-                assert static["blr_size"] == 320  # 10 x the M in effect
+                assert static["options"]["blr_size"] == 320  # 10 x the M in effect
 
 
 def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
