@@ -110,35 +110,44 @@ def _typed(key: Key, text: str) -> Any:
         raise ValueError(
             f"{name}: cannot read {text!r} ({_first_line(error)})"
         ) from None
-    items = value if isinstance(value, list) else [value]
     if key.type is bool:
         _check_bool_text(name, text)
     if isinstance(value, list):
-        if key.group == RUN:
-            raise ValueError(
-                f"{name} takes one value, not a list {text}; lists are allowed on "
-                "hyperparameters (a sweep) and static fields (one run each)"
-            )
-        if not items or any(isinstance(item, (list, dict)) for item in items):
-            raise ValueError(f"{name}: a list must look like [a,b,c], got {text!r}")
-    schema = dataclasses.make_dataclass("Value", [("v", key.type | None)])
-    kind, converted = _KINDS[key.type], []
-    for item in items:
-        if key.type is int and isinstance(item, float) and item.is_integer():
-            item = int(item)  # 1e5 is an integer too, 1.5 is not
-        try:
-            merged = OmegaConf.merge(schema, {"v": item})
-            item = OmegaConf.to_container(merged)["v"]
-        except ValidationError:
-            shown = str(item) if isinstance(value, list) else text.strip()
-            raise ValueError(f"{name} must be {kind}, got {shown!r}") from None
-        if item is None and key.default is not None:
-            raise ValueError(f"{name} has no value")
-        if key.type is float and item is not None and not abs(item) < float("inf"):
-            raise ValueError(f"{name} must be a finite number, got {text.strip()!r}")
-        converted.append(item)
+        _check_list(key, value, text)
+    items = value if isinstance(value, list) else [value]
+    converted = [_typed_item(key, item, value, text) for item in items]
     unique = tuple(dict.fromkeys(converted))
     return unique if isinstance(value, list) else unique[0]
+
+
+def _check_list(key: Key, value: list, text: str) -> None:
+    """A list is allowed on a sweep or a static key, flat and not empty."""
+    if key.group == RUN:
+        raise ValueError(
+            f"{key.name} takes one value, not a list {text}; lists are allowed on "
+            "hyperparameters (a sweep) and static fields (one run each)"
+        )
+    if not value or any(isinstance(item, (list, dict)) for item in value):
+        raise ValueError(f"{key.name}: a list must look like [a,b,c], got {text!r}")
+
+
+def _typed_item(key: Key, item: Any, value: Any, text: str) -> Any:
+    """One read item converted to the key's type, checked."""
+    name = key.name
+    schema = dataclasses.make_dataclass("Value", [("v", key.type | None)])
+    if key.type is int and isinstance(item, float) and item.is_integer():
+        item = int(item)  # 1e5 is an integer too, 1.5 is not
+    try:
+        merged = OmegaConf.merge(schema, {"v": item})
+        item = OmegaConf.to_container(merged)["v"]
+    except ValidationError:
+        shown = str(item) if isinstance(value, list) else text.strip()
+        raise ValueError(f"{name} must be {_KINDS[key.type]}, got {shown!r}") from None
+    if item is None and key.default is not None:
+        raise ValueError(f"{name} has no value")
+    if key.type is float and item is not None and not abs(item) < float("inf"):
+        raise ValueError(f"{name} must be a finite number, got {text.strip()!r}")
+    return item
 
 
 _BOOL_ITEM = r"\s*(?:true|false)\s*"

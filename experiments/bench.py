@@ -149,7 +149,8 @@ def _peak_memory_mb() -> float:
 
 
 def time_floor(static, num_seeds: int, steps: int) -> dict:
-    """The bare per-step gradient step, one scan of ``steps``, on 1 and on all devices."""
+    """The bare per-step gradient step, one scan of ``steps``, on 1 and on all
+    devices."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -325,11 +326,13 @@ def scale_table(spec) -> list[dict]:
     parts = state_bytes_per_point(spec.static, spec.hparams[0])
     devices = jax.device_count()
     print(
-        f"{spec.static.agent} on {spec.static.env_id}, {devices} device(s); one point's "
-        "state: " + ", ".join(f"{k} {v / 2**20:.2f} MB" for k, v in parts.items())
+        f"{spec.static.agent} on {spec.static.env_id}, {devices} device(s); "
+        "one point's state: "
+        + ", ".join(f"{k} {v / 2**20:.2f} MB" for k, v in parts.items())
     )
     print(
-        f"{'points':>6s} {'per device':>10s} {'steps/s':>9s} {'peak MB':>8s} {'state MB':>9s}"
+        f"{'points':>6s} {'per device':>10s} {'steps/s':>9s} {'peak MB':>8s} "
+        f"{'state MB':>9s}"
     )
     rows = []
     for points in SCALE_POINTS:

@@ -17,8 +17,9 @@ Files in ``out``:
   one. A finished run's agents are gathered into ``checkpoint[-run{i}].npz`` by
   process 0, as with one process;
 * ``metrics.npz``, ``curves.png`` and then ``summary.json``, written once at the end
-  by process 0, each atomically. ``summary.json`` is written last: a folder with ``summary.json`` and
-  ``config.json`` holds a finished run, and an interrupted run never has one.
+  by process 0, each atomically. ``summary.json`` is written last: a folder with
+  ``summary.json`` and ``config.json`` holds a finished run, and an interrupted run
+  never has one.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ _SHARD = re.compile(r"\.p(\d+)of(\d+)\.step(\d+)\.npz$")
 def shard_path(
     out: Path, index: int, num_runs: int, process: int, processes: int, step: int
 ) -> Path:
-    """Process ``process`` of ``processes``'s checkpoint of run ``index`` at ``step``."""
+    """Process ``process`` of ``processes``'s checkpoint of run ``index`` at
+    ``step``."""
     stem = checkpoint_path(out, index, num_runs).stem
     return out / f"{stem}.p{process}of{processes}.step{step}.npz"
 

@@ -119,7 +119,8 @@ class Refused(ValueError):
 
 def resolved_static(saved: Mapping[str, Any]) -> dict[str, Any]:
     """A flat saved static config as the old code read it back: its fill-ins for the
-    folders saved before a field existed, the defaults, then ``StaticConfig.__post_init__``'s resolution of the nulls."""
+    folders saved before a field existed, the defaults, then the old
+    ``StaticConfig.__post_init__``'s resolution of the nulls."""
     unknown = [name for name in saved if name not in OLD_STATIC]
     if unknown:
         raise Refused(f"static has a field the old schema did not: {unknown[0]!r}")

@@ -20,10 +20,10 @@ MEMORY_FACTOR = 4.0
 def memory_estimate(spec) -> dict:
     """What a run needs in device memory, from its config, before anything compiles.
 
-        Per point: the training state by part (:func:`ipblr_jax.train.state_bytes_per_point`)
-        times :data:`MEMORY_FACTOR`, times the points per device; on CPU the devices share
-        the host's memory, so all of this process's points count against what the host has
-    available.
+    Per point: the training state by part
+    (:func:`ipblr_jax.train.state_bytes_per_point`) times :data:`MEMORY_FACTOR`, times
+    the points per device; on CPU the devices share the host's memory, so all of this
+    process's points count against what the host has available.
     """
     per_point = state_bytes_per_point(spec.static, spec.hparams[0])
     devices = jax.local_devices()
@@ -56,7 +56,8 @@ def check_memory(spec) -> None:
     raise ValueError(
         f"this run needs about {_gb(estimate['needed'])} of memory but {where} has "
         f"{_gb(available)} available: {spec.num_points} points "
-        f"({estimate['points_per_device']} per device) x {_mb(parts['total'])} of state "
+        f"({estimate['points_per_device']} per device) x {_mb(parts['total'])} "
+        "of state "
         f"each (buffer {_mb(parts['buffer'])}, agent {_mb(parts['agent'])}, "
         f"params and optimizer {_mb(parts['params'] + parts['optimizer'])}) x "
         f"{MEMORY_FACTOR:g} for copies in flight; use fewer seeds or points, or a "
