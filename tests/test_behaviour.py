@@ -23,7 +23,7 @@ import pytest
 import reference
 from flax import linen as nn
 
-from ipblr_jax import agents
+from ipblr_jax import agents, posterior_covariance
 from ipblr_jax.agents.blr_head import BLRState
 from ipblr_jax.agents.bootdqn import EnsembleState
 from ipblr_jax.config import HParams, StaticConfig, default_hparams, make_config
@@ -480,7 +480,8 @@ def test_refit_prior_mean_is_the_last_posterior_mean_or_zero(prior, refits, rng)
     }
     expected = means[prior]
     np.testing.assert_allclose(new.posterior.mean, expected.mean, rtol=1e-5, atol=2e-5)
-    np.testing.assert_allclose(new.posterior.cov, expected.cov, atol=2e-6)
+    covariance = posterior_covariance(new.posterior)
+    np.testing.assert_allclose(covariance, expected.cov, atol=2e-6)
     other = means["zero" if prior == "informative" else "informative"]
     assert np.abs(other.mean - expected.mean).max() > 0.1
 
