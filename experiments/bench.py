@@ -34,7 +34,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from experiments import args, plan  # noqa: E402
+from experiments import args, keys, plan, usage  # noqa: E402
 from ipblr_jax.config import AGENTS  # noqa: E402
 
 DEFAULT_STEPS = 20_000  # a benchmark's own budget: long enough to time, short to run
@@ -43,8 +43,8 @@ SCALE_POINTS = (1, 2, 5, 10, 20, 50, 100)
 KEYS = {
     **{
         k: v
-        for k, v in plan.KEYS.items()
-        if k not in plan.OPTION_KEYS + plan.PROCESS_KEYS
+        for k, v in keys.KEYS.items()
+        if k not in keys.OPTION_KEYS + keys.PROCESS_KEYS
     },
     "floor": args.Key(
         "floor",
@@ -97,7 +97,7 @@ def parse(argv: list[str]) -> tuple[list[plan.RunPlan], bool, str | None]:
         )
     agents = values.pop("agent", "ipblr")
     agents = AGENTS if agents == "all" else plan.as_tuple(agents)
-    for name in plan.STATIC_KEYS:
+    for name in keys.STATIC_KEYS:
         if isinstance(values.get(name), tuple) and len(values[name]) > 1:
             raise ValueError(
                 f"{name} takes one value in a benchmark (one compiled call), got a list"
@@ -223,7 +223,7 @@ def main(argv: list[str]) -> int:
     try:
         runs, floor, mode = parse(argv)
     except args.HelpRequested:
-        print(plan.help_text("experiments.bench", KEYS))
+        print(usage.help_text("experiments.bench", KEYS))
         return 0
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -35,7 +35,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from experiments.plan import Plan, RunPlan, comparable
+from experiments.plan import Plan, RunPlan, check_config, comparable
 from experiments.records import read_json, write_json
 from ipblr_jax.harness import checkpoint, distributed
 
@@ -135,13 +135,10 @@ def inspect(plan: Plan, processes: int = 1) -> FolderState:
     return FolderState(None, tuple(resumable), start_over=False)
 
 
-CONFIG_FIELDS = ("command", "env_id", "runs")
-
-
 def saved_config(out: Path) -> dict | None:
     """``out``'s ``config.json``, or None when there is none; ``ValueError`` (one line
     naming the file and the field) unless every run in it parses strictly
-    (:meth:`experiments.plan.RunPlan.from_config`)."""
+    (:func:`experiments.plan.check_config`)."""
     path = out / CONFIG
     if not path.exists():
         return None
@@ -154,26 +151,6 @@ def saved_config(out: Path) -> dict | None:
             "overwrite=true to replace it"
         ) from None
     return config
-
-
-def check_config(config: Any) -> None:
-    """``ValueError`` naming the first field of a saved folder config (``{"command",
-    "env_id", "runs"}``) that is unknown, missing or does not parse."""
-    if not isinstance(config, Mapping):
-        raise ValueError("the config is not a JSON object")
-    unknown = [name for name in config if name not in CONFIG_FIELDS]
-    if unknown:
-        raise ValueError(f"unknown field {unknown[0]!r}")
-    missing = [name for name in CONFIG_FIELDS[1:] if name not in config]
-    if missing:
-        raise ValueError(f"no field {missing[0]!r}")
-    if not isinstance(config["runs"], list) or not config["runs"]:
-        raise ValueError("runs must be a non-empty list")
-    for i, run in enumerate(config["runs"]):
-        try:
-            RunPlan.from_config(run)
-        except ValueError as error:
-            raise ValueError(f"run {i}: {error}") from None
 
 
 def finished_summary(out: Path, saved: Mapping, config: Mapping) -> dict:

@@ -41,7 +41,8 @@ import jax  # noqa: E402
 
 from experiments import folder, plots, report  # noqa: E402
 from experiments.args import HelpRequested  # noqa: E402
-from experiments.plan import Plan, help_text, parse_plan  # noqa: E402
+from experiments.plan import Plan, parse_plan  # noqa: E402
+from experiments.usage import help_text  # noqa: E402
 from ipblr_jax.harness import resources  # noqa: E402
 from ipblr_jax.harness.runner import Callbacks, Interrupted, NonFiniteLoss, Run  # noqa: E402
 

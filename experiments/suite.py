@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import experiments
-from experiments import args, folder
+from experiments import args, folder, keys
 from experiments import plan as plan_module
-from experiments.args import RUN, Key, field_docs, fmt
+from experiments.args import RUN, STATIC, Key, field_docs, fmt
 from experiments.parts import part_cells, part_counts, seed_folders
 
 EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
@@ -105,8 +105,8 @@ class Options:
 
 OPTION_KEYS = {
     "root": Key("root", RUN, str, None, ""),
-    "envs": Key("envs", plan_module.STATIC, str, None, ""),  # a list is allowed
-    "cells": Key("cells", plan_module.STATIC, str, None, ""),
+    "envs": Key("envs", STATIC, str, None, ""),  # a list is allowed
+    "cells": Key("cells", STATIC, str, None, ""),
     "seeds": Key("seeds", RUN, int, None, ""),
     "episodes": Key("episodes", RUN, int, None, ""),
     "dry_run": Key("dry_run", RUN, bool, False, ""),
@@ -119,8 +119,8 @@ for _name, _help in field_docs(Options).items():
 RESERVED = ("env", "agent", "seed", "out", "resume", "overwrite", "steps")
 PASSED_KEYS = {  # one process per cell: jax.distributed's keys are not passed
     name: key
-    for name, key in plan_module.KEYS.items()
-    if name not in RESERVED + plan_module.PROCESS_KEYS
+    for name, key in keys.KEYS.items()
+    if name not in RESERVED + keys.PROCESS_KEYS
 }
 PASSED_KEYS.pop("seeds")
 PASSED_KEYS.pop("episodes")
@@ -162,13 +162,10 @@ def study_of(root: Path) -> Suite | None:
 def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
     """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
     hyperparameters or, for a static key, from its run's config."""
-    names = TUNED_KEYS[agent]
-    if all(name in point["hparams"] for name in names):
-        return {name: point["hparams"][name] for name in names}
-    static = plan_module.flat_static(config["runs"][point["run"]]["static"])
+    run, own = config["runs"][point["run"]], point["hparams"]
     return {
-        name: point["hparams"][name] if name in point["hparams"] else static[name]
-        for name in names
+        name: own[name] if name in own else keys.flat_static(run["static"])[name]
+        for name in TUNED_KEYS[agent]
     }
 
 
@@ -192,31 +189,16 @@ def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
     return Cell(figure, name, tuple(words))
 
 
-def cell_agent(cell: Cell) -> str:
-    """The agent of a cell's command."""
-    words = dict(w.partition("=")[::2] for w in cell.words)
-    return words.get("agent", plan_module.KEYS["agent"].default)
-
-
-def takes(cell: Cell, name: str) -> bool:
-    """Whether ``cell``'s agent takes the key ``name``: any key but another agent's
-    own (the rule of a list of agents, :mod:`experiments.plan`)."""
-    if name not in plan_module.AGENT_OWNED_KEYS:
-        return True
-    return name in plan_module.agent_keys(cell_agent(cell))
-
-
 def with_overrides(
     cell: Cell, overrides: Mapping[str, Any], passed: Sequence[str] = ()
 ) -> Cell:
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
-    ``passed`` words added where the cell does not set the key itself and its agent
-    takes it (``blr_size=32`` goes to the BLR cells only)."""
+    ``passed`` words where it does not set the key and its agent has it."""
     words = {w.partition("=")[0]: w for w in cell.words}
+    agent = words.get("agent", "=").partition("=")[2] or keys.KEYS["agent"].default
     words.update({w.partition("=")[0]: w for w in words_of(overrides)})
-    for word in passed:
-        name = word.partition("=")[0].strip()
-        if takes(cell, name):
+    for name, word in ((w.partition("=")[0].strip(), w) for w in passed):
+        if keys.agent_takes(agent, name):
             words.setdefault(name, word)
     return dataclasses.replace(cell, words=tuple(words.values()))
 
@@ -270,7 +252,7 @@ def chosen_cells(
     words; with ``extend``, their flagged cells' extensions instead; each as the
     runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
-    m = given.get("blr_size", plan_module.KEYS["blr_size"].default)
+    m = given.get("blr_size", keys.KEYS["blr_size"].default)
     todo = [
         with_overrides(c, overrides, passed)
         for c in suite.cells(figure, root, options.envs, blr_size=m)
@@ -412,8 +394,7 @@ def help_text(suite: Suite) -> str:
         "",
         "Every other key=value (an experiments.run key other than "
         f"{', '.join(RESERVED)}) is passed to every cell that does not set it itself,",
-        "e.g. for a tiny test; an agent's own key (blr_size, eps_end, ...) only to the",
-        "cells of the agents that have it (so one tiny protocol serves every figure).",
-        "The reference BDQN refits on 10 x the blr_size in effect.",
+        "e.g. for a tiny test (an agent's own key, blr_size, eps_end, ..., only to its",
+        "agent's cells); the reference BDQN refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)

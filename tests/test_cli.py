@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from conftest import xla_flags
 
-from experiments import bench, defaults, folder, plan, plots, report
+from experiments import bench, defaults, folder, keys, plan, plots, report
 from experiments import run as run_cli
 from ipblr_jax.agents import FAMILIES
 from ipblr_jax.config import AGENTS
@@ -80,7 +80,7 @@ def tiny_for(agent: str, *extra: str) -> list[str]:
     without the BLR keys unless ``agent`` has a BLR head."""
     given = any(word.startswith("agent=") for word in extra)
     words = with_args(*extra) if given else with_args(f"agent={agent}", *extra)
-    if "blr_every" in plan.agent_keys(agent):
+    if "blr_every" in keys.agent_keys(agent):
         return words
     return [w for w in words if w.split("=", 1)[0] not in BLR_ONLY]
 
@@ -88,7 +88,7 @@ def tiny_for(agent: str, *extra: str) -> list[str]:
 def test_help_lists_every_key(capsys):
     assert run_cli.main(["--help"]) == 0
     text = capsys.readouterr().out
-    for name in plan.KEYS:
+    for name in keys.KEYS:
         assert re.search(rf"^  {name}=", text, re.MULTILINE), name
     assert "seeds=5" in text and "chunk_blocks=5" in text and "resume=true" in text
     assert (
@@ -249,10 +249,10 @@ def test_an_option_applies_to_the_listed_agents_that_have_it():
 
 def test_every_key_belongs_to_its_owners_groups():
     """The keys are the groups' fields, and each preset key one of its agent's."""
-    shared = (*plan.SHARED_STATIC_KEYS, *plan.SHARED_HPARAM_KEYS)
+    shared = (*keys.SHARED_STATIC_KEYS, *keys.SHARED_HPARAM_KEYS)
     for agent in FAMILIES:
-        assert set(plan.agent_keys(agent)) <= set(plan.KEYS), agent
-        assert not set(shared) & set(plan.agent_keys(agent)), agent
+        assert set(keys.agent_keys(agent)) <= set(keys.KEYS), agent
+        assert not set(shared) & set(keys.agent_keys(agent)), agent
     presets = [(agent, v) for agent, v in defaults.AGENT_PRESETS.items()]
     presets += [(agent, v) for (_, agent), v in defaults.ENV_PRESETS.items()]
     presets += [
@@ -260,7 +260,7 @@ def test_every_key_belongs_to_its_owners_groups():
     ]
     for agent, values in presets:
         for name in values:
-            assert name in shared or name in plan.agent_keys(agent), (agent, name)
+            assert name in shared or name in keys.agent_keys(agent), (agent, name)
 
 
 def test_default_out_hash_ignores_the_budget_only():

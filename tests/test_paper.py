@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from experiments import paper, parts, report, suite
+from experiments.keys import flat_static
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
-from experiments.plan import flat_static
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"

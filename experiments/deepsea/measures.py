@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, plan, records
+from experiments import folder, records
 from experiments.deepsea.settings import (
     AGENTS,
     DRAW_AGENTS,
@@ -19,6 +19,7 @@ from experiments.deepsea.settings import (
     SIZES,
     seed_learning_times,
 )
+from experiments.keys import flat_static
 from experiments.parts import seed_folders
 from experiments.report import compare
 from experiments.suite import EXTENSION
@@ -63,7 +64,7 @@ def read_cell(path: Path) -> dict | None:
         "budget": config["episodes"],
         "diagnostics": finals,
         "curves": curves,
-        "beta_max": plan.flat_static(config["static"]).get("beta_max"),
+        "beta_max": flat_static(config["static"]).get("beta_max"),
     }
 
 

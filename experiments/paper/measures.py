@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, plan, records
+from experiments import folder, records
+from experiments.keys import flat_static
 from experiments.paper import settings
 from experiments.paper.series import LOWER_IS_BETTER, Data
 from experiments.report import compare, seeded_numpy
@@ -144,7 +145,7 @@ def normalisers(root: Path, data) -> dict[str, tuple[float, float]]:
         if d is None:
             continue
         config = records.read_json(root / "fig2" / f"{env}-ipblr" / folder.CONFIG)
-        static = plan.flat_static(config["runs"][0]["static"])
+        static = flat_static(config["runs"][0]["static"])
         limit = static["max_steps_in_episode"]
         out[env] = (
             random_policy_return(static["env_id"], limit),
