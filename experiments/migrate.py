@@ -15,10 +15,11 @@ this script
   folder back: the old dataclass defaults (``targets`` mean, ``target_period`` null,
   ...), the old resolution of null fields (``draw`` step, bootdqn's episode; ipblr's
   and bdqn's prior and beta rule), DeepSea's ``mapping`` shared and bootdqn's
-  ``prior_cache`` false where the field was missing (the old ``upgrade_static``: the
-  behaviour of the runs saved before those fields), null on DeepSea seed, and on other
-  envs ``prior_cache`` on; and the run's own missing fields at ``RunSpec``'s defaults
-  (``first_seed`` 0, ``solve_return`` null, ``nonfinite`` stop);
+  ``prior_cache`` false where the field was missing (as the old reader filled them
+  in: the behaviour of the runs saved before those fields), a null ``mapping`` seed
+  and a null ``prior_cache`` on (off on DeepSea); and the run's own missing fields at
+  ``RunSpec``'s defaults (``first_seed`` 0, ``solve_return`` null, ``nonfinite``
+  stop);
 * keeps only what applies to the run's agent and env (dqn's runs lose ``sigma``,
   ``beta``, ``ensemble_size``, ...; bootdqn's its ``draw``, which was always episode;
   a non-DeepSea run ``size`` and ``mapping``), after checking that each dropped field
@@ -118,8 +119,9 @@ class Refused(ValueError):
 
 
 def resolved_static(saved: Mapping[str, Any]) -> dict[str, Any]:
-    """A flat saved static config as the old code read it back: ``upgrade_static``,
-    the defaults, then ``StaticConfig.__post_init__``'s resolution of the nulls."""
+    """A flat saved static config as the old code read it back: the fields added since
+    it was saved set to the behaviour it ran, the defaults, then the old
+    ``StaticConfig.__post_init__``'s resolution of the nulls."""
     unknown = [name for name in saved if name not in OLD_STATIC]
     if unknown:
         raise Refused(f"static has a field the old schema did not: {unknown[0]!r}")
