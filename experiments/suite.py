@@ -162,11 +162,17 @@ def study_of(root: Path) -> Suite | None:
 def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
     """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
     hyperparameters or, for a static key, from its run's config."""
-    run, own = config["runs"][point["run"]], point["hparams"]
-    return {
-        name: own[name] if name in own else keys.flat_static(run["static"])[name]
-        for name in TUNED_KEYS[agent]
-    }
+    names = TUNED_KEYS[agent]
+    if all(name in point["hparams"] for name in names):
+        return {name: point["hparams"][name] for name in names}
+    static = keys.flat_static(config["runs"][point["run"]]["static"])
+    values = {}
+    for name in names:
+        if name in point["hparams"]:
+            values[name] = point["hparams"][name]
+        else:
+            values[name] = static[name]
+    return values
 
 
 def words_of(values: Mapping[str, Any]) -> list[str]:
@@ -189,16 +195,29 @@ def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
     return Cell(figure, name, tuple(words))
 
 
+def cell_agent(cell: Cell) -> str:
+    """The agent of a cell's command."""
+    words = dict(w.partition("=")[::2] for w in cell.words)
+    return words.get("agent", keys.KEYS["agent"].default)
+
+
+def takes(cell: Cell, name: str) -> bool:
+    """Whether ``cell``'s agent takes the key ``name``: any key but another agent's
+    own (the rule of a list of agents, :mod:`experiments.plan`)."""
+    return keys.agent_takes(cell_agent(cell), name)
+
+
 def with_overrides(
     cell: Cell, overrides: Mapping[str, Any], passed: Sequence[str] = ()
 ) -> Cell:
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
-    ``passed`` words where it does not set the key and its agent has it."""
+    ``passed`` words added where the cell does not set the key itself and its agent
+    takes it (``blr_size=32`` goes to the BLR cells only)."""
     words = {w.partition("=")[0]: w for w in cell.words}
-    agent = words.get("agent", "=").partition("=")[2] or keys.KEYS["agent"].default
     words.update({w.partition("=")[0]: w for w in words_of(overrides)})
-    for name, word in ((w.partition("=")[0].strip(), w) for w in passed):
-        if keys.agent_takes(agent, name):
+    for word in passed:
+        name = word.partition("=")[0].strip()
+        if takes(cell, name):
             words.setdefault(name, word)
     return dataclasses.replace(cell, words=tuple(words.values()))
 
@@ -252,20 +271,20 @@ def chosen_cells(
     words; with ``extend``, their flagged cells' extensions instead; each as the
     runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
-    m = given.get("blr_size", keys.KEYS["blr_size"].default)
-    todo = [
-        with_overrides(c, overrides, passed)
-        for c in suite.cells(figure, root, options.envs, blr_size=m)
-    ]
+    blr_size = given.get("blr_size", keys.KEYS["blr_size"].default)
+    cells = suite.cells(figure, root, options.envs, blr_size=blr_size)
+    todo = [with_overrides(c, overrides, passed) for c in cells]
     if options.cells is not None:
-        todo = [
-            c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in options.cells)
-        ]
+        patterns = options.cells
+        todo = [c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in patterns)]
         if not todo:
-            raise ValueError(f"no cell of {figure} matches {', '.join(options.cells)}")
+            raise ValueError(f"no cell of {figure} matches {', '.join(patterns)}")
     if options.extend:
         todo = extensions(todo, suite.flagged(root))
-    return [part for cell in todo for part in _as_run(cell, options.parts, root)]
+    runs = []
+    for cell in todo:
+        runs += _as_run(cell, options.parts, root)
+    return runs
 
 
 def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
@@ -279,7 +298,9 @@ def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
     if done:
         return part_cells(cell, len(done))
     begun = part_counts(out)
-    return part_cells(cell, begun[0] if parts == 1 and begun else parts)
+    if parts == 1 and begun:
+        return part_cells(cell, begun[0])
+    return part_cells(cell, parts)
 
 
 def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
@@ -335,13 +356,10 @@ def main(argv: Sequence[str], suite: Suite) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     states = [status(p) for p in plans]
-    bad = [
-        (c, s) for c, s in zip(todo, states, strict=True) if s.startswith("unusable")
-    ]
-    if bad:
-        cell, state = bad[0]
-        print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
-        return 2
+    for cell, state in zip(todo, states, strict=True):
+        if state.startswith("unusable"):
+            print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
+            return 2
     if options.extend and not todo:
         print(f"{figure}: no cell is {suite.flagged_doc}; nothing to extend")
     for cell, state in zip(todo, states, strict=True):
@@ -379,10 +397,12 @@ def run_cells(todo: Sequence[Cell], states: Sequence[str], root: Path) -> int:
 
 
 def help_text(suite: Suite) -> str:
+    figures = ", ".join(suite.figures)
+    reserved = ", ".join(RESERVED)
     lines = [
         f"usage: python -m {suite.program} FIGURE [key=value ...]",
         "",
-        f"FIGURE: one of {', '.join(suite.figures)} (run in this order: each figure after",
+        f"FIGURE: one of {figures} (run in this order: each figure after",
         "tuning reads the tuned values from ROOT/tuning). Runs each cell of the figure",
         "(one experiments.run command, folder ROOT/FIGURE/CELL) that is not finished.",
         "",
@@ -393,8 +413,9 @@ def help_text(suite: Suite) -> str:
     lines += [
         "",
         "Every other key=value (an experiments.run key other than "
-        f"{', '.join(RESERVED)}) is passed to every cell that does not set it itself,",
-        "e.g. for a tiny test (an agent's own key, blr_size, eps_end, ..., only to its",
-        "agent's cells); the reference BDQN refits on 10 x the blr_size in effect.",
+        f"{reserved}) is passed to every cell that does not set it itself,",
+        "e.g. for a tiny test; an agent's own key (blr_size, eps_end, ...) only to the",
+        "cells of the agents that have it (so one tiny protocol serves every figure).",
+        "The reference BDQN refits on 10 x the blr_size in effect.",
     ]
     return "\n".join(lines)

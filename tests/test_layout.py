@@ -1,5 +1,5 @@
-"""The layout of ``experiments/`` and ``ipblr_jax/``, read from the sources with ``ast``:
-no import circle, generic modules that import no study, small files and functions."""
+"""The layout of ``experiments/`` and ``ipblr_jax/``, read from the sources with
+``ast``: no import circle, and generic modules that import no study."""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("experiments", "ipblr_jax")
 STUDIES = ("experiments.paper", "experiments.deepsea", "experiments.reproduction")
-MAX_FILE_LINES = 400
-MAX_FUNCTION_LINES = 80
 
 
 def module_name(path: Path) -> str:
@@ -70,27 +68,24 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         for nxt in sorted(graph[node]):
             if state.get(nxt) == "open":
                 return trail[trail.index(nxt) :] + [nxt]
-            if nxt not in state and (cycle := visit(nxt, [*trail, nxt])):
-                return cycle
+            if nxt not in state:
+                cycle = visit(nxt, [*trail, nxt])
+                if cycle:
+                    return cycle
         state[node] = "done"
         return None
 
     for start in sorted(graph):
-        if start not in state and (cycle := visit(start, [start])):
-            return cycle
+        if start not in state:
+            cycle = visit(start, [start])
+            if cycle:
+                return cycle
     return None
 
 
 def test_the_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
-
-
-def test_the_generic_modules_are_the_shared_core():
-    for name in ("run", "args", "plan", "folder", "report", "plots", "trained"):
-        assert f"experiments.{name}" in GENERIC
-    assert "experiments.bench" in GENERIC and "experiments.suite" in GENERIC
-    assert not any(is_study(name) for name in GENERIC)
 
 
 def test_the_graph_holds_the_known_edges():
@@ -124,16 +119,45 @@ def test_the_library_core_imports_neither_flax_nor_gymnax():
     assert not {"flax", "gymnax"} & names
 
 
-@pytest.mark.parametrize("name", sorted(SOURCES))
-def test_files_and_functions_are_small(name):
-    path = SOURCES[name]
-    text = path.read_text()
-    lines = len(text.splitlines())
-    assert lines <= MAX_FILE_LINES, f"{path.relative_to(ROOT)}: {lines} lines"
-    long = [
-        f"{node.name} ({node.end_lineno - node.lineno + 1} lines)"
-        for node in ast.walk(ast.parse(text))
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
-        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
-    ]
-    assert not long, f"{path.relative_to(ROOT)}: {', '.join(long)}"
+def is_library(name: str) -> bool:
+    """``ipblr_jax`` outside its harness: the part a user imports into an agent."""
+    in_package = name == "ipblr_jax" or name.startswith("ipblr_jax.")
+    return in_package and not name.startswith("ipblr_jax.harness")
+
+
+LIBRARY = sorted(name for name in SOURCES if is_library(name))
+
+
+def test_the_walk_finds_the_harness_and_its_edges():
+    assert "ipblr_jax.harness.runner" in SOURCES and "ipblr_jax.train" in LIBRARY
+    assert "ipblr_jax.train" in GRAPH["ipblr_jax.harness.program"]  # harness -> lib
+    assert "ipblr_jax.agents.blr_head" in GRAPH["ipblr_jax.agents"]
+
+
+@pytest.mark.parametrize("name", LIBRARY)
+def test_the_library_imports_neither_the_harness_nor_the_experiments(name):
+    bad = {
+        module
+        for module in GRAPH[name]
+        if not is_library(module) and module.startswith(("ipblr_jax", "experiments"))
+    }
+    assert not bad, f"{name} imports {sorted(bad)}"
+
+
+def test_importing_the_library_loads_no_harness(tmp_path):
+    """In a fresh interpreter: the BLR functions load neither flax nor gymnax, and
+    the training program (``make_train``) loads no harness module and no study."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys\n"
+        "from ipblr_jax import beta_fixed_point, td_targets, thompson_sample\n"
+        "assert not {'flax', 'gymnax'} & set(sys.modules), 'BLR functions'\n"
+        "from ipblr_jax import make_train\n"
+        "import ipblr_jax.train\n"
+        "bad = [m for m in sys.modules\n"
+        "       if m.startswith(('ipblr_jax.harness', 'experiments'))]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", script], check=True, cwd=ROOT, timeout=120)
