@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import experiments
-from experiments import args, folder
+from experiments import args, folder, keys
 from experiments import plan as plan_module
-from experiments.args import RUN, Key, field_docs, fmt
+from experiments.args import RUN, STATIC, Key, field_docs, fmt
 from experiments.parts import part_cells, part_counts, seed_folders
 
 EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
@@ -105,8 +105,8 @@ class Options:
 
 OPTION_KEYS = {
     "root": Key("root", RUN, str, None, ""),
-    "envs": Key("envs", plan_module.STATIC, str, None, ""),  # a list is allowed
-    "cells": Key("cells", plan_module.STATIC, str, None, ""),
+    "envs": Key("envs", STATIC, str, None, ""),  # a list is allowed
+    "cells": Key("cells", STATIC, str, None, ""),
     "seeds": Key("seeds", RUN, int, None, ""),
     "episodes": Key("episodes", RUN, int, None, ""),
     "dry_run": Key("dry_run", RUN, bool, False, ""),
@@ -119,8 +119,8 @@ for _name, _help in field_docs(Options).items():
 RESERVED = ("env", "agent", "seed", "out", "resume", "overwrite", "steps")
 PASSED_KEYS = {  # one process per cell: jax.distributed's keys are not passed
     name: key
-    for name, key in plan_module.KEYS.items()
-    if name not in RESERVED + plan_module.PROCESS_KEYS
+    for name, key in keys.KEYS.items()
+    if name not in RESERVED + keys.PROCESS_KEYS
 }
 PASSED_KEYS.pop("seeds")
 PASSED_KEYS.pop("episodes")
@@ -165,7 +165,7 @@ def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float
     names = TUNED_KEYS[agent]
     if all(name in point["hparams"] for name in names):
         return {name: point["hparams"][name] for name in names}
-    static = plan_module.flat_static(config["runs"][point["run"]]["static"])
+    static = keys.flat_static(config["runs"][point["run"]]["static"])
     values = {}
     for name in names:
         if name in point["hparams"]:
@@ -198,15 +198,13 @@ def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
 def cell_agent(cell: Cell) -> str:
     """The agent of a cell's command."""
     words = dict(w.partition("=")[::2] for w in cell.words)
-    return words.get("agent", plan_module.KEYS["agent"].default)
+    return words.get("agent", keys.KEYS["agent"].default)
 
 
 def takes(cell: Cell, name: str) -> bool:
     """Whether ``cell``'s agent takes the key ``name``: any key but another agent's
     own (the rule of a list of agents, :mod:`experiments.plan`)."""
-    if name not in plan_module.AGENT_OWNED_KEYS:
-        return True
-    return name in plan_module.agent_keys(cell_agent(cell))
+    return keys.agent_takes(cell_agent(cell), name)
 
 
 def with_overrides(
@@ -273,7 +271,7 @@ def chosen_cells(
     words; with ``extend``, their flagged cells' extensions instead; each as the
     runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
     given = args.parse_words(passed, PASSED_KEYS)
-    blr_size = given.get("blr_size", plan_module.KEYS["blr_size"].default)
+    blr_size = given.get("blr_size", keys.KEYS["blr_size"].default)
     cells = suite.cells(figure, root, options.envs, blr_size=blr_size)
     todo = [with_overrides(c, overrides, passed) for c in cells]
     if options.cells is not None:

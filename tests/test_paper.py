@@ -22,10 +22,10 @@ from experiments.deepsea import control as deepsea_control
 from experiments.deepsea import measures as deepsea_measures
 from experiments.deepsea import report as deepsea_report
 from experiments.deepsea import settings as deepsea_settings
+from experiments.keys import flat_static
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
-from experiments.plan import flat_static
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"
