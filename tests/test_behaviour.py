@@ -22,32 +22,28 @@ import numpy as np
 import pytest
 import reference
 from flax import linen as nn
+from test_train import BLR_AGENTS, PROBE_OWN, tiny
+from test_train import PROBE as TRAIN_PROBE
 
 from ipblr_jax import agents, posterior_covariance
 from ipblr_jax.agents.blr_head import BLRState
 from ipblr_jax.agents.bootdqn import EnsembleState
-from ipblr_jax.config import HParams, StaticConfig, default_hparams, make_config
+from ipblr_jax.config import HParams, StaticConfig, default_hparams
 from ipblr_jax.harness.runner import Run, RunSpec
 
 # ----------------------------------------------------------------------------- helpers
 
-TINY = dict(
-    hidden=8,
-    feature_dim=4,
-    buffer_size=64,
-    batch_size=8,
-    warmup=32,
-    eval_episodes=1,
-    max_steps_in_episode=10,
-)
-BLR_TINY = dict(blr_size=32, blr_every=32)  # the BLR head's own options
-BLR_AGENTS = ("ipblr", "bdqn")
+# Smaller than tests/test_train.py's tiny config: most tests here train nothing.
+SMALLER = dict(hidden=8, feature_dim=4, buffer_size=64, batch_size=8, warmup=32)
+SMALLER_BLR = dict(blr_size=32, blr_every=32)  # the BLR head's own options
 
 
 def static_config(agent: str, env_id: str = "CartPole-v1", **changes) -> StaticConfig:
-    """A tiny compiled-in config for ``agent`` (CartPole unless ``env_id`` is given)."""
-    own = BLR_TINY if agent in BLR_AGENTS else {}
-    return make_config(env_id, agent, **{**TINY, **own, **changes})
+    """A tiny compiled-in config for ``agent`` (CartPole unless ``env_id`` is given):
+    test_train's ``tiny``, smaller still."""
+    own = SMALLER_BLR if agent in BLR_AGENTS else {}
+    values = {"eval_episodes": 1, "max_steps_in_episode": 10, **SMALLER, **own}
+    return tiny(env_id, agent, **{**values, **changes})
 
 
 def hparams(agent: str = "ipblr", **changes) -> HParams:
@@ -418,7 +414,7 @@ def refit_problem(rng, num_actions=3, rows=40, obs_dim=4):
     action = rng.choice(num_actions, rows, p=[0.5, 0.45, 0.05])
     batch = batch._replace(action=jnp.asarray(action, jnp.int32))
     valid = rng.random(rows) > 0.15
-    m_prev = 2.0 * rng.normal(size=(num_actions, TINY["feature_dim"]))
+    m_prev = 2.0 * rng.normal(size=(num_actions, SMALLER["feature_dim"]))
     return batch, valid, m_prev
 
 
@@ -528,16 +524,8 @@ def test_refits_keep_fixed_beta_and_paper_moves_it(rule, rng):
 
 # ----------------------------------------------------------------------------- probes
 
-PROBE = dict(
-    hidden=16,
-    feature_dim=16,
-    buffer_size=2000,
-    batch_size=32,
-    warmup=200,
-    eval_episodes=1,
-    max_steps_in_episode=10,
-)
-PROBE_BLR = dict(blr_size=200, blr_every=200)  # bdqn: 10 blocks of 200 steps
+PROBE = {**TRAIN_PROBE, "eval_episodes": 1}  # test_train's probe sizes
+PROBE_BLR = PROBE_OWN["ipblr"]  # bdqn too: 10 blocks of 200 steps
 PROBE_STEPS = 2200  # every step trained: no episode budget (noisynet: 1 block)
 PROBE_GAMMA = 0.9
 PROBE_BETA = 7.0  # bdqn's fixed beta (beta_rule=fixed is bdqn's own)
