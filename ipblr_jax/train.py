@@ -344,7 +344,7 @@ def make_train(config: StaticConfig, num_steps: int):
 
     def train(key: jax.Array, hparams: HParams) -> TrainOutput:
         chex.assert_shape(key, ())
-        chex.assert_tree_shape_prefix(hparams, ())
+        chex.assert_rank(jax.tree.leaves(hparams), 0)  # one point: scalars
         state = init_state(setup, hparams, key)
         state, warmup_metrics = warmup(setup, hparams, state)
         state, block_metrics = chunk(setup, blocks, hparams, state)
