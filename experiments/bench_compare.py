@@ -2,6 +2,7 @@
 
     python -m experiments.bench_compare BEFORE AFTER [repeats=3] [seeds=5]
         [steps=20000] [env=CartPole] [agents=ipblr,bdqn,noisynet,dqn,bootdqn]
+        [devices=N]
 
 ``BEFORE`` and ``AFTER`` are two checkouts of this repository (``git worktree add``).
 Each repeat runs every agent once in each checkout, one after the other (``BEFORE``
@@ -10,6 +11,8 @@ machine falls on both sides alike; each run is its own process, with the checkou
 first on ``PYTHONPATH``. It prints one markdown row per agent: the best env steps/s of
 each checkout, their ratio, and the run-to-run spread ((max - min) / max over the
 repeats) of each; then ipblr over dqn in each checkout. The last line is JSON.
+``devices=N`` runs both sides on N host devices (``XLA_FLAGS``); by default each CPU
+core is a device, as in ``experiments.bench``.
 """
 
 from __future__ import annotations
@@ -20,12 +23,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+from experiments import DEVICE_COUNT_FLAG
+
 DEFAULTS = {
     "repeats": "3",
     "seeds": "5",
     "steps": "20000",
     "env": "CartPole",
     "agents": "ipblr,bdqn,noisynet,dqn,bootdqn",
+    "devices": "",
 }
 
 
@@ -45,7 +51,9 @@ def parse(argv: list[str]) -> tuple[list[Path], dict[str, str]]:
     for path in paths:
         if not (path / "experiments" / "bench.py").is_file():
             raise ValueError(f"{path} is not a checkout of this repository")
-    for key in ("repeats", "seeds", "steps"):
+    for key in ("repeats", "seeds", "steps", "devices"):
+        if key == "devices" and not options[key]:
+            continue
         if not options[key].isdigit() or int(options[key]) < 1:
             raise ValueError(f"{key} must be an integer >= 1, got {options[key]!r}")
     return paths, options
@@ -63,6 +71,9 @@ def bench_once(checkout: Path, agent: str, options: dict[str, str]) -> float:
         f"steps={options['steps']}",
     ]
     env = {**os.environ, "PYTHONPATH": str(checkout.resolve())}
+    if options["devices"]:
+        flag = f"{DEVICE_COUNT_FLAG}={options['devices']}"
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {flag}".strip()
     done = subprocess.run(
         command, cwd=checkout, env=env, capture_output=True, text=True, check=False
     )

@@ -133,7 +133,7 @@ def test_same_seed_is_bitwise_equal(ipblr_runs):
 
 def test_different_seeds_differ(ipblr_runs):
     run, _, static = ipblr_runs
-    program = build_program(static, run.spec.blocks_per_chunk)
+    program = build_program(static, run.spec.blocks_per_chunk, run.sharding.mesh)
     assert isinstance(program.setup, Setup)
     init = program.init(run.point_hparams(), run.point_keys())
     kernels = [leaf for leaf in jax.tree.leaves(init.agent.params) if leaf.ndim == 3]
@@ -268,6 +268,34 @@ np.savez({str(tmp_path / "two.npz")!r}, **run.run())
             )
     for key in one:
         assert one[key].shape[:2] == two[key].shape[:2] or key.endswith("_step"), key
+
+
+def test_points_take_the_fewest_devices_that_keep_the_load():
+    """5 seeds on 16 devices train 5 points, not 16: the point axis is sharded over
+    ``ceil(P / ceil(P / devices))`` devices, with as many points on each as all 16
+    would hold, so that padding appears only where the points do not divide."""
+    script = """
+import jax
+from ipblr_jax.harness.program import point_sharding
+assert jax.device_count() == 16
+for points, devices, padded in (
+    (1, 1, 1), (5, 5, 5), (16, 16, 16), (17, 9, 18), (20, 10, 20), (33, 11, 33),
+):
+    sharding, pad = point_sharding(points)
+    assert (sharding.mesh.size, pad) == (devices, padded), (points, sharding, pad)
+    assert list(sharding.mesh.devices) == jax.devices()[:devices]
+print("ok")
+"""
+    env = {**os.environ, "XLA_FLAGS": xla_flags(16)}
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=ROOT,
+        timeout=120,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
 
 
 # ----------------------------------------------------------------------------- smoke

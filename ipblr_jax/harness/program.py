@@ -27,13 +27,32 @@ class Program(NamedTuple):
     setup: Setup
 
 
-def _point_mesh() -> Mesh:
-    # All devices of all processes (jax.distributed), ordered by process: each
-    # process holds one contiguous block of points. With one process: its devices.
-    return Mesh(np.asarray(jax.devices()), ("points",))
+def point_devices(num_points: int) -> list[jax.Device]:
+    """The devices that the point axis of ``num_points`` points is sharded over.
+
+    With one process: the fewest of its devices that give every device as few points
+    as all of them would, ``ceil(P / ceil(P / devices))``; so no device trains a
+    padding point unless the points do not divide evenly (5 points on 16 devices: 5
+    devices, one point each, where padding to all 16 would train 11 points for
+    nothing; 20 points on 16: 10 devices, two each, not 32 points). The wall time is
+    that of all devices (the same points per device), and on CPU the host devices that
+    are left out leave their cores to the others. With several processes
+    (jax.distributed): every device of every process, ordered by process, so that
+    each process holds one contiguous block of points.
+    """
+    devices = jax.devices()
+    if jax.process_count() > 1:
+        return devices
+    per_device = -(-num_points // len(devices))
+    return devices[: -(-num_points // per_device)]
 
 
-def _per_device(fn, num_args: int):
+def point_mesh(num_points: int) -> Mesh:
+    """The 1-D mesh ``("points",)`` over :func:`point_devices`."""
+    return Mesh(np.asarray(point_devices(num_points)), ("points",))
+
+
+def _per_device(fn, num_args: int, mesh: Mesh):
     """``shard_map(vmap(fn))``: each device runs its own block of points.
 
     The points never talk to each other, so ``shard_map`` states what automatic
@@ -42,32 +61,33 @@ def _per_device(fn, num_args: int):
     specs = (PartitionSpec("points"),) * num_args
     return jax.shard_map(
         jax.vmap(fn),
-        mesh=_point_mesh(),
+        mesh=mesh,
         in_specs=specs,
         out_specs=PartitionSpec("points"),
         check_vma=False,  # no collectives: nothing to check
     )
 
 
-def build_program(static: StaticConfig, chunk_blocks: int) -> Program:
+def build_program(static: StaticConfig, chunk_blocks: int, mesh: Mesh) -> Program:
     """The program of one static config: every function maps over the point axis,
-    sharded over every device (of every process). Nothing compiles here; ``Run``
-    compiles each function once per shape and keeps it in its cache."""
+    sharded over the devices of ``mesh`` (:func:`point_mesh`). Nothing compiles here;
+    ``Run`` compiles each function once per shape and keeps it in its cache."""
     setup = Setup.make(static)
     bind = functools.partial
     return Program(
-        init=jax.jit(_per_device(bind(init_state, setup), 2)),
-        warmup=jax.jit(_per_device(bind(warmup, setup), 2), donate_argnums=1),
+        init=jax.jit(_per_device(bind(init_state, setup), 2, mesh)),
+        warmup=jax.jit(_per_device(bind(warmup, setup), 2, mesh), donate_argnums=1),
         chunk=jax.jit(
-            _per_device(bind(chunk, setup, chunk_blocks), 2), donate_argnums=1
+            _per_device(bind(chunk, setup, chunk_blocks), 2, mesh), donate_argnums=1
         ),
-        evaluate=jax.jit(_per_device(bind(evaluate, setup), 3)),
+        evaluate=jax.jit(_per_device(bind(evaluate, setup), 3, mesh)),
         setup=setup,
     )
 
 
 def point_sharding(num_points: int) -> tuple[NamedSharding, int]:
-    """The sharding of the point axis over all devices, and the padded size."""
-    mesh = _point_mesh()
+    """The sharding of the point axis over :func:`point_devices`, and the padded size
+    (a multiple of their number)."""
+    mesh = point_mesh(num_points)
     padded = -(-num_points // mesh.size) * mesh.size
     return NamedSharding(mesh, PartitionSpec("points")), padded

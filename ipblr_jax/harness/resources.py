@@ -10,6 +10,7 @@ import os
 
 import jax
 
+from ipblr_jax.harness.program import point_devices
 from ipblr_jax.train import state_bytes_per_point
 
 # Peak memory over the training state's own bytes: the state, the copy a non-donated
@@ -26,9 +27,11 @@ def memory_estimate(spec) -> dict:
     process's points count against what the host has available.
     """
     per_point = state_bytes_per_point(spec.static, spec.hparams[0])
-    devices = jax.local_devices()
-    # The points are sharded over the devices of every process (jax.distributed).
-    per_device = -(-spec.num_points // jax.device_count())
+    # The points are sharded over point_devices (every device of every process
+    # under jax.distributed); this process holds its own of them.
+    used = point_devices(spec.num_points)
+    devices = [device for device in used if device.process_index == jax.process_index()]
+    per_device = -(-spec.num_points // len(used))
     needed = per_point["total"] * MEMORY_FACTOR * per_device
     platform = devices[0].platform
     if platform == "cpu":

@@ -158,7 +158,7 @@ class Callbacks:
         return False
 
 
-_COMPILED: dict[tuple, object] = {}  # (static, blocks per chunk, name, points) -> exe
+_COMPILED: dict[tuple, object] = {}  # (static, blocks, name, points, devices) -> exe
 
 
 class Run:
@@ -171,7 +171,9 @@ class Run:
         self.spec = spec
         self.num_points = spec.num_points
         self.sharding, self.padded = point_sharding(self.num_points)
-        self.program: Program = build_program(spec.static, spec.blocks_per_chunk)
+        self.program: Program = build_program(
+            spec.static, spec.blocks_per_chunk, self.sharding.mesh
+        )
         self.compile_s = 0.0
         self.run_s = 0.0
         self.chunks_done = 0
@@ -207,7 +209,13 @@ class Run:
         # Compiled ahead of time, so that compile time is measured apart from run time,
         # and cached per program and input shapes: a new run of the same static config
         # and size (new hyperparameter values, new seeds) reuses the executable.
-        cache_key = (self.spec.static, self.spec.blocks_per_chunk, name, self.padded)
+        cache_key = (
+            self.spec.static,
+            self.spec.blocks_per_chunk,
+            name,
+            self.padded,
+            self.sharding.mesh.size,
+        )
         if cache_key not in _COMPILED:
             start = time.perf_counter()
             _COMPILED[cache_key] = getattr(self.program, name).lower(*args).compile()
