@@ -30,6 +30,8 @@ import json
 import os
 import re
 import shutil
+import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -45,6 +47,21 @@ SUMMARY = "summary.json"
 METRICS = "metrics.npz"
 CURVES = "curves.png"
 RESULT_FILES = (SUMMARY, METRICS, CURVES)  # summary first: it marks a finished run
+# A finished run's data; its curves.png, a drawing of metrics.npz, is checked whole
+# where it is there (the test fixtures keep only the data).
+FINISHED_FILES = (CONFIG, SUMMARY, METRICS)
+# Each run's arrays with leading [points, seeds] in metrics.npz (per run: run<i>/...).
+SEED_ARRAYS = (
+    "episode_return",
+    "episode_length",
+    "episode_end_step",
+    "episode_count",
+    "loss",
+    "eval_return",
+    "blr_failures",
+)
+PNG_START = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"IEND\xaeB`\x82"
 
 
 def checkpoint_path(out: Path, index: int, num_runs: int) -> Path:
@@ -121,6 +138,12 @@ def inspect(plan: Plan, processes: int = 1) -> FolderState:
         return nothing
     if options.overwrite:
         return dataclasses.replace(nothing, start_over=True)
+    try:
+        check_whole(out)
+    except ValueError as error:
+        raise ValueError(
+            f"{error}; move the folder away, or pass overwrite=true to replace it"
+        ) from None
     config = plan.config()
     saved = saved_config(out)
     if saved is not None and (out / SUMMARY).exists():
@@ -135,6 +158,93 @@ def inspect(plan: Plan, processes: int = 1) -> FolderState:
         resumable_run(out, i, run, len(runs), processes) for i, run in enumerate(runs)
     ]
     return FolderState(None, tuple(resumable), start_over=False)
+
+
+def looks_finished(out: Path) -> bool:
+    """Whether ``out`` holds a finished run's files, or what is left of them: its
+    ``summary.json``, or a result file beside no checkpoint (a run stopped while
+    writing its results keeps its checkpoint, and finishes again from it)."""
+    if (out / SUMMARY).exists():
+        return True
+    results = any((out / name).exists() for name in RESULT_FILES)
+    return results and not any(out.glob("checkpoint*.npz"))
+
+
+def check_whole(out: Path) -> None:
+    """``ValueError`` (one line naming the file) if ``out`` looks finished
+    (:func:`looks_finished`) and one of its files is missing, does not parse, or
+    does not have the shapes its ``config.json`` implies; reads, writes nothing."""
+    if not looks_finished(out):
+        return
+    for name in FINISHED_FILES:
+        if not (out / name).is_file():
+            raise ValueError(f"{out / name} is missing from a finished run")
+    config = read_json(out / CONFIG)
+    try:
+        check_config(config)
+    except ValueError as error:
+        raise ValueError(f"{out / CONFIG} cannot be read: {error}") from None
+    runs = [RunPlan.from_config(run) for run in config["runs"]]
+    _check_summary(out / SUMMARY, runs)
+    _check_metrics(out / METRICS, runs)
+    if (out / CURVES).exists():
+        _check_png(out / CURVES)
+
+
+def check_tree(root: Path) -> None:
+    """:func:`check_whole` on every folder under ``root`` (``root`` included)."""
+    if not root.is_dir():
+        return
+    found = {path.parent for name in RESULT_FILES for path in root.rglob(name)}
+    for out in sorted(found):
+        check_whole(out)
+
+
+def _check_summary(path: Path, runs: Sequence[RunPlan]) -> None:
+    """``ValueError`` unless ``path`` holds every point of ``runs``, in order, each
+    with a value per seed."""
+    summary = read_json(path)
+    expected = [
+        (i, h, run.spec.seeds)
+        for i, run in enumerate(runs)
+        for h in range(len(run.hparams))
+    ]
+    try:
+        found = [
+            (p["run"], p["point"], len(p["per_seed"]["final_return"]))
+            for p in summary["points"]
+        ]
+        whole = len(summary["runs"]) == len(runs) and found == expected
+    except (KeyError, TypeError):
+        whole = False
+    if not whole:
+        raise ValueError(f"{path} does not hold the points and seeds of its config")
+
+
+def _check_metrics(path: Path, runs: Sequence[RunPlan]) -> None:
+    """``ValueError`` unless every array of ``path`` reads, and each run's per-seed
+    arrays are ``[points, seeds]`` at the front."""
+    try:
+        with np.load(path) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as error:
+        raise ValueError(f"{path} cannot be read ({error})") from None
+    for i, run in enumerate(runs):
+        prefix = f"run{i}/" if len(runs) > 1 else ""
+        shape = (len(run.hparams), run.spec.seeds)
+        for name in SEED_ARRAYS:
+            array = arrays.get(prefix + name)
+            if array is None or array.shape[:2] != shape:
+                raise ValueError(
+                    f"{path}: {prefix + name} is not an array of [points, seeds] = "
+                    f"{list(shape)}"
+                )
+
+
+def _check_png(path: Path) -> None:
+    data = path.read_bytes()
+    if not (data.startswith(PNG_START) and data.endswith(PNG_END)):
+        raise ValueError(f"{path} is not a whole PNG image")
 
 
 def saved_config(out: Path) -> dict | None:

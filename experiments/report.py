@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments import suite
+from experiments import folder, suite
 from experiments.plan import Plan, RunPlan
 from ipblr_jax.harness.history import learning_time
 
@@ -377,11 +377,20 @@ def main(argv: list[str]) -> int:
         return 0 if argv else 2
     study = suite.study_of(Path(argv[0])) if len(argv) == 1 else None
     if study is not None:
-        print(f"wrote {study.write_report(Path(argv[0]))}")
+        try:
+            print(f"wrote {study.write_report(Path(argv[0]))}")
+        except ValueError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
         return 0
     lines = [MARKDOWN_HEADER]
     for name in argv:
         path = Path(name) / "summary.json"
+        try:
+            folder.check_whole(Path(name))
+        except ValueError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
         try:
             lines += markdown_rows(json.loads(path.read_text()))
         except (OSError, ValueError, KeyError, TypeError) as error:

@@ -347,6 +347,7 @@ def main(argv: Sequence[str], suite: Suite) -> int:
     try:
         figure, options, overrides, passed = parse(argv, suite)
         root = Path(options.root) if options.root is not None else suite.root
+        folder.check_tree(root)  # every finished folder whole before any is read
         todo = chosen_cells(suite, figure, options, overrides, passed, root)
         plans = [plan_of(cell, root) for cell in todo]
     except args.HelpRequested:

@@ -80,5 +80,9 @@ def _report(words: Sequence[str]) -> int:
     if not root.is_dir():
         print(f"error: no results folder {root}", file=sys.stderr)
         return 2
-    print(f"wrote {report.write_report(root)}")
+    try:
+        print(f"wrote {report.write_report(root)}")
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     return 0

@@ -62,7 +62,10 @@ SUMMARY = "## Summary"  # the README copies this section
 
 
 def write_report(root: Path) -> Path:
-    """Draws ``deepsea.png`` and ``deepsea_posterior.png`` and writes REPORT.md."""
+    """Draws ``deepsea.png`` and ``deepsea_posterior.png`` and writes REPORT.md;
+    ``ValueError`` (one line), before anything is written, if a finished folder under
+    ``root`` is damaged."""
+    folder.check_tree(root)
     found = results(root)
     cells = factorial(root)
     held = draws(root)

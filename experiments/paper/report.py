@@ -14,6 +14,7 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
+from experiments import folder
 from experiments.paper import extra_report, rules, settings
 from experiments.paper.figures import figure_files
 from experiments.paper.measures import (
@@ -78,6 +79,9 @@ def build_report(root: Path) -> str:
 
 
 def write_report(root: Path) -> Path:
+    """Writes REPORT.md and its figures; ``ValueError`` (one line), before anything is
+    written, if a finished folder under ``root`` is damaged."""
+    folder.check_tree(root)
     text = build_report(root)
     path = root / "REPORT.md"
     path.write_text(text)
