@@ -99,7 +99,7 @@ def rng(request) -> np.random.Generator:
 
 @pytest.fixture(autouse=True, scope="module")
 def _free_compiled_programs():
-    """Frees each module's compiled programs when it ends. A whole session otherwise
+    """Frees each module's compiled programs when it ends. A whole test run otherwise
     keeps every XLA:CPU executable it made (4 GB by test_train, and one full run on a
     2-core machine aborted inside XLA's compile there); modules share none in-process.
     """

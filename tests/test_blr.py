@@ -693,8 +693,8 @@ def test_no_hyperprior_is_bit_for_bit_the_plain_update(rng):
 def test_fixed_point_is_the_evidence_maximum_on_a_bimodal_evidence():
     """Small sigma, prior mean far from the data: the evidence has two maxima in beta.
 
-    The paper's concavity claim fails here (DESIGN.md). eq (16) still climbs from every
-    start, and stops at the local maximum on its side of the valley.
+    The paper's concavity claim fails here (docs/deviations.md, item 3). eq (16) still
+    climbs from every start, and stops at the local maximum on its side of the valley.
     """
     rng = np.random.default_rng(0)
     num_rows, dim, sigma = 50, 2, 0.05
@@ -724,8 +724,8 @@ def test_fixed_point_is_the_evidence_maximum_on_a_bimodal_evidence():
 def test_posterior_residual_never_exceeds_the_prior_means(rng):
     """R(m') <= R(m_p) at every iterate, on rank-deficient and degenerate problems.
 
-    A posterior that moved along a direction the data never saw (the prototype bug of
-    DESIGN.md) fit ``y = 1`` worse than ``m = 0``.
+    A posterior that moved along a direction the data never saw (a bug of an early
+    version) fit ``y = 1`` worse than ``m = 0``.
     """
     dim = 32
     base = rng.normal(size=(200, 8))

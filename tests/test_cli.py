@@ -42,7 +42,7 @@ TINY = [
 
 
 def subprocess_env(tmp_path_factory) -> dict[str, str]:
-    """One device, CPU, and a compile cache shared by this session's subprocesses."""
+    """One device, CPU, and a compile cache shared by this test run's subprocesses."""
     cache = tmp_path_factory.getbasetemp() / "jax-compile-cache"
     return {
         **os.environ,

@@ -1,4 +1,4 @@
-"""Several processes: two ``python -m experiments.run`` processes on this machine
+"""Several processes: two ``python -m experiments.run`` processes on one machine
 (jax.distributed with CPU collectives, one device each) against one process with two
 devices, a kill and a resume, and the keys' bad input."""
 
@@ -66,7 +66,7 @@ def finish(procs, timeout=300) -> list[int]:
 
 def test_two_processes_match_one_and_resume_after_a_kill(tmp_path, tmp_path_factory):
     """Each process feeds its own point; the outputs equal one process with two
-    devices (bit for bit here; float32 rounding is what the issue allows), after
+    devices (bit for bit here; float32 rounding is all that may differ), after
     process 1 is killed mid-run and both are started again."""
     env = subprocess_env(tmp_path_factory)
     one_out = tmp_path / "one"

@@ -170,7 +170,7 @@ def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
     assert ran.stdout.count("== ") == 1 and "[new]" in ran.stdout
     cell = root / "fig4a" / "CartPole-ipblr-fixed"
     # The committed cell's numbers were made on another machine (or compile mode):
-    # the command is the same, its numbers are compared with this session's own.
+    # the command is the same, its numbers are compared with this test run's own.
     committed = json.loads(
         (paper_root / "fig4a" / cell.name / "config.json").read_text()
     )

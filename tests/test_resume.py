@@ -1,7 +1,7 @@
 """Reliability: checkpoint files, resume after SIGKILL and Ctrl-C, and refusals.
 
 The command runs in subprocesses on one CPU device; the tiny sweep has the shapes of
-``test_cli``'s, so that the session's compile cache serves both. A resumed run must
+``test_cli``'s, so that the test run's compile cache serves both. A resumed run must
 give the same ``metrics.npz``, bit for bit, as an uninterrupted one.
 """
 

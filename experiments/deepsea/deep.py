@@ -47,7 +47,7 @@ SERIES = {  # suffix -> (hyperprior, draw targets)
     "-both": (True, True),
 }
 HELD = {"draw": "episode"}
-# The ipblr variant that the paper's envs run (experiments.paper, figure `beyond`),
+# The ipblr variant that the paper's envs run (experiments.paper, figure ``deep``),
 # fixed before its cells ran: of the three option series, the most seeds solved at
 # CHOICE_SIZES[0]; a tie goes to the lower mean learning time (unsolved seeds at the
 # budget + 1) there, then at each next size; then to SERIES' order.

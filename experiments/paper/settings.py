@@ -1,6 +1,6 @@
 """What the reproduction runs: its figures, their cells and the protocol.
 
-The protocol (the reproduction issue's fairness rules):
+The protocol (its fairness rules):
 
 * ``tuning``: base seed 0, 3 seeds, 300 episodes, 4 configurations per agent over its
   own free hyperparameters (:data:`experiments.suite.TUNING_GRID`), per env; the
