@@ -10,8 +10,8 @@ those cells only).
 
 The paper fixture also holds the figures outside the claims
 (``experiments.paper.extra``: bootdqn's tuning, its cell and that cell's next seeds,
-and ipblr's deep cell, for which :data:`FIXTURE_VARIANT` stands in for the DeepSea
-study's choice); ``extra`` remakes only those, on the fixture's own tuning.
+and ipblr's deep cells); ``extra`` remakes only those, on the fixture's own
+tuning.
 
 Run from the repository root: ``python tests/make_paper_fixture.py
 [paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores).
@@ -54,9 +54,6 @@ DEEPSEA_RUNS = (
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
 EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn",), ("bootdqn", "extend=true"), ("deep",))
-# The paper fixture's stand-in for the DeepSea study's choice of ipblr's option series
-# (the DeepSea fixture has no deep cells): draw targets, the draw held for an episode.
-FIXTURE_VARIANT = ("-targets", {"draw": "episode", "targets": "draw"})
 
 
 def make(name: str, program: str, runs, words) -> None:
@@ -76,12 +73,10 @@ def make(name: str, program: str, runs, words) -> None:
 
 def make_extra() -> None:
     """The paper fixture's figures outside the claims, run on a copy of it (their
-    cells read its tuning) by the figure command in this process, with
-    :data:`FIXTURE_VARIANT` as the DeepSea choice."""
+    cells read its tuning) by the figure command in this process."""
     from experiments import paper
     from experiments.paper import extra
 
-    extra.variant = lambda root: FIXTURE_VARIANT
     fixture = FIXTURES / "paper"
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "paper"

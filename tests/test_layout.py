@@ -104,6 +104,17 @@ def test_generic_modules_import_no_study(name):
     assert not studies, f"{name} imports {sorted(studies)}"
 
 
+@pytest.mark.parametrize("study", ["experiments.paper", "experiments.deepsea"])
+def test_a_study_imports_no_other_study(study):
+    """A study reads its own folders: where it cites another study's result, its
+    report links to that study's report."""
+    mine = [name for name in GRAPH if name == study or name.startswith(study + ".")]
+    assert mine
+    for name in mine:
+        others = [n for n in GRAPH[name] if is_study(n) and not n.startswith(study)]
+        assert not others, f"{name} imports {others}"
+
+
 def test_the_library_core_imports_neither_flax_nor_gymnax():
     tree = ast.parse(SOURCES["ipblr_jax.blr"].read_text())
     names = {

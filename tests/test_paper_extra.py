@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from experiments import paper
-from experiments.deepsea import deep
+from experiments.deepsea import deep, deep_report
 from experiments.paper import extra, extra_report, measures, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
@@ -21,16 +21,14 @@ from experiments.paper import series as paper_series
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "paper"
 sys.path.insert(0, str(ROOT / "tests"))
-from make_paper_fixture import FIXTURE_VARIANT, SCALE, TINY  # noqa: E402
+from make_paper_fixture import SCALE, TINY  # noqa: E402
 
 
 @pytest.fixture
 def root(tmp_path, monkeypatch) -> Path:
-    """A copy of the paper fixture, with the fixture's stand-in for the DeepSea
-    study's choice of ipblr's option series."""
+    """A copy of the paper fixture."""
     out = tmp_path / "paper"
     shutil.copytree(FIXTURE, out)
-    monkeypatch.setattr(extra, "variant", lambda root: FIXTURE_VARIANT)
     # extend=true's ties of the claims (tested in test_paper.py) cost a minute of
     # bootstrap on every call; none of them is a cell of these figures
     monkeypatch.setattr(verdicts, "undecided", lambda root: set())
@@ -88,36 +86,21 @@ def test_the_cells_follow_the_protocol(root):
     assert len(settings.cells("bootdqn-tuning", root)) == 3  # every env
 
 
-def test_the_variant_is_the_deepsea_studys_choice(tmp_path, monkeypatch):
-    seen = []
-
-    def best(sea):
-        seen.append(sea)
-        return "-both"
-
-    def values(sea, agent, suffix):
-        seen.append((sea, agent, suffix))
-        return {"beta_prior_nu": 100.0, "beta_prior_s0": 0.1, "targets": "draw"}
-
-    monkeypatch.setattr(deep, "best_variant", best)
-    monkeypatch.setattr(deep, "variant_values", values)
-    suffix, words = extra.variant(tmp_path / "paper")
-    sea = tmp_path / "deepsea"
-    assert seen == [sea, (sea, "ipblr", "-both")]
-    assert suffix == "-both"
-    assert words == {
-        "draw": "episode",
-        "beta_prior_nu": 100.0,
-        "beta_prior_s0": 0.1,
-        "targets": "draw",
-    }
-    assert extra.variant_name("-both") == "ipblr + both"
+def test_the_variant_is_the_deepsea_studys_choice():
+    """The option series the paper study states is the one the DeepSea study's rule
+    picks from its committed folders, with the run keys that rule gives it."""
+    sea = ROOT / "results" / "deepsea"
+    assert deep.best_variant(sea) == extra.VARIANT
+    words = {**deep.HELD, **deep.variant_values(sea, "ipblr", extra.VARIANT)}
+    assert words == extra.VARIANT_WORDS
+    assert extra.VARIANT_NAME == f"ipblr {deep_report.NAMES[extra.VARIANT]}"
+    assert (ROOT / "results" / "paper" / extra.DEEPSEA_REPORT).resolve().is_file()
 
 
 def test_without_its_inputs_a_figure_is_one_line_and_exit_2(tmp_path, capsys):
     empty = tmp_path / "paper"
     empty.mkdir()
-    for figure, needs in (("bootdqn", "bootdqn-tuning"), ("deep", "deepsea")):
+    for figure, needs in (("bootdqn", "bootdqn-tuning"), ("deep", "tuning")):
         assert paper.main([figure, f"root={empty}", "dry_run=true"]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and needs in err, err
@@ -149,7 +132,7 @@ def test_the_report_section(root, monkeypatch):
     assert boot.seeds == 4  # the cell's 2 seeds and its -more folder's 2
     text = paper_report.build_report(root)
     section = text[text.index("## Outside the claims") :]
-    assert "Chosen: `ipblr + draw targets`." in section
+    assert "Chosen: `ipblr + draw targets` ([the DeepSea report](" in section
     assert f"prior_scale={winner(root):g} |" in section
     for row in (
         "| CartPole | bootdqn | 4 |",
@@ -199,10 +182,10 @@ def test_the_section_waits_for_its_runs(tmp_path):
     for figure in extra.FIGURES:
         shutil.rmtree(root / figure)
     all_series, data = paper_series.load_all(root)
-    assert all_series["extra"] == []
-    lines = extra_report.section(root, data, all_series["fig2"], [])
+    assert not any(paper_series.key(s) in data for s in all_series["extra"])
+    lines = extra_report.section(root, data, all_series["fig2"], all_series["extra"])
     text = "\n".join(lines)
-    assert "Chosen: not yet" in text and "| CartPole | not run | |" in text
+    assert "| CartPole | not run | |" in text
     assert "No run of this section has finished yet." in text
 
 

@@ -6,15 +6,15 @@ would pick instead, and what deep exploration costs the BLR head there.
   seeds, 300 episodes, ``prior_scale`` over :data:`experiments.suite.TUNING_GRID`.
 * ``bootdqn``: bootdqn at its tuned ``prior_scale``, base seed 10000, 1000 episodes.
   Its K = 20 members cost about 20 dqns (docs/performance.md: about 250 env steps/s
-  summed over 10 seeds on this 2-core CPU), so a cell runs :data:`FIRST_SEEDS` seeds
+  summed over 10 seeds on a 2-core CPU), so a cell runs :data:`FIRST_SEEDS` seeds
   first and ``bootdqn extend=true`` the next ones (``<cell>-more``), which the report
-  reads after the cell's own: each half fits in one working session.
+  reads after the cell's own.
 * ``deep``: ipblr with the option series that the DeepSea study chose for it
-  (:func:`experiments.deepsea.deep.best_variant`, read from the DeepSea study's folder
-  beside this one), on ipblr's tuned sigma for the env, base seed 10000, 10 seeds,
-  1000 episodes: against Figure 2's ipblr it measures what the option costs on the
-  paper's envs; beside it, ipblr with only the draw held for an episode
-  (:data:`HELD_ONLY`), which tells the option's cost from the held draw's.
+  (:data:`VARIANT`, stated here from the DeepSea report), on ipblr's tuned sigma for
+  the env, base seed 10000, 10 seeds, 1000 episodes: against Figure 2's ipblr it
+  measures what the option costs on the paper's envs; beside it, ipblr with only the
+  draw held for an episode (:data:`HELD_ONLY`), which tells the option's cost from
+  the held draw's.
 
 None of these is in any of the paper's claims (a)-(f); the report shows them apart.
 """
@@ -23,8 +23,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from experiments.deepsea import deep
-from experiments.deepsea.deep_report import NAMES
 from experiments.suite import TUNING_GRID, Cell, make_cell
 
 FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
@@ -35,23 +33,16 @@ FIRST_SEEDS = 5  # the bootdqn cells' first seeds; extend=true runs the rest
 # held draw's. Added after the option's first rows showed a cost on CartPole.
 HELD_ONLY = "-episode"
 HELD_ONLY_NAME = "ipblr, draw held for an episode"
-
-
-def deepsea_root(root: Path) -> Path:
-    """The DeepSea study's folder beside ``root`` (results/deepsea)."""
-    return root.parent / "deepsea"
-
-
-def variant(root: Path) -> tuple[str, dict]:
-    """ipblr's chosen DeepSea option series: its suffix and the run keys it adds
-    (with the draw held for an episode, as every DeepSea deep cell holds it)."""
-    sea = deepsea_root(root)
-    suffix = deep.best_variant(sea)
-    return suffix, {**deep.HELD, **deep.variant_values(sea, "ipblr", suffix)}
-
-
-def variant_name(suffix: str) -> str:
-    return f"ipblr {NAMES[suffix]}"
+HELD = {"draw": "episode"}
+# ipblr's option series that the deep figure runs: the DeepSea study's choice (its
+# report, results/deepsea/REPORT.md, section "Deep exploration": of the three option
+# series, the most seeds solved at N = 20, then the sooner), stated here by hand so
+# that this study reads no other study's folder; a test checks it against that
+# study's rule. Its suffix, its name and the run keys it adds to ipblr's tuned values.
+VARIANT = "-targets"
+VARIANT_NAME = "ipblr + draw targets"
+VARIANT_WORDS = {**HELD, "targets": "draw"}
+DEEPSEA_REPORT = "../deepsea/REPORT.md"  # from this study's REPORT.md
 
 
 def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cell]:
@@ -76,7 +67,6 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
             make_cell(figure, f"{env}-{AGENT}", env, AGENT, first, **best(env))
             for env in envs
         ]
-    suffix, values = variant(root)
     return [
         make_cell(
             figure,
@@ -88,7 +78,7 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
             **words,
         )
         for env in envs
-        for name, words in ((suffix, values), (HELD_ONLY, deep.HELD))
+        for name, words in ((VARIANT, VARIANT_WORDS), (HELD_ONLY, HELD))
     ]
 
 

@@ -23,13 +23,13 @@ from experiments.report import interval
 from experiments.suite import EXTENSION
 
 COMPARED = ("final_return", "auc")
-# (X, Y) series names compared per env; "variant" is ipblr with the chosen option.
+# (X, Y) series names compared per env.
 PAIRS = (
     (extra.AGENT, "ipblr"),
     (extra.AGENT, "dqn"),
-    ("variant", "ipblr"),
+    (extra.VARIANT_NAME, "ipblr"),
     (extra.HELD_ONLY_NAME, "ipblr"),
-    ("variant", extra.HELD_ONLY_NAME),
+    (extra.VARIANT_NAME, extra.HELD_ONLY_NAME),
 )
 
 
@@ -65,17 +65,8 @@ def within_ci(data: Mapping[str, Data], x: str, y: str) -> str | None:
     return "inside"
 
 
-def variant_state(root: Path) -> str | None:
-    """The chosen option's suffix, or ``None`` while the DeepSea study has not
-    chosen."""
-    try:
-        return extra.variant(root)[0]
-    except ValueError:
-        return None
-
-
-def _introduction(chosen: str) -> str:
-    """The section's title and protocol; ``chosen`` names the DeepSea option."""
+def _introduction() -> str:
+    """The section's title and protocol."""
     return f"""\
 ## Outside the claims: bootdqn, and ipblr's deep-exploration option
 
@@ -93,7 +84,7 @@ Neither is in any claim above; both run on Figure 2's protocol (base seed
   (most seeds solved at N = 20, then the sooner), draw held for an episode;
   beside it, ipblr with only the draw held (added after the option's first
   rows showed a cost), which tells the option's own cost from the held draw's.
-  Chosen: {chosen}
+  Chosen: `{extra.VARIANT_NAME}` ([the DeepSea report]({extra.DEEPSEA_REPORT})).
 """
 
 
@@ -102,14 +93,9 @@ def section(
 ) -> list[str]:
     """The whole section: protocol, tuning, measures, comparisons and the two
     readings (bootdqn against the paper's agents; the option's cost)."""
-    suffix = variant_state(root)
-    if suffix is None:
-        chosen = "not yet (the DeepSea deep cells it reads have not all finished)."
-    else:
-        chosen = f"`{extra.variant_name(suffix)}`."
-    lines = text_lines(_introduction(chosen))
+    lines = text_lines(_introduction())
     lines += ["bootdqn's tuning:", "", *tuning_lines(root), ""]
-    if not extra_series:
+    if not any(key(s) in data for s in extra_series):
         return lines + ["No run of this section has finished yet.", ""]
     ipblr = [s for s in fig2 if s.name == "ipblr"]
     dqn = [s for s in fig2 if s.name == "dqn"]
@@ -121,19 +107,13 @@ def section(
         "",
         *seed_notes(root, data, extra_series),
     ]
-    variant = extra.variant_name(suffix or "")
-    pairs = []
-    for env in settings.ENVS:
-        for x, y in PAIRS:
-            if x == "variant":
-                x = variant
-            pairs.append((f"{env}/{x}", f"{env}/{y}"))
+    pairs = [(f"{env}/{x}", f"{env}/{y}") for env in settings.ENVS for x, y in PAIRS]
     rows = []
     for measure in COMPARED:
         rows += measures.comparisons(data, pairs, measure)
     if rows:
         lines += [*comparison_table(rows), ""]
-    lines += cost_lines(data, extra_series, suffix)
+    lines += cost_lines(data)
     return lines
 
 
@@ -155,15 +135,13 @@ def seed_notes(root: Path, data: Mapping[str, Data], extra_series) -> list[str]:
     ]
 
 
-def cost_lines(data: Mapping[str, Data], extra_series, suffix: str | None) -> list[str]:
+def cost_lines(data: Mapping[str, Data]) -> list[str]:
     """The option's cost: per env, where the mean final_return of ipblr with the
     option, and of ipblr with only the draw held, lies against the 95% CI of Figure
     2's ipblr (the deep-exploration issue's goal: inside)."""
-    if suffix is None:
-        return []
     lines = []
     for name, what in (
-        (extra.variant_name(suffix), "**What the option costs:**"),
+        (extra.VARIANT_NAME, "**What the option costs:**"),
         (extra.HELD_ONLY_NAME, "Beside it,"),
     ):
         lines += [cost_text(data, name, what), ""]

@@ -213,21 +213,17 @@ def series_of(
 
 def extra_series(root: Path, env: str) -> list[Series]:
     """Outside the claims: bootdqn (once its tuning has finished) and ipblr with its
-    DeepSea option (once the DeepSea study has chosen it)."""
+    DeepSea option (:data:`experiments.paper.extra.VARIANT`)."""
     out = []
     try:
         settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
         out.append(Series(extra.AGENT, env, "bootdqn", f"{env}-{extra.AGENT}"))
     except ValueError:
         pass
-    try:
-        suffix, _ = extra.variant(root)
-        name = extra.variant_name(suffix)
-        out.append(Series(name, env, "deep", f"{env}-ipblr{suffix}"))
-        held = f"{env}-ipblr{extra.HELD_ONLY}"
-        out.append(Series(extra.HELD_ONLY_NAME, env, "deep", held))
-    except ValueError:
-        pass
+    variant = f"{env}-ipblr{extra.VARIANT}"
+    out.append(Series(extra.VARIANT_NAME, env, "deep", variant))
+    held = f"{env}-ipblr{extra.HELD_ONLY}"
+    out.append(Series(extra.HELD_ONLY_NAME, env, "deep", held))
     return out
 
 
