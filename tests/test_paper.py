@@ -581,9 +581,11 @@ def test_two_cells_that_never_solve_are_no_evidence():
         {"outcome": "better"},
         {"outcome": "tie"},
     ]
-    assert deepsea_measures.tally(rows, "helps", "hurts") == (
-        "helps (1 better, 0 worse, 1 tied, of 2 comparisons "
-        "where a seed solved; in 1 more neither solves)"
+    verdict = deepsea_measures.tally("The prior", rows, "helps", "hurts")
+    assert verdict.outcome == "helps" and verdict.numbers == tuple(rows)
+    assert verdict.statement() == (
+        "**The prior: helps (1 better, 0 worse, 1 tied, of 2 comparisons "
+        "where a seed solved; in 1 more neither solves).**"
     )
 
 

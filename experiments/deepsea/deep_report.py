@@ -176,10 +176,9 @@ def deep_lines(root: Path) -> list[str]:
         for suffix in OPTIONS:
             rows = [r for r in effect if r["agent"] == agent and r["suffix"] == suffix]
             if rows:
-                verdict = tally(rows, "it learns sooner", "it learns later")
-                lines.append(
-                    f"- **{agent} {NAMES[suffix]}, against as is: {verdict}.**"
-                )
+                claim = f"{agent} {NAMES[suffix]}, against as is"
+                verdict = tally(claim, rows, "it learns sooner", "it learns later")
+                lines.append(f"- {verdict.statement()}")
         reaches = _reaches(cells, agent)
         if reaches:
             lines.append(

@@ -23,6 +23,7 @@ from experiments.keys import flat_static
 from experiments.parts import seed_folders
 from experiments.report import compare
 from experiments.suite import EXTENSION
+from experiments.verdict import Verdict
 
 
 def read_cell(path: Path) -> dict | None:
@@ -230,9 +231,16 @@ def draw_effect(cells) -> list[dict]:
     return rows
 
 
-def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
-    """``better``, ``worse`` or no measurable difference, by the count of better
-    against worse comparisons, with the counts."""
+TALLY_RULE = (
+    "per comparison, P(X learns sooner than Y) with its 95% CI: better above 0.5, "
+    "worse below, else tied; the verdict is the side with more comparisons, else no "
+    "measurable difference (a size where neither solves a seed is not compared)"
+)
+
+
+def tally(claim: str, rows: Sequence[Mapping], better: str, worse: str) -> Verdict:
+    """``claim``'s verdict: ``better``, ``worse`` or no measurable difference, by the
+    count of better against worse comparisons, with the counts as its reason."""
     outcomes = [r["outcome"] for r in rows]
     n_better = outcomes.count("better")
     n_worse = outcomes.count("worse")
@@ -243,11 +251,12 @@ def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
     else:
         word = "no measurable difference"
     neither = outcomes.count(NEITHER)
-    return (
-        f"{word} ({n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
+    reason = (
+        f"{n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
         f"of {len(outcomes) - neither} comparisons where a seed solved; in "
-        f"{neither} more neither solves)"
+        f"{neither} more neither solves"
     )
+    return Verdict(claim, TALLY_RULE, tuple(rows), word, reason)
 
 
 CELL_COLUMNS = (

@@ -271,14 +271,12 @@ def comparison_lines(found, cells) -> list[str]:
             *[f"| {r['rule']} | {r['size']} | {sooner_columns(r)}" for r in effect],
         ]
     if rows:
-        verdict = tally(rows, "ipblr learns sooner", "ipblr learns later")
-        lines += ["", f"**ipblr against bdqn: {verdict}.**"]
+        claim = "ipblr against bdqn"
+        verdict = tally(claim, rows, "ipblr learns sooner", "ipblr learns later")
+        lines += ["", verdict.statement()]
     if effect:
-        verdict = tally(effect, "it helps", "it hurts")
-        lines += [
-            "",
-            f"**The informative prior alone, the beta rule held: {verdict}.**",
-        ]
+        claim = "The informative prior alone, the beta rule held"
+        lines += ["", tally(claim, effect, "it helps", "it hurts").statement()]
     return lines
 
 
@@ -302,12 +300,11 @@ def draw_lines(held) -> list[str]:
             rows = [r for r in held_rows if r["agent"] == agent]
             if not rows:
                 continue
-            verdict = tally(rows, "the held draw learns sooner", "it learns later")
+            claim = f"{agent}, the draw held for an episode"
+            sooner = "the held draw learns sooner"
+            verdict = tally(claim, rows, sooner, "it learns later")
             text = reach_text(episode, agent)
-            lines.append(
-                f"- **{agent}, the draw held for an episode: {verdict}.** With it, "
-                f"{text}."
-            )
+            lines.append(f"- {verdict.statement()} With it, {text}.")
     return lines
 
 

@@ -41,8 +41,12 @@ from experiments.paper.verdicts import (
     claim_e,
     claim_f,
 )
+from experiments.verdict import Verdict
 
-Verdict = tuple[str, str, str, str]  # the claim, its verdict, 5 seeds', its reason
+
+def claim_verdict(letter: str, claim: str, rows, outcome, five, reason) -> Verdict:
+    """Claim ``letter``'s verdict, its rule the report's words for it."""
+    return Verdict(claim, rules.RULES[letter], tuple(rows), outcome, reason, five)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,11 +69,11 @@ def build_report(root: Path) -> str:
     verdicts = []
     for section in CLAIM_SECTIONS:
         text, verdict = section(loaded)
-        _, full, five, reason = verdict
         lines += text
         lines += [
-            f"**Verdict: {full}** (the first {FIRST_SEEDS} seeds alone: {five}).",
-            f"Why: {reason}.",
+            f"**Verdict: {verdict.outcome}** (the first {FIRST_SEEDS} seeds alone: "
+            f"{verdict.alone}).",
+            f"Why: {verdict.reason}.",
             "",
         ]
         verdicts.append(verdict)
@@ -189,7 +193,8 @@ def claim_a_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines += aggregate_table(data, fig2, norm)
     lines += ["ipblr against each of the paper's baselines, per env:", ""]
     lines += paper_and_dqn_tables(rows)
-    return lines, ("(a) best asymptotic return", verdict, five, reason)
+    claim = "(a) best asymptotic return"
+    return lines, claim_verdict("a", claim, rows, verdict, five, reason)
 
 
 def claim_b_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -209,7 +214,8 @@ def claim_b_section(r: Loaded) -> tuple[list[str], Verdict]:
         "(holds only if both hold).",
         "",
     ]
-    return lines, ("(b) quicker jumpstart, less degradation", verdict, five, reason)
+    claim = "(b) quicker jumpstart, less degradation"
+    return lines, claim_verdict("b", claim, rows, verdict, five, reason)
 
 
 def claim_c_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -225,7 +231,8 @@ def claim_c_section(r: Loaded) -> tuple[list[str], Verdict]:
         *comparison_table(rows),
         "",
     ]
-    return lines, ("(c) BDQN mostly better than NoisyNet", verdict, five, reason)
+    claim = "(c) BDQN mostly better than NoisyNet"
+    return lines, claim_verdict("c", claim, rows, verdict, five, reason)
 
 
 def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -276,12 +283,8 @@ def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
             *comparison_table(component_rows),
             "",
         ]
-    return lines, (
-        "(d) adaptive beta stabler; informative prior faster at beta 100",
-        verdict,
-        five,
-        reason,
-    )
+    claim = "(d) adaptive beta stabler; informative prior faster at beta 100"
+    return lines, claim_verdict("d", claim, rows, verdict, five, reason)
 
 
 def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -317,12 +320,8 @@ def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
         "seeds as many.",
         "",
     ]
-    return lines, (
-        "(e) feature dim matters, ReLU less sensitive",
-        verdict,
-        five,
-        reason,
-    )
+    claim = "(e) feature dim matters, ReLU less sensitive"
+    return lines, claim_verdict("e", claim, rows + spreads, verdict, five, reason)
 
 
 def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -352,12 +351,9 @@ def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
         f"MSE (first -> last iteration, CI below 0 on every env): {parts[1]}.",
         "",
     ]
-    return lines, (
-        "(f) dynamic beta; Algorithm 2 reduces the MSE",
-        verdict,
-        five,
-        reason,
-    )
+    claim = "(f) dynamic beta; Algorithm 2 reduces the MSE"
+    numbers = beta_rows + mse_rows
+    return lines, claim_verdict("f", claim, numbers, verdict, five, reason)
 
 
 def _spread_row(spread: Mapping) -> str:
@@ -415,8 +411,8 @@ def closing_section(r: Loaded, verdicts: list[Verdict]) -> list[str]:
         f"| claim | verdict | first {FIRST_SEEDS} seeds alone | why |",
         "|---|---|---|---|",
     ]
-    for claim, verdict, five, why in verdicts:
-        lines.append(f"| {claim} | {verdict} | {five} | {why} |")
+    for v in verdicts:
+        lines.append(f"| {v.claim} | {v.outcome} | {v.alone} | {v.reason} |")
     lines.append("")
     return lines
 
