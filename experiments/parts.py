@@ -1,8 +1,15 @@
-"""A figure cell run in parts: ``python -m experiments.STUDY FIGURE parts=N`` runs
-each chosen cell as N runs of consecutive seeds, folders ``<cell>-part<i>of<N>``, each
-short enough for one working session (a checkpoint may not outlive its session; a
-finished run's folder is committed). :func:`seed_folders` is how every report reads a
-cell: its own folder, or all its parts once every one has finished."""
+"""A cell's seeds, and the runs (parts) that hold them.
+
+A cell's seeds are a range in its settings, ``first_seed`` to ``first_seed + seeds -
+1``; its part size (seeds per run: :attr:`experiments.suite.Cell.part_seeds`, or the
+figure command's ``part_seeds=``) says how the figure layer splits that range into
+runs. A cell run whole has its own folder, ``<cell>``; a part has
+``<cell>-seeds<a>-<b>``, seeds ``a`` to ``b`` (with the same seed keys as in one run:
+``first_seed=a``). A finished part is found by that seed range, whichever part size
+made it: the cell is read as its own finished folder, else as the finished parts that
+cover its seeds in order (:func:`seed_folders`). Parts are also how one cell runs as
+several jobs side by side (``part=I``: :func:`experiments.suite.main`).
+"""
 
 from __future__ import annotations
 
@@ -12,64 +19,107 @@ from pathlib import Path
 
 from experiments import folder
 
-PART = "-part{index}of{count}"  # one of a cell's parts=N runs: <cell>-part2of3
+PART = "-seeds{first}-{last}"  # a part of a cell: <cell>-seeds10-19
+_PART = re.compile(r"-seeds(\d+)-(\d+)")
 
 
-def part_cells(cell, count: int) -> list:
-    """``cell`` as ``count`` runs of consecutive seeds (the first ``seeds % count``
-    one seed longer), named ``<cell>-part<i>of<count>``: together the cell's seeds,
-    each with its own seed keys (``first_seed``), so they equal the cell's run up to
-    the last bits of XLA:CPU's batched kernels."""
+def seed_range(cell) -> tuple[int, int]:
+    """``(first, count)``: the cell's seeds are ``first`` to ``first + count - 1``."""
     words = dict(w.partition("=")[::2] for w in cell.words)
-    seeds = int(words["seeds"])
-    if not 1 <= count <= seeds:
-        raise ValueError(
-            f"parts={count}: {cell.figure}/{cell.name} has {seeds} seeds; "
-            f"parts is 1 to {seeds}"
-        )
-    if count == 1:
+    return int(words.get("first_seed", 0)), int(words["seeds"])
+
+
+def part_cell(cell, first: int, count: int):
+    """The part of ``cell`` that runs seeds ``first`` to ``first + count - 1``."""
+    words = dict(w.partition("=")[::2] for w in cell.words)
+    words.update(seeds=str(count), first_seed=str(first))
+    name = cell.name + PART.format(first=first, last=first + count - 1)
+    own = tuple(f"{k}={v}" for k, v in words.items())
+    return dataclasses.replace(cell, name=name, words=own)
+
+
+def parts_on_disk(out: Path) -> dict[tuple[int, int], Path]:
+    """Every part folder of the cell whose folder is ``out``, finished or not:
+    ``(first, count)`` to its path."""
+    found = {}
+    for path in out.parent.glob(out.name + "-seeds*-*"):
+        match = _PART.fullmatch(path.name[len(out.name) :])
+        if match and path.is_dir():
+            first, last = (int(v) for v in match.groups())
+            if last >= first:
+                found[(first, last - first + 1)] = path
+    return found
+
+
+def finished(path: Path) -> bool:
+    return (path / folder.SUMMARY).is_file()
+
+
+def _cover(parts: dict[tuple[int, int], Path], first: int, stop: int | None):
+    """The parts that cover the seeds from ``first`` on without a gap, in seed order,
+    the longest at each seed; up to ``stop`` (``None``: as far as they go)."""
+    starts: dict[int, tuple[int, Path]] = {}
+    for (start, count), path in parts.items():
+        if count > starts.get(start, (0, None))[0]:
+            starts[start] = (count, path)
+    out, at = [], first
+    while at in starts and (stop is None or at < stop):
+        count, path = starts[at]
+        out.append(path)
+        at += count
+    return out, at
+
+
+def seed_folders(out: Path) -> list[Path]:
+    """The finished folders that hold the seeds of the cell whose folder is ``out``,
+    in seed order: ``[out]`` when it holds a finished run; else the finished parts
+    that cover its seeds from the first on, without a gap (the longest part at each
+    seed); else ``[]``."""
+    if finished(out):
+        return [out]
+    done = {k: p for k, p in parts_on_disk(out).items() if finished(p)}
+    if not done:
+        return []
+    return _cover(done, min(first for first, _ in done), None)[0]
+
+
+def state(cell, root: Path) -> str:
+    """``done`` (every seed of the cell is in a finished folder), ``partial`` (some
+    seeds are, or a folder of it is begun) or ``to run``."""
+    out = cell.out(root)
+    first, count = seed_range(cell)
+    if finished(out):
+        return "done"
+    on_disk = parts_on_disk(out)
+    done = {k: p for k, p in on_disk.items() if finished(p)}
+    if _cover(done, first, first + count)[1] >= first + count:
+        return "done"
+    return "partial" if on_disk or out.is_dir() else "to run"
+
+
+def runs(cell, root: Path, part_seeds: int | None = None) -> list:
+    """The runs that make up ``cell``, in seed order: the cell itself when its own
+    folder is there (finished or begun) or one run holds its seeds; else its parts:
+    those on disk (finished or begun, the longest at each seed) and, for the seeds
+    they leave, new parts of ``part_seeds`` seeds (the cell's own part size when
+    ``None``), each ending where a part on disk begins."""
+    out = cell.out(root)
+    first, count = seed_range(cell)
+    size = part_seeds or cell.part_seeds or count
+    on_disk = parts_on_disk(out)
+    if out.is_dir() or (not on_disk and size >= count):
         return [cell]
-    out = []
-    first = int(words.get("first_seed", 0))
-    for index in range(count):
-        size = seeds // count
-        if index < seeds % count:  # the first seeds % count parts take one more
-            size += 1
-        own = {**words, "seeds": str(size), "first_seed": str(first)}
-        name = cell.name + PART.format(index=index + 1, count=count)
-        words_of_part = tuple(f"{k}={v}" for k, v in own.items())
-        out.append(dataclasses.replace(cell, name=name, words=words_of_part))
-        first += size
-    return out
-
-
-def part_counts(path: Path) -> list[int]:
-    """The N of every ``parts=N`` run begun for the cell whose folder is ``path``."""
-    pattern = re.compile(re.escape(path.name) + r"-part\d+of(\d+)")
-    counts = set()
-    for part in path.parent.glob(path.name + "-part*of*"):
-        match = pattern.fullmatch(part.name)
-        if match:
-            counts.add(int(match.group(1)))
-    return sorted(counts)
-
-
-def _parts_of(path: Path, count: int) -> list[Path]:
-    return [
-        path.with_name(path.name + PART.format(index=i, count=count))
-        for i in range(1, count + 1)
-    ]
-
-
-def seed_folders(path: Path) -> list[Path]:
-    """The folders holding the seeds of the cell whose folder is ``path``, once they
-    have finished: ``[path]`` when it holds a finished run; else, in seed order, the
-    parts of a ``parts=N`` run (:func:`part_cells`) once all N have finished (the
-    smallest such N); else ``[]``."""
-    if (path / folder.SUMMARY).is_file():
-        return [path]
-    for count in part_counts(path):
-        parts = _parts_of(path, count)
-        if all((p / folder.SUMMARY).is_file() for p in parts):
-            return parts
-    return []
+    starts = sorted({start for start, _ in on_disk})
+    found = []
+    at, stop = first, first + count
+    while at < stop:
+        here = [(n, p) for (s, n), p in on_disk.items() if s == at]
+        if here:
+            n = max(n for n, _ in here)
+        else:
+            after = [s for s in starts if s > at]
+            n = min(size, stop - at, *(s - at for s in after))
+        n = min(n, stop - at)
+        found.append(part_cell(cell, at, n))
+        at += n
+    return found

@@ -1,14 +1,15 @@
 """The figure layer every study shares: ``python -m experiments.STUDY FIGURE``.
 
 A study (a package under ``experiments/``, such as :mod:`experiments.paper`) is a
-family of figures, and a figure is a list of *cells*: one ``experiments.run`` command
-each, with its own folder ``ROOT/<figure>/<cell>``. :func:`main` runs the cells in
-order, each in its own process, and skips every cell whose folder already holds a
-finished run, so an interrupted figure goes on where it stopped (an interrupted cell
-resumes from its checkpoint). ``extend=true`` runs the next seeds of the cells the
-study flags, in ``<cell>-more``. ``parts=N`` runs each chosen cell as N runs of
-consecutive seeds (``<cell>-part<i>of<N>``), each short enough for one working session;
-:mod:`experiments.parts` reads them back as the cell once all have finished.
+family of figures, and a figure is a list of *cells*, listed by the study's settings
+from constants alone: one ``experiments.run`` command each, with its seed range, its
+folder ``ROOT/<figure>/<cell>`` and, where its values come from a tuning cell, the
+name of that cell (read when the cell runs, :class:`Tuned`). :func:`main` runs the
+cells in order, each run in its own process, and skips every run whose folder already
+holds a finished run, so an interrupted figure goes on where it stopped (an
+interrupted run resumes from its checkpoint). A cell's seeds run in parts of its part
+size (:mod:`experiments.parts`), and ``--list`` shows every cell, its seeds and its
+state.
 
 Each study package defines ``SUITE``, a :class:`Suite`; :func:`study_of` finds the
 study of a results folder, for ``python -m experiments.report ROOT``. This module
@@ -31,11 +32,10 @@ from typing import Any
 
 import experiments
 from experiments import args, folder, keys
+from experiments import parts as parts_module
 from experiments import plan as plan_module
 from experiments.args import RUN, STATIC, Key, field_docs, fmt
-from experiments.parts import part_cells, part_counts, seed_folders
 
-EXTENSION = "-more"  # the folder of a cell's extra seeds (extend=true): <cell>-more
 # Every study tunes each agent over 4 configurations of its own free hyperparameters
 # (equal tuning effort); the paper's value is kept where it gives one (BDQN's beta).
 TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
@@ -52,18 +52,52 @@ TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
 
 
 @dataclasses.dataclass(frozen=True)
+class Tuned:
+    """The run keys a cell reads, when it runs, from the choice of tuning cells.
+
+    Attributes:
+        cells: the tuning cells it reads, as ``figure/cell``.
+        values: ``root -> {key: value}``, read from those cells' folders (a
+            ``ValueError`` in one line names the first that has not finished).
+    """
+
+    cells: tuple[str, ...]
+    values: Callable[[Path], Mapping[str, Any]] = dataclasses.field(compare=False)
+
+
+@dataclasses.dataclass(frozen=True)
 class Cell:
-    """One ``experiments.run`` command of a figure."""
+    """One ``experiments.run`` command of a figure.
+
+    Attributes:
+        figure: its figure.
+        name: its folder's name under ``ROOT/<figure>``.
+        words: ``experiments.run``'s key=value words that the settings fix (its seed
+            range among them: ``seeds``, ``first_seed``), out= excluded.
+        tuned: the keys it reads from tuning cells when it runs (``None``: none).
+        part_seeds: its part size, the seeds of one run (``None``: all in one run).
+    """
 
     figure: str
-    name: str  # the folder name under ROOT/<figure>
-    words: tuple[str, ...]  # experiments.run's key=value words, out= excluded
+    name: str
+    words: tuple[str, ...]
+    tuned: Tuned | None = None
+    part_seeds: int | None = None
 
     def out(self, root: Path) -> Path:
         return root / self.figure / self.name
 
     def command(self, root: Path) -> list[str]:
         return [*self.words, f"out={self.out(root)}"]
+
+    def resolved(self, root: Path) -> Cell:
+        """The cell with the keys it reads from its tuning cells in ``root``."""
+        if self.tuned is None:
+            return self
+        words = {w.partition("=")[0]: w for w in self.words}
+        for word in words_of(self.tuned.values(root)):
+            words[word.partition("=")[0]] = word
+        return dataclasses.replace(self, words=tuple(words.values()), tuned=None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,21 +110,16 @@ class Options:
         envs: the envs to run (a subset of the figure's).
         cells: run only the cells whose name matches one of these patterns
             (fnmatch: * and ?).
-        seeds: seeds per cell; null: the protocol's (tuning 3, fig3 5, others 10).
+        seeds: seeds per cell; null: the settings' (tuning 3, fig3 5, others 10; a cell
+            given more seeds in parts keeps as many parts of this many seeds).
         episodes: episodes per cell; null: the protocol's (tuning 300, others 1000).
-        dry_run: print the cells and their state, run nothing.
-        extend: instead of the cells, run as many more seeds (first_seed = the cell's
-            seed count, folder <cell>-more) for each flagged cell. experiments.paper
-            flags the cells whose series is in a tie of claims (a)-(d) in the report
-            ("20 seeds where the CI at 10 straddles") and every Figure 3 cell of an
-            env where claim (e) is a tie ("10 where a verdict is borderline");
-            experiments.deepsea flags the sizes cells at N >= 30 (5 seeds first).
-        parts: run each chosen cell (or, with extend, its extension) as this many
-            runs (N) of consecutive seeds, as even as can be, in <cell>-part<i>of<N>,
-            so that each fits in one working session (on a 2-device CPU, 2 seeds a
-            run, one per device, is the fastest per seed); the reports read them as
-            the cell once all have finished. A finished cell (its folder or its
-            parts) is left as it is; one begun in parts goes on in them.
+        dry_run: print the runs and their state, run nothing.
+        part_seeds: seeds per run: split each chosen cell's seeds into runs of this
+            many (null: the cell's own part size), folders <cell>-seeds<a>-<b>; the
+            reports read them as the cell. A finished part is found by its seed
+            range, so a cell begun in parts goes on in them.
+        part: run only the I-th run (1, 2, ...) of each chosen cell, so that several
+            jobs (a SLURM array, say) run one cell's parts side by side; null: all.
     """
 
     root: str | None = None
@@ -99,8 +128,8 @@ class Options:
     seeds: int | None = None
     episodes: int | None = None
     dry_run: bool = False
-    extend: bool = False
-    parts: int = 1
+    part_seeds: int | None = None
+    part: int | None = None
 
 
 OPTION_KEYS = {
@@ -110,8 +139,8 @@ OPTION_KEYS = {
     "seeds": Key("seeds", RUN, int, None, ""),
     "episodes": Key("episodes", RUN, int, None, ""),
     "dry_run": Key("dry_run", RUN, bool, False, ""),
-    "extend": Key("extend", RUN, bool, False, ""),
-    "parts": Key("parts", RUN, int, 1, ""),
+    "part_seeds": Key("part_seeds", RUN, int, None, ""),
+    "part": Key("part", RUN, int, None, ""),
 }
 for _name, _help in field_docs(Options).items():
     OPTION_KEYS[_name] = dataclasses.replace(OPTION_KEYS[_name], help=_help)
@@ -132,11 +161,8 @@ class Suite:
 
     program: str
     figures: tuple[str, ...]  # in run order; the first (tuning) reads no other
-    cells: Callable[..., list[Cell]]  # (figure, root, envs, blr_size) -> cells
+    cells: Callable[..., list[Cell]]  # (figure, envs, blr_size) -> cells, no results
     root: Path
-    # root -> the (figure, cell) pairs that extend=true gives their next seeds
-    flagged: Callable[[Path], set[tuple[str, str]]]
-    flagged_doc: str  # what those are, for the message when there are none
     write_report: Callable[[Path], Path]  # root -> the REPORT.md it wrote
 
 
@@ -154,7 +180,7 @@ def study_of(root: Path) -> Suite | None:
     """The study whose first figure (its tuning) has a cell folder in ``root``."""
     for suite in studies():
         first = suite.figures[0]
-        if any(cell.out(root).is_dir() for cell in suite.cells(first, root)):
+        if any(cell.out(root).is_dir() for cell in suite.cells(first)):
             return suite
     return None
 
@@ -189,10 +215,13 @@ def words_of(values: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def make_cell(figure, name, env, agent, protocol, **values) -> Cell:
-    """The cell ``figure/name``: ``env``, ``agent``, its values, then the protocol."""
+def make_cell(
+    figure, name, env, agent, protocol, *, tuned=None, part_seeds=None, **values
+) -> Cell:
+    """The cell ``figure/name``: ``env``, ``agent``, its values, then the protocol;
+    ``tuned`` (:class:`Tuned`) the keys it reads from tuning cells when it runs."""
     words = words_of({"env": env, "agent": agent, **values, **protocol})
-    return Cell(figure, name, tuple(words))
+    return Cell(figure, name, tuple(words), tuned, part_seeds)
 
 
 def cell_agent(cell: Cell) -> str:
@@ -212,14 +241,21 @@ def with_overrides(
 ) -> Cell:
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
     ``passed`` words added where the cell does not set the key itself and its agent
-    takes it (``blr_size=32`` goes to the BLR cells only)."""
+    takes it (``blr_size=32`` goes to the BLR cells only). A cell of several parts
+    keeps as many parts, of ``seeds`` seeds each."""
     words = {w.partition("=")[0]: w for w in cell.words}
+    part_seeds = cell.part_seeds
+    if "seeds" in overrides and part_seeds is not None:
+        rounds = parts_module.seed_range(cell)[1] // part_seeds
+        part_seeds = overrides["seeds"]
+        overrides = {**overrides, "seeds": part_seeds * rounds}
     words.update({w.partition("=")[0]: w for w in words_of(overrides)})
     for word in passed:
         name = word.partition("=")[0].strip()
         if takes(cell, name):
             words.setdefault(name, word)
-    return dataclasses.replace(cell, words=tuple(words.values()))
+    own = tuple(words.values())
+    return dataclasses.replace(cell, words=own, part_seeds=part_seeds)
 
 
 def parse(
@@ -252,55 +288,42 @@ def parse(
     return figure, options, overrides, passed
 
 
-def extensions(todo: Sequence[Cell], flagged: set[tuple[str, str]]) -> list[Cell]:
-    """The ``<cell>-more`` cells (the next seeds, as many again, same base seed) of
-    the ``flagged`` cells among ``todo``."""
-    out = []
-    for cell in todo:
-        if (cell.figure, cell.name) in flagged:
-            words = dict(w.partition("=")[::2] for w in cell.words)
-            more = with_overrides(cell, {"first_seed": int(words["seeds"])})
-            out.append(dataclasses.replace(more, name=cell.name + EXTENSION))
-    return out
-
-
 def chosen_cells(
-    suite: Suite, figure: str, options: Options, overrides, passed, root: Path
+    suite: Suite, figure: str, options: Options, overrides, passed
 ) -> list[Cell]:
     """The figure's cells that the options select, with the overrides and passed
-    words; with ``extend``, their flagged cells' extensions instead; each as the
-    runs that make it up (its parts, with ``parts``: :func:`_as_run`)."""
+    words, as the settings list them (nothing read from ``root``)."""
     given = args.parse_words(passed, PASSED_KEYS)
     blr_size = given.get("blr_size", keys.KEYS["blr_size"].default)
-    cells = suite.cells(figure, root, options.envs, blr_size=blr_size)
+    cells = suite.cells(figure, options.envs, blr_size=blr_size)
     todo = [with_overrides(c, overrides, passed) for c in cells]
     if options.cells is not None:
         patterns = options.cells
         todo = [c for c in todo if any(fnmatch.fnmatch(c.name, p) for p in patterns)]
         if not todo:
             raise ValueError(f"no cell of {figure} matches {', '.join(patterns)}")
-    if options.extend:
-        todo = extensions(todo, suite.flagged(root))
+    return todo
+
+
+def chosen_runs(todo: Sequence[Cell], options: Options, root: Path) -> list[Cell]:
+    """The runs that make up the chosen cells (:func:`experiments.parts.runs`), or
+    with ``part`` the I-th of each, with the keys each reads from its tuning."""
+    if options.part_seeds is not None and options.part_seeds < 1:
+        raise ValueError(f"part_seeds={options.part_seeds}: it is at least 1")
+    if options.part is not None and options.part < 1:
+        raise ValueError(f"part={options.part}: the parts are counted from 1")
     runs = []
     for cell in todo:
-        runs += _as_run(cell, options.parts, root)
-    return runs
-
-
-def _as_run(cell: Cell, parts: int, root: Path) -> list[Cell]:
-    """The runs that make up ``cell``: those that finished it (its own folder, or its
-    parts); else its ``parts`` parts, or with ``parts=1`` the parts it was begun in,
-    if any, so that the plain figure command goes on with them."""
-    out = cell.out(root)
-    done = seed_folders(out)
-    if done == [out]:
-        return [cell]
-    if done:
-        return part_cells(cell, len(done))
-    begun = part_counts(out)
-    if parts == 1 and begun:
-        return part_cells(cell, begun[0])
-    return part_cells(cell, parts)
+        found = parts_module.runs(cell, root, options.part_seeds)
+        if options.part is not None:
+            if options.part > len(found):
+                raise ValueError(
+                    f"part={options.part}: {cell.figure}/{cell.name} runs as "
+                    f"{len(found)} part(s)"
+                )
+            found = [found[options.part - 1]]
+        runs += found
+    return [run.resolved(root) for run in runs]
 
 
 def plan_of(cell: Cell, root: Path) -> plan_module.Plan:
@@ -343,13 +366,17 @@ class _Forward:
 
 
 def main(argv: Sequence[str], suite: Suite) -> int:
-    """Runs the cells of ``argv``'s figure that are not finished; the exit code."""
+    """Runs the runs of ``argv``'s figure that are not finished (or, with
+    ``--list``, lists every cell); the exit code."""
+    if argv and argv[0] == "--list":
+        return list_main(argv[1:], suite)
     try:
         figure, options, overrides, passed = parse(argv, suite)
         root = Path(options.root) if options.root is not None else suite.root
         folder.check_tree(root)  # every finished folder whole before any is read
-        todo = chosen_cells(suite, figure, options, overrides, passed, root)
-        plans = [plan_of(cell, root) for cell in todo]
+        todo = chosen_cells(suite, figure, options, overrides, passed)
+        runs = chosen_runs(todo, options, root)
+        plans = [plan_of(cell, root) for cell in runs]
     except args.HelpRequested:
         print(help_text(suite))
         return 0
@@ -357,17 +384,54 @@ def main(argv: Sequence[str], suite: Suite) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     states = [status(p) for p in plans]
-    for cell, state in zip(todo, states, strict=True):
+    for cell, state in zip(runs, states, strict=True):
         if state.startswith("unusable"):
             print(f"error: {cell.figure}/{cell.name}: {state}", file=sys.stderr)
             return 2
-    if options.extend and not todo:
-        print(f"{figure}: no cell is {suite.flagged_doc}; nothing to extend")
-    for cell, state in zip(todo, states, strict=True):
+    for cell, state in zip(runs, states, strict=True):
         print(f"[{state}] python -m experiments.run {' '.join(cell.command(root))}")
     if options.dry_run:
         return 0
-    return run_cells(todo, states, root)
+    return run_cells(runs, states, root)
+
+
+def list_main(words: Sequence[str], suite: Suite) -> int:
+    """``--list [root=ROOT]``: every cell of every figure, its seeds, the tuning cells
+    it reads and its state; listed from the settings, whatever ``ROOT`` holds."""
+    roots = [w.partition("=")[2] for w in words if w.startswith("root=")]
+    others = [w for w in words if not w.startswith("root=")]
+    if others:
+        print(f"error: --list takes only root=, got {others[0]!r}", file=sys.stderr)
+        return 2
+    root = Path(roots[0]) if roots else suite.root
+    try:
+        folder.check_tree(root)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print("\n".join(cell_lines(suite, root)))
+    return 0
+
+
+def cell_lines(suite: Suite, root: Path) -> list[str]:
+    """One line per cell: ``figure/cell  seeds a-b [in parts of k]  [reads ...]
+    state``."""
+    rows = []
+    for figure in suite.figures:
+        for cell in suite.cells(figure):
+            first, count = parts_module.seed_range(cell)
+            seeds = f"seeds {first}-{first + count - 1}"
+            if cell.part_seeds is not None and cell.part_seeds < count:
+                seeds += f" in parts of {cell.part_seeds}"
+            reads = f"reads {', '.join(cell.tuned.cells)}" if cell.tuned else ""
+            state = parts_module.state(cell, root)
+            rows.append((f"{figure}/{cell.name}", seeds, reads, state))
+    widths = [max(len(row[i]) for row in rows) for i in range(3)]
+    return [
+        "  ".join(text.ljust(w) for text, w in zip(row[:3], widths, strict=True))
+        + f"  {row[3]}"
+        for row in rows
+    ]
 
 
 def run_cells(todo: Sequence[Cell], states: Sequence[str], root: Path) -> int:
@@ -402,10 +466,13 @@ def help_text(suite: Suite) -> str:
     reserved = ", ".join(RESERVED)
     lines = [
         f"usage: python -m {suite.program} FIGURE [key=value ...]",
+        f"       python -m {suite.program} --list [root=ROOT]",
         "",
         f"FIGURE: one of {figures} (run in this order: each figure after",
         "tuning reads the tuned values from ROOT/tuning). Runs each cell of the figure",
         "(one experiments.run command, folder ROOT/FIGURE/CELL) that is not finished.",
+        "--list prints every cell of every figure, its seeds, the tuning cells it",
+        "reads and its state (done, partial, to run).",
         "",
         "keys:",
     ]

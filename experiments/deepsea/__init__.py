@@ -7,7 +7,6 @@ with FIGURE one of:
 
 * ``tuning``: N = 10, 4 configs per agent, base seed 0, 3 seeds;
 * ``sizes``: N in {10, 14, 20, 30, 40, 50} x 4 agents, 10 seeds (5 at N >= 30);
-  ``sizes extend=true`` runs the next 5 seeds at N >= 30;
 * ``prior``: N in {10, 14, 20}, each beta rule with the other prior;
 * ``draw``: N in {10, 14, 20}, the draw held for an episode;
 * ``control``: bootdqn at every size, dqn and ipblr at N <= 20, mapping per seed;
@@ -18,7 +17,8 @@ with FIGURE one of:
 
 The figures are run on the shared figure layer (:mod:`experiments.suite`), like
 ``experiments.paper``'s (one ``experiments.run`` command per cell, finished cells
-skipped, interrupted ones resumed; ``cells=[N10-*]`` narrows).
+skipped, interrupted ones resumed; ``cells=[N10-*]`` narrows;
+``python -m experiments.deepsea --list`` lists every cell and its state).
 
 * :mod:`~experiments.deepsea.settings`: the protocol, the figures and their cells;
 * :mod:`~experiments.deepsea.measures`: learning times, diagnostics, comparisons;
@@ -55,8 +55,6 @@ SUITE = suite.Suite(
     settings.FIGURES + deep.FIGURES,
     deep.cells,
     settings.ROOT,
-    deep.short_of_seeds,
-    f"run at fewer than {settings.PROTOCOL['sizes']['seeds']} seeds",
     report.write_report,
 )
 

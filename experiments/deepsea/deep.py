@@ -24,15 +24,15 @@ from pathlib import Path
 from experiments.deepsea import settings
 from experiments.deepsea.settings import (
     CONTROL_MAPPING,
+    LARGE_SEEDS,
     LARGE_SIZE,
     TUNING_SIZE,
-    at_size,
     common_words,
     score,
     seed_learning_times,
     tuned,
 )
-from experiments.suite import Cell, make_cell
+from experiments.suite import Cell, Tuned, make_cell
 
 DEEP_AGENTS = ("ipblr", "bdqn")
 DEEP_SIZES = (10, 14, 20, 30)
@@ -47,6 +47,9 @@ SERIES = {  # suffix -> (hyperprior, draw targets)
     "-both": (True, True),
 }
 HELD = {"draw": "episode"}
+# The deep cells at N >= LARGE_SIZE given the protocol's 10 seeds, by hand once their
+# first LARGE_SEEDS were read, in parts of LARGE_SEEDS. Never computed at run time.
+DEEP_MORE_SEEDS = 10
 # The ipblr variant that the paper's envs run (experiments.paper, figure ``deep``),
 # fixed before its cells ran: of the three option series, the most seeds solved at
 # CHOICE_SIZES[0]; a tie goes to the lower mean learning time (unsolved seeds at the
@@ -67,27 +70,19 @@ def hyperprior_words(agent: str) -> dict:
 FIGURES = ("pilot", "deep")
 
 
-def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell]:
+def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
     """The study's cells: :func:`experiments.deepsea.settings.cells`, and this
-    module's two figures."""
+    module's two figures, from the settings alone."""
     if figure == "pilot":
-        return pilot_cells(root) + hyperprior_tuning_cells(root)
+        return pilot_cells() + hyperprior_tuning_cells()
     if figure == "deep":
-        return deep_cells(root)
-    return settings.cells(figure, root, envs, blr_size)
+        return deep_cells()
+    return settings.cells(figure, envs, blr_size)
 
 
-def short_of_seeds(root: Path) -> set[tuple[str, str]]:
-    """:func:`experiments.deepsea.settings.short_of_seeds` and the deep cells at N >=
-    LARGE_SIZE."""
-    large = {
-        ("deep", f"N{size}-{agent}{suffix}")
-        for size in DEEP_SIZES
-        if size >= LARGE_SIZE
-        for agent in DEEP_AGENTS
-        for suffix in SERIES
-    }
-    return settings.short_of_seeds(root) | large
+def resolved(figure: str, root: Path) -> list[Cell]:
+    """The cells of ``figure`` with the values they read from ``root``."""
+    return [c.resolved(root) for c in cells(figure)]
 
 
 def finished_points(out: Path, what: str, figure: str, root: Path) -> list[dict]:
@@ -102,8 +97,7 @@ def finished_points(out: Path, what: str, figure: str, root: Path) -> list[dict]
         ) from None
 
 
-def pilot_cells(root: Path) -> list[Cell]:
-    best = tuned(root, "ipblr")
+def pilot_cells() -> list[Cell]:
     return [
         make_cell(
             "pilot",
@@ -111,8 +105,8 @@ def pilot_cells(root: Path) -> list[Cell]:
             "DeepSea",
             "ipblr",
             held_words("pilot"),
+            tuned=settings.reads("ipblr"),
             size=size,
-            **best,
             targets=targets,
         )
         for size in PILOT_SIZES
@@ -134,7 +128,7 @@ def pilot_choice(root: Path) -> str:
     return min(PILOT_TARGETS, key=lambda t: totals[t])  # min keeps the first of a tie
 
 
-def hyperprior_tuning_cells(root: Path) -> list[Cell]:
+def hyperprior_tuning_cells() -> list[Cell]:
     return [
         make_cell(
             "pilot",
@@ -142,8 +136,8 @@ def hyperprior_tuning_cells(root: Path) -> list[Cell]:
             "DeepSea",
             agent,
             held_words("pilot"),
+            tuned=settings.reads(agent),
             size=TUNING_SIZE,
-            **tuned(root, agent),
             **hyperprior_words(agent),
             beta_prior_nu=NU_GRID,
             beta_prior_s0=S0,
@@ -190,12 +184,37 @@ def variant_values(root: Path, agent: str, suffix: str) -> dict:
     return values
 
 
-def deep_cells(root: Path) -> list[Cell]:
+def variant_reads(agent: str, suffix: str) -> Tuned:
+    """What a deep cell of ``agent``'s series ``suffix`` reads when it runs: the
+    agent's tuning, and the pilot cells that choose its options."""
+    prior, draw = SERIES[suffix]
+    names = [f"tuning/N{TUNING_SIZE}-{agent}"]
+    if prior:
+        names.append(f"pilot/N{TUNING_SIZE}-{agent}-hyperprior")
+    if draw:
+        names += [
+            f"pilot/N{size}-ipblr-{targets}"
+            for size in PILOT_SIZES
+            for targets in PILOT_TARGETS
+        ]
+
+    def values(root: Path) -> dict:
+        return {**tuned(root, agent), **variant_values(root, agent, suffix)}
+
+    return Tuned(tuple(names), values)
+
+
+def deep_cells() -> list[Cell]:
+    """ipblr and bdqn at every deep size, each series; at N >= LARGE_SIZE the
+    protocol's seeds in parts of LARGE_SEEDS (:data:`DEEP_MORE_SEEDS`)."""
     out = []
     for size in DEEP_SIZES:
-        common = at_size(held_words("deep"), size)
+        common = held_words("deep")
+        part_seeds = None
+        if size >= LARGE_SIZE:
+            common = {**common, "seeds": DEEP_MORE_SEEDS}
+            part_seeds = LARGE_SEEDS
         for agent in DEEP_AGENTS:
-            best = tuned(root, agent)
             for suffix in SERIES:
                 out.append(
                     make_cell(
@@ -204,9 +223,9 @@ def deep_cells(root: Path) -> list[Cell]:
                         "DeepSea",
                         agent,
                         common,
+                        tuned=variant_reads(agent, suffix),
+                        part_seeds=part_seeds,
                         size=size,
-                        **best,
-                        **variant_values(root, agent, suffix),
                     )
                 )
     return out

@@ -22,14 +22,13 @@ from experiments.deepsea.settings import (
 from experiments.keys import flat_static
 from experiments.parts import seed_folders
 from experiments.report import compare
-from experiments.suite import EXTENSION
 from experiments.verdict import Verdict
 
 
 def read_cell(path: Path) -> dict | None:
-    """A finished cell (its own folder, or its parts: ``parts.seed_folders``) with its
-    ``<cell>-more`` seeds, if any: ``{times, episodes, budget, wall_s, diagnostics,
-    curves, beta_max}``, or None when not finished.
+    """A finished cell (its own folder, or its parts: ``parts.seed_folders``):
+    ``{times, episodes, budget, wall_s, diagnostics, curves, beta_max}``, or None
+    when not finished.
 
     ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
     KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median
@@ -37,7 +36,6 @@ def read_cell(path: Path) -> dict | None:
     parts = seed_folders(path)
     if not parts:
         return None
-    parts += seed_folders(path.with_name(path.name + EXTENSION))
     points = [seed_learning_times(p)[0] for p in parts]
     config = records.read_json(parts[0] / folder.CONFIG)["runs"][0]
     arrays = [np.load(p / folder.METRICS) for p in parts]

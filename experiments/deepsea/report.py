@@ -118,10 +118,10 @@ def intro_lines(root: Path, found, cells, held) -> list[str]:
         "treasure; tuned on N = 10 with base seed 0 (3 seeds, 4 configs per agent, "
         "by mean",
         f"learning time), reported with base seed {seed}: {seeds} seeds a cell, but "
-        f"at N >= {LARGE_SIZE} {LARGE_SEEDS} first",
-        f"(the CPU budget), and {seeds} once "
-        "`python -m experiments.deepsea sizes extend=true` has run the next "
-        f"{LARGE_SEEDS}: the table's seeds column says which.",
+        f"at N >= {LARGE_SIZE} {LARGE_SEEDS}",
+        "(the CPU budget; `MORE_SEEDS` in `experiments/deepsea/settings.py` gives a "
+        "cell more):",
+        "the table's seeds column says how many.",
         "",
         "## Tuning (N = 10, base seed 0)",
         "",

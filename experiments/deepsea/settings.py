@@ -18,7 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from experiments import folder, records
-from experiments.suite import PAPER_AGENTS, TUNING_GRID, Cell, make_cell, point_values
+from experiments.suite import (
+    PAPER_AGENTS,
+    TUNING_GRID,
+    Cell,
+    Tuned,
+    make_cell,
+    point_values,
+)
 from ipblr_jax.harness.history import learning_time
 
 ROOT = Path("results") / "deepsea"
@@ -45,10 +52,14 @@ PROTOCOL = {
     "deep": {"seeds": 10, "seed": 10000},
 }
 # The CPU budget: an agent that never solves costs 10,000 x N steps a seed, about
-# 70 min for 10 seeds at N = 50 here. From this size on a cell runs 5 seeds first;
-# `sizes extend=true` adds the next 5 (folder <cell>-more), as the budget allows.
+# 70 min for 10 seeds at N = 50 on a 2-core CPU. From this size on a cell runs 5 seeds.
 LARGE_SIZE = 30
 LARGE_SEEDS = 5
+# The cells at N >= LARGE_SIZE given the protocol's 10 seeds, chosen by hand once their
+# first 5 were read (the control, whose reach the report reads at every size, and the
+# deep figure's N = 30, its largest size), each in parts of LARGE_SEEDS. Never
+# computed at run time. (experiments.deepsea.deep adds its own cells.)
+MORE_SEEDS = {("control", f"N{size}-bootdqn"): 10 for size in (30, 40, 50)}
 # The prior figure separates ipblr's two differences from bdqn, the informative prior
 # and the adaptive beta: with the sizes cells (ipblr = informative + adaptive, bdqn =
 # zero + fixed) its two cells make the 2 x 2 at each of these sizes. Each takes the
@@ -83,11 +94,16 @@ MAPPING = "shared"
 CONTROL_MAPPING = "seed"
 
 
-def at_size(common: dict, size: int) -> dict:
-    """``common`` with the CPU budget's seed count at sizes from ``LARGE_SIZE`` on."""
-    if size >= LARGE_SIZE:
-        return {**common, "seeds": LARGE_SEEDS}
-    return common
+def at_size(common: dict, size: int, figure: str = "", name: str = "") -> dict:
+    """``common`` with the CPU budget's seed count at sizes from ``LARGE_SIZE`` on,
+    and the part size of a cell that :data:`MORE_SEEDS` gives more:
+    ``{"protocol": words, "part_seeds": k or None}``."""
+    if size < LARGE_SIZE:
+        return {"protocol": common, "part_seeds": None}
+    seeds = MORE_SEEDS.get((figure, name))
+    if seeds is None:
+        return {"protocol": {**common, "seeds": LARGE_SEEDS}, "part_seeds": None}
+    return {"protocol": {**common, "seeds": seeds}, "part_seeds": LARGE_SEEDS}
 
 
 def common_words(figure: str, mapping: str = MAPPING) -> dict:
@@ -143,8 +159,31 @@ def tuned(root: Path, agent: str, episodes: int = EPISODES) -> dict[str, float]:
     return point_values(best, config, agent)
 
 
-def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell]:
-    """The cells of ``figure``: ``N<size>-<agent>``, by size then agent."""
+def reads(agent: str) -> Tuned:
+    """``agent``'s tuned values (:func:`tuned`), read when the cell runs."""
+    return Tuned((f"tuning/N{TUNING_SIZE}-{agent}",), lambda root: tuned(root, agent))
+
+
+def size_cell(figure, name, agent, common, size, **values) -> Cell:
+    """A cell of ``agent`` at ``size`` on its tuned values, its seeds by
+    :func:`at_size`."""
+    seeds = at_size(common, size, figure, name)
+    return make_cell(
+        figure,
+        name,
+        "DeepSea",
+        agent,
+        seeds["protocol"],
+        tuned=reads(agent),
+        part_seeds=seeds["part_seeds"],
+        size=size,
+        **values,
+    )
+
+
+def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
+    """The cells of ``figure``: ``N<size>-<agent>``, by size then agent, from the
+    settings alone."""
     del blr_size
     if envs is not None:
         raise ValueError("envs does not apply to DeepSea; use cells=[N10-*] to narrow")
@@ -152,48 +191,23 @@ def cells(figure: str, root: Path, envs=None, blr_size: int = 1000) -> list[Cell
     if figure == "tuning":
         return tuning_cells()
     if figure == "control":
-        return control_cells(root)
-    best = {agent: tuned(root, agent) for agent in AGENTS}
+        return control_cells()
     if figure == "draw":
         return [
-            make_cell(
-                figure,
-                f"N{size}-{agent}-episode",
-                "DeepSea",
-                agent,
-                common,
-                size=size,
-                **best[agent],
-                draw="episode",
+            size_cell(
+                figure, f"N{size}-{agent}-episode", agent, common, size, draw="episode"
             )
             for size in DRAW_SIZES
             for agent in DRAW_AGENTS
         ]
     if figure == "prior":
         return [
-            make_cell(
-                figure,
-                f"N{size}-{suffix}",
-                "DeepSea",
-                agent,
-                common,
-                size=size,
-                **best[agent],
-                **swap,
-            )
+            size_cell(figure, f"N{size}-{suffix}", agent, common, size, **swap)
             for size in PRIOR_SIZES
             for suffix, (agent, swap) in PRIOR_CELLS.items()
         ]
     return [
-        make_cell(
-            figure,
-            f"N{size}-{agent}",
-            "DeepSea",
-            agent,
-            at_size(common, size),
-            size=size,
-            **best[agent],
-        )
+        size_cell(figure, f"N{size}-{agent}", agent, common, size)
         for size in SIZES
         for agent in AGENTS
     ]
@@ -219,49 +233,20 @@ def tuning_cells() -> list[Cell]:
     return out
 
 
-def control_cells(root: Path) -> list[Cell]:
-    """bootdqn at every size (5 seeds first at N >= LARGE_SIZE, as the sizes figure),
-    then dqn and ipblr at CONTROL_PAIR_SIZES, all with the mapping per seed, each
-    with its tuned values from N = 10."""
+def control_cells() -> list[Cell]:
+    """bootdqn at every size, then dqn and ipblr at CONTROL_PAIR_SIZES, all with the
+    mapping per seed, each with its tuned values from N = 10."""
     common = common_words("control", CONTROL_MAPPING)
-    best = {agent: tuned(root, agent) for agent in (CONTROL, *CONTROL_PAIRED)}
-    out = []
-    for size in SIZES:
-        out.append(
-            make_cell(
-                "control",
-                f"N{size}-{CONTROL}",
-                "DeepSea",
-                CONTROL,
-                at_size(common, size),
-                size=size,
-                **best[CONTROL],
-            )
-        )
+    out = [
+        size_cell("control", f"N{size}-{CONTROL}", CONTROL, common, size)
+        for size in SIZES
+    ]
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
-            out.append(
-                make_cell(
-                    "control",
-                    f"N{size}-{agent}",
-                    "DeepSea",
-                    agent,
-                    common,
-                    size=size,
-                    **best[agent],
-                )
-            )
+            out.append(size_cell("control", f"N{size}-{agent}", agent, common, size))
     return out
 
 
-def short_of_seeds(root: Path) -> set[tuple[str, str]]:
-    """The sizes and control cells run at fewer seeds than the protocol's 10
-    (N >= 30): those whose ``<cell>-more`` folder ``<figure> extend=true`` runs (a
-    finished one is skipped)."""
-    del root
-    out = set()
-    for size in SIZES:
-        if size >= LARGE_SIZE:
-            out |= {("sizes", f"N{size}-{agent}") for agent in AGENTS}
-            out.add(("control", f"N{size}-{CONTROL}"))
-    return out
+def resolved(figure: str, root: Path) -> list[Cell]:
+    """The cells of ``figure`` with the values they read from ``root``'s tuning."""
+    return [c.resolved(root) for c in cells(figure)]

@@ -2,8 +2,9 @@
 ``python -m experiments.paper FIGURE``.
 
 A study on the shared figure layer (:mod:`experiments.suite`): each figure is a list of
-cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``. Cells that
-another figure already ran are not run twice: the report reads them from there.
+cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``, listed by
+``python -m experiments.paper --list``. Cells that another figure already ran are not
+run twice: the report reads them from there.
 
 * :mod:`~experiments.paper.settings`: the figures, their cells and the protocol;
 * :mod:`~experiments.paper.extra`: the figures outside the paper's claims (bootdqn,
@@ -22,22 +23,13 @@ import sys
 from collections.abc import Sequence
 
 from experiments import suite
-from experiments.paper import extra, report, settings, verdicts
-
-
-def flagged(root) -> set[tuple[str, str]]:
-    """What ``extend=true`` gives its next seeds: the cells in a tie of the claims
-    (:func:`experiments.paper.verdicts.undecided`) and the bootdqn cells."""
-    return verdicts.undecided(root) | extra.flagged(root, settings.ENVS)
-
+from experiments.paper import report, settings
 
 SUITE = suite.Suite(
     "experiments.paper",
     settings.ALL_FIGURES,
     settings.cells,
     settings.ROOT,
-    flagged,
-    "in a tie of claims (a)-(e), nor a bootdqn cell",
     report.write_report,
 )
 

@@ -6,9 +6,8 @@ would pick instead, and what deep exploration costs the BLR head there.
   seeds, 300 episodes, ``prior_scale`` over :data:`experiments.suite.TUNING_GRID`.
 * ``bootdqn``: bootdqn at its tuned ``prior_scale``, base seed 10000, 1000 episodes.
   Its K = 20 members cost about 20 dqns (docs/performance.md: about 250 env steps/s
-  summed over 10 seeds on a 2-core CPU), so a cell runs :data:`FIRST_SEEDS` seeds
-  first and ``bootdqn extend=true`` the next ones (``<cell>-more``), which the report
-  reads after the cell's own.
+  summed over 10 seeds on a 2-core CPU), so a cell's 10 seeds run in parts of
+  :data:`PART_SEEDS`, which the report reads as the cell.
 * ``deep``: ipblr with the option series that the DeepSea study chose for it
   (:data:`VARIANT`, stated here from the DeepSea report), on ipblr's tuned sigma for
   the env, base seed 10000, 10 seeds, 1000 episodes: against Figure 2's ipblr it
@@ -21,13 +20,12 @@ None of these is in any of the paper's claims (a)-(f); the report shows them apa
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from experiments.suite import TUNING_GRID, Cell, make_cell
 
 FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
 AGENT = "bootdqn"
-FIRST_SEEDS = 5  # the bootdqn cells' first seeds; extend=true runs the rest
+SEEDS = 10  # a bootdqn cell's seeds, as the other agents'
+PART_SEEDS = 5  # in runs of 5 seeds: 20 members cost about 20 dqns
 # The deep figure's second cell per env: ipblr with only the draw held for an episode
 # (as every DeepSea deep cell holds it), which tells the option's own cost from the
 # held draw's. Added after the option's first rows showed a cost on CartPole.
@@ -45,10 +43,11 @@ VARIANT_WORDS = {**HELD, "targets": "draw"}
 DEEPSEA_REPORT = "../deepsea/REPORT.md"  # from this study's REPORT.md
 
 
-def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cell]:
+def cells(figure: str, envs, protocol, reads) -> list[Cell]:
     """The cells of one of :data:`FIGURES` on ``envs``; ``protocol`` maps "tuning"
-    and "report" to their words, ``best_ipblr(env)`` and ``best(env)`` are ipblr's
-    and bootdqn's tuned values (``experiments.paper.settings.tuned``)."""
+    and "report" to their words, ``reads(env, agents, values, figure)`` is the
+    keys a cell reads from the tuning of ``agents``
+    (:func:`experiments.paper.settings.reads`)."""
     if figure == "bootdqn-tuning":
         return [
             make_cell(
@@ -62,9 +61,16 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
             for env in envs
         ]
     if figure == "bootdqn":
-        first = {**protocol["report"], "seeds": FIRST_SEEDS}
         return [
-            make_cell(figure, f"{env}-{AGENT}", env, AGENT, first, **best(env))
+            make_cell(
+                figure,
+                f"{env}-{AGENT}",
+                env,
+                AGENT,
+                {**protocol["report"], "seeds": SEEDS},
+                tuned=reads(env, (AGENT,), own, "bootdqn-tuning"),
+                part_seeds=PART_SEEDS,
+            )
             for env in envs
         ]
     return [
@@ -74,7 +80,7 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
             env,
             "ipblr",
             protocol["report"],
-            **best_ipblr(env),
+            tuned=reads(env, ("ipblr",), lambda best: best["ipblr"]),
             **words,
         )
         for env in envs
@@ -82,7 +88,6 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
     ]
 
 
-def flagged(root: Path, envs) -> set[tuple[str, str]]:
-    """The bootdqn cells, whose next seeds ``extend=true`` runs (``<cell>-more``;
-    once finished, it is listed as such)."""
-    return {("bootdqn", f"{env}-{AGENT}") for env in envs}
+def own(best) -> dict:
+    """bootdqn's tuned values."""
+    return best[AGENT]

@@ -18,9 +18,7 @@ from experiments.paper.tables import (
     tuning_points,
     values_text,
 )
-from experiments.parts import seed_folders
 from experiments.report import interval
-from experiments.suite import EXTENSION
 
 COMPARED = ("final_return", "auc")
 # (X, Y) series names compared per env.
@@ -77,8 +75,8 @@ Neither is in any claim above; both run on Figure 2's protocol (base seed
   DeepSea study's positive control): what a user would pick instead. Tuned like
   the paper's agents (`python -m experiments.paper bootdqn-tuning`: base seed 0,
   3 seeds, 300 episodes, prior_scale in {{1, 3, 5, 10}}); its cells run
-  {extra.FIRST_SEEDS} seeds first (`python -m experiments.paper bootdqn`, its
-  K members cost about K dqns) and the next ones with `bootdqn extend=true`.
+  {extra.SEEDS} seeds in parts of {extra.PART_SEEDS} (`python -m experiments.paper
+  bootdqn`: its K members cost about K dqns).
 - **ipblr with the DeepSea option** (`python -m experiments.paper deep`):
   ipblr's tuned sigma with the option series the DeepSea study chose for it
   (most seeds solved at N = 20, then the sooner), draw held for an episode;
@@ -105,7 +103,6 @@ def section(
     lines += [
         *measures_table(data, shown, ("final_return", "auc", "steps")),
         "",
-        *seed_notes(root, data, extra_series),
     ]
     pairs = [(f"{env}/{x}", f"{env}/{y}") for env in settings.ENVS for x, y in PAIRS]
     rows = []
@@ -115,24 +112,6 @@ def section(
         lines += [*comparison_table(rows), ""]
     lines += cost_lines(data)
     return lines
-
-
-def seed_notes(root: Path, data: Mapping[str, Data], extra_series) -> list[str]:
-    """Which bootdqn rows still have only their first seeds."""
-    short = [
-        s.env
-        for s in extra_series
-        if s.figure == "bootdqn"
-        and key(s) in data
-        and not seed_folders(root / s.figure / f"{s.cell}{EXTENSION}")
-    ]
-    if not short:
-        return []
-    return [
-        f"bootdqn on {', '.join(short)}: its first {extra.FIRST_SEEDS} seeds only; "
-        "`python -m experiments.paper bootdqn extend=true` runs the next.",
-        "",
-    ]
 
 
 def cost_lines(data: Mapping[str, Data]) -> list[str]:

@@ -18,6 +18,7 @@ from experiments import folder, records
 from experiments.keys import flat_static
 from experiments.paper import settings
 from experiments.paper.series import LOWER_IS_BETTER, Data
+from experiments.parts import seed_folders
 from experiments.report import compare, seeded_numpy
 
 FIRST_SEEDS = 5  # the paper's seed count: what 5 seeds alone would have said
@@ -144,7 +145,8 @@ def normalisers(root: Path, data) -> dict[str, tuple[float, float]]:
         d = data.get(f"{env}/ipblr")
         if d is None:
             continue
-        config = records.read_json(root / "fig2" / f"{env}-ipblr" / folder.CONFIG)
+        first = seed_folders(root / "fig2" / f"{env}-ipblr")[0]  # its first part
+        config = records.read_json(first / folder.CONFIG)
         static = flat_static(config["runs"][0]["static"])
         limit = static["max_steps_in_episode"]
         out[env] = (

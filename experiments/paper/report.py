@@ -79,6 +79,16 @@ def build_report(root: Path) -> str:
         verdicts.append(verdict)
     lines += closing_section(loaded, verdicts)
     lines += extra_report.section(root, data, all_series["fig2"], all_series["extra"])
+    lines += [
+        "## Wall time per cell",
+        "",
+        "On the 2-core CPU machine that ran them. A cell in parts ran as several",
+        "runs, one after another or side by side (docs/reproduction.md says",
+        "which): its elapsed time lies between its longest run's and the sum.",
+        "",
+        *wall_times(root),
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -158,7 +168,6 @@ def protocol_section(r: Loaded) -> list[str]:
     """The title, the protocol, the tuning, the wall times, the measures and tests."""
     lines = text_lines(_introduction())
     lines += ["### Tuning (base seed 0)", "", *tuning_table(r.root), ""]
-    lines += ["### Wall time on this 2-core CPU machine", "", *wall_times(r.root), ""]
     lines += text_lines(_measures_and_tests())
     if r.norm:
         lines += text_lines(_normalisers())
@@ -315,7 +324,7 @@ def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
         "",
         f"Dim matters: {parts[0]}; ReLU less sensitive: {parts[1]}. Figure 3 runs "
         f"{base} seeds a cell, and {2 * base} in an env where a comparison "
-        f"at {base} was a tie (`python -m experiments.paper fig3 extend=true`): "
+        f"at {base} was a tie (`MORE_SEEDS` in `experiments/paper/settings.py`): "
         f"{', '.join(counts)}. The 256/tanh cell is Figure 2's ipblr run, its first "
         "seeds as many.",
         "",

@@ -24,7 +24,7 @@ from experiments import folder, records
 from experiments.paper import extra, settings
 from experiments.parts import seed_folders
 from experiments.report import diverged_steps
-from experiments.suite import EXTENSION, PAPER_AGENTS
+from experiments.suite import PAPER_AGENTS
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 MEASURES = ("final_return", "jumpstart", "auc", "degradation", "steps")
@@ -147,19 +147,14 @@ def _joined(parts: Sequence[Data]) -> Data:
 
 
 def load(root: Path, series: Series) -> Data | None:
-    """The series' data, or ``None`` while its folder holds no finished run; the extra
-    seeds of a finished ``<cell>-more`` folder (``experiments.paper ... extend=true``)
-    come after the cell's own. A cell run in parts (``parts=N``) counts once all its
-    parts have finished (``parts.seed_folders``)."""
+    """The series' data, or ``None`` while its cell has no finished folder: its own
+    folder, or its parts that cover its seeds from the first on
+    (:func:`experiments.parts.seed_folders`), joined in seed order."""
     out = root / series.figure / series.cell
-    more_out = out.with_name(out.name + EXTENSION)
-    parts = [_load_folder(p, series) for p in seed_folders(out)]
-    more = [_load_folder(p, series) for p in seed_folders(more_out)]
-    if not parts or None in parts:
+    found = [_load_folder(p, series) for p in seed_folders(out)]
+    if not found or None in found:
         return None
-    if None not in more:  # the extra seeds count once all their parts have finished
-        parts += more
-    data = _joined(parts)
+    data = _joined(found)
     if series.seeds is None:
         return data
     seeds = series.seeds
@@ -179,11 +174,13 @@ def key(series: Series) -> str:
 
 
 def fig3_seeds(root: Path, env: str) -> int:
-    """The seed count of ``env``'s Figure 3 cells: the protocol's, doubled once their
-    ``<cell>-more`` extension (``experiments.paper fig3 extend=true``) has finished."""
-    seeds = settings.PROTOCOL["fig3"]["seeds"]
-    more = root / "fig3" / f"{env}-ipblr-D{settings.FIG3_DIMS[0]}-tanh{EXTENSION}"
-    return 2 * seeds if seed_folders(more) else seeds
+    """The seed count of ``env``'s Figure 3 cells, as the settings give them; once
+    they have finished, as many as their folders hold."""
+    cell = f"{env}-ipblr-D{settings.FIG3_DIMS[0]}-tanh"
+    done = seed_folders(root / "fig3" / cell)
+    if not done:
+        return settings.cell_seeds("fig3", cell)
+    return sum(records.read_json(p / folder.CONFIG)["runs"][0]["seeds"] for p in done)
 
 
 def series_of(

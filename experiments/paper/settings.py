@@ -17,7 +17,14 @@ from pathlib import Path
 
 from experiments import folder, records
 from experiments.paper import extra
-from experiments.suite import PAPER_AGENTS, TUNING_GRID, Cell, make_cell, point_values
+from experiments.suite import (
+    PAPER_AGENTS,
+    TUNING_GRID,
+    Cell,
+    Tuned,
+    make_cell,
+    point_values,
+)
 
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")  # the claims'
 # The command's figures: the claims', then those outside them (experiments.paper.extra).
@@ -35,6 +42,24 @@ FIG3_DIMS = (2, 6, 128, 256)
 FIG3_ACTIVATIONS = ("tanh", "relu")
 FIG4A_BETAS = (0.1, 1, 100, 10000)
 ROOT = Path("results") / "paper"
+# The cells given more seeds where a verdict was close, chosen by hand once the report
+# at the protocol's seeds was read: the cells of the series in a tie of claims (a)-(d)
+# at 10 seeds (20), and MountainCar's Figure 3 cells, where claim (e) tied at 5 (10).
+# Each runs its seeds in parts of the protocol's count. Never computed at run time.
+MORE_SEEDS = {
+    **{
+        ("fig2", f"{env}-{agent}"): 20
+        for env in ENVS
+        for agent in ("ipblr", "bdqn", "bdqn-reference", "noisynet")
+    },
+    ("fig2", "MountainCar-dqn"): 20,
+    **{
+        ("fig3", f"MountainCar-ipblr-D{dim}-{act}"): 10
+        for dim in FIG3_DIMS
+        for act in FIG3_ACTIVATIONS
+        if (dim, act) != (256, "tanh")
+    },
+}
 
 
 def tuned(root: Path, env: str, agent: str, figure: str = "tuning") -> dict[str, float]:
@@ -72,23 +97,37 @@ def figure_envs(figure: str, envs: Sequence[str] | None) -> tuple[str, ...]:
     return tuple(env for env in chosen if env in envs)
 
 
+def reads(env: str, agents: Sequence[str], values, figure: str = "tuning") -> Tuned:
+    """The keys ``values(best)`` of a cell on ``env``, ``best`` the tuned values of
+    ``agents`` there (:func:`tuned`), read when the cell runs."""
+    return Tuned(
+        tuple(f"{figure}/{env}-{agent}" for agent in agents),
+        lambda root: values({a: tuned(root, env, a, figure) for a in agents}),
+    )
+
+
+def cell(figure, name, env, agent, protocol, **values) -> Cell:
+    """:func:`experiments.suite.make_cell`, with the seeds :data:`MORE_SEEDS` gives
+    it, in parts of the protocol's."""
+    seeds = MORE_SEEDS.get((figure, name))
+    if seeds is None:
+        return make_cell(figure, name, env, agent, protocol, **values)
+    more = {**protocol, "seeds": seeds}
+    part = protocol["seeds"]
+    return make_cell(figure, name, env, agent, more, part_seeds=part, **values)
+
+
 def cells(
-    figure: str, root: Path, envs: Sequence[str] | None = None, blr_size: int = 1000
+    figure: str, envs: Sequence[str] | None = None, blr_size: int = 1000
 ) -> list[Cell]:
-    """The cells of ``figure``, in run order (env by env); ``blr_size`` is the M in
-    effect, of which the reference BDQN refits on ``REFERENCE_ROWS`` times."""
+    """The cells of ``figure``, in run order (env by env), from the settings alone;
+    ``blr_size`` is the M in effect, of which the reference BDQN refits on
+    ``REFERENCE_ROWS`` times."""
     if figure not in ALL_FIGURES:
         raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(ALL_FIGURES)}")
     chosen_envs = figure_envs(figure, envs)
     if figure in extra.FIGURES:
-        return extra.cells(
-            figure,
-            root,
-            chosen_envs,
-            PROTOCOL,
-            lambda env: tuned(root, env, "ipblr"),
-            lambda env: tuned(root, env, extra.AGENT, "bootdqn-tuning"),
-        )
+        return extra.cells(figure, chosen_envs, PROTOCOL, reads)
     if figure == "tuning":
         return [
             make_cell(
@@ -105,85 +144,105 @@ def cells(
     protocol = PROTOCOL["fig3" if figure == "fig3" else "report"]
     out = []
     for env in chosen_envs:
-        best = {agent: tuned(root, env, agent) for agent in PAPER_AGENTS}
-        out += FIGURE_CELLS[figure](env, best, protocol, blr_size)
+        out += FIGURE_CELLS[figure](env, protocol, blr_size)
     return out
 
 
-def fig2_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+def resolved(
+    figure: str, root: Path, envs: Sequence[str] | None = None, blr_size: int = 1000
+) -> list[Cell]:
+    """The cells of ``figure`` with the values they read from ``root``'s tuning."""
+    return [c.resolved(root) for c in cells(figure, envs, blr_size)]
+
+
+def fig2_cells(env: str, protocol, blr_size: int) -> list[Cell]:
     """Every agent; BDQN in its paper form (ipblr's sigma) and tuned form (one run,
     sigma listed), and its reference form refit on ``REFERENCE_ROWS`` x M rows."""
-    sigma = best["ipblr"]["sigma"]
-    # The paper form (ipblr's sigma) and the tuned form: one run over both sigmas, or
-    # one sigma where they are the same.
-    bdqn_sigmas = sorted({sigma, best["bdqn"]["sigma"]})
-    bdqn_sigma = bdqn_sigmas if len(bdqn_sigmas) > 1 else sigma
+
+    def bdqn(best):
+        # The paper form (ipblr's sigma) and the tuned form: one run over both
+        # sigmas, or one sigma where they are the same.
+        sigmas = sorted({best["ipblr"]["sigma"], best["bdqn"]["sigma"]})
+        sigma = sigmas if len(sigmas) > 1 else sigmas[0]
+        return {"sigma": sigma, "beta": best["bdqn"]["beta"]}
+
+    def own(agent):
+        return reads(env, (agent,), lambda best: best[agent])
+
     return [
-        make_cell("fig2", f"{env}-ipblr", env, "ipblr", protocol, sigma=sigma),
-        make_cell(
+        cell("fig2", f"{env}-ipblr", env, "ipblr", protocol, tuned=own("ipblr")),
+        cell(
             "fig2",
             f"{env}-bdqn",
             env,
             "bdqn",
             protocol,
-            sigma=bdqn_sigma,
-            beta=best["bdqn"]["beta"],
+            tuned=reads(env, ("ipblr", "bdqn"), bdqn),
         ),
-        make_cell(
+        cell(
             "fig2",
             f"{env}-bdqn-reference",
             env,
             "bdqn",
             protocol,
+            tuned=own("bdqn"),
             blr_size=REFERENCE_ROWS * blr_size,
-            **best["bdqn"],
         ),
-        make_cell(
-            "fig2", f"{env}-noisynet", env, "noisynet", protocol, **best["noisynet"]
+        cell(
+            "fig2", f"{env}-noisynet", env, "noisynet", protocol, tuned=own("noisynet")
         ),
-        make_cell("fig2", f"{env}-dqn", env, "dqn", protocol, **best["dqn"]),
+        cell("fig2", f"{env}-dqn", env, "dqn", protocol, tuned=own("dqn")),
     ]
 
 
-def ablation_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+def ipblr_sigma_and_bdqn_beta(best) -> dict:
+    return {"sigma": best["ipblr"]["sigma"], "beta": best["bdqn"]["beta"]}
+
+
+def ipblr_sigma(best) -> dict:
+    return {"sigma": best["ipblr"]["sigma"]}
+
+
+def ablation_cells(env: str, protocol, blr_size: int) -> list[Cell]:
     """The two corners of prior x beta rule that Figure 2's ipblr and bdqn are not."""
-    sigma = best["ipblr"]["sigma"]
     return [
-        make_cell(
+        cell(
             "ablation",
             f"{env}-informative-fixed",
             env,
             "ipblr",
             protocol,
-            sigma=sigma,
+            tuned=reads(env, ("ipblr", "bdqn"), ipblr_sigma_and_bdqn_beta),
             beta_rule="fixed",
-            beta=best["bdqn"]["beta"],
         ),
-        make_cell(
+        cell(
             "ablation",
             f"{env}-zero-adaptive",
             env,
             "ipblr",
             protocol,
-            sigma=sigma,
+            tuned=reads(env, ("ipblr",), ipblr_sigma),
             prior="zero",
         ),
     ]
 
 
-def fig4a_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+def fig4a_cells(env: str, protocol, blr_size: int) -> list[Cell]:
     """ipblr at each fixed beta but BDQN's (the ablation's); adaptive is Figure 2's."""
-    betas = [b for b in FIG4A_BETAS if b != best["bdqn"]["beta"]]
+
+    def values(best):
+        betas = [b for b in FIG4A_BETAS if b != best["bdqn"]["beta"]]
+        return {"sigma": best["ipblr"]["sigma"], "beta": betas}
+
     return [
-        make_cell(
+        cell(
             "fig4a",
             f"{env}-ipblr-fixed",
             env,
             "ipblr",
             protocol,
-            sigma=best["ipblr"]["sigma"],
+            tuned=reads(env, ("ipblr", "bdqn"), values),
             beta_rule="fixed",
-            beta=betas,
             # An extreme fixed beta may diverge: that seed is the finding, recorded
             # (summary: diverged_step), not a reason to stop the cell.
             nonfinite="record",
@@ -191,33 +250,33 @@ def fig4a_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
     ]
 
 
-def target_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+def target_cells(env: str, protocol, blr_size: int) -> list[Cell]:
     """dqn and noisynet with a target copy every ``TARGET_PERIOD`` steps."""
     return [
-        make_cell(
+        cell(
             "target",
             f"{env}-{agent}-period{TARGET_PERIOD}",
             env,
             agent,
             protocol,
+            tuned=reads(env, (agent,), lambda best, agent=agent: best[agent]),
             target_period=TARGET_PERIOD,
-            **best[agent],
         )
         for agent in ("dqn", "noisynet")
     ]
 
 
-def fig3_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
+def fig3_cells(env: str, protocol, blr_size: int) -> list[Cell]:
     """ipblr at each feature dim and activation; 256/tanh is Figure 2's ipblr (its
     first seeds)."""
     return [
-        make_cell(
+        cell(
             "fig3",
             f"{env}-ipblr-D{dim}-{act}",
             env,
             "ipblr",
             protocol,
-            sigma=best["ipblr"]["sigma"],
+            tuned=reads(env, ("ipblr",), ipblr_sigma),
             feature_dim=dim,
             activation=act,
         )
@@ -225,6 +284,12 @@ def fig3_cells(env: str, best, protocol, blr_size: int) -> list[Cell]:
         for act in FIG3_ACTIVATIONS
         if (dim, act) != (256, "tanh")
     ]
+
+
+def cell_seeds(figure: str, name: str) -> int:
+    """The seeds the settings give the cell ``figure/name``, at the protocol's count."""
+    base = PROTOCOL["fig3" if figure == "fig3" else "report"]["seeds"]
+    return MORE_SEEDS.get((figure, name), base)
 
 
 FIGURE_CELLS = {

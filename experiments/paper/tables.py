@@ -13,7 +13,7 @@ from experiments.paper.series import Data, Series, key
 from experiments.paper.verdicts import NOT_IN_PAPER
 from experiments.parts import seed_folders
 from experiments.report import interval
-from experiments.suite import EXTENSION, PAPER_AGENTS
+from experiments.suite import PAPER_AGENTS
 
 
 def text_lines(text: str) -> list[str]:
@@ -79,38 +79,29 @@ def comparison_table(rows: Sequence[Mapping]) -> list[str]:
     return lines
 
 
-def _minutes(cells: Sequence[Sequence[Path]]) -> float:
-    """The wall time of the cells' finished folders (each cell's parts, if run in
-    parts), in minutes."""
-    seconds = 0
-    for parts in cells:
-        for out in parts:
-            seconds += folder.wall_seconds(records.read_json(out / folder.SUMMARY))
-    return seconds / 60
-
-
 def wall_times(root: Path) -> list[str]:
+    """Per cell, the wall time (compile + run) of its finished folders: summed over
+    its runs, and its longest run's, since the runs of a cell in parts may have run
+    side by side."""
     lines = [
-        "| figure | cells finished | wall time (compile + run, this machine) | "
-        "extra-seed cells finished (`extend=true`) | their wall time |",
-        "|---|---|---|---|---|",
+        "| figure | cell | seeds | runs | wall time (compile + run, summed over its "
+        "runs) | longest run |",
+        "|---|---|---|---|---|---|",
     ]
     for figure in settings.ALL_FIGURES:
-        cells = []
-        for env in settings.ENVS:  # the envs whose tuning is there
-            try:
-                cells += settings.cells(figure, root, [env])
-            except ValueError:
+        for cell in settings.cells(figure):
+            done = seed_folders(cell.out(root))
+            if not done:
+                lines.append(f"| {figure} | {cell.name} | not finished | | | |")
                 continue
-        outs = [c.out(root) for c in cells]
-        done = [seed_folders(o) for o in outs]
-        done = [parts for parts in done if parts]
-        more = [seed_folders(o.with_name(o.name + EXTENSION)) for o in outs]
-        more = [parts for parts in more if parts]
-        lines.append(
-            f"| {figure} | {len(done)} / {len(cells)} | {_minutes(done):.0f} min | "
-            f"{len(more)} | {_minutes(more):.0f} min |"
-        )
+            summaries = [records.read_json(p / folder.SUMMARY) for p in done]
+            configs = [records.read_json(p / folder.CONFIG) for p in done]
+            seeds = sum(c["runs"][0]["seeds"] for c in configs)
+            minutes = [folder.wall_seconds(s) / 60 for s in summaries]
+            lines.append(
+                f"| {figure} | {cell.name} | {seeds} | {len(done)} | "
+                f"{sum(minutes):.0f} min | {max(minutes):.0f} min |"
+            )
     return lines
 
 

@@ -11,7 +11,6 @@ and changes no verdict. **pending** while a run a claim needs is not finished.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +18,7 @@ from experiments.paper import measures, settings
 from experiments.paper.measures import comparisons, spread_difference
 from experiments.paper.rules import and_ as _and
 from experiments.paper.rules import of as _of
-from experiments.paper.series import key, load_all
+from experiments.paper.series import key
 from experiments.report import interval
 
 PAPER_BASELINES = ("bdqn paper", "bdqn tuned", "bdqn reference", "noisynet")
@@ -362,34 +361,3 @@ def claim_f(data, fig2, seeds=None):
     )
     verdict = _combine(dynamic, reduces)
     return beta_rows, mse_rows, verdict, [dynamic, reduces], reason
-
-
-def undecided(root: Path) -> set[tuple[str, str]]:
-    """The cells to give more seeds, as ``(figure, cell)``: those of every series in a
-    comparison of claims (a)-(d) whose CI straddles 0.5 (a *tie*) at its seed count,
-    and every Figure 3 cell of an env where a comparison of claim (e) (best against
-    worst dim, or tanh's spread against relu's) is a tie: "10 where a verdict is
-    borderline". The Figure 3 series that is Figure 2's ipblr run is not flagged: it
-    has its seeds already."""
-    all_series, data = load_all(root)
-    by_key = {key(s): s for items in all_series.values() for s in items}
-    fig2 = all_series["fig2"]
-    rows = claim_a(data, fig2)[0]
-    rows += claim_b(data, fig2)[0]
-    rows += claim_c(data, fig2)[0]
-    rows += claim_d(data, all_series["fig4a"])[0]
-    out = set()
-    for row in rows:
-        if row["outcome"] == "tie":
-            for name in (row["x"], row["y"]):
-                s = by_key[name]
-                out.add((s.figure, s.cell))
-    dims, spreads = claim_e(data, all_series["fig3"])[:2]
-    borderline = {row["x"].split("/")[0] for row in dims if row["outcome"] == "tie"}
-    borderline |= {row["env"] for row in spreads if row["outcome"] == "tie"}
-    out |= {
-        (s.figure, s.cell)
-        for s in all_series["fig3"]
-        if s.env in borderline and s.figure == "fig3"
-    }
-    return out
