@@ -110,8 +110,8 @@ class Options:
         envs: the envs to run (a subset of the figure's).
         cells: run only the cells whose name matches one of these patterns
             (fnmatch: * and ?).
-        seeds: seeds per cell; null: the settings' (tuning 3, fig3 5, others 10; a cell
-            given more seeds in parts keeps as many parts of this many seeds).
+        seeds: seeds per cell; null: the settings' (tuning 3, fig3 5, others 10, and
+            more for the cells the settings give more).
         episodes: episodes per cell; null: the protocol's (tuning 300, others 1000).
         dry_run: print the runs and their state, run nothing.
         part_seeds: seeds per run: split each chosen cell's seeds into runs of this
@@ -241,21 +241,14 @@ def with_overrides(
 ) -> Cell:
     """``cell`` with ``overrides`` (seeds, episodes) replacing its words, and the
     ``passed`` words added where the cell does not set the key itself and its agent
-    takes it (``blr_size=32`` goes to the BLR cells only). A cell of several parts
-    keeps as many parts, of ``seeds`` seeds each."""
+    takes it (``blr_size=32`` goes to the BLR cells only)."""
     words = {w.partition("=")[0]: w for w in cell.words}
-    part_seeds = cell.part_seeds
-    if "seeds" in overrides and part_seeds is not None:
-        rounds = parts_module.seed_range(cell)[1] // part_seeds
-        part_seeds = overrides["seeds"]
-        overrides = {**overrides, "seeds": part_seeds * rounds}
     words.update({w.partition("=")[0]: w for w in words_of(overrides)})
     for word in passed:
         name = word.partition("=")[0].strip()
         if takes(cell, name):
             words.setdefault(name, word)
-    own = tuple(words.values())
-    return dataclasses.replace(cell, words=own, part_seeds=part_seeds)
+    return dataclasses.replace(cell, words=tuple(words.values()))
 
 
 def parse(

@@ -53,7 +53,8 @@ DEEPSEA_RUNS = (
     ("control", "cells=[N10-*,N14-*]"),
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
-EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn",), ("bootdqn", "extend=true"), ("deep",))
+# bootdqn's cell: 4 seeds in parts of 2, as its 10 run in parts of 5
+EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn", "seeds=4", "part_seeds=2"), ("deep",))
 
 
 def make(name: str, program: str, runs, words) -> None:
@@ -84,7 +85,12 @@ def make_extra() -> None:
         for figure in extra.FIGURES:  # remade, not resumed: today's configs
             shutil.rmtree(root / figure, ignore_errors=True)
         for run in EXTRA_RUNS:
-            if paper.main([*run, f"root={root}", *SCALE, *TINY]) != 0:
+            scale = [
+                w
+                for w in SCALE
+                if w.split("=")[0] not in {r.split("=")[0] for r in run}
+            ]
+            if paper.main([*run, f"root={root}", *scale, *TINY]) != 0:
                 raise SystemExit(f"experiments.paper {' '.join(run)} failed")
         for figure in extra.FIGURES:
             shutil.rmtree(fixture / figure, ignore_errors=True)

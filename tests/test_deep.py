@@ -295,7 +295,7 @@ FIXTURE = Path(__file__).resolve().parent / "fixtures" / "deepsea"
 def test_pilot_cells_hold_the_draw_and_the_mapping_per_seed():
     from experiments.deepsea import deep as deepsea_deep
 
-    cells = {c.name: set(c.words) for c in deepsea_deep.cells("pilot", FIXTURE)}
+    cells = {c.name: set(c.words) for c in deepsea_deep.resolved("pilot", FIXTURE)}
     assert list(cells) == [
         "N10-ipblr-draw",
         "N10-ipblr-draw-head",
@@ -348,7 +348,7 @@ def test_deep_cells_are_the_two_by_two_of_the_options(monkeypatch):
     from experiments.deepsea import deep as deepsea_deep
 
     fake_times(monkeypatch, _pilot_draw_wins())
-    cells = {c.name: set(c.words) for c in deepsea_deep.cells("deep", FIXTURE)}
+    cells = {c.name: set(c.words) for c in deepsea_deep.resolved("deep", FIXTURE)}
     series = ("", "-hyperprior", "-targets", "-both")
     assert list(cells) == [
         f"N{n}-{a}{s}"
@@ -363,7 +363,7 @@ def test_deep_cells_are_the_two_by_two_of_the_options(monkeypatch):
             assert {
                 "draw=episode",
                 "mapping=seed",
-                f"seeds={10 if n < 30 else 5}",
+                "seeds=10",
             } <= base
             assert cells[f"N{n}-{agent}-hyperprior"] - base == prior | extra
             assert cells[f"N{n}-{agent}-targets"] - base == {"targets=draw"}
@@ -408,20 +408,25 @@ def test_the_best_variant_solves_most_seeds_at_n20_then_is_sooner(monkeypatch):
         deepsea_deep.best_variant(FIXTURE)
 
 
-def test_deep_extends_its_large_cells(monkeypatch, tmp_path, capsys):
+def test_deep_runs_its_large_cells_in_parts(monkeypatch, tmp_path, capsys):
     from experiments import deepsea
 
     root = tmp_path / "deepsea"
     shutil.copytree(FIXTURE, root)
     fake_times(monkeypatch, _pilot_draw_wins())
-    words = ["deep", f"root={root}", "extend=true", "dry_run=true"]
+    words = ["deep", f"root={root}", "cells=[N30-*]", "dry_run=true"]
     assert deepsea.main(words) == 0
     names = [
         line.split("out=")[-1].rsplit("/", 1)[-1]
         for line in capsys.readouterr().out.splitlines()
     ]
     series = ("", "-hyperprior", "-targets", "-both")
-    assert names == [f"N30-{a}{s}-more" for a in ("ipblr", "bdqn") for s in series]
+    assert names == [
+        f"N30-{a}{s}-seeds{seeds}"
+        for a in ("ipblr", "bdqn")
+        for s in series
+        for seeds in ("0-4", "5-9")
+    ]
 
 
 def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():

@@ -90,10 +90,10 @@ def test_passed_words_go_to_the_cells_whose_agent_has_the_key():
 
 
 def test_grid_follows_the_protocol(paper_root):
-    tuning = settings.cells("tuning", paper_root, ["CartPole"])
+    tuning = settings.resolved("tuning", paper_root, ["CartPole"])
     assert [c.name for c in tuning] == [f"CartPole-{a}" for a in suite.PAPER_AGENTS]
     assert all("seed=0" in c.words and "episodes=300" in c.words for c in tuning)
-    cells = settings.cells("fig2", paper_root, ["CartPole"], blr_size=32)
+    cells = settings.resolved("fig2", paper_root, ["CartPole"], blr_size=32)
     fig2 = {c.name: c for c in cells}
     assert list(fig2) == [
         "CartPole-ipblr",
@@ -102,8 +102,10 @@ def test_grid_follows_the_protocol(paper_root):
         "CartPole-noisynet",
         "CartPole-dqn",
     ]
-    for cell in fig2.values():  # reported seeds never overlap the tuning seeds
-        assert {"seed=10000", "seeds=10", "episodes=1000"} <= set(cell.words)
+    for name, cell in fig2.items():  # reported seeds never overlap the tuning seeds
+        assert {"seed=10000", "episodes=1000"} <= set(cell.words)
+        seeds = 20 if ("fig2", name) in settings.MORE_SEEDS else 10
+        assert f"seeds={seeds}" in cell.words
 
     def best(agent, name):  # the winner, read independently of settings.tuned
         out = paper_root / "tuning" / f"CartPole-{agent}"
@@ -128,21 +130,21 @@ def test_grid_follows_the_protocol(paper_root):
     assert f"sigma={best('bdqn', 'sigma'):g}" in reference
     noisy = best("noisynet", "noisy_sigma_0")
     assert f"noisy_sigma_0={noisy:g}" in fig2["CartPole-noisynet"].words
-    fig4a = settings.cells("fig4a", paper_root)
+    fig4a = settings.resolved("fig4a", paper_root)
     assert "beta=[0.1,1,10000]" in fig4a[0].words  # 100 is the ablation's cell
-    fig3 = settings.cells("fig3", paper_root, ["CartPole"])
+    fig3 = settings.resolved("fig3", paper_root, ["CartPole"])
     assert len(fig3) == 7 and all("seeds=5" in c.words for c in fig3)
     every = [
         c.out(paper_root)
         for f in settings.FIGURES
-        for c in settings.cells(f, paper_root, ["CartPole"])
+        for c in settings.resolved(f, paper_root, ["CartPole"])
     ]
     assert len(every) == len(set(every))
 
 
 def test_cells_ran_at_their_seed_count_and_config(paper_root):
     for figure in settings.FIGURES:
-        for cell in settings.cells(figure, paper_root, ["CartPole"], blr_size=32):
+        for cell in settings.resolved(figure, paper_root, ["CartPole"], blr_size=32):
             out = cell.out(paper_root)
             summary = json.loads((out / "summary.json").read_text())
             assert all(
@@ -477,7 +479,7 @@ def test_deepsea_fixture_is_what_todays_commands_make(deepsea_root, capsys):
 
 
 def test_deepsea_grid_follows_the_protocol(deepsea_root):
-    sizes = deepsea_settings.cells("sizes", deepsea_root)
+    sizes = deepsea_settings.resolved("sizes", deepsea_root)
     assert [c.name for c in sizes][:4] == [f"N10-{a}" for a in deepsea_settings.AGENTS]
     assert len(sizes) == len(deepsea_settings.SIZES) * len(deepsea_settings.AGENTS)
     for cell in sizes:
@@ -509,8 +511,8 @@ def test_deepsea_grid_follows_the_protocol(deepsea_root):
 
 def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
     """Each prior cell is its beta rule's sizes cell with the other prior."""
-    sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
-    prior = {c.name: c.words for c in deepsea_settings.cells("prior", deepsea_root)}
+    sizes = {c.name: c.words for c in deepsea_settings.resolved("sizes", deepsea_root)}
+    prior = {c.name: c.words for c in deepsea_settings.resolved("prior", deepsea_root)}
     assert list(prior) == [
         f"N{n}-{s}"
         for n in (10, 14, 20)
@@ -529,8 +531,8 @@ def test_deepsea_prior_cells_swap_only_the_prior(deepsea_root):
 
 def test_deepsea_draw_cells_add_only_the_draw(deepsea_root):
     """Each draw cell is its agent's sizes cell with the draw held for an episode."""
-    sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
-    draw = {c.name: c.words for c in deepsea_settings.cells("draw", deepsea_root)}
+    sizes = {c.name: c.words for c in deepsea_settings.resolved("sizes", deepsea_root)}
+    draw = {c.name: c.words for c in deepsea_settings.resolved("draw", deepsea_root)}
     assert list(draw) == [
         f"N{n}-{a}-episode" for n in (10, 14, 20) for a in ("ipblr", "bdqn", "noisynet")
     ]
@@ -589,24 +591,30 @@ def test_two_cells_that_never_solve_are_no_evidence():
     )
 
 
-def test_deepsea_extend_runs_seeds_5_to_9_at_large_sizes(deepsea_root, capsys):
-    words = ["sizes", f"root={deepsea_root}", "extend=true", "dry_run=true"]
-    assert deepsea.main(words) == 0
-    lines = capsys.readouterr().out.splitlines()
-    names = [line.split("out=")[-1].rsplit("/", 1)[-1] for line in lines]
-    expected = [f"N{n}-{a}-more" for n in (30, 40, 50) for a in deepsea_settings.AGENTS]
-    assert names == expected
-    assert all("seeds=5 " in line and "first_seed=5 " in line for line in lines)
-    assert deepsea.main(["tuning", *words[1:]]) == 0  # no tuning cell is flagged
-    assert "nothing to extend" in capsys.readouterr().out
+def test_deepsea_large_cells_have_the_seeds_their_settings_give(deepsea_root, capsys):
+    cells = {
+        (f, c.name): c for f in deepsea.SUITE.figures for c in deepsea.SUITE.cells(f)
+    }
+    for size in (30, 40, 50):
+        for agent in deepsea_settings.AGENTS:  # 5 seeds, the CPU budget
+            sizes = cells[("sizes", f"N{size}-{agent}")]
+            assert parts.seed_range(sizes) == (0, 5) and sizes.part_seeds is None
+        control = cells[("control", f"N{size}-bootdqn")]  # 10, in parts of 5
+        assert parts.seed_range(control) == (0, 10) and control.part_seeds == 5
+    words = ["control", f"root={deepsea_root}", "cells=[N30-bootdqn]"]
+    assert [r[1:] for r in planned(words, capsys)] == [
+        ("N30-bootdqn-seeds0-4", 5, 0),
+        ("N30-bootdqn-seeds5-9", 5, 5),
+    ]
 
 
-def test_deepsea_results_append_the_extra_seeds(deepsea_root, tmp_path):
+def test_deepsea_results_join_the_parts(deepsea_root, tmp_path):
     root = tmp_path / "deepsea"
     shutil.copytree(deepsea_root, root)
     alone = deepsea_measures.results(root)[("ipblr", 14)]
     cell = root / "sizes" / "N14-ipblr"
-    shutil.copytree(cell, cell.with_name(cell.name + "-more"))
+    shutil.copytree(cell, cell.with_name("N14-ipblr-seeds0-1"))
+    shutil.move(cell, cell.with_name("N14-ipblr-seeds2-3"))
     merged = deepsea_measures.results(root)[("ipblr", 14)]
     assert merged["times"] == alone["times"] * 2
     assert merged["episodes"] == alone["episodes"] * 2
@@ -674,21 +682,21 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     deepsea_root,
 ):
     tuning = {
-        c.name: set(c.words) for c in deepsea_settings.cells("tuning", deepsea_root)
+        c.name: set(c.words) for c in deepsea_settings.resolved("tuning", deepsea_root)
     }
     assert list(tuning) == [f"N10-{a}" for a in (*deepsea_settings.AGENTS, "bootdqn")]
     bootdqn = tuning["N10-bootdqn"]
     assert {"prior_scale=[1,3,5,10]", "mapping=seed", "agent=bootdqn"} <= bootdqn
     assert all("mapping=shared" in w for n, w in tuning.items() if n != "N10-bootdqn")
-    control = {c.name: c.words for c in deepsea_settings.cells("control", deepsea_root)}
-    sizes = {c.name: c.words for c in deepsea_settings.cells("sizes", deepsea_root)}
+    control = deepsea_settings.resolved("control", deepsea_root)
+    control = {c.name: c.words for c in control}
+    sizes = {c.name: c.words for c in deepsea_settings.resolved("sizes", deepsea_root)}
     expected = [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)]
     expected += [f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")]
     assert list(control) == expected
     for name, words in control.items():
-        size = int(name[1:].split("-")[0])
         assert "mapping=seed" in words and "seed=10000" in words
-        assert f"seeds={10 if size < 30 else 5}" in words
+        assert "seeds=10" in words  # bootdqn's at N >= 30 in parts of 5
         if not name.endswith("bootdqn"):  # the paper agents' cells, remapped
             remapped = set(words) - {"mapping=seed"}
             assert remapped == set(sizes[name]) - {"mapping=shared"}
@@ -696,16 +704,6 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     best = deepsea_settings.tuned(deepsea_root, "bootdqn")
     assert set(best) == {"prior_scale"}
     assert f"prior_scale={best['prior_scale']:g}" in control["N10-bootdqn"]
-
-
-def test_deepsea_control_extends_bootdqn_at_large_sizes(deepsea_root, capsys):
-    words = ["control", f"root={deepsea_root}", "extend=true", "dry_run=true"]
-    assert deepsea.main(words) == 0
-    names = [
-        line.split("out=")[-1].rsplit("/", 1)[-1]
-        for line in capsys.readouterr().out.splitlines()
-    ]
-    assert names == [f"N{n}-bootdqn-more" for n in (30, 40, 50)]
 
 
 def planned(words: list[str], capsys) -> list[tuple[str, str, int, int]]:
@@ -722,41 +720,48 @@ def planned(words: list[str], capsys) -> list[tuple[str, str, int, int]]:
 
 def test_parts_split_a_cell_into_runs_of_consecutive_seeds(deepsea_root, capsys):
     words = ["control", f"root={deepsea_root}", "cells=[N50-bootdqn]"]
-    runs = planned([*words, "parts=3"], capsys)
-    assert [r[1] for r in runs] == [f"N50-bootdqn-part{i}of3" for i in (1, 2, 3)]
+    runs = planned([*words, "part_seeds=3"], capsys)
     assert all(r[0] == "new" for r in runs)
-    # seeds 0-4 of the cell, in order, the first parts one seed longer
-    assert [(r[2], r[3]) for r in runs] == [(2, 0), (2, 2), (1, 4)]
-    more = planned([*words, "parts=2", "extend=true"], capsys)
-    assert [(r[1], r[2], r[3]) for r in more] == [
-        ("N50-bootdqn-more-part1of2", 3, 5),
-        ("N50-bootdqn-more-part2of2", 2, 8),
+    # seeds 0-9 of the cell, in order, the last part shorter
+    assert [r[1:] for r in runs] == [
+        ("N50-bootdqn-seeds0-2", 3, 0),
+        ("N50-bootdqn-seeds3-5", 3, 3),
+        ("N50-bootdqn-seeds6-8", 3, 6),
+        ("N50-bootdqn-seeds9-9", 1, 9),
     ]
-    # parts=1 is the cell itself; a finished cell stays itself whatever parts asks
-    assert planned(words, capsys) == [("new", "N50-bootdqn", 5, 0)]
+    # part=I runs one of them: one job of an array
+    assert planned([*words, "part_seeds=3", "part=2"], capsys) == [runs[1]]
+    # a cell whose seeds fit one run is the cell itself
+    assert planned([*words, "part_seeds=10"], capsys) == [("new", "N50-bootdqn", 10, 0)]
+    # a finished cell stays itself whatever part_seeds asks
     tiny = [*DEEPSEA_SCALE, *DEEPSEA_TINY]  # the fixture's scale
     done = planned(
-        ["control", f"root={deepsea_root}", "cells=[N10-dqn]", "parts=2", *tiny],
+        ["control", f"root={deepsea_root}", "cells=[N10-dqn]", "part_seeds=1", *tiny],
         capsys,
     )
     assert done == [("finished", "N10-dqn", 2, 0)]
 
 
-@pytest.mark.parametrize("parts", ["0", "6", "-1"])
-def test_parts_outside_one_to_the_seeds_is_one_line_and_exit_2(
-    parts, deepsea_root, capsys
-):
-    words = ["control", f"root={deepsea_root}", "cells=[N50-bootdqn]", f"parts={parts}"]
+@pytest.mark.parametrize(
+    "word, message",
+    [
+        ("part_seeds=0", "part_seeds=0: it is at least 1"),
+        ("part=0", "part=0: the parts are counted from 1"),
+        ("part=3", "part=3: control/N50-bootdqn runs as 2 part(s)"),
+    ],
+)
+def test_bad_parts_are_one_line_and_exit_2(word, message, deepsea_root, capsys):
+    words = ["control", f"root={deepsea_root}", "cells=[N50-bootdqn]", word]
     assert deepsea.main([*words, "dry_run=true"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "parts is 1 to 5" in err, err
+    assert err.count("\n") == 1 and message in err, err
 
 
-def runs_of(root: Path, cell: str, parts: int = 1) -> list[str]:
+def runs_of(root: Path, cell: str, part_seeds: int | None = None) -> list[str]:
     """The folder names of the runs that make up one control cell."""
-    options = suite.Options(cells=(cell,), parts=parts)
-    chosen = suite.chosen_cells(deepsea.SUITE, "control", options, {}, [], root)
-    return [c.name for c in chosen]
+    options = suite.Options(cells=(cell,), part_seeds=part_seeds)
+    chosen = suite.chosen_cells(deepsea.SUITE, "control", options, {}, [])
+    return [c.name for c in suite.chosen_runs(chosen, options, root)]
 
 
 def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
@@ -766,33 +771,31 @@ def test_a_cell_run_in_parts_reads_as_the_cell_once_all_have_finished(
     shutil.copytree(deepsea_root, root)
     cell = root / "control" / "N14-ipblr"
     alone = deepsea_measures.read_cell(cell)
-    first = cell.with_name("N14-ipblr-part1of2")
-    second = cell.with_name("N14-ipblr-part2of2")
+    first = cell.with_name("N14-ipblr-seeds0-4")
+    second = cell.with_name("N14-ipblr-seeds5-9")
     shutil.copytree(cell, first)
     shutil.move(cell, second)
     (second / "summary.json").rename(second / "summary.json.away")
-    assert parts.seed_folders(cell) == []  # part 2 has not finished
-    assert deepsea_measures.read_cell(cell) is None
-    # the plain figure command goes on with the parts the cell was begun in
+    assert parts.seed_folders(cell) == [first]  # the seeds part 1 holds
+    (static,) = [c for c in deepsea.SUITE.cells("control") if c.name == "N14-ipblr"]
+    assert parts.state(static, root) == "partial"
+    # the figure command goes on with the parts the cell was begun in
     assert runs_of(root, "N14-ipblr") == [first.name, second.name]
-    assert runs_of(root, "N14-ipblr", parts=3) == [
-        f"N14-ipblr-part{i}of3" for i in (1, 2, 3)
-    ]
+    assert runs_of(root, "N14-ipblr", part_seeds=2) == [first.name, second.name]
     (second / "summary.json.away").rename(second / "summary.json")
     assert parts.seed_folders(cell) == [first, second]
+    assert parts.state(static, root) == "done"
     merged = deepsea_measures.read_cell(cell)
     assert merged["times"] == alone["times"] * 2  # the same 2 seeds in each part
     assert merged["episodes"] == alone["episodes"] * 2
     assert merged["wall_s"] == pytest.approx(2 * alone["wall_s"])
-    # a cell finished in parts is those parts, whatever parts asks
-    assert runs_of(root, "N14-ipblr", parts=3) == [first.name, second.name]
-    # of two complete sets of parts, the one of fewer parts is read
-    shutil.copytree(second, cell.with_name("N14-ipblr-part1of1"))
-    assert parts.seed_folders(cell) == [cell.with_name("N14-ipblr-part1of1")]
+    # a longer finished part is read before shorter ones at the same seed
+    shutil.copytree(second, cell.with_name("N14-ipblr-seeds0-9"))
+    assert parts.seed_folders(cell) == [cell.with_name("N14-ipblr-seeds0-9")]
     # a cell's own finished folder is read before any parts
     shutil.copytree(second, cell)
     assert parts.seed_folders(cell) == [cell]
-    assert runs_of(root, "N14-ipblr", parts=2) == ["N14-ipblr"]
+    assert runs_of(root, "N14-ipblr", part_seeds=2) == ["N14-ipblr"]
 
 
 def cell_of(times, budget=10_000):
@@ -877,78 +880,65 @@ def test_deepsea_bad_input(words, message, tmp_path, capsys):
     assert message in err and len(err.splitlines()) == 1
 
 
-def test_extra_seeds_folder_is_appended_to_its_cell(paper_root, tmp_path):
-    root = tmp_path / "paper"
-    shutil.copytree(paper_root, root)
-    series = paper_series.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
-    alone = paper_series.load(root, series)
-    shutil.copytree(
-        root / "fig2" / "CartPole-ipblr", root / "fig2" / "CartPole-ipblr-more"
-    )
-    merged = paper_series.load(root, series)
-    assert (alone.seeds, merged.seeds) == (2, 4)
-    np.testing.assert_array_equal(merged.returns[:2], alone.returns)
-    capped = paper_series.load(root, dataclasses.replace(series, seeds=3))
-    assert capped.seeds == 3
-
-
 def test_a_paper_cell_run_in_parts_loads_as_the_cell(paper_root, tmp_path):
     root = tmp_path / "paper"
     shutil.copytree(paper_root, root)
     series = paper_series.Series("ipblr", "CartPole", "fig2", "CartPole-ipblr")
     alone = paper_series.load(root, series)
     cell = root / "fig2" / "CartPole-ipblr"
-    shutil.copytree(cell, cell.with_name("CartPole-ipblr-part1of2"))
-    shutil.move(cell, cell.with_name("CartPole-ipblr-part2of2"))
+    shutil.copytree(cell, cell.with_name("CartPole-ipblr-seeds0-1"))
+    shutil.move(cell, cell.with_name("CartPole-ipblr-seeds2-3"))
     merged = paper_series.load(root, series)
-    assert merged.seeds == 4
+    assert (alone.seeds, merged.seeds) == (2, 4)
     np.testing.assert_array_equal(merged.returns[:2], alone.returns)
     np.testing.assert_array_equal(merged.returns[2:], alone.returns)
     assert merged.wall_s == pytest.approx(2 * alone.wall_s)
-    (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
-    whole = [r for r in tables.wall_times(paper_root) if r.startswith("| fig2 |")]
-    assert row.split("|")[2] == whole[0].split("|")[2]  # still every cell finished
-    shutil.rmtree(cell.with_name("CartPole-ipblr-part1of2"))
-    assert paper_series.load(root, series) is None
+    capped = paper_series.load(root, dataclasses.replace(series, seeds=3))
+    assert capped.seeds == 3
+    (row,) = [r for r in tables.wall_times(root) if "| CartPole-ipblr |" in r]
+    assert row.split(" | ")[2:4] == ["4", "2"]  # 4 seeds in 2 runs
+    shutil.rmtree(cell.with_name("CartPole-ipblr-seeds0-1"))
+    assert paper_series.load(root, series) is None  # no folder holds seed 0
 
 
-def test_extend_runs_the_next_seeds_of_the_flagged_cells(paper_root, monkeypatch):
-    flagged = {("fig2", "CartPole-ipblr"), ("fig3", "CartPole-ipblr-D2-tanh")}
-    assert paper.SUITE.flagged is paper.flagged  # the paper flags its ties, and
-    boot = {("bootdqn", f"{env}-bootdqn") for env in settings.ENVS}  # bootdqn's cells
-    with monkeypatch.context() as m:
-        m.setattr(verdicts, "undecided", lambda root: flagged)
-        assert paper.flagged(paper_root) == flagged | boot
-    for figure, first in (("fig2", 10), ("fig3", 5)):
-        todo = settings.cells(figure, paper_root, ["CartPole"], blr_size=32)
-        (cell,) = suite.extensions(todo, flagged)
-        # the next seeds (as many again) of the same base seed, in <cell>-more
-        assert (figure, cell.name.removesuffix("-more")) in flagged
-        assert cell.name.endswith("-more") and f"first_seed={first}" in cell.words
-        assert f"seeds={first}" in cell.words and "seed=10000" in cell.words
+def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
+    """The cells given more seeds are listed by hand in the settings, in parts of
+    the protocol's count, and the figure command runs their parts."""
+    cells = {(f, c.name): c for f in settings.ALL_FIGURES for c in settings.cells(f)}
+    for key, seeds in settings.MORE_SEEDS.items():
+        assert parts.seed_range(cells[key]) == (0, seeds)
+        assert cells[key].part_seeds == seeds // 2
+    assert cells[("fig2", "CartPole-dqn")].part_seeds is None
+    assert parts.seed_range(cells[("fig3", "CartPole-ipblr-D2-tanh")]) == (0, 5)
+    root = tmp_path / "paper"
+    shutil.copytree(paper_root, root)
+    shutil.rmtree(root / "fig2" / "CartPole-ipblr")  # the fixture's has 2 seeds
+    words = ["fig2", f"root={root}", "cells=[CartPole-ipblr]", "dry_run=true"]
+    assert paper.main([*words, *TINY]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.rsplit("/", 1)[1] for line in lines] == [
+        "CartPole-ipblr-seeds0-9",
+        "CartPole-ipblr-seeds10-19",
+    ]
 
 
-def test_a_tie_in_claim_e_flags_its_envs_figure3_cells(paper_root, monkeypatch):
-    """Claims (a)-(d) tie nowhere here; claim (e)'s best-against-worst comparison
-    ties on CartPole, so every CartPole Figure 3 cell but Figure 2's run is flagged."""
-    series = paper_series.series_of(paper_root)
-    monkeypatch.setattr(verdicts, "load_all", lambda root: (series, {}))
-    for name in ("claim_a", "claim_b", "claim_c", "claim_d"):
-        monkeypatch.setattr(verdicts, name, lambda data, s: ([], None))
-    tie = {"x": "CartPole/D=2 tanh", "y": "CartPole/D=6 tanh", "outcome": "tie"}
-    claim = [[tie], [], None, None]
-    monkeypatch.setattr(verdicts, "claim_e", lambda data, s: claim)
-    expected = {
-        ("fig3", f"CartPole-ipblr-D{d}-{a}")
-        for d in settings.FIG3_DIMS
-        for a in settings.FIG3_ACTIVATIONS
-        if (d, a) != (256, "tanh")
-    }
-    assert verdicts.undecided(paper_root) == expected
-    tie["outcome"] = "better"
-    assert verdicts.undecided(paper_root) == set()
-    claim[1] = [{"env": "CartPole", "outcome": "tie"}]  # the spread comparison
-    assert verdicts.undecided(paper_root) == expected
+def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
+    """``--list`` prints every cell, from the settings alone: in a folder with no
+    results each is to run, and on the committed results each is done."""
+    for program, suite_ in ((paper, paper.SUITE), (deepsea, deepsea.SUITE)):
+        assert program.main(["--list", f"root={tmp_path / 'none'}"]) == 0
+        empty = capsys.readouterr().out.splitlines()
+        every = [(f, c.name) for f in suite_.figures for c in suite_.cells(f)]
+        assert [line.split()[0] for line in empty] == [f"{f}/{c}" for f, c in every]
+        assert all(line.endswith("  to run") for line in empty)
+        assert program.main(["--list"]) == 0  # results/, as committed
+        done = capsys.readouterr().out.splitlines()
+        assert [line.split()[0] for line in done] == [f"{f}/{c}" for f, c in every]
+        assert all(line.endswith("  done") for line in done), [
+            line for line in done if not line.endswith("  done")
+        ]
+    (line,) = [x for x in empty if x.startswith("control/N50-bootdqn ")]
+    assert "seeds 0-9 in parts of 5" in line and "reads tuning/N10-bootdqn" in line
 
 
 @pytest.mark.parametrize(
@@ -985,7 +975,7 @@ def test_deepsea_tuning_picks_the_lowest_mean_learning_time(tmp_path, monkeypatc
 
 def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
     """The 256/tanh series (Figure 2's ipblr run) takes as many seeds as the other
-    Figure 3 cells: 5, and 10 once their extension has finished."""
+    Figure 3 cells hold: the fixture's 2, and 4 once they hold 4."""
     root = tmp_path / "paper"
     shutil.copytree(paper_root, root)
 
@@ -997,21 +987,21 @@ def test_figure3s_fig2_series_follows_its_envs_seed_count(paper_root, tmp_path):
         ]
         return s.seeds
 
-    assert reused() == 5
+    assert reused() == 2
     cell = root / "fig3" / "CartPole-ipblr-D2-tanh"
-    shutil.copytree(cell, cell.with_name(cell.name + "-more"))
-    assert reused() == 10
+    shutil.copytree(cell, cell.with_name(cell.name + "-seeds0-1"))
+    shutil.move(cell, cell.with_name(cell.name + "-seeds2-3"))
+    assert reused() == 4
 
 
-def test_wall_times_count_the_extra_seed_cells(paper_root, tmp_path):
-    root = tmp_path / "paper"
-    shutil.copytree(paper_root, root)
-    (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
-    assert row.endswith("| 0 | 0 min |")
-    cell = root / "fig2" / "CartPole-ipblr"
-    shutil.copytree(cell, cell.with_name(cell.name + "-more"))
-    (row,) = [r for r in tables.wall_times(root) if r.startswith("| fig2 |")]
-    assert row.endswith("| 1 | 0 min |")
+def test_wall_times_are_per_cell(paper_root):
+    rows = tables.wall_times(paper_root)
+    cells = [(f, c.name) for f in settings.ALL_FIGURES for c in settings.cells(f)]
+    assert len(rows) == 2 + len(cells)
+    (row,) = [r for r in rows if r.startswith("| fig2 | CartPole-ipblr |")]
+    assert row.split(" | ")[2:4] == ["2", "1"]
+    (row,) = [r for r in rows if r.startswith("| fig2 | Acrobot-ipblr |")]
+    assert row.endswith("| not finished | | | |")
 
 
 def test_the_commands_defaults_are_the_tuning_folders_choices():

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import paper
+from experiments import paper, parts
 from experiments.deepsea import deep, deep_report
-from experiments.paper import extra, extra_report, measures, settings, tables, verdicts
+from experiments.paper import extra, extra_report, measures, settings, tables
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
 
@@ -25,18 +25,15 @@ from make_paper_fixture import SCALE, TINY  # noqa: E402
 
 
 @pytest.fixture
-def root(tmp_path, monkeypatch) -> Path:
+def root(tmp_path) -> Path:
     """A copy of the paper fixture."""
     out = tmp_path / "paper"
     shutil.copytree(FIXTURE, out)
-    # extend=true's ties of the claims (tested in test_paper.py) cost a minute of
-    # bootstrap on every call; none of them is a cell of these figures
-    monkeypatch.setattr(verdicts, "undecided", lambda root: set())
     return out
 
 
 def test_the_fixture_is_what_todays_commands_make(root, capsys):
-    for words in (*[(f,) for f in extra.FIGURES], ("bootdqn", "extend=true")):
+    for words in [(f,) for f in extra.FIGURES]:
         code = paper.main([*words, f"root={root}", *SCALE, *TINY, "dry_run=true"])
         out = capsys.readouterr().out
         assert code == 0
@@ -55,7 +52,7 @@ def winner(root: Path) -> float:
 def test_the_cells_follow_the_protocol(root):
     words = {}  # figure -> cell -> its words
     for figure in extra.FIGURES:
-        cells = settings.cells(figure, root, ["CartPole"])
+        cells = settings.resolved(figure, root, ["CartPole"])
         words[figure] = {c.name: set(c.words) for c in cells}
     assert list(words["bootdqn-tuning"]) == ["CartPole-bootdqn"]
     assert {
@@ -66,9 +63,10 @@ def test_the_cells_follow_the_protocol(root):
         "episodes=300",
     } <= words["bootdqn-tuning"]["CartPole-bootdqn"]
     cell = words["bootdqn"]["CartPole-bootdqn"]
-    assert {f"prior_scale={winner(root):g}", "seeds=5", "seed=10000"} <= cell
+    assert {f"prior_scale={winner(root):g}", "seeds=10", "seed=10000"} <= cell
     assert "episodes=1000" in cell
-    ipblr = {c.name: set(c.words) for c in settings.cells("fig2", root, ["CartPole"])}
+    fig2 = settings.resolved("fig2", root, ["CartPole"])
+    ipblr = {c.name: set(c.words) for c in fig2}
     deep_cell = words["deep"]["CartPole-ipblr-targets"]
     # Figure 2's ipblr cell, plus the option's keys and nothing else
     assert deep_cell - ipblr["CartPole-ipblr"] == {"draw=episode", "targets=draw"}
@@ -80,10 +78,10 @@ def test_the_cells_follow_the_protocol(root):
     every = [
         c.out(root)
         for f in settings.ALL_FIGURES
-        for c in settings.cells(f, root, ["CartPole"])
+        for c in settings.resolved(f, root, ["CartPole"])
     ]
     assert len(every) == len(set(every))
-    assert len(settings.cells("bootdqn-tuning", root)) == 3  # every env
+    assert len(settings.resolved("bootdqn-tuning", root)) == 3  # every env
 
 
 def test_the_variant_is_the_deepsea_studys_choice():
@@ -106,17 +104,23 @@ def test_without_its_inputs_a_figure_is_one_line_and_exit_2(tmp_path, capsys):
         assert err.count("\n") == 1 and needs in err, err
 
 
-def test_extend_runs_the_next_seeds_of_bootdqn_cells_only(root, capsys):
-    shutil.rmtree(root / "bootdqn" / "CartPole-bootdqn-more")
-    words = [f"root={root}", "envs=[CartPole]", "dry_run=true"]
-    code = paper.main(["bootdqn", "extend=true", *words])
-    (line,) = capsys.readouterr().out.splitlines()
-    assert code == 0
-    assert line.startswith("[new]")
-    assert "first_seed=5" in line and "seeds=5" in line
-    assert line.endswith("bootdqn/CartPole-bootdqn-more")
-    assert paper.main(["deep", "extend=true", *words]) == 0
-    assert "nothing to extend" in capsys.readouterr().out
+def test_bootdqn_cells_run_in_parts_of_5_seeds(root, capsys):
+    (cell,) = settings.cells("bootdqn", ["CartPole"])
+    assert parts.seed_range(cell) == (0, extra.SEEDS)
+    assert cell.part_seeds == extra.PART_SEEDS
+    # the fixture's cell: 4 seeds, run in parts of 2
+    scale = [w for w in SCALE if not w.startswith("seeds=")]
+    words = [f"root={root}", *scale, "seeds=4", *TINY, "dry_run=true"]
+    assert paper.main(["bootdqn", *words]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split("]")[0] for line in lines] == ["[finished", "[finished"]
+    assert lines[1].endswith("bootdqn/CartPole-bootdqn-seeds2-3")
+    assert "first_seed=2" in lines[1] and "seeds=2" in lines[1]
+    shutil.rmtree(root / "bootdqn" / "CartPole-bootdqn-seeds2-3")
+    assert paper.main(["bootdqn", *words]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split("]")[0] for line in lines] == ["[finished", "[new"]
+    assert lines[1].endswith("bootdqn/CartPole-bootdqn-seeds2-3")
 
 
 def test_the_report_section(root, monkeypatch):
@@ -129,7 +133,7 @@ def test_the_report_section(root, monkeypatch):
         ("CartPole", "ipblr, draw held for an episode", "deep"),
     ]
     boot = data["CartPole/bootdqn"]
-    assert boot.seeds == 4  # the cell's 2 seeds and its -more folder's 2
+    assert boot.seeds == 4  # the cell's two parts of 2 seeds
     text = paper_report.build_report(root)
     section = text[text.index("## Outside the claims") :]
     assert "Chosen: `ipblr + draw targets` ([the DeepSea report](" in section
@@ -189,10 +193,11 @@ def test_the_section_waits_for_its_runs(tmp_path):
     assert "No run of this section has finished yet." in text
 
 
-def test_wall_times_list_the_figures_outside_the_claims(root):
-    rows = {r.split(" | ")[0]: r for r in tables.wall_times(root)}
-    # the fixture's CartPole bootdqn cell has its next seeds; the other envs' cells
-    # cannot be formed (their tuning is not there)
-    assert rows["| bootdqn"].startswith("| bootdqn | 1 / 1 |")
-    assert rows["| bootdqn"].split(" | ")[3] == "1"
-    assert rows["| deep"].startswith("| deep | 2 / 2 |")
+def test_wall_times_list_the_cells_outside_the_claims(root):
+    rows = {tuple(r.split(" | ")[:2]): r for r in tables.wall_times(root)}
+    # the fixture's CartPole bootdqn cell is two parts; the other envs' cells are
+    # not there
+    boot = rows[("| bootdqn", "CartPole-bootdqn")].split(" | ")
+    assert boot[2:4] == ["4", "2"]
+    assert rows[("| bootdqn", "Acrobot-bootdqn")].endswith("not finished | | | |")
+    assert rows[("| deep", "CartPole-ipblr-targets")].split(" | ")[2:4] == ["2", "1"]
