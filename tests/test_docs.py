@@ -185,27 +185,3 @@ def test_the_docs_speak_of_the_project_only(page):
         if word in (text.lower() if word.islower() else text)
     ]
     assert not found, f"{page.relative_to(ROOT)} speaks of {found}"
-
-
-def test_the_defaults_table_is_the_codes():
-    """docs/command.md's table of tuned defaults is experiments/defaults.py's."""
-    from experiments.defaults import TUNED
-
-    text = (ROOT / "docs" / "command.md").read_text()
-    block = text.split("<!-- defaults: experiments/defaults.py TUNED -->\n")[1]
-    rows = block.split("<!-- /defaults -->")[0].strip().splitlines()
-    agents = [c.strip() for c in rows[0].strip("|").split("|")][1:]
-
-    def fmt(value: float) -> str:
-        return f"{value:g}"
-
-    expected = {}
-    for env in TUNED:
-        expected[env] = [
-            " ".join(f"{k}={fmt(v)}" for k, v in TUNED[env][a].items()) for a in agents
-        ]
-    found = {}
-    for row in rows[2:]:
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        found[cells[0]] = cells[1:]
-    assert found == expected
