@@ -931,7 +931,7 @@ def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys)
         every = [(f, c.name) for f in suite_.figures for c in suite_.cells(f)]
         assert [line.split()[0] for line in empty] == [f"{f}/{c}" for f, c in every]
         assert all(line.endswith("  to run") for line in empty)
-        assert program.main(["--list"]) == 0  # results/, as committed
+        assert program.main(["--list", f"root={ROOT / suite_.root}"]) == 0
         done = capsys.readouterr().out.splitlines()
         assert [line.split()[0] for line in done] == [f"{f}/{c}" for f, c in every]
         assert all(line.endswith("  done") for line in done), [
