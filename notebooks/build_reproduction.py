@@ -4,7 +4,7 @@ reproduction, drawn from the run folders under ``results/paper``.
 Run from the repository root: ``python notebooks/build_reproduction.py``. The figures
 are the ones ``python -m experiments.report results/paper`` writes next to the report;
 the notebook draws them in place, from the same files, with the same functions
-(:mod:`experiments.reproduction`). Set ``IPBLR_RESULTS`` to draw another results root
+(:mod:`experiments.paper.figures`). Set ``IPBLR_RESULTS`` to draw another results root
 (the tests point it at a tiny fixture of the same format), and ``IPBLR_DEEPSEA`` for
 the DeepSea results (``results/deepsea``).
 """
@@ -36,10 +36,11 @@ from pathlib import Path
 
 from matplotlib import pyplot as plt
 
-from experiments import reproduction
+from experiments.paper.figures import draw
+from experiments.paper.series import load_all
 
 ROOT = Path(os.environ.get("IPBLR_RESULTS", "../results/paper")).resolve()
-series, data = reproduction.load_all(ROOT)
+series, data = load_all(ROOT)
 print(f"{len(data)} finished series under {ROOT}")"""
 
 FIGURES = {
@@ -104,7 +105,7 @@ def build() -> nbformat.NotebookNode:
     for name, text in FIGURES.items():
         cells.append(nbformat.v4.new_markdown_cell(text))
         code = (
-            f'fig = reproduction.draw("{name}", data, series)\n'
+            f'fig = draw("{name}", data, series)\n'
             f'print("DREW {name}", len(fig.axes))\n'
             "plt.show()"
         )

@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("experiments", "ipblr_jax")
-STUDIES = ("experiments.paper", "experiments.deepsea", "experiments.reproduction")
+STUDIES = ("experiments.paper", "experiments.deepsea")
 
 
 def module_name(path: Path) -> str:
