@@ -24,13 +24,12 @@ from pathlib import Path
 from experiments.deepsea import settings
 from experiments.deepsea.settings import (
     CONTROL_MAPPING,
-    LARGE_SEEDS,
-    LARGE_SIZE,
     TUNING_SIZE,
     common_words,
     score,
     seed_learning_times,
     tuned,
+    with_seeds,
 )
 from experiments.suite import Cell, Tuned, make_cell
 
@@ -47,9 +46,6 @@ SERIES = {  # suffix -> (hyperprior, draw targets)
     "-both": (True, True),
 }
 HELD = {"draw": "episode"}
-# The deep cells at N >= LARGE_SIZE given the protocol's 10 seeds, by hand once their
-# first LARGE_SEEDS were read, in parts of LARGE_SEEDS. Never computed at run time.
-DEEP_MORE_SEEDS = 10
 # The ipblr variant that the paper's envs run (experiments.paper, figure ``deep``),
 # fixed before its cells ran: of the three option series, the most seeds solved at
 # CHOICE_SIZES[0]; a tie goes to the lower mean learning time (unsolved seeds at the
@@ -205,24 +201,22 @@ def variant_reads(agent: str, suffix: str) -> Tuned:
 
 
 def deep_cells() -> list[Cell]:
-    """ipblr and bdqn at every deep size, each series; at N >= LARGE_SIZE the
-    protocol's seeds in parts of LARGE_SEEDS (:data:`DEEP_MORE_SEEDS`)."""
+    """ipblr and bdqn at every deep size, each series; at N >= LARGE_SIZE the seeds
+    :func:`experiments.deepsea.settings.with_seeds` gives."""
     out = []
     for size in DEEP_SIZES:
-        common = held_words("deep")
-        part_seeds = None
-        if size >= LARGE_SIZE:
-            common = {**common, "seeds": DEEP_MORE_SEEDS}
-            part_seeds = LARGE_SEEDS
         for agent in DEEP_AGENTS:
             for suffix in SERIES:
+                name = f"N{size}-{agent}{suffix}"
+                common = held_words("deep")
+                protocol, part_seeds = with_seeds("deep", name, common, size)
                 out.append(
                     make_cell(
                         "deep",
-                        f"N{size}-{agent}{suffix}",
+                        name,
                         "DeepSea",
                         agent,
-                        common,
+                        protocol,
                         tuned=variant_reads(agent, suffix),
                         part_seeds=part_seeds,
                         size=size,

@@ -30,7 +30,11 @@ from ipblr_jax.harness.history import learning_time
 
 ROOT = Path("results") / "deepsea"
 FIGURES = ("tuning", "sizes", "prior", "draw", "control")
-AGENTS = PAPER_AGENTS  # the sizes figure's agents
+# The sizes figure's agents, each tuned on N = 10 over its grid in
+# experiments.suite.TUNING_GRID: a new agent is its name here (its tuning and size
+# cells follow, with bsuite's mapping per seed), and a cell given more seeds is a line
+# of MORE_SEEDS below.
+AGENTS = PAPER_AGENTS
 # The control figure: bootdqn (Bootstrapped DQN with randomized prior functions,
 # bsuite's reference agent for deep_sea) at every size, and the paper agents it is
 # read against at CONTROL_PAIR_SIZES, all with bsuite's action mapping per seed.
@@ -58,8 +62,15 @@ LARGE_SEEDS = 5
 # The cells at N >= LARGE_SIZE given the protocol's 10 seeds, chosen by hand once their
 # first 5 were read (the control, whose reach the report reads at every size, and the
 # deep figure's N = 30, its largest size), each in parts of LARGE_SEEDS. Never
-# computed at run time. (experiments.deepsea.deep adds its own cells.)
-MORE_SEEDS = {("control", f"N{size}-bootdqn"): 10 for size in (30, 40, 50)}
+# computed at run time.
+MORE_SEEDS = {
+    **{("control", f"N{size}-bootdqn"): 10 for size in (30, 40, 50)},
+    **{
+        ("deep", f"N30-{agent}{series}"): 10
+        for agent in ("ipblr", "bdqn")
+        for series in ("", "-hyperprior", "-targets", "-both")
+    },
+}
 # The prior figure separates ipblr's two differences from bdqn, the informative prior
 # and the adaptive beta: with the sizes cells (ipblr = informative + adaptive, bdqn =
 # zero + fixed) its two cells make the 2 x 2 at each of these sizes. Each takes the
@@ -94,16 +105,15 @@ MAPPING = "shared"
 CONTROL_MAPPING = "seed"
 
 
-def at_size(common: dict, size: int, figure: str = "", name: str = "") -> dict:
-    """``common`` with the CPU budget's seed count at sizes from ``LARGE_SIZE`` on,
-    and the part size of a cell that :data:`MORE_SEEDS` gives more:
-    ``{"protocol": words, "part_seeds": k or None}``."""
-    if size < LARGE_SIZE:
-        return {"protocol": common, "part_seeds": None}
-    seeds = MORE_SEEDS.get((figure, name))
-    if seeds is None:
-        return {"protocol": {**common, "seeds": LARGE_SEEDS}, "part_seeds": None}
-    return {"protocol": {**common, "seeds": seeds}, "part_seeds": LARGE_SEEDS}
+def with_seeds(figure: str, name: str, common: dict, size: int) -> tuple[dict, int]:
+    """``common`` with the seeds of cell ``figure/name`` at ``size``, and its part
+    size: the protocol's; from LARGE_SIZE on, LARGE_SEEDS (the CPU budget), or
+    :data:`MORE_SEEDS`' in parts of LARGE_SEEDS."""
+    if (figure, name) in MORE_SEEDS:
+        return {**common, "seeds": MORE_SEEDS[(figure, name)]}, LARGE_SEEDS
+    if size >= LARGE_SIZE:
+        return {**common, "seeds": LARGE_SEEDS}, None
+    return common, None
 
 
 def common_words(figure: str, mapping: str = MAPPING) -> dict:
@@ -164,18 +174,25 @@ def reads(agent: str) -> Tuned:
     return Tuned((f"tuning/N{TUNING_SIZE}-{agent}",), lambda root: tuned(root, agent))
 
 
-def size_cell(figure, name, agent, common, size, **values) -> Cell:
+def mapping_of(agent: str) -> str:
+    """The action mapping of ``agent``'s cells outside the control: the shared one for
+    the paper agents (:data:`MAPPING`), bsuite's per seed for any other."""
+    return MAPPING if agent in PAPER_AGENTS else CONTROL_MAPPING
+
+
+def size_cell(figure, name, agent, size, mapping=None, **values) -> Cell:
     """A cell of ``agent`` at ``size`` on its tuned values, its seeds by
-    :func:`at_size`."""
-    seeds = at_size(common, size, figure, name)
+    :func:`with_seeds`, its mapping :func:`mapping_of` unless given."""
+    common = common_words(figure, mapping or mapping_of(agent))
+    protocol, part_seeds = with_seeds(figure, name, common, size)
     return make_cell(
         figure,
         name,
         "DeepSea",
         agent,
-        seeds["protocol"],
+        protocol,
         tuned=reads(agent),
-        part_seeds=seeds["part_seeds"],
+        part_seeds=part_seeds,
         size=size,
         **values,
     )
@@ -187,38 +204,35 @@ def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
     del blr_size
     if envs is not None:
         raise ValueError("envs does not apply to DeepSea; use cells=[N10-*] to narrow")
-    common = common_words(figure)
     if figure == "tuning":
         return tuning_cells()
     if figure == "control":
         return control_cells()
     if figure == "draw":
         return [
-            size_cell(
-                figure, f"N{size}-{agent}-episode", agent, common, size, draw="episode"
-            )
+            size_cell(figure, f"N{size}-{agent}-episode", agent, size, draw="episode")
             for size in DRAW_SIZES
             for agent in DRAW_AGENTS
         ]
     if figure == "prior":
         return [
-            size_cell(figure, f"N{size}-{suffix}", agent, common, size, **swap)
+            size_cell(figure, f"N{size}-{suffix}", agent, size, **swap)
             for size in PRIOR_SIZES
             for suffix, (agent, swap) in PRIOR_CELLS.items()
         ]
     return [
-        size_cell(figure, f"N{size}-{agent}", agent, common, size)
+        size_cell(figure, f"N{size}-{agent}", agent, size)
         for size in SIZES
         for agent in AGENTS
     ]
 
 
 def tuning_cells() -> list[Cell]:
-    """Every agent at N = TUNING_SIZE over its grid; bootdqn with the mapping per
-    seed, the paper agents with the shared one."""
+    """Every agent at N = TUNING_SIZE over its grid, with its mapping
+    (:func:`mapping_of`)."""
     out = []
     for agent in (*AGENTS, CONTROL):
-        mapping = CONTROL_MAPPING if agent == CONTROL else MAPPING
+        mapping = mapping_of(agent)
         out.append(
             make_cell(
                 "tuning",
@@ -236,14 +250,14 @@ def tuning_cells() -> list[Cell]:
 def control_cells() -> list[Cell]:
     """bootdqn at every size, then dqn and ipblr at CONTROL_PAIR_SIZES, all with the
     mapping per seed, each with its tuned values from N = 10."""
-    common = common_words("control", CONTROL_MAPPING)
+    seed = CONTROL_MAPPING
     out = [
-        size_cell("control", f"N{size}-{CONTROL}", CONTROL, common, size)
+        size_cell("control", f"N{size}-{CONTROL}", CONTROL, size, seed)
         for size in SIZES
     ]
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
-            out.append(size_cell("control", f"N{size}-{agent}", agent, common, size))
+            out.append(size_cell("control", f"N{size}-{agent}", agent, size, seed))
     return out
 
 
