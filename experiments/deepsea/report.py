@@ -118,7 +118,7 @@ def intro_lines(root: Path, found, cells, held) -> list[str]:
         "treasure; tuned on N = 10 with base seed 0 (3 seeds, 4 configs per agent, "
         "by mean",
         f"learning time), reported with base seed {seed}: {seeds} seeds a cell, but "
-        f"at N >= {LARGE_SIZE} {LARGE_SEEDS}",
+        f"{LARGE_SEEDS} at N >= {LARGE_SIZE}",
         "(the CPU budget; `MORE_SEEDS` in `experiments/deepsea/settings.py` gives a "
         "cell more):",
         "the table's seeds column says how many.",
