@@ -66,7 +66,8 @@ def test_the_cells_follow_the_protocol(root):
     assert {f"prior_scale={winner(root):g}", "seeds=10", "seed=10000"} <= cell
     assert "episodes=1000" in cell
     fig2 = settings.resolved("fig2", root, ["CartPole"])
-    ipblr = {c.name: set(c.words) for c in fig2}
+    # Figure 2's ipblr at the deep cells' 10 seeds (the settings give it 20)
+    ipblr = {c.name: set(c.words) - {"seeds=20"} | {"seeds=10"} for c in fig2}
     deep_cell = words["deep"]["CartPole-ipblr-targets"]
     # Figure 2's ipblr cell, plus the option's keys and nothing else
     assert deep_cell - ipblr["CartPole-ipblr"] == {"draw=episode", "targets=draw"}
