@@ -70,17 +70,15 @@ def _cover(parts: dict[tuple[int, int], Path], first: int, stop: int | None):
     return out, at
 
 
-def seed_folders(out: Path) -> list[Path]:
+def seed_folders(out: Path, first: int = 0) -> list[Path]:
     """The finished folders that hold the seeds of the cell whose folder is ``out``,
     in seed order: ``[out]`` when it holds a finished run; else the finished parts
-    that cover its seeds from the first on, without a gap (the longest part at each
-    seed); else ``[]``."""
+    that cover its seeds from its first seed, ``first``, on without a gap (the
+    longest part at each seed); else ``[]``."""
     if finished(out):
         return [out]
     done = {k: p for k, p in parts_on_disk(out).items() if finished(p)}
-    if not done:
-        return []
-    return _cover(done, min(first for first, _ in done), None)[0]
+    return _cover(done, first, None)[0]
 
 
 def state(cell, root: Path) -> str:

@@ -94,10 +94,11 @@ class Cell:
         """The cell with the keys it reads from its tuning cells in ``root``."""
         if self.tuned is None:
             return self
-        words = {w.partition("=")[0]: w for w in self.words}
-        for word in words_of(self.tuned.values(root)):
-            words[word.partition("=")[0]] = word
-        return dataclasses.replace(self, words=tuple(words.values()), tuned=None)
+        tuned = words_of(self.tuned.values(root))
+        names = {w.partition("=")[0] for w in tuned}
+        own = [w for w in self.words if w.partition("=")[0] not in names]
+        words = (*own[:2], *tuned, *own[2:])  # after env and agent, as typed
+        return dataclasses.replace(self, words=words, tuned=None)
 
 
 @dataclasses.dataclass(frozen=True)

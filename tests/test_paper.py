@@ -178,10 +178,10 @@ def test_a_figure_runs_skips_finished_cells_and_resumes(paper_root, tmp_path):
     )
     config = json.loads((cell / "config.json").read_text())
     words = [
-        [w for w in c["command"] if not w.startswith("out=")]
+        sorted(w for w in c["command"] if not w.startswith("out="))
         for c in (config, committed)
     ]
-    assert words[0] == words[1]
+    assert words[0] == words[1]  # the same words, whatever their order
     fresh = dict(np.load(cell / "metrics.npz"))
     again = paper_command("fig4a", root, *SCALE, *TINY)
     assert again.returncode == 0 and "== " not in again.stdout
@@ -895,7 +895,9 @@ def test_a_paper_cell_run_in_parts_loads_as_the_cell(paper_root, tmp_path):
     assert merged.wall_s == pytest.approx(2 * alone.wall_s)
     capped = paper_series.load(root, dataclasses.replace(series, seeds=3))
     assert capped.seeds == 3
-    (row,) = [r for r in tables.wall_times(root) if "| CartPole-ipblr |" in r]
+    (row,) = [
+        r for r in tables.wall_times(root) if r.startswith("| fig2 | CartPole-ipblr |")
+    ]
     assert row.split(" | ")[2:4] == ["4", "2"]  # 4 seeds in 2 runs
     shutil.rmtree(cell.with_name("CartPole-ipblr-seeds0-1"))
     assert paper_series.load(root, series) is None  # no folder holds seed 0
