@@ -408,8 +408,8 @@ def list_main(words: Sequence[str], suite: Suite) -> int:
 
 
 def cell_lines(suite: Suite, root: Path) -> list[str]:
-    """One line per cell: ``figure/cell  seeds a-b [in parts of k]  [reads ...]
-    state``."""
+    """One line per cell: ``figure/cell  state  seeds a-b [in parts of k]  [reads
+    the tuning cells it reads]``, the state one of done, partial, to run."""
     rows = []
     for figure in suite.figures:
         for cell in suite.cells(figure):
@@ -419,13 +419,14 @@ def cell_lines(suite: Suite, root: Path) -> list[str]:
                 seeds += f" in parts of {cell.part_seeds}"
             reads = f"reads {', '.join(cell.tuned.cells)}" if cell.tuned else ""
             state = parts_module.state(cell, root)
-            rows.append((f"{figure}/{cell.name}", seeds, reads, state))
+            rows.append((f"{figure}/{cell.name}", state, seeds, reads))
     widths = [max(len(row[i]) for row in rows) for i in range(3)]
-    return [
+    padded = [
         "  ".join(text.ljust(w) for text, w in zip(row[:3], widths, strict=True))
-        + f"  {row[3]}"
         for row in rows
     ]
+    reads = [row[3] for row in rows]
+    return [f"{a}  {b}".rstrip() for a, b in zip(padded, reads, strict=True)]
 
 
 def run_cells(todo: Sequence[Cell], states: Sequence[str], root: Path) -> int:

@@ -927,20 +927,22 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
     """``--list`` prints every cell, from the settings alone: in a folder with no
     results each is to run, and on the committed results each is done."""
+
+    def columns(line):  # name, state, seeds[, reads]
+        return re.split(r"\s{2,}", line.strip())
+
     for program, suite_ in ((paper, paper.SUITE), (deepsea, deepsea.SUITE)):
+        every = [f"{f}/{c.name}" for f in suite_.figures for c in suite_.cells(f)]
         assert program.main(["--list", f"root={tmp_path / 'none'}"]) == 0
-        empty = capsys.readouterr().out.splitlines()
-        every = [(f, c.name) for f in suite_.figures for c in suite_.cells(f)]
-        assert [line.split()[0] for line in empty] == [f"{f}/{c}" for f, c in every]
-        assert all(line.endswith("  to run") for line in empty)
+        empty = [columns(line) for line in capsys.readouterr().out.splitlines()]
+        assert [row[0] for row in empty] == every
+        assert {row[1] for row in empty} == {"to run"}
         assert program.main(["--list", f"root={ROOT / suite_.root}"]) == 0
-        done = capsys.readouterr().out.splitlines()
-        assert [line.split()[0] for line in done] == [f"{f}/{c}" for f, c in every]
-        assert all(line.endswith("  done") for line in done), [
-            line for line in done if not line.endswith("  done")
-        ]
-    (line,) = [x for x in empty if x.startswith("control/N50-bootdqn ")]
-    assert "seeds 0-9 in parts of 5" in line and "reads tuning/N10-bootdqn" in line
+        done = [columns(line) for line in capsys.readouterr().out.splitlines()]
+        assert [row[0] for row in done] == every
+        assert {row[1] for row in done} == {"done"}
+    (row,) = [row for row in empty if row[0] == "control/N50-bootdqn"]
+    assert row[2:] == ["seeds 0-9 in parts of 5", "reads tuning/N10-bootdqn"]
 
 
 @pytest.mark.parametrize(
