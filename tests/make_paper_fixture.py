@@ -10,8 +10,8 @@ those cells only).
 
 The paper fixture also holds the figures outside the claims
 (``experiments.paper.extra``: bootdqn's tuning, its cell and that cell's next seeds,
-and ipblr's deep cell, for which :data:`FIXTURE_VARIANT` stands in for the DeepSea
-study's choice); ``extra`` remakes only those, on the fixture's own tuning.
+and ipblr's deep cells); ``extra`` remakes only those, on the fixture's own
+tuning.
 
 Run from the repository root: ``python tests/make_paper_fixture.py
 [paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores).
@@ -53,10 +53,8 @@ DEEPSEA_RUNS = (
     ("control", "cells=[N10-*,N14-*]"),
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
-EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn",), ("bootdqn", "extend=true"), ("deep",))
-# The paper fixture's stand-in for the DeepSea study's choice of ipblr's option series
-# (the DeepSea fixture has no deep cells): draw targets, the draw held for an episode.
-FIXTURE_VARIANT = ("-targets", {"draw": "episode", "targets": "draw"})
+# bootdqn's cell: 4 seeds in parts of 2, as its 10 run in parts of 5
+EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn", "seeds=4", "part_seeds=2"), ("deep",))
 
 
 def make(name: str, program: str, runs, words) -> None:
@@ -76,12 +74,10 @@ def make(name: str, program: str, runs, words) -> None:
 
 def make_extra() -> None:
     """The paper fixture's figures outside the claims, run on a copy of it (their
-    cells read its tuning) by the figure command in this process, with
-    :data:`FIXTURE_VARIANT` as the DeepSea choice."""
+    cells read its tuning) by the figure command in this process."""
     from experiments import paper
     from experiments.paper import extra
 
-    extra.variant = lambda root: FIXTURE_VARIANT
     fixture = FIXTURES / "paper"
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "paper"
@@ -89,7 +85,12 @@ def make_extra() -> None:
         for figure in extra.FIGURES:  # remade, not resumed: today's configs
             shutil.rmtree(root / figure, ignore_errors=True)
         for run in EXTRA_RUNS:
-            if paper.main([*run, f"root={root}", *SCALE, *TINY]) != 0:
+            scale = [
+                w
+                for w in SCALE
+                if w.split("=")[0] not in {r.split("=")[0] for r in run}
+            ]
+            if paper.main([*run, f"root={root}", *scale, *TINY]) != 0:
                 raise SystemExit(f"experiments.paper {' '.join(run)} failed")
         for figure in extra.FIGURES:
             shutil.rmtree(fixture / figure, ignore_errors=True)

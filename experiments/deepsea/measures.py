@@ -22,13 +22,13 @@ from experiments.deepsea.settings import (
 from experiments.keys import flat_static
 from experiments.parts import seed_folders
 from experiments.report import compare
-from experiments.suite import EXTENSION
+from experiments.verdict import Verdict
 
 
 def read_cell(path: Path) -> dict | None:
-    """A finished cell (its own folder, or its parts: ``parts.seed_folders``) with its
-    ``<cell>-more`` seeds, if any: ``{times, episodes, budget, wall_s, diagnostics,
-    curves, beta_max}``, or None when not finished.
+    """A finished cell (its own folder, or its parts: ``parts.seed_folders``):
+    ``{times, episodes, budget, wall_s, diagnostics, curves, beta_max}``, or None
+    when not finished.
 
     ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
     KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median
@@ -36,7 +36,6 @@ def read_cell(path: Path) -> dict | None:
     parts = seed_folders(path)
     if not parts:
         return None
-    parts += seed_folders(path.with_name(path.name + EXTENSION))
     points = [seed_learning_times(p)[0] for p in parts]
     config = records.read_json(parts[0] / folder.CONFIG)["runs"][0]
     arrays = [np.load(p / folder.METRICS) for p in parts]
@@ -230,9 +229,16 @@ def draw_effect(cells) -> list[dict]:
     return rows
 
 
-def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
-    """``better``, ``worse`` or no measurable difference, by the count of better
-    against worse comparisons, with the counts."""
+TALLY_RULE = (
+    "per comparison, P(X learns sooner than Y) with its 95% CI: better above 0.5, "
+    "worse below, else tied; the verdict is the side with more comparisons, else no "
+    "measurable difference (a size where neither solves a seed is not compared)"
+)
+
+
+def tally(claim: str, rows: Sequence[Mapping], better: str, worse: str) -> Verdict:
+    """``claim``'s verdict: ``better``, ``worse`` or no measurable difference, by the
+    count of better against worse comparisons, with the counts as its reason."""
     outcomes = [r["outcome"] for r in rows]
     n_better = outcomes.count("better")
     n_worse = outcomes.count("worse")
@@ -243,11 +249,12 @@ def tally(rows: Sequence[Mapping], better: str, worse: str) -> str:
     else:
         word = "no measurable difference"
     neither = outcomes.count(NEITHER)
-    return (
-        f"{word} ({n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
+    reason = (
+        f"{n_better} better, {n_worse} worse, {outcomes.count('tie')} tied, "
         f"of {len(outcomes) - neither} comparisons where a seed solved; in "
-        f"{neither} more neither solves)"
+        f"{neither} more neither solves"
     )
+    return Verdict(claim, TALLY_RULE, tuple(rows), word, reason)
 
 
 CELL_COLUMNS = (

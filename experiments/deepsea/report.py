@@ -62,7 +62,10 @@ SUMMARY = "## Summary"  # the README copies this section
 
 
 def write_report(root: Path) -> Path:
-    """Draws ``deepsea.png`` and ``deepsea_posterior.png`` and writes REPORT.md."""
+    """Draws ``deepsea.png`` and ``deepsea_posterior.png`` and writes REPORT.md;
+    ``ValueError`` (one line), before anything is written, if a finished folder under
+    ``root`` is damaged."""
+    folder.check_tree(root)
     found = results(root)
     cells = factorial(root)
     held = draws(root)
@@ -115,10 +118,10 @@ def intro_lines(root: Path, found, cells, held) -> list[str]:
         "treasure; tuned on N = 10 with base seed 0 (3 seeds, 4 configs per agent, "
         "by mean",
         f"learning time), reported with base seed {seed}: {seeds} seeds a cell, but "
-        f"at N >= {LARGE_SIZE} {LARGE_SEEDS} first",
-        f"(the CPU budget), and {seeds} once "
-        "`python -m experiments.deepsea sizes extend=true` has run the next "
-        f"{LARGE_SEEDS}: the table's seeds column says which.",
+        f"{LARGE_SEEDS} at N >= {LARGE_SIZE}",
+        "(the CPU budget; `MORE_SEEDS` in `experiments/deepsea/settings.py` gives a "
+        "cell more):",
+        "the table's seeds column says how many.",
         "",
         "## Tuning (N = 10, base seed 0)",
         "",
@@ -268,14 +271,12 @@ def comparison_lines(found, cells) -> list[str]:
             *[f"| {r['rule']} | {r['size']} | {sooner_columns(r)}" for r in effect],
         ]
     if rows:
-        verdict = tally(rows, "ipblr learns sooner", "ipblr learns later")
-        lines += ["", f"**ipblr against bdqn: {verdict}.**"]
+        claim = "ipblr against bdqn"
+        verdict = tally(claim, rows, "ipblr learns sooner", "ipblr learns later")
+        lines += ["", verdict.statement()]
     if effect:
-        verdict = tally(effect, "it helps", "it hurts")
-        lines += [
-            "",
-            f"**The informative prior alone, the beta rule held: {verdict}.**",
-        ]
+        claim = "The informative prior alone, the beta rule held"
+        lines += ["", tally(claim, effect, "it helps", "it hurts").statement()]
     return lines
 
 
@@ -299,12 +300,11 @@ def draw_lines(held) -> list[str]:
             rows = [r for r in held_rows if r["agent"] == agent]
             if not rows:
                 continue
-            verdict = tally(rows, "the held draw learns sooner", "it learns later")
+            claim = f"{agent}, the draw held for an episode"
+            sooner = "the held draw learns sooner"
+            verdict = tally(claim, rows, sooner, "it learns later")
             text = reach_text(episode, agent)
-            lines.append(
-                f"- **{agent}, the draw held for an episode: {verdict}.** With it, "
-                f"{text}."
-            )
+            lines.append(f"- {verdict.statement()} With it, {text}.")
     return lines
 
 

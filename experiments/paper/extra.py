@@ -6,58 +6,48 @@ would pick instead, and what deep exploration costs the BLR head there.
   seeds, 300 episodes, ``prior_scale`` over :data:`experiments.suite.TUNING_GRID`.
 * ``bootdqn``: bootdqn at its tuned ``prior_scale``, base seed 10000, 1000 episodes.
   Its K = 20 members cost about 20 dqns (docs/performance.md: about 250 env steps/s
-  summed over 10 seeds on this 2-core CPU), so a cell runs :data:`FIRST_SEEDS` seeds
-  first and ``bootdqn extend=true`` the next ones (``<cell>-more``), which the report
-  reads after the cell's own: each half fits in one working session.
+  summed over 10 seeds on a 2-core CPU), so a cell's 10 seeds run in parts of
+  :data:`PART_SEEDS`, which the report reads as the cell.
 * ``deep``: ipblr with the option series that the DeepSea study chose for it
-  (:func:`experiments.deepsea.deep.best_variant`, read from the DeepSea study's folder
-  beside this one), on ipblr's tuned sigma for the env, base seed 10000, 10 seeds,
-  1000 episodes: against Figure 2's ipblr it measures what the option costs on the
-  paper's envs; beside it, ipblr with only the draw held for an episode
-  (:data:`HELD_ONLY`), which tells the option's cost from the held draw's.
+  (:data:`VARIANT`, stated here from the DeepSea report), on ipblr's tuned sigma for
+  the env, base seed 10000, 10 seeds, 1000 episodes: against Figure 2's ipblr it
+  measures what the option costs on the paper's envs; beside it, ipblr with only the
+  draw held for an episode (:data:`HELD_ONLY`), which tells the option's cost from
+  the held draw's.
 
 None of these is in any of the paper's claims (a)-(f); the report shows them apart.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
-from experiments.deepsea import deep
-from experiments.deepsea.deep_report import NAMES
 from experiments.suite import TUNING_GRID, Cell, make_cell
 
 FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
 AGENT = "bootdqn"
-FIRST_SEEDS = 5  # the bootdqn cells' first seeds; extend=true runs the rest
+SEEDS = 10  # a bootdqn cell's seeds, as the other agents'
+PART_SEEDS = 5  # in runs of 5 seeds: 20 members cost about 20 dqns
 # The deep figure's second cell per env: ipblr with only the draw held for an episode
 # (as every DeepSea deep cell holds it), which tells the option's own cost from the
 # held draw's. Added after the option's first rows showed a cost on CartPole.
 HELD_ONLY = "-episode"
 HELD_ONLY_NAME = "ipblr, draw held for an episode"
+HELD = {"draw": "episode"}
+# ipblr's option series that the deep figure runs: the DeepSea study's choice (its
+# report, results/deepsea/REPORT.md, section "Deep exploration": of the three option
+# series, the most seeds solved at N = 20, then the sooner), stated here by hand so
+# that this study reads no other study's folder; a test checks it against that
+# study's rule. Its suffix, its name and the run keys it adds to ipblr's tuned values.
+VARIANT = "-targets"
+VARIANT_NAME = "ipblr + draw targets"
+VARIANT_WORDS = {**HELD, "targets": "draw"}
+DEEPSEA_REPORT = "../deepsea/REPORT.md"  # from this study's REPORT.md
 
 
-def deepsea_root(root: Path) -> Path:
-    """The DeepSea study's folder beside ``root`` (results/deepsea)."""
-    return root.parent / "deepsea"
-
-
-def variant(root: Path) -> tuple[str, dict]:
-    """ipblr's chosen DeepSea option series: its suffix and the run keys it adds
-    (with the draw held for an episode, as every DeepSea deep cell holds it)."""
-    sea = deepsea_root(root)
-    suffix = deep.best_variant(sea)
-    return suffix, {**deep.HELD, **deep.variant_values(sea, "ipblr", suffix)}
-
-
-def variant_name(suffix: str) -> str:
-    return f"ipblr {NAMES[suffix]}"
-
-
-def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cell]:
+def cells(figure: str, envs, protocol, reads) -> list[Cell]:
     """The cells of one of :data:`FIGURES` on ``envs``; ``protocol`` maps "tuning"
-    and "report" to their words, ``best_ipblr(env)`` and ``best(env)`` are ipblr's
-    and bootdqn's tuned values (``experiments.paper.settings.tuned``)."""
+    and "report" to their words, ``reads(env, agents, values, figure)`` is the
+    keys a cell reads from the tuning of ``agents``
+    (:func:`experiments.paper.settings.reads`)."""
     if figure == "bootdqn-tuning":
         return [
             make_cell(
@@ -71,12 +61,18 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
             for env in envs
         ]
     if figure == "bootdqn":
-        first = {**protocol["report"], "seeds": FIRST_SEEDS}
         return [
-            make_cell(figure, f"{env}-{AGENT}", env, AGENT, first, **best(env))
+            make_cell(
+                figure,
+                f"{env}-{AGENT}",
+                env,
+                AGENT,
+                {**protocol["report"], "seeds": SEEDS},
+                tuned=reads(env, (AGENT,), own, "bootdqn-tuning"),
+                part_seeds=PART_SEEDS,
+            )
             for env in envs
         ]
-    suffix, values = variant(root)
     return [
         make_cell(
             figure,
@@ -84,15 +80,14 @@ def cells(figure: str, root: Path, envs, protocol, best_ipblr, best) -> list[Cel
             env,
             "ipblr",
             protocol["report"],
-            **best_ipblr(env),
+            tuned=reads(env, ("ipblr",), lambda best: best["ipblr"]),
             **words,
         )
         for env in envs
-        for name, words in ((suffix, values), (HELD_ONLY, deep.HELD))
+        for name, words in ((VARIANT, VARIANT_WORDS), (HELD_ONLY, HELD))
     ]
 
 
-def flagged(root: Path, envs) -> set[tuple[str, str]]:
-    """The bootdqn cells, whose next seeds ``extend=true`` runs (``<cell>-more``;
-    once finished, it is listed as such)."""
-    return {("bootdqn", f"{env}-{AGENT}") for env in envs}
+def own(best) -> dict:
+    """bootdqn's tuned values."""
+    return best[AGENT]

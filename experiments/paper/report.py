@@ -14,6 +14,7 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
+from experiments import folder
 from experiments.paper import extra_report, rules, settings
 from experiments.paper.figures import figure_files
 from experiments.paper.measures import (
@@ -40,8 +41,12 @@ from experiments.paper.verdicts import (
     claim_e,
     claim_f,
 )
+from experiments.verdict import Verdict
 
-Verdict = tuple[str, str, str, str]  # the claim, its verdict, 5 seeds', its reason
+
+def claim_verdict(letter: str, claim: str, rows, outcome, five, reason) -> Verdict:
+    """Claim ``letter``'s verdict, its rule the report's words for it."""
+    return Verdict(claim, rules.RULES[letter], tuple(rows), outcome, reason, five)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,20 +69,33 @@ def build_report(root: Path) -> str:
     verdicts = []
     for section in CLAIM_SECTIONS:
         text, verdict = section(loaded)
-        _, full, five, reason = verdict
         lines += text
         lines += [
-            f"**Verdict: {full}** (the first {FIRST_SEEDS} seeds alone: {five}).",
-            f"Why: {reason}.",
+            f"**Verdict: {verdict.outcome}** (the first {FIRST_SEEDS} seeds alone: "
+            f"{verdict.alone}).",
+            f"Why: {verdict.reason}.",
             "",
         ]
         verdicts.append(verdict)
     lines += closing_section(loaded, verdicts)
     lines += extra_report.section(root, data, all_series["fig2"], all_series["extra"])
+    lines += [
+        "## Wall time per cell",
+        "",
+        "On the 2-core CPU machine that ran them. A cell in parts ran as several",
+        "runs, one after another or side by side (docs/reproduction.md says",
+        "which): its elapsed time lies between its longest run's and the sum.",
+        "",
+        *wall_times(root),
+        "",
+    ]
     return "\n".join(lines)
 
 
 def write_report(root: Path) -> Path:
+    """Writes REPORT.md and its figures; ``ValueError`` (one line), before anything is
+    written, if a finished folder under ``root`` is damaged."""
+    folder.check_tree(root)
     text = build_report(root)
     path = root / "REPORT.md"
     path.write_text(text)
@@ -150,7 +168,6 @@ def protocol_section(r: Loaded) -> list[str]:
     """The title, the protocol, the tuning, the wall times, the measures and tests."""
     lines = text_lines(_introduction())
     lines += ["### Tuning (base seed 0)", "", *tuning_table(r.root), ""]
-    lines += ["### Wall time on this 2-core CPU machine", "", *wall_times(r.root), ""]
     lines += text_lines(_measures_and_tests())
     if r.norm:
         lines += text_lines(_normalisers())
@@ -185,7 +202,8 @@ def claim_a_section(r: Loaded) -> tuple[list[str], Verdict]:
     lines += aggregate_table(data, fig2, norm)
     lines += ["ipblr against each of the paper's baselines, per env:", ""]
     lines += paper_and_dqn_tables(rows)
-    return lines, ("(a) best asymptotic return", verdict, five, reason)
+    claim = "(a) best asymptotic return"
+    return lines, claim_verdict("a", claim, rows, verdict, five, reason)
 
 
 def claim_b_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -205,7 +223,8 @@ def claim_b_section(r: Loaded) -> tuple[list[str], Verdict]:
         "(holds only if both hold).",
         "",
     ]
-    return lines, ("(b) quicker jumpstart, less degradation", verdict, five, reason)
+    claim = "(b) quicker jumpstart, less degradation"
+    return lines, claim_verdict("b", claim, rows, verdict, five, reason)
 
 
 def claim_c_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -221,7 +240,8 @@ def claim_c_section(r: Loaded) -> tuple[list[str], Verdict]:
         *comparison_table(rows),
         "",
     ]
-    return lines, ("(c) BDQN mostly better than NoisyNet", verdict, five, reason)
+    claim = "(c) BDQN mostly better than NoisyNet"
+    return lines, claim_verdict("c", claim, rows, verdict, five, reason)
 
 
 def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -272,12 +292,8 @@ def claim_d_section(r: Loaded) -> tuple[list[str], Verdict]:
             *comparison_table(component_rows),
             "",
         ]
-    return lines, (
-        "(d) adaptive beta stabler; informative prior faster at beta 100",
-        verdict,
-        five,
-        reason,
-    )
+    claim = "(d) adaptive beta stabler; informative prior faster at beta 100"
+    return lines, claim_verdict("d", claim, rows, verdict, five, reason)
 
 
 def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -308,17 +324,13 @@ def claim_e_section(r: Loaded) -> tuple[list[str], Verdict]:
         "",
         f"Dim matters: {parts[0]}; ReLU less sensitive: {parts[1]}. Figure 3 runs "
         f"{base} seeds a cell, and {2 * base} in an env where a comparison "
-        f"at {base} was a tie (`python -m experiments.paper fig3 extend=true`): "
+        f"at {base} was a tie (`MORE_SEEDS` in `experiments/paper/settings.py`): "
         f"{', '.join(counts)}. The 256/tanh cell is Figure 2's ipblr run, its first "
         "seeds as many.",
         "",
     ]
-    return lines, (
-        "(e) feature dim matters, ReLU less sensitive",
-        verdict,
-        five,
-        reason,
-    )
+    claim = "(e) feature dim matters, ReLU less sensitive"
+    return lines, claim_verdict("e", claim, rows + spreads, verdict, five, reason)
 
 
 def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
@@ -348,12 +360,9 @@ def claim_f_section(r: Loaded) -> tuple[list[str], Verdict]:
         f"MSE (first -> last iteration, CI below 0 on every env): {parts[1]}.",
         "",
     ]
-    return lines, (
-        "(f) dynamic beta; Algorithm 2 reduces the MSE",
-        verdict,
-        five,
-        reason,
-    )
+    claim = "(f) dynamic beta; Algorithm 2 reduces the MSE"
+    numbers = beta_rows + mse_rows
+    return lines, claim_verdict("f", claim, numbers, verdict, five, reason)
 
 
 def _spread_row(spread: Mapping) -> str:
@@ -411,8 +420,8 @@ def closing_section(r: Loaded, verdicts: list[Verdict]) -> list[str]:
         f"| claim | verdict | first {FIRST_SEEDS} seeds alone | why |",
         "|---|---|---|---|",
     ]
-    for claim, verdict, five, why in verdicts:
-        lines.append(f"| {claim} | {verdict} | {five} | {why} |")
+    for v in verdicts:
+        lines.append(f"| {v.claim} | {v.outcome} | {v.alone} | {v.reason} |")
     lines.append("")
     return lines
 
