@@ -2,8 +2,9 @@
 
 The model (paper eq 3, 5): ``y = w^T phi + eps``, ``eps ~ N(0, 1/beta)``, with the prior
 ``w ~ N(m_p, sigma^2 I)`` (Definition 1), passed as one object,
-``IsotropicPrior(mean=m_p, scale=sigma)`` (:mod:`ipblr_jax.priors`, which also says how
-another kind of prior is to be added). Every function here handles ONE regression, or
+``IsotropicPrior(mean=m_p, scale=sigma)``, or with a full covariance ``N(m_p, S0)`` as
+``FullCovariancePrior(mean=m_p, cov=S0)`` (:mod:`ipblr_jax.priors`, which says how that
+kind is reduced to the first). Every function here handles ONE regression, or
 one agent's per-action set of regressions that share a single noise precision ``beta``.
 Seeds and hyperparameter points are added by the caller with ``jax.vmap``.
 
@@ -35,16 +36,19 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
 from jax import lax
 from jax.typing import ArrayLike
 
-from ipblr_jax._spectrum import Spectrum, Stats, all_stats, spectra
+from ipblr_jax._spectrum import HIGHEST, Spectrum, Stats, all_stats, spectra
+from ipblr_jax.linalg import cholesky
 from ipblr_jax.priors import (
     BETA_MAX,
     BETA_MIN,
     BetaPrior,
+    FullCovariancePrior,
     IsotropicPrior,
     check_beta_prior,
     check_prior,
@@ -58,10 +62,12 @@ __all__ = [
     "BLRPosterior",
     "BetaPrior",
     "FixedPointHistory",
+    "FullCovariancePrior",
     "IsotropicPrior",
     "beta_fixed_point",
     "blr_update",
     "log_evidence",
+    "rank_one_update",
 ]
 
 RULES = ("paper", "mackay")
@@ -129,9 +135,19 @@ def _check_iteration(num_iters, rule) -> None:
         raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
 
 
+class _Back(NamedTuple):
+    """A full-covariance prior's map back from ``u`` to ``w = m + L u``."""
+
+    mean: jax.Array  # [A, D] m
+    factor: jax.Array  # [A, D, D] L, S0 = L L^T
+
+
 def _prepare(phi, y, prior, beta, mask):
     """Checks arguments; returns per-action arrays ``[A, N, D]`` in the compute dtype,
-    ``(per_action, phi, y, prior_mean, keep, sigma, beta)``."""
+    ``(per_action, phi, y, prior_mean, keep, sigma, beta, back)``. A
+    :class:`FullCovariancePrior` comes back reduced to the isotropic case (the
+    regression of ``y - phi m`` on ``phi L`` with the prior ``N(0, I)``), with
+    ``back`` its map back; None for an :class:`IsotropicPrior`."""
     per_action = _check_layout(phi, y, prior, mask)
     check_scalar("beta", beta)
     dtype = jnp.result_type(
@@ -146,9 +162,29 @@ def _prepare(phi, y, prior, beta, mask):
     keep = jnp.ones(y.shape, bool) if mask is None else jnp.asarray(mask) > 0
     if not per_action:
         phi, y, prior_mean, keep = phi[None], y[None], prior_mean[None], keep[None]
-    sigma = jnp.asarray(prior.scale, dtype)
     beta = jnp.asarray(beta, dtype)
-    return per_action, phi, y, prior_mean, keep, sigma, beta
+    if isinstance(prior, IsotropicPrior):
+        sigma = jnp.asarray(prior.scale, dtype)
+        return per_action, phi, y, prior_mean, keep, sigma, beta, None
+    cov = jnp.asarray(prior.cov, dtype)
+    factor = jax.vmap(cholesky)(cov if per_action else cov[None])  # [A, D, D]
+    y = y - jnp.einsum("and,ad->an", phi, prior_mean, precision=HIGHEST)
+    phi = jnp.einsum("and,ade->ane", phi, factor, precision=HIGHEST)
+    back = _Back(prior_mean, factor)
+    zeros = jnp.zeros_like(prior_mean)
+    return per_action, phi, y, zeros, keep, jnp.ones((), dtype), beta, back
+
+
+def _map_back(posterior: BLRPosterior, back: _Back | None) -> BLRPosterior:
+    """The posterior over ``w = m + L u`` from the one over ``u``: ``m + L m'_u`` and
+    the factor ``L V`` (identity without a full-covariance prior)."""
+    if back is None:
+        return posterior
+    mean = back.mean + jnp.einsum(
+        "ade,ae->ad", back.factor, posterior.mean, precision=HIGHEST
+    )
+    eigvecs = jnp.matmul(back.factor, posterior.eigvecs, precision=HIGHEST)
+    return BLRPosterior(mean=mean, eigvecs=eigvecs, stddev=posterior.stddev)
 
 
 class _BetaTerms(NamedTuple):
@@ -198,20 +234,23 @@ def _squeeze(tree, per_action: bool):
 def blr_update(
     phi: ArrayLike,
     y: ArrayLike,
-    prior: IsotropicPrior,
+    prior: IsotropicPrior | FullCovariancePrior,
     beta: ArrayLike,
     mask: ArrayLike | None = None,
 ) -> BLRPosterior:
     """The IP-BLR posterior, paper eq (7) with the prior ``N(m_p, sigma^2 I)``.
 
     ``S' = (I / sigma^2 + beta Phi^T Phi)^-1``,
-    ``m' = S' (m_p / sigma^2 + beta Phi^T y)``.
+    ``m' = S' (m_p / sigma^2 + beta Phi^T y)``; with ``FullCovariancePrior(m_p, S0)``,
+    ``S' = (S0^-1 + beta Phi^T Phi)^-1`` and ``m' = S' (S0^-1 m_p + beta Phi^T y)``
+    (its ``eigvecs`` are then the factor ``L V``, ``S0 = L L^T``, not orthonormal).
 
     Args:
         phi: ``[N, D]`` features, or ``[A, N, D]`` for A per-action regressions.
         y: ``[N]`` (or ``[A, N]``) regression targets.
         prior: ``IsotropicPrior(mean=m_p, scale=sigma)``, ``mean [D]`` (or ``[A, D]``)
-            and a scalar ``sigma > 0``.
+            and a scalar ``sigma > 0``; or ``FullCovariancePrior(mean=m_p, cov=S0)``,
+            ``cov [D, D]`` (or ``[A, D, D]``) symmetric positive definite.
         beta: scalar noise precision, ``> 0``.
         mask: optional ``[N]`` (or ``[A, N]``) row weights in {0, 1}; a zero row is
             exactly a dropped row.
@@ -219,32 +258,34 @@ def blr_update(
     Returns:
         The posterior; its fields have a leading ``A`` axis in the per-action layout.
     """
-    per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(
+    per_action, phi, y, prior_mean, keep, sigma, beta, back = _prepare(
         phi, y, prior, beta, mask
     )
     spec = spectra(phi, y, prior_mean, keep)
-    return _squeeze(_posterior(spec, all_stats(spec, sigma, beta)), per_action)
+    posterior = _map_back(_posterior(spec, all_stats(spec, sigma, beta)), back)
+    return _squeeze(posterior, per_action)
 
 
 def log_evidence(
     phi: ArrayLike,
     y: ArrayLike,
-    prior: IsotropicPrior,
+    prior: IsotropicPrior | FullCovariancePrior,
     beta: ArrayLike,
     mask: ArrayLike | None = None,
 ) -> jax.Array:
     """``log p(y | beta)``, the marginal likelihood.
 
     ``p(y | beta) = N(y; Phi m_p, I / beta + sigma^2 Phi Phi^T)``: Bishop (2006) eq 3.86
-    with the prior ``N(m_p, sigma^2 I)``; the corrected reading of paper eq (14). In the
-    per-action layout it is the sum over the A regressions.
+    with the prior ``N(m_p, sigma^2 I)``; the corrected reading of paper eq (14). With
+    ``FullCovariancePrior(m_p, S0)`` the covariance is ``I / beta + Phi S0 Phi^T``. In
+    the per-action layout it is the sum over the A regressions.
 
     Args: as :func:`blr_update`.
 
     Returns:
         ``[]`` the log evidence.
     """
-    _, phi, y, prior_mean, keep, sigma, beta = _prepare(phi, y, prior, beta, mask)
+    _, phi, y, prior_mean, keep, sigma, beta, _ = _prepare(phi, y, prior, beta, mask)
     return jnp.sum(
         all_stats(spectra(phi, y, prior_mean, keep), sigma, beta).log_evidence
     )
@@ -253,7 +294,7 @@ def log_evidence(
 def beta_fixed_point(
     phi: ArrayLike,
     y: ArrayLike,
-    prior: IsotropicPrior,
+    prior: IsotropicPrior | FullCovariancePrior,
     beta: ArrayLike,
     *,
     num_iters: int = 20,
@@ -291,7 +332,7 @@ def beta_fixed_point(
         beta, and the :class:`FixedPointHistory` with ``[num_iters + 1]`` arrays.
     """
     _check_iteration(num_iters, rule)
-    per_action, phi, y, prior_mean, keep, sigma, beta = _prepare(
+    per_action, phi, y, prior_mean, keep, sigma, beta, back = _prepare(
         phi, y, prior, beta, mask
     )
     terms = _BetaTerms.make(check_beta_prior(beta_prior), beta.dtype)
@@ -322,4 +363,61 @@ def beta_fixed_point(
     beta, history = lax.fori_loop(0, num_iters, body, (beta, history))
     stats = all_stats(spec, sigma, beta)
     history = record(history, num_iters, beta, stats)
-    return beta, _squeeze(_posterior(spec, stats), per_action), history
+    posterior = _map_back(_posterior(spec, stats), back)
+    return beta, _squeeze(posterior, per_action), history
+
+
+def rank_one_update(
+    posterior: BLRPosterior,
+    phi: ArrayLike,
+    y: ArrayLike,
+    beta: ArrayLike,
+    prior_mean: ArrayLike | None = None,
+) -> BLRPosterior:
+    """One more row ``(phi, y)``, with ``posterior`` ``N(m, S)`` as the prior: exact
+    sequential Bayes in O(D^2), the same posterior as :func:`blr_update` with
+    ``FullCovariancePrior(m, S)`` on that row.
+
+    With ``s = 1 / beta + phi^T S phi``: ``S' = S - S phi phi^T S / s`` and
+    ``m' = m_p + S phi (y - phi^T m_p) / s``, ``m_p`` the prior's mean (``m``, or
+    ``prior_mean``). ``S'`` is kept as a factor (Potter's square-root update): with
+    ``S = F F^T`` (``F = V diag(stddev)``) and ``u = F^T phi``,
+    ``F' = F - a (F u) u^T``, ``a = 1 / (s + sqrt(s / beta))``, so that
+    ``F' F'^T = S'`` exactly; the result has ``eigvecs = F'`` (not orthonormal) and
+    ``stddev = 1``, which :func:`ipblr_jax.blr_posterior.thompson_sample` and
+    ``posterior_covariance`` take as they are.
+
+    Args:
+        posterior: the prior ``N(m, S)``: ``mean [D]``, ``eigvecs [D, D]``,
+            ``stddev [D]`` (one regression).
+        phi: ``[D]`` the row's features.
+        y: ``[]`` its target.
+        beta: ``[]`` noise precision, ``> 0``.
+        prior_mean: ``[D]`` the prior's mean if not ``m`` (e.g. zeros: a prior that
+            keeps the covariance and forgets the mean); None: ``m``.
+
+    Returns:
+        The posterior ``N(m', S')``, in ``posterior.mean``'s dtype.
+    """
+    mean = jnp.asarray(posterior.mean)
+    chex.assert_rank(mean, 1)
+    chex.assert_shape(posterior.eigvecs, mean.shape * 2)
+    chex.assert_shape([posterior.stddev, phi], mean.shape)
+    chex.assert_shape(y, ())
+    check_scalar("beta", beta)
+    dtype = mean.dtype
+    phi = jnp.asarray(phi, dtype)
+    prior_mean = mean if prior_mean is None else jnp.asarray(prior_mean, dtype)
+    chex.assert_shape(prior_mean, mean.shape)
+    noise_var = 1 / jnp.asarray(beta, dtype)
+    factor = jnp.asarray(posterior.eigvecs, dtype) * posterior.stddev.astype(dtype)
+    u = jnp.matmul(phi, factor, precision=HIGHEST)  # F^T phi
+    scale = noise_var + jnp.sum(u**2)
+    gain = jnp.matmul(factor, u, precision=HIGHEST)  # S phi
+    residual = jnp.asarray(y, dtype) - jnp.dot(phi, prior_mean, precision=HIGHEST)
+    a = 1 / (scale + jnp.sqrt(scale * noise_var))
+    return BLRPosterior(
+        mean=prior_mean + gain * residual / scale,
+        eigvecs=factor - a * jnp.outer(gain, u),
+        stddev=jnp.ones_like(mean),
+    )

@@ -3,7 +3,10 @@ covariance on demand.
 
 Pure functions of a :class:`ipblr_jax.blr.BLRPosterior` (jax and chex only), in the
 same two layouts as :mod:`ipblr_jax.blr`: one regression, or one agent's per-action
-set ``[A, ...]``. The prior is an :class:`ipblr_jax.priors.IsotropicPrior`.
+set ``[A, ...]``. The prior is an :class:`ipblr_jax.priors.IsotropicPrior` (then the
+posterior's ``eigvecs`` must be orthonormal, as :func:`ipblr_jax.blr.blr_update` gives
+them for that prior) or an :class:`ipblr_jax.priors.FullCovariancePrior` (any factor:
+the general Gaussian formulas).
 """
 
 from __future__ import annotations
@@ -15,7 +18,13 @@ from jax.typing import ArrayLike
 
 from ipblr_jax._spectrum import HIGHEST
 from ipblr_jax.blr import BLRPosterior, _check_layout
-from ipblr_jax.priors import IsotropicPrior, check_prior, check_scalar
+from ipblr_jax.linalg import cholesky
+from ipblr_jax.priors import (
+    FullCovariancePrior,
+    IsotropicPrior,
+    check_prior,
+    check_scalar,
+)
 
 
 def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
@@ -66,22 +75,57 @@ def posterior_covariance(posterior: BLRPosterior) -> jax.Array:
     )
 
 
-def kl_posterior_prior(posterior: BLRPosterior, prior: IsotropicPrior) -> jax.Array:
+def _factor(prior: FullCovariancePrior, dtype) -> jax.Array:
+    """The Cholesky factor ``L [..., D, D]`` of the prior's covariance."""
+    cov = jnp.asarray(prior.cov, dtype)
+    if cov.ndim == 2:
+        return cholesky(cov)
+    return jax.vmap(cholesky)(cov.reshape((-1,) + cov.shape[-2:])).reshape(cov.shape)
+
+
+def _kl_full(posterior: BLRPosterior, prior: FullCovariancePrior) -> jax.Array:
+    """The general Gaussian ``KL(N(m', S') || N(m_p, S0))``, ``S' = F diag(s^2) F^T``:
+    ``1/2 [Tr(S0^-1 S') + d^T S0^-1 d - D + log|S0| - log|S'|]``, ``d = m' - m_p``."""
+    dtype = posterior.mean.dtype
+    factor = _factor(prior, dtype)  # L, S0 = L L^T
+    scaled = posterior.eigvecs * posterior.stddev[..., None, :]  # F diag(s)
+    solve = jax.scipy.linalg.solve_triangular
+    whitened = solve(factor, scaled, lower=True)  # L^-1 F diag(s)
+    diff = (posterior.mean - jnp.asarray(prior.mean, dtype))[..., None]
+    shift = solve(factor, diff, lower=True)[..., 0]  # L^-1 d
+    dim = posterior.mean.shape[-1]
+    log_det_prior = 2 * jnp.sum(jnp.log(jnp.diagonal(factor, 0, -2, -1)), -1)
+    log_det_post = 2 * jnp.linalg.slogdet(posterior.eigvecs)[1] + 2 * jnp.sum(
+        jnp.log(posterior.stddev), -1
+    )
+    trace = jnp.sum(whitened**2, axis=(-2, -1))
+    quad = jnp.sum(shift**2, -1)
+    return 0.5 * (trace + quad - dim + log_det_prior - log_det_post)
+
+
+def kl_posterior_prior(
+    posterior: BLRPosterior, prior: IsotropicPrior | FullCovariancePrior
+) -> jax.Array:
     """``KL(N(m', S') || N(m_p, sigma^2 I))``, the PAC-Bayes complexity term.
 
     The term of paper eq 2 is
     ``1/2 sum_i [r_i - 1 - log r_i] + ||m' - m_p||^2 / (2 sigma^2)`` with ``r_i`` the
     eigenvalues of ``S' / sigma^2`` (``r_i = 1 / (1 + x_i)`` for the posterior of eq 7).
+    With ``FullCovariancePrior(m_p, S0)``: the general formula, ``1/2 [Tr(S0^-1 S') +
+    (m' - m_p)^T S0^-1 (m' - m_p) - D + log|S0| - log|S'|]``.
 
     Args:
         posterior: ``mean [..., D]``.
         prior: ``IsotropicPrior(mean=m_p, scale=sigma)``, ``mean [..., D]`` and a
-            scalar ``sigma > 0``.
+            scalar ``sigma > 0``; or ``FullCovariancePrior(mean=m_p, cov=S0)``,
+            ``cov [..., D, D]``.
 
     Returns:
         ``[...]`` one KL per regression (``[A]`` in the per-action layout).
     """
     prior = check_prior(prior, posterior.mean.shape, " like posterior.mean")
+    if isinstance(prior, FullCovariancePrior):
+        return _kl_full(posterior, prior)
     var = jnp.asarray(prior.scale, posterior.mean.dtype) ** 2
     ratio = posterior.stddev**2 / var
     mean_term = jnp.sum((posterior.mean - prior.mean) ** 2, axis=-1) / var
@@ -89,18 +133,23 @@ def kl_posterior_prior(posterior: BLRPosterior, prior: IsotropicPrior) -> jax.Ar
 
 
 def kl_predictive(
-    phi: ArrayLike, posterior: BLRPosterior, prior: IsotropicPrior, beta: ArrayLike
+    phi: ArrayLike,
+    posterior: BLRPosterior,
+    prior: IsotropicPrior | FullCovariancePrior,
+    beta: ArrayLike,
 ) -> jax.Array:
     """``KL(P_q || J_q)`` per state-action: posterior vs prior predictive (paper eq 8).
 
-    ``v_P = 1/beta + phi^T S' phi``, ``v_J = 1/beta + sigma^2 |phi|^2``,
+    ``v_P = 1/beta + phi^T S' phi``, ``v_J = 1/beta + sigma^2 |phi|^2`` (with
+    ``FullCovariancePrior(m_p, S0)``: ``1/beta + phi^T S0 phi``),
     ``KL = 1/2 [log(v_J / v_P) + (v_P + ((m' - m_p)^T phi)^2) / v_J - 1]``.
 
     Args:
         phi: ``[N, D]`` (or ``[A, N, D]`` with a per-action posterior) features.
         posterior: the posterior, ``mean [D]`` (or ``[A, D]``).
         prior: ``IsotropicPrior(mean=m_p, scale=sigma)``, ``mean [D]`` (or ``[A, D]``)
-            and a scalar ``sigma > 0``.
+            and a scalar ``sigma > 0``; or ``FullCovariancePrior(mean=m_p, cov=S0)``,
+            ``cov [D, D]`` (or ``[A, D, D]``).
         beta: scalar noise precision.
 
     Returns:
@@ -121,8 +170,14 @@ def kl_predictive(
     var_post = noise_var + jnp.sum(
         (coords * posterior.stddev[..., None, :]) ** 2, axis=-1
     )
-    prior_var = jnp.asarray(prior.scale, dtype) ** 2
-    var_prior = noise_var + prior_var * jnp.sum(phi**2, axis=-1)
+    if isinstance(prior, FullCovariancePrior):
+        prior_coords = jnp.einsum(
+            "...nd,...de->...ne", phi, _factor(prior, dtype), precision=HIGHEST
+        )
+        var_prior = noise_var + jnp.sum(prior_coords**2, axis=-1)
+    else:
+        prior_var = jnp.asarray(prior.scale, dtype) ** 2
+        var_prior = noise_var + prior_var * jnp.sum(phi**2, axis=-1)
     shift = jnp.einsum(
         "...nd,...d->...n", phi, posterior.mean - prior.mean, precision=HIGHEST
     )

@@ -1,4 +1,4 @@
-"""``eigh`` that survives this machine's device topology (jax and numpy only).
+"""``eigh`` and ``cholesky`` that survive this machine's device topology (jax only).
 
 With several host devices (``--xla_force_host_platform_device_count``) a batched CPU
 ``eigh`` (D >= 128) spreads its batch over the same thread pool that runs the devices;
@@ -38,3 +38,18 @@ def _eigh_batched(axis_size, in_batched, gram):
         return lax.map(eigh, gram), (True, True)
     eigvals, eigvecs = jnp.linalg.eigh(gram)
     return (eigvals, eigvecs), (True, True)
+
+
+@jax.custom_batching.custom_vmap
+def cholesky(matrix: jax.Array) -> jax.Array:
+    """The lower Cholesky factor ``L [..., D, D]`` of a symmetric positive definite
+    ``matrix [..., D, D]`` (``matrix = L L^T``), batched as :func:`eigh` is."""
+    return jnp.linalg.cholesky(matrix)
+
+
+@cholesky.def_vmap
+def _cholesky_batched(axis_size, in_batched, matrix):
+    del axis_size, in_batched
+    if serial_lapack():
+        return lax.map(cholesky, matrix), True
+    return jnp.linalg.cholesky(matrix), True

@@ -2,30 +2,30 @@
 
 * :class:`IsotropicPrior` ``(mean, scale)``: the weights' prior ``N(mean, scale^2 I)``
   (the paper's Definition 1, ``scale = sigma``);
+* :class:`FullCovariancePrior` ``(mean, cov)``: the weights' prior ``N(mean, cov)``;
 * :class:`BetaPrior` ``(nu, s0, beta_min, beta_max)``: what is known of the noise
   precision beta before the data: an optional Gamma hyperprior, on the interval beta is
   clipped to.
 
-Both are NamedTuples, so pytrees: their array fields are traced under ``jit`` and mapped
+All are NamedTuples, so pytrees: their array fields are traced under ``jit`` and mapped
 under ``vmap``, and the kind of a prior (its Python type) is fixed at trace time.
 
 **Kinds of weight prior.** A prior's kind is read in one place, :func:`check_prior`,
-at trace time: every public BLR function calls it, and past it the code reads
-``prior.mean`` and ``prior.scale``. Today the one kind is :class:`IsotropicPrior`. A
-full-covariance prior ``N(m, S0)`` (exact sequential Bayes, as a Successor-Uncertainties
-agent needs) is to be another kind, with the functions' signatures unchanged:
+at trace time: every public BLR function calls it. Two kinds:
 
-1. a NamedTuple here, ``FullCovariancePrior(mean, cov)``, ``cov [..., D, D]``;
-2. its branch in :func:`check_prior` (shapes of ``mean`` and ``cov``);
-3. its reduction to the isotropic case, in ``blr._prepare``: with ``S0 = L L^T`` and
-   ``w = m + L u``, the regression of ``y`` on ``phi`` with the prior ``N(m, S0)`` is
-   that of ``y - phi m`` on ``phi L`` with the prior ``N(0, I)`` on ``u``. The log
-   evidence, the beta updates and the fixed point's history are the same numbers; the
-   posterior maps back (in ``blr._posterior``) as ``m' = m + L m'_u``,
-   ``S' = (L V) diag(stddev^2) (L V)^T``. ``thompson_sample`` and
-   ``posterior_covariance`` take that factor ``L V`` as it is (they need no
-   orthonormal one); the two KLs in ``blr_posterior`` need the general Gaussian
-   formulas.
+* :class:`IsotropicPrior` ``(mean, scale)``: ``N(m, sigma^2 I)``;
+* :class:`FullCovariancePrior` ``(mean, cov)``: ``N(m, S0)``, ``cov [..., D, D]``
+  symmetric positive definite (exact sequential Bayes: the last posterior, covariance
+  and all, as the next prior).
+
+A full-covariance prior is reduced to the isotropic case in ``blr._prepare``: with
+``S0 = L L^T`` and ``w = m + L u``, the regression of ``y`` on ``phi`` with the prior
+``N(m, S0)`` is that of ``y - phi m`` on ``phi L`` with the prior ``N(0, I)`` on ``u``.
+The log evidence, the beta updates and the fixed point's history are the same numbers;
+the posterior maps back (``blr._map_back``) as ``m' = m + L m'_u``, with the factor
+``L V`` in ``eigvecs``: ``S' = (L V) diag(stddev^2) (L V)^T``. ``thompson_sample`` and
+``posterior_covariance`` take that factor as it is (they need no orthonormal one); the
+two KLs in ``blr_posterior`` use the general Gaussian formulas for this kind.
 """
 
 from __future__ import annotations
@@ -53,6 +53,19 @@ class IsotropicPrior(NamedTuple):
 
     mean: ArrayLike
     scale: ArrayLike
+
+
+class FullCovariancePrior(NamedTuple):
+    """The weights' prior ``N(mean, cov)`` with a full covariance.
+
+    Attributes:
+        mean: ``[D]`` prior mean ``m`` (``[A, D]``: one per action).
+        cov: ``[D, D]`` (``[A, D, D]``) prior covariance ``S0``, symmetric positive
+            definite (its Cholesky factor is taken; a matrix that is not gives NaN).
+    """
+
+    mean: ArrayLike
+    cov: ArrayLike
 
 
 class BetaPrior(NamedTuple):
@@ -119,24 +132,33 @@ def _kind(value) -> str:
 
 def check_prior(
     prior, mean_shape: tuple[int, ...], context: str = ""
-) -> IsotropicPrior:
+) -> IsotropicPrior | FullCovariancePrior:
     """The one place that reads a weight prior's kind, at trace time: checks ``prior``
-    for a mean of shape ``mean_shape`` and returns it as an :class:`IsotropicPrior`.
+    (an :class:`IsotropicPrior` or a :class:`FullCovariancePrior`) for a mean of shape
+    ``mean_shape`` and returns it.
 
-    A new kind of prior (module docstring) is a new branch here. ``context`` ends the
-    shape error's message (e.g. ``" for phi of shape (2, 20, 4)"``).
+    ``context`` ends the shape error's message (``" for phi of shape (2, 20, 4)"``).
     """
+    if not isinstance(prior, (IsotropicPrior, FullCovariancePrior)):
+        raise ValueError(
+            "prior must be an IsotropicPrior(mean, scale) or a "
+            f"FullCovariancePrior(mean, cov), got {_kind(prior)}"
+        )
+    if jnp.shape(prior.mean) != mean_shape:
+        raise ValueError(
+            f"prior.mean must have shape {mean_shape}{context}, "
+            f"got {jnp.shape(prior.mean)}"
+        )
     if isinstance(prior, IsotropicPrior):
-        if jnp.shape(prior.mean) != mean_shape:
-            raise ValueError(
-                f"prior.mean must have shape {mean_shape}{context}, "
-                f"got {jnp.shape(prior.mean)}"
-            )
         check_scalar("prior.scale", prior.scale)
         return prior
-    raise ValueError(
-        f"prior must be an IsotropicPrior(mean, scale), got {_kind(prior)}"
-    )
+    cov_shape = mean_shape + mean_shape[-1:]
+    if jnp.shape(prior.cov) != cov_shape:
+        raise ValueError(
+            f"prior.cov must have shape {cov_shape}{context}, "
+            f"got {jnp.shape(prior.cov)}"
+        )
+    return prior
 
 
 def check_beta_prior(beta_prior) -> BetaPrior:
