@@ -18,6 +18,7 @@ from ipblr_jax.blr import (
     beta_fixed_point,
     blr_update,
     log_evidence,
+    rank_one_update,
 )
 from ipblr_jax.blr_posterior import (
     kl_posterior_prior,
@@ -25,7 +26,13 @@ from ipblr_jax.blr_posterior import (
     posterior_covariance,
     thompson_sample,
 )
-from ipblr_jax.priors import BETA_MAX, BETA_MIN, BetaPrior, IsotropicPrior
+from ipblr_jax.priors import (
+    BETA_MAX,
+    BETA_MIN,
+    BetaPrior,
+    FullCovariancePrior,
+    IsotropicPrior,
+)
 from ipblr_jax.targets import td_targets
 
 __all__ = [
@@ -35,6 +42,7 @@ __all__ = [
     "BLRPosterior",
     "BetaPrior",
     "FixedPointHistory",
+    "FullCovariancePrior",
     "HParams",
     "StaticConfig",
     "TrainOutput",
@@ -49,6 +57,7 @@ __all__ = [
     "kl_predictive",
     "log_evidence",
     "posterior_covariance",
+    "rank_one_update",
     "td_targets",
     "thompson_sample",
 ]

@@ -155,17 +155,19 @@ def train_step(
         **extras,
     )
     buffer = replay.write(state.buffer, state.step % static.buffer_size, transition)
+    done = jnp.logical_or(terminated, truncated)
+    # The agent's own per-step update (su: its regression and its held draw).
+    agent_state, key = agent.observe(state.agent, hp, key, transition, done)
     step = state.step + 1
-    params, opt_state, loss = state.agent.params, state.opt_state, jnp.zeros(())
+    params, opt_state, loss = agent_state.params, state.opt_state, jnp.zeros(())
     if learn:
         filled = jnp.minimum(step, static.buffer_size)
         batch = replay.sample_minibatch(buffer, filled, key_batch, static.batch_size)
         loss, grads = jax.value_and_grad(agent.td_loss)(
-            params, state.agent, hp, batch, key_loss
+            params, agent_state, hp, batch, key_loss
         )
         updates, opt_state = agents.optimizer().update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
-    done = jnp.logical_or(terminated, truncated)
     # Algorithm 1 line 18, per point: theta^- <- theta at every episode end (or on
     # the static target_period schedule).
     if static.target_period is None:
@@ -173,7 +175,7 @@ def train_step(
     else:
         copy = step % static.target_period == 0
     target_params = jax.tree.map(
-        lambda new, old: jnp.where(copy, new, old), params, state.agent.target_params
+        lambda new, old: jnp.where(copy, new, old), params, agent_state.target_params
     )
     episode_return = state.episode_return + reward
     episode_length = state.episode_length + 1
@@ -184,7 +186,7 @@ def train_step(
         loss=loss,
     )
     state = state._replace(
-        agent=state.agent._replace(params=params, target_params=target_params),
+        agent=agent_state._replace(params=params, target_params=target_params),
         opt_state=opt_state,
         buffer=buffer,
         env_state=env_state,

@@ -11,7 +11,11 @@ with the eigendecomposition used by the library:
 * beta updates: eq (16)
   ``beta <- 2M / (M / beta + Tr(Phi S' Phi^T) + ||y - Phi m'||^2)``, and MacKay's
   ``beta <- (M - gamma) / R`` with ``gamma = Tr(beta G S')``;
-* KL divergences from the generic Gaussian formula.
+* KL divergences from the generic Gaussian formula;
+* the full-covariance prior ``N(m_p, S0)``: ``S' = inv(inv(S0) + beta Phi^T Phi)``,
+  ``m' = S' (inv(S0) m_p + beta Phi^T y)``, the evidence
+  ``N(y; Phi m_p, I / beta + Phi S0 Phi^T)``, and sequential Bayes one row at a time
+  (the last posterior as the next prior).
 
 The per-action layout (``phi [A, N, D]``, ``y [A, N]``, ``prior_mean [A, D]``,
 ``mask [A, N]``) is handled as A separate regressions on the rows the mask keeps, which
@@ -233,3 +237,58 @@ def kl_predictive(phi, post: Posterior, prior_mean, sigma, beta) -> np.ndarray:
         out.append(rows)
     out = np.array(out)
     return out[0] if single else out
+
+
+# ----------------------------------------------------------------- full covariance
+
+
+def posterior_full(phi, y, prior_mean, prior_cov, beta) -> Posterior:
+    """The conjugate posterior with the prior ``N(m_p, S0)``, by explicit inversion:
+    ``S' = inv(inv(S0) + beta Phi^T Phi)``, ``m' = S' (inv(S0) m_p + beta Phi^T y)``."""
+    phi = np.asarray(phi, np.float64)
+    y = np.asarray(y, np.float64)
+    prior_mean = np.asarray(prior_mean, np.float64)
+    prior_precision = np.linalg.inv(np.asarray(prior_cov, np.float64))
+    cov = np.linalg.inv(prior_precision + beta * phi.T @ phi)
+    cov = 0.5 * (cov + cov.T)
+    mean = cov @ (prior_precision @ prior_mean + beta * phi.T @ y)
+    return Posterior(mean, cov)
+
+
+def sequential_full(phi, y, prior_mean, prior_cov, beta) -> Posterior:
+    """:func:`posterior_full` one row at a time, each posterior the next row's prior
+    (exact sequential Bayes: the same posterior as all rows at once)."""
+    post = Posterior(np.asarray(prior_mean, np.float64), np.asarray(prior_cov))
+    for row, target in zip(np.asarray(phi), np.asarray(y), strict=True):
+        post = posterior_full(row[None], [target], post.mean, post.cov, beta)
+    return post
+
+
+def log_evidence_full(phi, y, prior_mean, prior_cov, beta) -> float:
+    """``log N(y; Phi m_p, I / beta + Phi S0 Phi^T)``, via the M x M covariance."""
+    phi = np.asarray(phi, np.float64)
+    num_rows = phi.shape[0]
+    marginal_cov = np.eye(num_rows) / beta + phi @ np.asarray(prior_cov) @ phi.T
+    residual = np.asarray(y, np.float64) - phi @ np.asarray(prior_mean, np.float64)
+    sign, logdet = np.linalg.slogdet(marginal_cov)
+    assert sign > 0
+    quad = residual @ np.linalg.solve(marginal_cov, residual)
+    return -0.5 * (num_rows * np.log(2 * np.pi) + logdet + quad)
+
+
+def kl_predictive_full(phi, post: Posterior, prior_mean, prior_cov, beta):
+    """Per-row ``KL(N(m'^T phi, v_P) || N(m_p^T phi, v_J))`` with
+    ``v_J = 1 / beta + phi^T S0 phi``, as a 1-D Gaussian KL."""
+    rows = []
+    for row in np.asarray(phi, np.float64):
+        var_post = 1 / beta + row @ post.cov @ row
+        var_prior = 1 / beta + row @ np.asarray(prior_cov) @ row
+        rows.append(
+            gaussian_kl(
+                np.array([row @ post.mean]),
+                np.array([[var_post]]),
+                np.array([row @ np.asarray(prior_mean, np.float64)]),
+                np.array([[var_prior]]),
+            )
+        )
+    return np.array(rows)

@@ -5,7 +5,9 @@
 * :mod:`~ipblr_jax.agents.noisynet`: ``noisynet``, factorised noisy layers;
 * :mod:`~ipblr_jax.agents.dqn`: ``dqn``, a linear head, epsilon-greedy;
 * :mod:`~ipblr_jax.agents.bootdqn`: ``bootdqn``, Bootstrapped DQN with randomized
-  prior functions.
+  prior functions;
+* :mod:`~ipblr_jax.agents.su`: ``su``, Successor Uncertainties, a Bayesian linear
+  regression on the reward carried to Q by successor features.
 
 A family owns its network, its state, its loss and its two option groups (static and
 traced); a new agent is one more module and one more entry here. The kind is static,
@@ -28,6 +30,7 @@ from ipblr_jax.agents.blr_head import BDQN, IPBLR
 from ipblr_jax.agents.bootdqn import BOOTDQN
 from ipblr_jax.agents.dqn import DQN
 from ipblr_jax.agents.noisynet import NOISYNET
+from ipblr_jax.agents.su import SU
 
 FAMILIES: dict[str, Family] = {
     "ipblr": IPBLR,
@@ -35,6 +38,7 @@ FAMILIES: dict[str, Family] = {
     "noisynet": NOISYNET,
     "dqn": DQN,
     "bootdqn": BOOTDQN,
+    "su": SU,
 }
 
 

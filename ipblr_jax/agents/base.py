@@ -146,7 +146,8 @@ class Agent:
     """The shared part of the family: the config, the module and ``A``.
 
     Subclasses give the Q-values and the exploration, and where they need them their
-    own state, refit and buffer rows. Methods are pure and per point (no vmap).
+    own state, refit, per-step update (:meth:`observe`) and buffer rows. Methods are
+    pure and per point (no vmap).
     """
 
     static: Any  # ipblr_jax.config.StaticConfig
@@ -200,6 +201,15 @@ class Agent:
         ``(state, HeadMetrics, key)``. Here a no-op that leaves ``key`` unsplit."""
         del hp, buffer, filled
         return state, HeadMetrics.none(), key
+
+    def observe(self, state, hp, key, transition: Batch, done):
+        """``(state, key)`` after each env step, before its learning step: the agent's
+        own per-step update from the new ``transition`` (one row; ``done`` whether the
+        episode ended there), with ``key`` left after any draw it needs (su: its
+        regression's rank-one update and the next episode's draw). Here a no-op that
+        leaves ``key`` unsplit."""
+        del hp, transition, done
+        return state, key
 
     def buffer_extras(self, size: int) -> dict[str, jax.Array]:
         """The agent's own fields of a ``size``-row buffer (``Batch``'s optional

@@ -1,0 +1,323 @@
+"""``su``: Successor Uncertainties (Janz et al., NeurIPS 2019; arXiv 1810.06530).
+
+The Bayesian linear regression is on the reward, ``r(s, a) = phi(s, a)^T w + noise``
+(one regression over every state and action), and the successor features
+``psi(s, a)``, learned by TD, carry it to the values: ``Q(s, a) = psi(s, a)^T w``. One
+draw of ``w`` is one Q function, consistent across every state and action; it is
+drawn at the start of each episode and held, bit for bit, until the episode ends.
+
+As the authors' code does (``DavidJanz/successor_uncertainties_tabular``):
+
+* two networks, ``phi`` and ``psi``, each ``[..., obs] -> [..., A, D]``;
+* three losses, summed: the reward's squared error ``(phi(s, a)^T w - r)^2`` (trains
+  ``phi`` and ``w``), the successor features' TD loss (Huber; ``phi`` held fixed in its
+  target; trains ``psi``) and a Q loss (Huber on ``psi(s, a)^T w``; trains ``psi`` and
+  ``w``);
+* the mean of ``w`` is the one SGD trains (``mean=sgd``), or the regression's own
+  posterior mean (``mean=posterior``); the covariance is always the regression's, a
+  rank-one update at every env step (:func:`ipblr_jax.blr.rank_one_update`) with
+  ``phi`` as it was at the visit and a fixed noise variance;
+* the successor features bootstrap with the policy that takes each action with the
+  frequency with which it is the argmax over ``policy_samples`` draws of
+  ``N(Q(s', a), (policy_scale sd(s', a))^2)``, ``sd^2 = psi^T Sigma psi``: nearly the
+  greedy policy on the mean for a small scale (0.01 on DeepSea);
+* evaluation is greedy on the mean.
+
+Dimension letters: ``N`` batch, ``A`` actions, ``D`` features.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+from flax import linen as nn
+
+from ipblr_jax import blr, blr_posterior
+from ipblr_jax.agents.base import Agent, AgentOptions, Batch, Family, PyTree
+from ipblr_jax.networks import ACTIVATIONS, OneHotDense, obs_batch_shape
+from ipblr_jax.options import check_choice, check_int, check_number
+
+MEANS = ("sgd", "posterior")
+PRIORS = ("informative", "zero")
+
+
+@dataclasses.dataclass(frozen=True)
+class SUOptions(AgentOptions):
+    """su's static options.
+
+    Attributes:
+        mean: the mean of ``w``: sgd (the weights that the reward and Q losses train:
+            the authors') or posterior (the reward regression's own posterior mean).
+        prior: the prior of each rank-one update of the regression: informative (the
+            last posterior, mean and covariance: exact sequential Bayes) or zero (the
+            last covariance with a zero mean, so the regression's mean holds the last
+            row only); the covariance is the same under both, and with ``mean=sgd``
+            the option changes nothing.
+        policy_samples: the draws of Q whose argmax frequencies make the policy that
+            the successor features bootstrap with (the authors': 20).
+    """
+
+    mean: str = "sgd"
+    prior: str = "informative"
+    policy_samples: int = 20
+
+    def __post_init__(self) -> None:
+
+        check_choice("mean", self.mean, MEANS)
+        check_choice("prior", self.prior, PRIORS)
+        check_int("policy_samples", self.policy_samples, 1)
+
+
+class SUHParams(NamedTuple):
+    """su's traced options.
+
+    Attributes:
+        prior_precision: the precision of the regression's prior ``N(0, I /
+            prior_precision)`` (the authors' ``prior``, named a variance in their code
+            but used as a precision: 1 on DeepSea).
+        noise_variance: the reward regression's fixed noise variance (the authors': 1).
+        policy_scale: the scale of the bootstrap policy's draws' spread, >= 0 (the
+            authors' 0.01 on DeepSea; 0: greedy on the mean).
+    """
+
+    prior_precision: jax.Array | float = 1.0
+    noise_variance: jax.Array | float = 1.0
+    policy_scale: jax.Array | float = 0.01
+
+    def validate(self) -> None:
+
+        check_number("prior_precision", self.prior_precision, lambda v: v > 0, "> 0")
+        check_number("noise_variance", self.noise_variance, lambda v: v > 0, "> 0")
+        check_number("policy_scale", self.policy_scale, lambda v: v >= 0, ">= 0")
+
+
+class SUState(NamedTuple):
+    """su's networks, its regression and its held draw.
+
+    Attributes:
+        params: ``{"net": phi and psi, "w": [D]}`` (``mean=sgd``; ``"net"`` alone with
+            ``mean=posterior``).
+        target_params: the same, ``theta^-``, for the TD targets.
+        posterior: the reward regression ``N(m, Sigma)``: ``mean [D]``, a factor
+            ``eigvecs [D, D]`` and ``stddev [D]``, ``Sigma = F diag(stddev^2) F^T``.
+        draw: ``[D]`` this episode's ``w~``, drawn when the last one ended.
+    """
+
+    params: PyTree
+    target_params: PyTree
+    posterior: blr.BLRPosterior
+    draw: jax.Array
+
+
+class _Features(nn.Module):
+    """An MLP ``[..., obs] -> [..., A, D]``: hidden (ReLU), then ``A * D`` outputs
+    with ``activation`` (None: linear); indices in on one-hot envs."""
+
+    hidden: int
+    features: int
+    num_actions: int
+    activation: str | None
+    one_hot_width: int | None = None
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        if self.one_hot_width is None:
+            first = nn.Dense(self.hidden, name="hidden")
+        else:
+            first = OneHotDense(self.hidden, self.one_hot_width, name="hidden")
+        x = nn.relu(first(obs))
+        x = nn.Dense(self.num_actions * self.features, name="out")(x)
+        if self.activation is not None:
+            x = ACTIVATIONS[self.activation](x)
+        return x.reshape((*x.shape[:-1], self.num_actions, self.features))
+
+
+class SUNetwork(nn.Module):
+    """The two networks: ``phi`` (the reward's features, last activation from the
+    config) and ``psi`` (the successor features, linear out)."""
+
+    hidden: int
+    features: int
+    activation: str
+    num_actions: int
+    one_hot_width: int | None = None
+
+    def setup(self) -> None:
+        width = (self.hidden, self.features, self.num_actions)
+        self.phi_net = _Features(*width, self.activation, self.one_hot_width)
+        self.psi_net = _Features(*width, None, self.one_hot_width)
+
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """``(phi, psi)``, each ``[..., A, D]``."""
+        return self.phi_net(obs), self.psi_net(obs)
+
+    def phi(self, obs: jax.Array) -> jax.Array:
+        return self.phi_net(obs)
+
+    def psi(self, obs: jax.Array) -> jax.Array:
+        return self.psi_net(obs)
+
+
+def huber(error: jax.Array) -> jax.Array:
+    """The mean Huber loss (delta 1) of ``error``: PyTorch's ``smooth_l1_loss``."""
+    return jnp.mean(optax.huber_loss(error, delta=1.0))
+
+
+def successor_td_loss(psi_sa, phi_sa, psi_next, next_policy, terminated, gamma):
+    """The successor features' TD loss: the mean Huber error of ``psi(s, a) [N, D]``
+    against ``phi(s, a) + gamma (1 - terminated) sum_a' pi(a' | s') psi^-(s', a')``.
+
+    ``phi_sa [N, D]``, ``psi_next [N, A, D]`` and ``next_policy [N, A]`` (rows sum to
+    one) make the target, which carries no gradient.
+    """
+    chex.assert_equal_shape([psi_sa, phi_sa])
+    chex.assert_rank(psi_next, 3)
+    chex.assert_equal_shape([next_policy, psi_next[..., 0]])
+    expected = jnp.sum(next_policy[..., None] * psi_next, axis=1)  # [N, D]
+    continues = gamma * (1 - jnp.asarray(terminated, psi_sa.dtype))
+    target = phi_sa + continues[:, None] * expected
+    return huber(psi_sa - jax.lax.stop_gradient(target))
+
+
+def bootstrap_policy(key, q: jax.Array, stddev: jax.Array, samples: int):
+    """``[N, A]`` the frequency with which each action is the argmax over ``samples``
+    draws of ``N(q, stddev^2)`` (independent per action), ``q, stddev [N, A]``."""
+    chex.assert_equal_shape([q, stddev])
+    noise = jax.random.normal(key, (samples, *q.shape), q.dtype)
+    best = jnp.argmax(q + stddev * noise, axis=-1)  # [samples, N]
+    return jnp.mean(jax.nn.one_hot(best, q.shape[-1], dtype=q.dtype), axis=0)
+
+
+def _pick(values: jax.Array, action: jax.Array) -> jax.Array:
+    """``values [N, A, D]`` at ``action [N]``: ``[N, D]``."""
+    return jnp.take_along_axis(values, action[:, None, None], axis=1)[:, 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class SUAgent(Agent):
+    """``su``: ``phi``, ``psi``, the reward regression and the held draw of ``w``."""
+
+    def init(self, key: jax.Array, obs_dim: int, hp) -> SUState:
+        """Fresh networks, ``w = 0`` (the authors'), the prior ``N(0, I /
+        prior_precision)`` and the first episode's draw from it."""
+        key_net, key_draw = jax.random.split(key)
+        dim = self.static.feature_dim
+        params = {"net": self.module.init(key_net, jnp.zeros((obs_dim,)))}
+        if self.options.mean == "sgd":
+            params["w"] = jnp.zeros((dim,))
+        scale = 1 / jnp.sqrt(jnp.asarray(hp.options.prior_precision, jnp.float32))
+        posterior = blr.BLRPosterior(
+            mean=jnp.zeros((dim,)),
+            eigvecs=jnp.eye(dim),
+            stddev=jnp.full((dim,), scale, jnp.float32),
+        )
+        draw = self.draw_w(key_draw, params, posterior)
+        return SUState(params, params, posterior, draw)
+
+    def mean_w(self, params, posterior: blr.BLRPosterior) -> jax.Array:
+        """``[D]`` the mean of ``w``: SGD's (``params["w"]``) or the regression's
+        (a constant to the losses)."""
+        if self.options.mean == "sgd":
+            return params["w"]
+        return jax.lax.stop_gradient(posterior.mean)
+
+    def draw_w(self, key, params, posterior: blr.BLRPosterior) -> jax.Array:
+        """``[D]`` a draw ``w~ ~ N(mean_w, Sigma)``."""
+        centred = posterior._replace(mean=self.mean_w(params, posterior))
+        return blr_posterior.thompson_sample(key, centred)
+
+    def psi(self, params, obs: jax.Array) -> jax.Array:
+        """``[..., A, D]`` the successor features of ``params``."""
+        return self.module.apply(params["net"], obs, method=SUNetwork.psi)
+
+    def q_values(self, state, params, obs, key=None) -> jax.Array:
+        """``[..., A]`` ``psi(s, a)^T`` the mean of ``w``."""
+        del key
+        return self.psi(params, obs) @ self.mean_w(params, state.posterior)
+
+    def act(self, state, hp, step, key, obs) -> jax.Array:
+        """Greedy on the episode's draw, ``argmax_a psi(s, a)^T w~``."""
+        del hp, step, key
+        chex.assert_equal(obs_batch_shape(obs), ())
+        q = self.psi(state.params, obs) @ state.draw
+        return jnp.argmax(q).astype(jnp.int32)
+
+    def q_stddev(self, posterior: blr.BLRPosterior, psi: jax.Array) -> jax.Array:
+        """``[..., A]`` ``sqrt(psi^T Sigma psi)`` for ``psi [..., A, D]``."""
+        factor = posterior.eigvecs * posterior.stddev  # F diag(stddev)
+        coords = jnp.einsum("...d,de->...e", psi, factor)
+        return jnp.sqrt(jnp.sum(coords**2, axis=-1))
+
+    def td_loss(self, params, state, hp, batch: Batch, key):
+        """The reward loss, the successor features' TD loss and the Q loss, summed.
+
+        The targets use the target networks (and their ``w`` under ``mean=sgd``); the
+        successor features bootstrap with :func:`bootstrap_policy` on the target's
+        Q and spread.
+        """
+        phi_all, psi_all = self.module.apply(params["net"], batch.obs)
+        phi_sa = _pick(phi_all, batch.action)  # [N, D]
+        psi_sa = _pick(psi_all, batch.action)
+        w = self.mean_w(params, state.posterior)
+        reward_loss = jnp.mean((phi_sa @ w - batch.reward) ** 2)
+        target = state.target_params
+        psi_next = self.psi(target, batch.next_obs)  # [N, A, D]
+        q_next = psi_next @ self.mean_w(target, state.posterior)  # [N, A]
+        stddev = hp.options.policy_scale * self.q_stddev(state.posterior, psi_next)
+        policy = bootstrap_policy(key, q_next, stddev, self.options.policy_samples)
+        sf_loss = successor_td_loss(
+            psi_sa,
+            jax.lax.stop_gradient(phi_sa),
+            psi_next,
+            policy,
+            batch.terminated,
+            hp.gamma,
+        )
+        continues = hp.gamma * (1 - batch.terminated.astype(q_next.dtype))
+        q_target = batch.reward + continues * jnp.max(q_next, axis=-1)
+        q_loss = huber(psi_sa @ w - jax.lax.stop_gradient(q_target))
+        return reward_loss + sf_loss + q_loss
+
+    def observe(self, state, hp, key, transition: Batch, done):
+        """After each env step: the regression's rank-one update with the row
+        ``(phi(s, a), r)``, ``phi`` of the current (pre-update) params, and, where the
+        episode ended (``done``), the next episode's draw from the updated posterior;
+        elsewhere the draw is kept bit for bit."""
+        phi = self.module.apply(
+            state.params["net"], transition.obs, method=SUNetwork.phi
+        )
+        phi_sa = phi[transition.action]  # [D]
+        prior_mean = None
+        if self.options.prior == "zero":
+            prior_mean = jnp.zeros_like(state.posterior.mean)
+        posterior = blr.rank_one_update(
+            state.posterior,
+            jax.lax.stop_gradient(phi_sa),
+            transition.reward,
+            1 / hp.options.noise_variance,
+            prior_mean,
+        )
+        key, key_draw = jax.random.split(key)
+        fresh = self.draw_w(key_draw, state.params, posterior)
+        draw = jnp.where(done, fresh, state.draw)
+        return state._replace(posterior=posterior, draw=draw), key
+
+
+def make(static, num_actions: int, one_hot_width: int | None) -> SUAgent:
+    module = SUNetwork(
+        static.hidden, static.feature_dim, static.activation, num_actions, one_hot_width
+    )
+    return SUAgent(static, module, num_actions)
+
+
+SU = Family(
+    SUOptions,
+    SUHParams,
+    make,
+    doc="Successor Uncertainties: a BLR on the reward, carried by successor features",
+)
