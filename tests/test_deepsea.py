@@ -23,6 +23,7 @@ import pytest
 from ipblr_jax import agents, envs
 from ipblr_jax.agents.blr_head import BLRAgent
 from ipblr_jax.agents.bootdqn import EnsembleAgent
+from ipblr_jax.agents.su import SUAgent
 from ipblr_jax.config import StaticConfig, default_hparams, make_config
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import (
@@ -369,11 +370,14 @@ def test_observations_are_held_as_cell_indices():
     assert (cartpole.obs_shape, cartpole.one_hot_width) == ((4,), None)
 
 
-COMPACT_AGENTS = ["dqn", "ipblr", "noisynet", "bootdqn"]
+COMPACT_AGENTS = ["dqn", "ipblr", "noisynet", "bootdqn", "su"]
 
 
 def forward(agent, params, state, obs, key):
-    """The network's output for every agent: Q-values, or the BLR torso's features."""
+    """The network's output for every agent: Q-values, the BLR torso's features, or
+    su's two networks' (phi and psi, side by side)."""
+    if isinstance(agent, SUAgent):
+        return jnp.concatenate(agent.module.apply(params["net"], obs), -1)
     if isinstance(agent, EnsembleAgent):
         return agent.member_q_values(params, state.prior_params, obs)
     if isinstance(agent, BLRAgent):

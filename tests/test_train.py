@@ -373,6 +373,7 @@ def test_make_agent_is_the_one_switch(agent):
         "noisynet": ("params", "target_params"),
         "dqn": ("params", "target_params"),
         "bootdqn": ("params", "target_params", "prior_params"),
+        "su": ("params", "target_params", "posterior", "draw"),
     }
     assert state._fields == fields[agent]
     if agent == "bootdqn":  # its values need its priors: member_q_values (K, A)
