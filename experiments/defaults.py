@@ -53,6 +53,7 @@ TUNING_SOURCE = "results/paper/tuning and, for bootdqn, results/paper/bootdqn-tu
 AGENT_PRESETS: dict[str, dict[str, float]] = {
     "bdqn": {"sigma": 0.1, "beta": 100.0},
     "bootdqn": {"lr": 1e-3},
+    "su": {"lr": 1e-3},
 }
 # bsuite's boot_dqn on its own env: MLP [50, 50] (ReLU) members and priors, batch
 # 128, replay 10,000 from 128 transitions on, a target copy every 4 steps (one SGD
@@ -71,10 +72,22 @@ ENV_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "target_period": 4,
         "prior_cache": False,
     },
+    # su: the authors' DeepSea spec (successor_uncertainties_tabular,
+    # specs/deepsea_su.json and config.py's defaults): 20 features, phi's hidden layer
+    # as wide (ReLU), batch 100, replay 10,000; learning from the first full batch.
+    ("DeepSea-bsuite", "su"): {
+        "hidden": 20,
+        "feature_dim": 20,
+        "activation": "relu",
+        "batch_size": 100,
+        "buffer_size": 10_000,
+        "warmup": 100,
+    },
 }
 PRESET_SOURCES = {
     "bdqn": "the paper's beta = 100, with the small sigma it needs",
     "bootdqn": "bsuite's boot_dqn",
+    "su": "the authors' code (Adam 1e-3; on DeepSea their spec's sizes)",
 }
 
 
