@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from ipblr_jax.options import build_group, check_int, group_dict
+from ipblr_jax.options import build_group, check_bool, check_int, group_dict
 
 # The paper's names (Section 6.1) and its episode limits.
 ALIASES = {
@@ -158,10 +158,16 @@ class DeepSeaOptions:
             (drawn from each point's seed key, fixed for its run, in training and
             evaluation: bsuite's mapping per run) or shared (gymnax's one mapping from
             key(0), for every seed and run).
+        stochastic: bsuite's ``deep_sea_stochastic`` (gymnax's ``deterministic=False``):
+            "right" fails with probability 1 / N (the column stays), and the treasure
+            and the bottom-left cell's rewards get standard normal noise; false: the
+            deterministic env. Written to a config only when true, so the
+            deterministic env's config reads as it did before the option.
     """
 
     size: int | None = None
     mapping: str = "seed"
+    stochastic: bool = False
 
     def __post_init__(self) -> None:
         allowed = SIZED["DeepSea-bsuite"]
@@ -177,6 +183,7 @@ class DeepSeaOptions:
             raise ValueError(
                 f"mapping must be one of {', '.join(MAPPINGS)}, got {self.mapping!r}"
             )
+        check_bool("stochastic", self.stochastic)
 
 
 MAPPINGS = ("seed", "shared")
@@ -214,7 +221,11 @@ class EnvConfig:
         return {
             "env_id": self.env_id,
             "max_steps_in_episode": self.max_steps_in_episode,
-            "options": group_dict(self.options),
+            "options": {
+                name: value
+                for name, value in group_dict(self.options).items()
+                if not (name == "stochastic" and value is False)
+            },
         }
 
 

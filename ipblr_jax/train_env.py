@@ -52,6 +52,8 @@ class Env:
         """The env of a resolved :class:`ipblr_jax.config.EnvConfig`."""
         size = getattr(config.options, "size", None)
         env, params = envs.make_env(config.env_id, config.max_steps_in_episode, size)
+        if getattr(config.options, "stochastic", False):
+            params = params.replace(deterministic=False)  # deep_sea_stochastic
         obs_shape = env.observation_space(params).shape
         return cls(
             env,

@@ -24,7 +24,12 @@ from ipblr_jax import agents, envs
 from ipblr_jax.agents.blr_head import BLRAgent
 from ipblr_jax.agents.bootdqn import EnsembleAgent
 from ipblr_jax.agents.su import SUAgent
-from ipblr_jax.config import StaticConfig, default_hparams, make_config
+from ipblr_jax.config import (
+    StaticConfig,
+    default_hparams,
+    make_config,
+    static_from_dict,
+)
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import (
     Setup,
@@ -98,6 +103,49 @@ def test_the_action_map_is_fixed_across_resets_and_shared_by_seeds():
     for mapping in maps[1:]:
         np.testing.assert_array_equal(mapping, maps[0])
     assert 0 < int(maps[0].sum()) < SIZE * SIZE  # a real map, not all one action
+
+
+def test_the_stochastic_variant_is_bsuites():
+    """``stochastic=true`` is gymnax's ``deterministic=False`` (bsuite's
+    ``deep_sea_stochastic``): always-right reaches the treasure with probability
+    ``(1 - 1/N)^(N - 1)`` (N = 6: 0.40; 400 episodes, within 0.1, 4 standard errors),
+    and its treasure is noisy. The deterministic env's config does not write the
+    option, so configs saved before it read the same; the stochastic one does, and
+    reads back."""
+    static = make_config("DeepSea", size=SIZE, stochastic=True)
+    env = Setup.make(static).env
+    assert not env.params.deterministic
+    assert Setup.make(make_config("DeepSea", size=SIZE)).env.params.deterministic
+    right = lambda state: state.action_mapping[state.row, state.column]  # noqa: E731
+
+    @jax.jit
+    def episode(key):
+        key_reset, key = jax.random.split(key)
+        _, state = env.env.reset(key_reset, env.params)
+
+        def body(carry, key):
+            state, total = carry
+            _, state, reward, _, _, _ = env.env.step(
+                key, state, right(state), env.params
+            )
+            return (state, total + reward), state.column
+
+        (_, total), columns = jax.lax.scan(
+            body, (state, 0.0), jax.random.split(key, SIZE)
+        )
+        return total, columns[-2] == SIZE - 1  # the last row's cell before the step
+
+    totals, found = jax.vmap(episode)(jax.random.split(jax.random.key(0), 400))
+    chance = (1 - 1 / SIZE) ** (SIZE - 1)
+    assert float(np.mean(found)) == pytest.approx(chance, abs=0.1)
+    assert float(np.std(np.asarray(totals)[np.asarray(found)])) > 0.5  # noisy treasure
+    assert (
+        "stochastic"
+        not in make_config("DeepSea", size=SIZE).to_dict()["env"]["options"]
+    )
+    assert static_from_dict(static.to_dict()) == static
+    with pytest.raises(ValueError, match="stochastic must be true or false, got 1"):
+        make_config("DeepSea", size=SIZE, stochastic=1)
 
 
 def test_size_is_a_static_field_with_clear_errors():
