@@ -95,7 +95,9 @@ def test_help_lists_every_key(capsys):
         "sigma=1 (bdqn 0.1; tuned ipblr: Acrobot 0.3, CartPole 3, MountainCar 0.3"
         in text
     )
-    assert "lr=0.0003 (bootdqn 0.001)" in text and "results/paper/tuning" in text
+    assert (
+        "lr=0.0003 (bootdqn 0.001; su 0.001)" in text and "results/paper/tuning" in text
+    )
     assert run_cli.main(["lr=1", "-h"]) == 0
 
 
