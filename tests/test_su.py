@@ -275,3 +275,33 @@ def test_seeds_decide_the_run(trajectory):
     for a, b in zip(one, again, strict=True):
         np.testing.assert_array_equal(a, b)
     assert not np.array_equal(one[0], other[0])
+
+
+# --------------------------------------------------------------- the command line
+
+
+def test_the_command_runs_su_and_load_agents_reads_it(tmp_path):
+    """``experiments.run env=DeepSea agent=su`` (tiny sizes, 2 seeds): the folder's
+    checkpoint gives each seed's su state back (``load_agents``): greedy on
+    ``psi^T w`` (SGD's mean), exploring on ``psi^T w~`` (the held draw, whatever the
+    key), and the two seeds are different agents."""
+    from experiments import run as run_cli
+    from experiments.trained import load_agents
+
+    words = ["env=DeepSea", "size=4", "agent=su", "hidden=8", "feature_dim=4"]
+    words += ["buffer_size=256", "batch_size=8", "warmup=32", "steps=2200"]
+    words += ["seeds=2", "eval_episodes=1", f"out={tmp_path / 'su'}"]
+    assert run_cli.main(words) == 0
+    loaded = load_agents(tmp_path / "su")
+    assert [a.seed_index for a in loaded] == [0, 1]
+    obs = jnp.eye(16)[:3]
+    for trained in loaded:
+        state, agent = trained.state, trained.agent
+        psi = agent.psi(state.params, obs)  # [3, A, D]
+        q = np.asarray(trained.q_values(obs))
+        np.testing.assert_allclose(q, psi @ state.params["w"], rtol=1e-6)
+        np.testing.assert_array_equal(trained.greedy(obs), q.argmax(-1))
+        held = int(jnp.argmax(psi[0] @ state.draw))
+        acts = {int(trained.explore(jax.random.key(k), obs[0])) for k in range(5)}
+        assert acts == {held}
+    assert not np.array_equal(loaded[0].state.draw, loaded[1].state.draw)
