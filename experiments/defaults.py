@@ -53,7 +53,10 @@ TUNING_SOURCE = "results/paper/tuning and, for bootdqn, results/paper/bootdqn-tu
 AGENT_PRESETS: dict[str, dict[str, float]] = {
     "bdqn": {"sigma": 0.1, "beta": 100.0},
     "bootdqn": {"lr": 1e-3},
-    "su": {"lr": 1e-3},
+    # su: the authors' Adam rate, and their Atari code's 64 successor features (its
+    # output layers are A x D wide and its bootstrap policy pays A D^2 a row: at the
+    # shared D = 256 it runs at 0.2x dqn's env steps on CartPole, docs/performance.md).
+    "su": {"lr": 1e-3, "feature_dim": 64},
 }
 # bsuite's boot_dqn on its own env: MLP [50, 50] (ReLU) members and priors, batch
 # 128, replay 10,000 from 128 transitions on, a target copy every 4 steps (one SGD
@@ -87,7 +90,7 @@ ENV_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 PRESET_SOURCES = {
     "bdqn": "the paper's beta = 100, with the small sigma it needs",
     "bootdqn": "bsuite's boot_dqn",
-    "su": "the authors' code (Adam 1e-3; on DeepSea their spec's sizes)",
+    "su": "the authors' code (Adam 1e-3, 64 features; on DeepSea their spec's sizes)",
 }
 
 
