@@ -305,3 +305,29 @@ def test_the_command_runs_su_and_load_agents_reads_it(tmp_path):
         acts = {int(trained.explore(jax.random.key(k), obs[0])) for k in range(5)}
         assert acts == {held}
     assert not np.array_equal(loaded[0].state.draw, loaded[1].state.draw)
+
+
+def test_mean_posterior_uses_the_regressions_mean(rng):
+    """``mean=posterior``: no SGD weights; Q and the draw's centre are the
+    regression's posterior mean (after 40 rows, away from 0); the losses give the
+    networks finite gradients and the mean none (it is no parameter)."""
+    agent, hp = su_agent(mean="posterior"), su_hparams()
+    state = agent.init(jax.random.key(0), OBS_DIM, hp)
+    assert set(state.params) == {"net"}
+    rows = random_rows(rng)
+    state = observe_all(agent, hp, state, rows, jnp.zeros(ROWS, bool))
+    assert float(jnp.abs(state.posterior.mean).max()) > 0.01
+    psi = agent.psi(state.params, rows.obs)
+    q = agent.greedy_q(state, rows.obs)
+    np.testing.assert_allclose(q, psi @ state.posterior.mean, rtol=1e-6)
+    centres = jax.vmap(lambda k: agent.draw_w(k, state.params, state.posterior))(
+        jax.random.split(jax.random.key(2), 2000)
+    )
+    spread = np.sqrt(np.diag(posterior_covariance(state.posterior)))
+    error = np.abs(np.mean(centres, 0) - state.posterior.mean)
+    assert np.all(error < 4.5 * spread / np.sqrt(2000))
+    loss, grads = jax.value_and_grad(agent.td_loss)(
+        state.params, state, hp, rows, jax.random.key(3)
+    )
+    assert np.isfinite(float(loss))
+    assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
