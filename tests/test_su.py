@@ -239,7 +239,8 @@ def test_probe_q_values(env_id):
 def trajectory():
     """``run(seed) -> (draws [T, D], done [T], w [T, D])``: 120 learning steps of su
     on DeepSea (N = 4: 4-step episodes) after the warm-up; ``draws[t]`` is the draw
-    that acted at step t, ``w[t]`` SGD's w after it."""
+    that acted at step t, ``w[t]`` SGD's w after it; traced with JAX's key-reuse
+    check on."""
     static = static_config("su", env_id="DeepSea", size=4)
     setup, hp = Setup.make(static), default_hparams("su").as_arrays()
 
@@ -255,7 +256,11 @@ def trajectory():
 
         return jax.lax.scan(body, state, length=120)[1]
 
-    return lambda seed: jax.tree.map(np.asarray, run(jax.random.key(seed)))
+    def call(seed: int):
+        with jax.debug_key_reuse(True):  # and no key is used twice
+            return jax.tree.map(np.asarray, run(jax.random.key(seed)))
+
+    return call
 
 
 def test_the_draw_is_held_for_the_episode(trajectory):
