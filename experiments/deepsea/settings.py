@@ -39,6 +39,15 @@ AGENTS = PAPER_AGENTS
 # bsuite's reference agent for deep_sea) at every size, and the paper agents it is
 # read against at CONTROL_PAIR_SIZES, all with bsuite's action mapping per seed.
 CONTROL = "bootdqn"
+# Agents with a Bayesian linear head built to explore deeply, judged against the
+# control: each is tuned on N = 10 like the others and runs at every size beside
+# bootdqn, with the mapping per seed. Successor Uncertainties (su): the goal, stated
+# before its runs, is to solve every size that bootdqn solves on at least half its
+# seeds, with a median learning time within 2x bootdqn's.
+DEEP_AGENTS = ("su",)
+# su's one option run both ways: the mean of w (sgd, the authors', in the size
+# cells; posterior, the regression's own mean, here), at N = 20.
+MEAN_CELLS = {"N20-su-posterior": ("su", 20, {"mean": "posterior"})}
 CONTROL_PAIRED = ("dqn", "ipblr")
 CONTROL_PAIR_SIZES = (10, 14, 20)
 SIZES = (10, 14, 20, 30, 40, 50)
@@ -65,6 +74,13 @@ LARGE_SEEDS = 5
 # computed at run time.
 MORE_SEEDS = {
     **{("control", f"N{size}-bootdqn"): 10 for size in (30, 40, 50)},
+    # The agents judged against the control, at the control's 10 seeds from the
+    # start (stated before their runs, not chosen from their results).
+    **{
+        ("control", f"N{size}-{agent}"): 10
+        for size in (30, 40, 50)
+        for agent in DEEP_AGENTS
+    },
     **{
         ("deep", f"N30-{agent}{series}"): 10
         for agent in ("ipblr", "bdqn")
@@ -231,7 +247,7 @@ def tuning_cells() -> list[Cell]:
     """Every agent at N = TUNING_SIZE over its grid, with its mapping
     (:func:`mapping_of`)."""
     out = []
-    for agent in (*AGENTS, CONTROL):
+    for agent in (*AGENTS, CONTROL, *DEEP_AGENTS):
         mapping = mapping_of(agent)
         out.append(
             make_cell(
@@ -248,16 +264,20 @@ def tuning_cells() -> list[Cell]:
 
 
 def control_cells() -> list[Cell]:
-    """bootdqn at every size, then dqn and ipblr at CONTROL_PAIR_SIZES, all with the
-    mapping per seed, each with its tuned values from N = 10."""
+    """bootdqn and the DEEP_AGENTS at every size, dqn and ipblr at
+    CONTROL_PAIR_SIZES, then the MEAN_CELLS, all with the mapping per seed, each with
+    its tuned values from N = 10."""
     seed = CONTROL_MAPPING
     out = [
-        size_cell("control", f"N{size}-{CONTROL}", CONTROL, size, seed)
+        size_cell("control", f"N{size}-{agent}", agent, size, seed)
+        for agent in (CONTROL, *DEEP_AGENTS)
         for size in SIZES
     ]
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
             out.append(size_cell("control", f"N{size}-{agent}", agent, size, seed))
+    for name, (agent, size, values) in MEAN_CELLS.items():
+        out.append(size_cell("control", name, agent, size, seed, **values))
     return out
 
 
