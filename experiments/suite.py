@@ -44,10 +44,11 @@ TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
     "noisynet": {"noisy_sigma_0": (0.1, 0.25, 0.5, 1)},
     "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
     "bootdqn": {"prior_scale": (1, 3, 5, 10)},  # K = 20 (its default)
-    # su: the reward regression's noise variance, the tabular code's default (1) and
-    # the likelihood variance of its DeepSea spec (5, passed as policy_arg), against
-    # the bootstrap policy's spread, nearly the mean's greedy policy (0.01) or the
-    # posterior's own spread (1, the tabular code's ThompsonPolicy.forward).
+    # su: the two readings of its authors' tabular DeepSea setting
+    # (docs/deviations.md, item 20) crossed: the reward regression's noise variance,
+    # 1 (master) or 5 (the pull request's version, policy_arg as the noise), and
+    # the bootstrap policy's spread, 0.01 (master's policy_arg, nearly greedy on
+    # the mean) or 1 (the pull request's unscaled ThompsonPolicy.forward).
     "su": {"noise_variance": (1, 5), "policy_scale": (0.01, 1)},
 }
 # The paper's four agents, whose series its claims and figures compare; bootdqn is the

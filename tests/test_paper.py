@@ -684,20 +684,27 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     tuning = {
         c.name: set(c.words) for c in deepsea_settings.resolved("tuning", deepsea_root)
     }
-    assert list(tuning) == [f"N10-{a}" for a in (*deepsea_settings.AGENTS, "bootdqn")]
+    per_seed = ("bootdqn", "su")  # the control and the agents judged against it
+    assert list(tuning) == [f"N10-{a}" for a in (*deepsea_settings.AGENTS, *per_seed)]
     bootdqn = tuning["N10-bootdqn"]
     assert {"prior_scale=[1,3,5,10]", "mapping=seed", "agent=bootdqn"} <= bootdqn
-    assert all("mapping=shared" in w for n, w in tuning.items() if n != "N10-bootdqn")
+    su = {"noise_variance=[1,5]", "policy_scale=[0.01,1]", "mapping=seed", "agent=su"}
+    assert su <= tuning["N10-su"]
+    for name, words in tuning.items():
+        if name.removeprefix("N10-") not in per_seed:
+            assert "mapping=shared" in words
     control = deepsea_settings.resolved("control", deepsea_root)
     control = {c.name: c.words for c in control}
     sizes = {c.name: c.words for c in deepsea_settings.resolved("sizes", deepsea_root)}
-    expected = [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)]
+    expected = [f"N{n}-{a}" for a in per_seed for n in (10, 14, 20, 30, 40, 50)]
     expected += [f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")]
+    expected += ["N20-su-posterior"]
     assert list(control) == expected
+    assert "mean=posterior" in control["N20-su-posterior"]
     for name, words in control.items():
         assert "mapping=seed" in words and "seed=10000" in words
-        assert "seeds=10" in words  # bootdqn's at N >= 30 in parts of 5
-        if not name.endswith("bootdqn"):  # the paper agents' cells, remapped
+        assert "seeds=10" in words  # bootdqn's and su's at N >= 30 in parts of 5
+        if "-dqn" in name or "-ipblr" in name:  # the paper agents' cells, remapped
             remapped = set(words) - {"mapping=seed"}
             assert remapped == set(sizes[name]) - {"mapping=shared"}
     # the tuned prior_scale: the fixture's lowest mean learning time
@@ -834,6 +841,34 @@ def test_control_verdict_says_whether_the_harness_can_be_passed():
     assert "not been shown passable" in text
     assert "| 10 | dqn | " in "\n".join(deepsea_control.control_lines(passing, found))
     assert deepsea_control.control_lines({}, found)[-1].endswith("not run yet.")
+
+
+def test_the_deep_goal_needs_half_the_seeds_and_twice_the_controls_time():
+    control = {
+        ("bootdqn", 10): cell_of([100, 100]),
+        ("bootdqn", 14): cell_of([200, 200]),
+        ("bootdqn", 20): cell_of([None, None]),  # unsolved by the control: not read
+    }
+    met = {**control, ("su", 10): cell_of([150, 250]), ("su", 14): cell_of([400, 1])}
+    verdict = deepsea_control.deep_goal(met, "su")
+    assert verdict.outcome == "holds" and [r["size"] for r in verdict.numbers] == [
+        10,
+        14,
+    ]
+    slow = {**met, ("su", 14): cell_of([450, 350])}  # median 400: 2.0x, still met
+    assert deepsea_control.deep_goal(slow, "su").outcome == "holds"
+    slower = {**met, ("su", 14): cell_of([451, 451])}
+    verdict = deepsea_control.deep_goal(slower, "su")
+    assert verdict.outcome == "partly"
+    assert verdict.reason.endswith("N = 14: median learning time 2.25x bootdqn's")
+    unsolved = {**met, ("su", 10): cell_of([None, None, 5])}
+    verdict = deepsea_control.deep_goal(unsolved, "su")
+    assert "first missed at N = 10: solved on fewer than half" in verdict.reason
+    assert deepsea_control.deep_goal(control, "su").outcome == "pending"
+    timed = {key: {**cell, "wall_s": 120} for key, cell in met.items()}
+    lines = deepsea_control.deep_agent_lines(timed)
+    assert lines[0].startswith("- **su explores as deeply as the control: holds")
+    assert "N = 10: 2 min against 2" in lines[2]
 
 
 def test_deepsea_reach_is_the_largest_size_half_the_seeds_solve():

@@ -12,6 +12,7 @@ import numpy as np
 from experiments.deepsea.measures import (
     half_solved,
     reach,
+    reach_text,
     read_cell,
     scored,
     solved_and_median,
@@ -23,24 +24,36 @@ from experiments.deepsea.settings import (
     CONTROL,
     CONTROL_PAIR_SIZES,
     CONTROL_PAIRED,
+    DEEP_AGENTS,
+    MEAN_CELLS,
     SIZES,
 )
+from experiments.verdict import Verdict
 
 Found = Mapping[tuple[str, int], dict]
 
 
 def control(root: Path) -> dict[tuple[str, int], dict]:
-    """``{(agent, size): read_cell(...)}`` of the control figure's finished cells."""
-    wanted = [(CONTROL, size) for size in SIZES]
+    """``{(agent, size): read_cell(...)}`` of the control figure's finished cells; a
+    :data:`MEAN_CELLS` cell under its name less the size (``su-posterior``)."""
+    wanted = [(agent, size) for agent in (CONTROL, *DEEP_AGENTS) for size in SIZES]
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
             wanted.append((agent, size))
+    wanted += [mean_key(name) for name in MEAN_CELLS]
     out = {}
     for agent, size in wanted:
         found = read_cell(root / "control" / f"N{size}-{agent}")
         if found is not None:
             out[(agent, size)] = found
     return out
+
+
+def mean_key(name: str) -> tuple[str, int]:
+    """A :data:`MEAN_CELLS` cell's key in :func:`control`: ``(name less "N<size>-",
+    size)``."""
+    _, size, _ = MEAN_CELLS[name]
+    return name.removeprefix(f"N{size}-"), size
 
 
 def growth(ctl: Found, agent: str = CONTROL) -> dict | None:
@@ -72,7 +85,12 @@ def control_table(ctl: Found) -> list[str]:
         "| wall time |",
         "|---|---|---|---|---|---|---|",
     ]
-    order = (CONTROL, *CONTROL_PAIRED)
+    order = (
+        CONTROL,
+        *DEEP_AGENTS,
+        *CONTROL_PAIRED,
+        *(mean_key(name)[0] for name in MEAN_CELLS),
+    )
 
     def agent_then_size(item):
         (agent, size), _ = item
@@ -173,6 +191,85 @@ def control_verdict(ctl: Found, found: Found) -> list[str]:
     return lines
 
 
+GOAL_RULE = (
+    "at every size that bootdqn solves on at least half its seeds, the agent solves "
+    "on at least half its seeds too, with a median learning time (unsolved seeds at "
+    "the budget + 1) at most twice bootdqn's"
+)
+
+
+def deep_goal(ctl: Found, agent: str) -> Verdict:
+    """Whether ``agent`` meets the goal stated before its runs (:data:`GOAL_RULE`)
+    against the control, over the sizes both have finished."""
+    rows = []
+    for size in SIZES:
+        control_cell, cell = ctl.get((CONTROL, size)), ctl.get((agent, size))
+        if control_cell is None or cell is None or not half_solved(control_cell):
+            continue
+        ratio = float(np.median(scored(cell)) / np.median(scored(control_cell)))
+        met = half_solved(cell) and ratio <= 2
+        rows.append(
+            {"size": size, "ratio": ratio, "met": met, "half": half_solved(cell)}
+        )
+    claim = f"{agent} explores as deeply as the control"
+    if not rows:
+        return Verdict(claim, GOAL_RULE, (), "pending", "no size of both has finished")
+    missed = [r for r in rows if not r["met"]]
+    sizes = ", ".join(str(r["size"]) for r in rows)
+    if not missed:
+        outcome, reason = "holds", f"met at every size both ran: N = {sizes}"
+    else:
+        first = missed[0]
+        why = (
+            "solved on fewer than half its seeds"
+            if not first["half"]
+            else f"median learning time {first['ratio']:.2f}x bootdqn's"
+        )
+        met = [str(r["size"]) for r in rows if r["met"]]
+        outcome = "partly" if met else "does not hold"
+        reason = (
+            f"met at N = {', '.join(met) or 'none'}; first missed at N = "
+            f"{first['size']}: {why}"
+        )
+    return Verdict(claim, GOAL_RULE, tuple(rows), outcome, reason)
+
+
+def deep_agent_lines(ctl: Found) -> list[str]:
+    """Each DEEP_AGENTS agent against the control: its goal's verdict, its reach, its
+    wall time beside bootdqn's, and its MEAN_CELLS comparison."""
+    lines = []
+    for agent in DEEP_AGENTS:
+        if not any(a == agent for a, _ in ctl):
+            lines.append(f"- {agent} has not run yet.")
+            continue
+        verdict = deep_goal(ctl, agent)
+        lines.append(
+            f"- {verdict.statement()} Rule, stated before its runs: {verdict.rule}."
+        )
+        lines.append(f"  Its reach: {reach_text(ctl, agent)}.")
+        walls = [
+            (size, ctl[(agent, size)]["wall_s"], ctl[(CONTROL, size)]["wall_s"])
+            for size in SIZES
+            if (agent, size) in ctl and (CONTROL, size) in ctl
+        ]
+        if walls:
+            text = ", ".join(
+                f"N = {size}: {own / 60:.0f} min against {other / 60:.0f}"
+                for size, own, other in walls
+            )
+            lines.append(f"  Its wall time beside bootdqn's (same seeds): {text}.")
+    for name, (agent, size, values) in MEAN_CELLS.items():
+        key = mean_key(name)
+        if key in ctl and (agent, size) in ctl:
+            row = sooner(ctl[key], ctl[(agent, size)])
+            words = " ".join(f"{k}={v}" for k, v in values.items())
+            lines.append(
+                f"- {agent} with {words} against its default at N = {size}: "
+                f"P(learns sooner) = {sooner_columns(row).rstrip(' |')}."
+            )
+    return lines
+
+
 def control_section(ctl: Found) -> list[str]:
     """The report's section on the control, up to the verdict."""
     return [
@@ -183,11 +280,43 @@ def control_section(ctl: Found) -> list[str]:
         "each a trainable MLP plus a frozen random prior MLP scaled by prior_scale, "
         "acting greedily on one member drawn per episode (bsuite's network, replay "
         "and schedule; docs/command.md). `python -m experiments.deepsea control` runs "
-        "it at every size, and dqn and ipblr at N = "
+        "it at every size, with Successor Uncertainties (su: a Bayesian linear "
+        "regression on the reward, carried to Q by successor features; Janz et al., "
+        "2019), and dqn and ipblr at N = "
         f"{', '.join(map(str, CONTROL_PAIR_SIZES))}, all with bsuite's action mapping "
         "drawn per seed (`mapping=seed`) rather than gymnax's one shared mapping of "
         "the figures above, each with its tuned values from N = 10 (bootdqn's tuning "
         "ran with the mapping per seed).",
         "",
         *control_table(ctl),
+        "",
+        *AUTHORS_PROTOCOL,
     ]
+
+
+# su's protocol beside its authors' DeepSea runs (their paper's Figure 3, and
+# specs/deepsea_su.json with config.py's defaults in successor_uncertainties_tabular).
+AUTHORS_PROTOCOL = [
+    "su's protocol against its authors' DeepSea runs (their Figure 3):",
+    "",
+    "| | here | the authors |",
+    "|---|---|---|",
+    "| sizes | 10, 14, 20, 30, 40, 50 | 20, 40, 60, 80, 100 |",
+    "| features, networks | 20; phi and psi each obs -> 20 (ReLU) -> A x 20 "
+    "| 20; phi the same, psi linear in the one-hot state (a table, `use_network` "
+    "off) |",
+    "| updates | one Adam step (batch 100, lr 1e-3) per env step | 40 Adam steps "
+    "(batch 100, lr 1e-3) per episode |",
+    "| replay | 10,000 | 10,000 |",
+    "| discount | 0.99 | 1 |",
+    "| reward | bsuite's: 1 at the treasure, 0.01 / N per right move | 1 at the "
+    "treasure, 1 / (100 (N - 1)) per right move |",
+    "| action mapping | bsuite's, drawn per seed | drawn per state at random |",
+    "| solved | bsuite's: under 90% bad episodes so far | 10 greedy tests in a row "
+    "(one every 10 episodes) summing above 9.8 |",
+    "| budget | 10,000 episodes | 60,000 episodes |",
+    "",
+    "The measures differ: the authors count greedy test episodes on the mean, "
+    "bsuite counts every training episode, so the two learning times are not the "
+    "same number.",
+]

@@ -10,6 +10,7 @@ from experiments.deepsea.settings import (
     AGENTS,
     CONTROL,
     CONTROL_PAIRED,
+    DEEP_AGENTS,
     EPISODES,
     PRIOR_SIZES,
     SIZES,
@@ -38,7 +39,7 @@ def figure(found, control=None):
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     lines = [(agent, agent, found, "-") for agent in AGENTS]
-    for agent in (CONTROL, *CONTROL_PAIRED):
+    for agent in (CONTROL, *DEEP_AGENTS, *CONTROL_PAIRED):
         lines.append((agent, f"{agent} (mapping per seed)", control or {}, "--"))
     for agent, label, cells, style in lines:
         sizes = sorted(s for a, s in cells if a == agent)

@@ -14,6 +14,7 @@ from experiments.deepsea.control import (
     control_lines,
     control_section,
     control_verdict,
+    deep_agent_lines,
 )
 from experiments.deepsea.deep_report import (
     deep_cells,
@@ -83,6 +84,7 @@ def write_report(root: Path) -> Path:
     lines += comparison_lines(found, cells)
     lines += draw_lines(held)
     lines += control_lines(ctl, found)
+    lines += deep_agent_lines(ctl)
     lines += deep_lines(root)
     missing = [f"N{s}-{a}" for s in SIZES for a in AGENTS if (a, s) not in found]
     if missing:
@@ -97,6 +99,7 @@ def summary_lines(root: Path, found, ctl) -> list[str]:
     return [
         *reach_lines(found)[-1:],
         *control_verdict(ctl, found),
+        *deep_agent_lines(ctl),
         *goal_lines(deep_cells(root)),
     ]
 
