@@ -1,4 +1,13 @@
-"""The experiment suite: the commands, the studies and their figure layer."""
+"""The experiment suite, in layers, each importing only those below it.
+
+* :mod:`experiments.command`: the command (entry point ``python -m experiments.run``);
+* :mod:`experiments.figures`: the figure layer every study shares;
+* :mod:`experiments.tools`: benchmarks, profiles and one-off migrations;
+* the studies, :mod:`experiments.paper` and :mod:`experiments.deepsea`, on top.
+
+``experiments/run.py`` and ``experiments/report.py`` are the two entry points
+(``python -m experiments.run``, ``python -m experiments.report``).
+"""
 
 import os
 

@@ -485,8 +485,8 @@ def test_the_command_line_runs_and_load_agents_reads_it(runs, tmp_path):
     """``experiments.run agent=bootdqn`` with the fixture's config is the fixture's
     run (reusing its compile): ``load_agents`` gives its agents, priors included, bit
     for bit; ``greedy`` is the ensemble mean's argmax and ``explore`` a member's."""
-    from experiments import run as run_cli
-    from experiments.trained import load_agents
+    from experiments.command import run as run_cli
+    from experiments.command.trained import load_agents
 
     words = [f"{k}={v}" for k, v in TINY.items()]
     out = tmp_path / "boot"

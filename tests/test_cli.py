@@ -1,6 +1,7 @@
 """The command line: parsing, defaults, sweeps, bad input, and the files of a good run.
 
-Bad input is checked in-process through ``experiments.run.main`` (no compile, so fast);
+Bad input is checked in-process through ``experiments.command.run.main`` (no compile,
+so fast);
 one subprocess checks the real entry point's exit code and stderr, and one tiny sweep
 runs end to end.
 """
@@ -22,8 +23,10 @@ import numpy as np
 import pytest
 from conftest import xla_flags
 
-from experiments import bench, defaults, folder, keys, plan, plots, report
-from experiments import run as run_cli
+from experiments import report as report_cli
+from experiments.command import defaults, folder, keys, plan, plots, report
+from experiments.command import run as run_cli
+from experiments.tools import bench
 from ipblr_jax.agents import FAMILIES
 from ipblr_jax.config import AGENTS
 
@@ -124,8 +127,8 @@ def test_overrides_and_defaults():
 
 
 def test_each_agent_takes_its_own_defaults_unless_set():
-    # CartPole: each agent's tuned values (experiments/defaults.py, checked against
-    # results/paper/tuning in test_paper).
+    # CartPole: each agent's tuned values (experiments/command/defaults.py, checked
+    # against results/paper/tuning in test_paper).
     ipblr, bdqn, noisynet = plan.parse_plan(
         with_args("agent=[ipblr,bdqn,noisynet]", "steps=2200")
     ).runs
@@ -813,9 +816,9 @@ def test_peak_memory_is_each_runs_own():
 
 def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
     out, _, _, _ = sweep_run
-    assert report.main([str(out)]) == 0
+    assert report_cli.main([str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 2 + 2  # header, rule, one row per sweep point
     assert all(line.count(" / ") == 2 * 1 for line in lines[2:])  # 2 seeds each
-    assert report.main([str(tmp_path)]) == 2
+    assert report_cli.main([str(tmp_path)]) == 2
     assert "no finished run" in capsys.readouterr().err

@@ -166,7 +166,7 @@ def test_size_is_a_static_field_with_clear_errors():
 
 
 def test_the_command_line_sweeps_the_size():
-    from experiments import plan
+    from experiments.command import plan
 
     words = ["env=DeepSea", "size=[4,6]", "episodes=50", "warmup=100", "blr_every=100"]
     runs = plan.parse_plan(words + ["blr_size=100"]).runs
@@ -301,7 +301,7 @@ def test_the_json_form_holds_the_env_options():
 
 
 def test_the_command_line_defaults_mapping_to_seed():
-    from experiments import plan
+    from experiments.command import plan
 
     runs = plan.parse_plan(["env=DeepSea", "size=6"]).runs
     assert runs[0].static.env.options.mapping == "seed"

@@ -16,8 +16,8 @@ import pytest
 from conftest import xla_flags
 from test_cli import run_command, subprocess_env, with_args
 
-from experiments import folder
-from experiments import run as run_cli
+from experiments.command import folder
+from experiments.command import run as run_cli
 from ipblr_jax.harness.distributed import Processes
 
 ROOT = Path(__file__).resolve().parents[1]

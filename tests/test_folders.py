@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from experiments import folder
 from experiments import report as report_cli
-from experiments import run as run_cli
+from experiments.command import folder
+from experiments.command import run as run_cli
 from experiments.deepsea import main as deepsea_main
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,5 +1,6 @@
 """The layout of ``experiments/`` and ``ipblr_jax/``, read from the sources with
-``ast``: no import circle, and generic modules that import no study."""
+``ast``: no import circle, generic modules that import no study, and the layers of
+``experiments/`` (command, figures, tools, studies) each importing only those below."""
 
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ def is_study(name: str) -> bool:
     return any(name == study or name.startswith(study + ".") for study in STUDIES)
 
 
-# run, args, plan, folder, report, plots, trained, bench, suite and the rest
+# the command, the figure layer, the tools and the two entry points
 GENERIC = tuple(
     name for name in SOURCES if name.startswith("experiments.") and not is_study(name)
 )
@@ -89,7 +90,8 @@ def test_the_cycle_finder_finds_a_cycle():
 
 
 def test_the_graph_holds_the_known_edges():
-    assert "experiments.folder" in GRAPH["experiments.run"]
+    assert "experiments.command.run" in GRAPH["experiments.run"]
+    assert "experiments.command.folder" in GRAPH["experiments.command.run"]
     assert "experiments.paper.settings" in GRAPH["experiments.paper"]
     assert "ipblr_jax._spectrum" in GRAPH["ipblr_jax.blr"]
 
@@ -113,6 +115,43 @@ def test_a_study_imports_no_other_study(study):
     for name in mine:
         others = [n for n in GRAPH[name] if is_study(n) and not n.startswith(study)]
         assert not others, f"{name} imports {others}"
+
+
+# experiments/, bottom to top: the package's own __init__ (default_host_devices), the
+# command, the figure layer, the tools; the studies and the two entry points on top.
+LAYERS = ("experiments.command", "experiments.figures", "experiments.tools")
+ENTRY_POINTS = ("experiments.run", "experiments.report")
+
+
+def layer(name: str) -> int:
+    if name == "experiments":
+        return 0
+    for rank, package in enumerate(LAYERS, start=1):
+        if name == package or name.startswith(package + "."):
+            return rank
+    assert is_study(name) or name in ENTRY_POINTS, f"{name} is in no layer"
+    return len(LAYERS) + 1
+
+
+EXPERIMENTS = sorted(n for n in SOURCES if n.split(".")[0] == "experiments")
+
+
+def test_every_experiments_module_is_in_a_layer():
+    flat = [n for n in EXPERIMENTS if n.count(".") == 1 and not is_study(n)]
+    assert sorted(flat) == sorted({*LAYERS, *ENTRY_POINTS}), flat
+    assert layer("experiments.command.plan") < layer("experiments.figures.suite")
+    assert layer("experiments.figures.suite") < layer("experiments.tools.bench")
+    assert layer("experiments.tools.bench") < layer("experiments.paper.settings")
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_a_layer_imports_no_higher_layer(name):
+    higher = sorted(
+        module
+        for module in GRAPH[name]
+        if module.split(".")[0] == "experiments" and layer(module) > layer(name)
+    )
+    assert not higher, f"{name} imports {higher}"
 
 
 def test_the_library_core_imports_neither_flax_nor_gymnax():

@@ -17,12 +17,14 @@ import nbformat
 import numpy as np
 import pytest
 
-from experiments import deepsea, paper, parts, report, suite
+from experiments import deepsea, paper
+from experiments.command import report
+from experiments.command.keys import flat_static
 from experiments.deepsea import control as deepsea_control
 from experiments.deepsea import measures as deepsea_measures
 from experiments.deepsea import report as deepsea_report
 from experiments.deepsea import settings as deepsea_settings
-from experiments.keys import flat_static
+from experiments.figures import parts, suite
 from experiments.paper import figures, measures, rules, settings, tables, verdicts
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series
@@ -953,7 +955,7 @@ def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys)
     ],
 )
 def test_readme_verdicts_are_the_reports(marker, report, heading):
-    """The README's copies (``python -m experiments.readme``) are the committed
+    """The README's copies (``python -m experiments.tools.readme``) are the committed
     reports' verdict (paper) and summary (DeepSea) sections, word for word."""
     text = (ROOT / report).read_text().split(f"\n{heading}\n", 1)[1]
     text = text.split("\n## ", 1)[0].strip()
@@ -1009,9 +1011,9 @@ def test_wall_times_are_per_cell(paper_root):
 
 
 def test_the_commands_defaults_are_the_tuning_folders_choices():
-    """experiments/defaults.py's table is what results/paper/tuning chose (bootdqn's:
-    results/paper/bootdqn-tuning)."""
-    from experiments import defaults
+    """experiments/command/defaults.py's table is what results/paper/tuning chose
+    (bootdqn's: results/paper/bootdqn-tuning)."""
+    from experiments.command import defaults
     from experiments.paper import extra
     from ipblr_jax import envs
 

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import paper, parts
+from experiments import paper
 from experiments.deepsea import deep, deep_report
+from experiments.figures import parts
 from experiments.paper import extra, extra_report, measures, settings, tables
 from experiments.paper import report as paper_report
 from experiments.paper import series as paper_series

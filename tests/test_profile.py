@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from experiments import profile
+from experiments.tools import profile
 
 TABLES = """HloModule jit_chunk, is_scheduled=true
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from test_cli import run_command, subprocess_env, tiny_for, with_args
 
-from experiments import run as run_cli
+from experiments.command import run as run_cli
 from ipblr_jax.harness import checkpoint
 
 CHUNKS = 20  # 2 blocks of 200 steps each, after a warm-up of 200
@@ -330,7 +330,7 @@ def test_sigterm_mid_chunk_exits_at_once_and_resumes_bit_exact(tmp_path, env):
 def test_a_finished_run_keeps_its_agents_not_its_buffer(
     reference_run, reference, tmp_path, env
 ):
-    from experiments.trained import load_agents
+    from experiments.command.trained import load_agents
 
     small = reference_run  # the same command, without keep_buffer
     kept = tmp_path / "kept"
@@ -365,7 +365,7 @@ def test_a_finished_run_keeps_its_agents_not_its_buffer(
         assert draws <= {0, 1}
     # the README's example runs on this folder as written
     readme = (Path(__file__).parents[1] / "README.md").read_text()
-    start = readme.index("```python\nimport jax\nfrom experiments.trained")
+    start = readme.index("```python\nimport jax\nfrom experiments.command.trained")
     block = readme[start + len("```python\n") : readme.index("```", start + 10)]
     namespace = {"run_folder": str(small)}
     exec(compile(block, "README trained-agent example", "exec"), namespace)
@@ -382,7 +382,7 @@ def test_a_finished_run_keeps_its_agents_not_its_buffer(
 def test_each_familys_trained_agent_is_its_own_state(tmp_path, env):
     """A dqn folder's agents hold dqn's state (its networks, no head); they act
     epsilon-greedily, at the final epsilon by default."""
-    from experiments.trained import load_agents
+    from experiments.command.trained import load_agents
 
     out = tmp_path / "dqn"
     result = run_command(tiny_for("dqn", "steps=2200", f"out={out}"), env)

@@ -290,8 +290,8 @@ def test_the_command_runs_su_and_load_agents_reads_it(tmp_path):
     checkpoint gives each seed's su state back (``load_agents``): greedy on
     ``psi^T w`` (SGD's mean), exploring on ``psi^T w~`` (the held draw, whatever the
     key), and the two seeds are different agents."""
-    from experiments import run as run_cli
-    from experiments.trained import load_agents
+    from experiments.command import run as run_cli
+    from experiments.command.trained import load_agents
 
     words = ["env=DeepSea", "size=4", "agent=su", "hidden=8", "feature_dim=4"]
     words += ["buffer_size=256", "batch_size=8", "warmup=32", "steps=2200"]

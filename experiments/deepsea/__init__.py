@@ -15,7 +15,7 @@ with FIGURE one of:
 * ``deep``: N in {10, 14, 20, 30}, ipblr and bdqn x {as is, + hyperprior, + draw
   targets, + both}.
 
-The figures are run on the shared figure layer (:mod:`experiments.suite`), like
+The figures are run on the shared figure layer (:mod:`experiments.figures.suite`), like
 ``experiments.paper``'s (one ``experiments.run`` command per cell, finished cells
 skipped, interrupted ones resumed; ``cells=[N10-*]`` narrows;
 ``python -m experiments.deepsea --list`` lists every cell and its state).
@@ -33,11 +33,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from experiments import suite
 from experiments.deepsea import deep, report, settings
 from experiments.deepsea.figures import figure, posterior_figure
 from experiments.deepsea.measures import draws, factorial, results
 from experiments.deepsea.report import draw_table, factorial_table, table
+from experiments.figures import suite
 
 __all__ = [  # what notebooks/reproduction.ipynb draws
     "draw_table",
@@ -60,7 +60,8 @@ SUITE = suite.Suite(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """A figure's cells (:func:`experiments.suite.main`), or ``report [root=ROOT]``."""
+    """A figure's cells (:func:`experiments.figures.suite.main`), or
+    ``report [root=ROOT]``."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "report":
         return _report(argv[1:])

@@ -31,7 +31,7 @@ from experiments.deepsea.settings import (
     tuned,
     with_seeds,
 )
-from experiments.suite import Cell, Tuned, make_cell
+from experiments.figures.suite import Cell, Tuned, make_cell
 
 DEEP_AGENTS = ("ipblr", "bdqn")
 DEEP_SIZES = (10, 14, 20, 30)

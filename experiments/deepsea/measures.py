@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
+from experiments.command import folder, records
+from experiments.command.keys import flat_static
+from experiments.command.report import compare
 from experiments.deepsea.settings import (
     AGENTS,
     DRAW_AGENTS,
@@ -19,10 +21,8 @@ from experiments.deepsea.settings import (
     SIZES,
     seed_learning_times,
 )
-from experiments.keys import flat_static
-from experiments.parts import seed_folders
-from experiments.report import compare
-from experiments.verdict import Verdict
+from experiments.figures.parts import seed_folders
+from experiments.figures.verdict import Verdict
 
 
 def read_cell(path: Path) -> dict | None:

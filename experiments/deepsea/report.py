@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
+from experiments.command import folder, records
 from experiments.deepsea import figures
 from experiments.deepsea.control import (
     control,
@@ -54,7 +54,7 @@ from experiments.deepsea.settings import (
     score,
     seed_learning_times,
 )
-from experiments.suite import point_values
+from experiments.figures.suite import point_values
 from ipblr_jax.harness.history import BAD_FRACTION
 
 VERDICT = "## Verdict"

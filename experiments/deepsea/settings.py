@@ -7,7 +7,7 @@ falls below 0.9, and it solves the size if that happens within the budget. A run
 early once every seed has solved (``solve_return=0.5``). Every size keeps the same BLR
 schedule in env steps (a refit every 2000 steps) and bsuite's baseline replay
 capacity of 10,000 (a 1e5 buffer of 2500-wide observations would be 2 GB per seed).
-Each agent is tuned on N = 10 over :data:`experiments.suite.TUNING_GRID`.
+Each agent is tuned on N = 10 over :data:`experiments.figures.suite.TUNING_GRID`.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
-from experiments.suite import (
+from experiments.command import folder, records
+from experiments.figures.suite import (
     PAPER_AGENTS,
     TUNING_GRID,
     Cell,
@@ -31,7 +31,8 @@ from ipblr_jax.harness.history import learning_time
 ROOT = Path("results") / "deepsea"
 FIGURES = ("tuning", "sizes", "prior", "draw", "control")
 # The sizes figure's agents, each tuned on N = 10 over its grid in
-# experiments.suite.TUNING_GRID: a new agent is its name here (its tuning and size
+# experiments.figures.suite.TUNING_GRID:
+# a new agent is its name here (its tuning and size
 # cells follow, with bsuite's mapping per seed), and a cell given more seeds is a line
 # of MORE_SEEDS below.
 AGENTS = PAPER_AGENTS

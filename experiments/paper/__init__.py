@@ -1,10 +1,10 @@
 """The paper's Section 6, one command per figure:
 ``python -m experiments.paper FIGURE``.
 
-A study on the shared figure layer (:mod:`experiments.suite`): each figure is a list of
-cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``, listed by
-``python -m experiments.paper --list``. Cells that another figure already ran are not
-run twice: the report reads them from there.
+A study on the shared figure layer (:mod:`experiments.figures.suite`): each figure is
+a list of cells, one ``experiments.run`` command each, in ``ROOT/<figure>/<cell>``,
+listed by ``python -m experiments.paper --list``. Cells that another figure already
+ran are not run twice: the report reads them from there.
 
 * :mod:`~experiments.paper.settings`: the figures, their cells and the protocol;
 * :mod:`~experiments.paper.extra`: the figures outside the paper's claims (bootdqn,
@@ -22,7 +22,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from experiments import suite
+from experiments.figures import suite
 from experiments.paper import report, settings
 
 SUITE = suite.Suite(

@@ -3,7 +3,8 @@ would pick instead, and what deep exploration costs the BLR head there.
 
 * ``bootdqn-tuning``: bootdqn (Bootstrapped DQN with randomized prior functions, the
   DeepSea study's positive control) tuned like the paper's agents: base seed 0, 3
-  seeds, 300 episodes, ``prior_scale`` over :data:`experiments.suite.TUNING_GRID`.
+  seeds, 300 episodes, ``prior_scale`` over
+  :data:`experiments.figures.suite.TUNING_GRID`.
 * ``bootdqn``: bootdqn at its tuned ``prior_scale``, base seed 10000, 1000 episodes.
   Its K = 20 members cost about 20 dqns (docs/performance.md: about 250 env steps/s
   summed over 10 seeds on a 2-core CPU), so a cell's 10 seeds run in parts of
@@ -20,7 +21,7 @@ None of these is in any of the paper's claims (a)-(f); the report shows them apa
 
 from __future__ import annotations
 
-from experiments.suite import TUNING_GRID, Cell, make_cell
+from experiments.figures.suite import TUNING_GRID, Cell, make_cell
 
 FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
 AGENT = "bootdqn"

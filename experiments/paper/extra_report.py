@@ -8,7 +8,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from experiments import folder, records
+from experiments.command import folder, records
+from experiments.command.report import interval
 from experiments.paper import extra, measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.tables import (
@@ -18,7 +19,6 @@ from experiments.paper.tables import (
     tuning_points,
     values_text,
 )
-from experiments.report import interval
 
 COMPARED = ("final_return", "auc")
 # (X, Y) series names compared per env.

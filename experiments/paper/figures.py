@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments.command.plots import moving_average
+from experiments.command.report import band, interval
 from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
-from experiments.plots import moving_average
-from experiments.report import band, interval
 
 
 def _band(values: np.ndarray):

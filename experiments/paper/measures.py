@@ -2,7 +2,7 @@
 cross-env normalised aggregate.
 
 A comparison of two series is rliable's probability of improvement ``P(X > Y)`` over
-seeds with a 95% stratified-bootstrap CI (:func:`experiments.report.compare`):
+seeds with a 95% stratified-bootstrap CI (:func:`experiments.command.report.compare`):
 ``better`` when the CI lies above 0.5, ``worse`` when below, else ``tie``.
 """
 
@@ -14,12 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
-from experiments.keys import flat_static
+from experiments.command import folder, records
+from experiments.command.keys import flat_static
+from experiments.command.report import compare, seeded_numpy
+from experiments.figures.parts import seed_folders
 from experiments.paper import settings
 from experiments.paper.series import LOWER_IS_BETTER, Data
-from experiments.parts import seed_folders
-from experiments.report import compare, seeded_numpy
 
 FIRST_SEEDS = 5  # the paper's seed count: what 5 seeds alone would have said
 REPS = 2000  # bootstrap resamples of every interval (the tests lower it)

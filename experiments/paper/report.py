@@ -14,7 +14,8 @@ import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 
-from experiments import folder
+from experiments.command import folder
+from experiments.figures.verdict import Verdict
 from experiments.paper import extra_report, rules, settings
 from experiments.paper.figures import figure_files
 from experiments.paper.measures import (
@@ -41,7 +42,6 @@ from experiments.paper.verdicts import (
     claim_e,
     claim_f,
 )
-from experiments.verdict import Verdict
 
 
 def claim_verdict(letter: str, claim: str, rows, outcome, five, reason) -> Verdict:

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
+from experiments.command import folder, records
+from experiments.command.report import diverged_steps
+from experiments.figures.parts import seed_folders
+from experiments.figures.suite import PAPER_AGENTS
 from experiments.paper import extra, settings
-from experiments.parts import seed_folders
-from experiments.report import diverged_steps
-from experiments.suite import PAPER_AGENTS
 
 WINDOW = 100  # episodes of final_return, jumpstart and the degradation's moving mean
 MEASURES = ("final_return", "jumpstart", "auc", "degradation", "steps")
@@ -149,7 +149,7 @@ def _joined(parts: Sequence[Data]) -> Data:
 def load(root: Path, series: Series) -> Data | None:
     """The series' data, or ``None`` while its cell has no finished folder: its own
     folder, or its parts that cover its seeds from the first on
-    (:func:`experiments.parts.seed_folders`), joined in seed order."""
+    (:func:`experiments.figures.parts.seed_folders`), joined in seed order."""
     out = root / series.figure / series.cell
     found = [_load_folder(p, series) for p in seed_folders(out)]
     if not found or None in found:

@@ -3,7 +3,7 @@
 The protocol (its fairness rules):
 
 * ``tuning``: base seed 0, 3 seeds, 300 episodes, 4 configurations per agent over its
-  own free hyperparameters (:data:`experiments.suite.TUNING_GRID`), per env; the
+  own free hyperparameters (:data:`experiments.figures.suite.TUNING_GRID`), per env; the
   paper's value is kept where it gives one (BDQN's beta = 100);
 * every other figure: base seed 10000 (never a tuning seed), 1000 episodes, each agent
   at the configuration that won its tuning by ``final_return`` (read from the tuning
@@ -15,9 +15,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from experiments import folder, records
-from experiments.paper import extra
-from experiments.suite import (
+from experiments.command import folder, records
+from experiments.figures.suite import (
     PAPER_AGENTS,
     TUNING_GRID,
     Cell,
@@ -25,6 +24,7 @@ from experiments.suite import (
     make_cell,
     point_values,
 )
+from experiments.paper import extra
 
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")  # the claims'
 # The command's figures: the claims', then those outside them (experiments.paper.extra).
@@ -107,8 +107,8 @@ def reads(env: str, agents: Sequence[str], values, figure: str = "tuning") -> Tu
 
 
 def cell(figure, name, env, agent, protocol, **values) -> Cell:
-    """:func:`experiments.suite.make_cell`, with the seeds :data:`MORE_SEEDS` gives
-    it, in parts of the protocol's."""
+    """:func:`experiments.figures.suite.make_cell`, with the seeds :data:`MORE_SEEDS`
+    gives it, in parts of the protocol's."""
     seeds = MORE_SEEDS.get((figure, name))
     if seeds is None:
         return make_cell(figure, name, env, agent, protocol, **values)

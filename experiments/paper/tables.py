@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import folder, records
+from experiments.command import folder, records
+from experiments.command.report import interval
+from experiments.figures.parts import seed_folders
+from experiments.figures.suite import PAPER_AGENTS
 from experiments.paper import measures, settings
 from experiments.paper.series import Data, Series, key
 from experiments.paper.verdicts import NOT_IN_PAPER
-from experiments.parts import seed_folders
-from experiments.report import interval
-from experiments.suite import PAPER_AGENTS
 
 
 def text_lines(text: str) -> list[str]:

@@ -14,12 +14,12 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from experiments.command.report import interval
 from experiments.paper import measures, settings
 from experiments.paper.measures import comparisons, spread_difference
 from experiments.paper.rules import and_ as _and
 from experiments.paper.rules import of as _of
 from experiments.paper.series import key
-from experiments.report import interval
 
 PAPER_BASELINES = ("bdqn paper", "bdqn tuned", "bdqn reference", "noisynet")
 NOT_IN_PAPER = "dqn"  # compared and stated, never counted in a verdict

@@ -2,8 +2,8 @@
 
 Why not orbax: the state a process saves is a pytree of arrays on its own host
 (``Run.snapshot`` flattens it to a dict of NumPy arrays; with several processes each
-saves its own points, see :mod:`experiments.folder`). An uncompressed ``.npz`` holds
-that bit for bit, is small and readable with NumPy alone, and a SHA-256 over its
+saves its own points, see :mod:`experiments.command.folder`). An uncompressed ``.npz``
+holds that bit for bit, is small and readable with NumPy alone, and a SHA-256 over its
 entries together with a write to a temporary file, ``fsync`` and ``os.replace`` in the
 same folder make it crash-safe: a reader sees the old file or the new one, never a mix,
 and a truncated or corrupt file is detected rather than loaded. Orbax's asynchronous,

@@ -1,8 +1,8 @@
 """From ``key=value`` words to a validated plan: the presets, the runs, their configs.
 
-The keys are :mod:`experiments.keys`' (the config classes' fields, each env's and
-agent family's own groups among them). Our rule on top: a list on a hyperparameter is
-a sweep, the cartesian product of every listed hyperparameter being the ``H`` points
+The keys are :mod:`experiments.command.keys`' (the config classes' fields, each env's
+and agent family's own groups among them). Our rule on top: a list on a hyperparameter
+is a sweep, the cartesian product of every listed hyperparameter being the ``H`` points
 of ONE compiled run; a list on a static key makes one run per combination, each
 compiled apart; every other key takes one value. An env's or an agent's own key
 applies to that env or agent only: its group is built by
@@ -26,9 +26,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments import defaults
-from experiments.args import fmt, parse_words
-from experiments.keys import (
+from experiments.command import defaults
+from experiments.command.args import fmt, parse_words
+from experiments.command.keys import (
     ENV_KEY,
     ENV_OPTION_KEYS,
     HPARAM_KEYS,

@@ -25,8 +25,8 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from experiments import args
-from experiments.args import HPARAM, RUN, STATIC, Key, keys_of
+from experiments.command import args
+from experiments.command.args import HPARAM, RUN, STATIC, Key, keys_of
 from ipblr_jax import envs
 from ipblr_jax.agents import FAMILIES
 from ipblr_jax.agents.blr_head import BETA_RULES, PRIORS

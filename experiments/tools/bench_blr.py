@@ -1,6 +1,6 @@
 """Microbenchmark: one BLR update (Algorithm 2) against one bare Gram + eigh.
 
-``python -m experiments.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point``
+``python -m experiments.tools.bench_blr seeds=5 repeats=20`` times ``beta_fixed_point``
 (``num_iters`` iterations, ``rule="paper"``) in the per-action layout,
 ``phi [A, M, D]`` with masks from random actions, vmapped over seeds, next to the
 floor of its cost: the ``A`` Gram matrices ``Phi^T Phi`` of the same ``[M, D]``
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import args
+from experiments.command import args
 from ipblr_jax import IsotropicPrior, beta_fixed_point, posterior_covariance
 
 TARGET_RATIO = 1.3
@@ -137,7 +137,7 @@ def main(argv: list[str]) -> int:
     try:
         config = parse_args(argv)
     except args.HelpRequested:
-        print(args.help_text("experiments.bench_blr", KEYS, intro=__doc__))
+        print(args.help_text("experiments.tools.bench_blr", KEYS, intro=__doc__))
         return 0
     except ValueError as error:
         print(f"bench_blr: {error}", file=sys.stderr)

@@ -10,41 +10,23 @@ done, 2 bad input, 3 non-finite loss, 4 another process of a multi-process run l
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shlex
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO
 
-# Before jax is imported: each CPU core a device, unless XLA_FLAGS sets the count.
-if __name__ == "__main__":
-    import experiments
+import jax
 
-    experiments.default_host_devices()
-
-import sys  # noqa: E402
-
-from ipblr_jax.harness import distributed  # noqa: E402  (imports jax only, not gymnax)
-
-# jax.distributed starts before gymnax is imported: importing gymnax starts XLA.
-if __name__ == "__main__" and not {"-h", "--help"} & set(sys.argv[1:]):
-    try:
-        distributed.initialize(distributed.Processes.from_words(sys.argv[1:]))
-    except ValueError as _error:
-        print(f"error: {_error}", file=sys.stderr)
-        sys.exit(2)
-
-import contextlib  # noqa: E402
-import shlex  # noqa: E402
-import signal  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import IO  # noqa: E402
-
-import jax  # noqa: E402
-
-from experiments import folder, plots, report  # noqa: E402
-from experiments.args import HelpRequested  # noqa: E402
-from experiments.plan import Plan, parse_plan  # noqa: E402
-from experiments.usage import help_text  # noqa: E402
-from ipblr_jax.harness import resources  # noqa: E402
-from ipblr_jax.harness.runner import Callbacks, Interrupted, NonFiniteLoss, Run  # noqa: E402
+from experiments.command import folder, plots, report
+from experiments.command.args import HelpRequested
+from experiments.command.plan import Plan, parse_plan
+from experiments.command.usage import help_text
+from ipblr_jax.harness import distributed, resources
+from ipblr_jax.harness.runner import Callbacks, Interrupted, NonFiniteLoss, Run
 
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3
@@ -126,7 +108,7 @@ class Checkpoints(Callbacks):
     (the last without the replay buffer, unless ``keep_buffer``), progress, stops.
 
     With several processes each saves its own points at every safe point but the
-    last (:mod:`experiments.folder`); the last gathers the agents into the plain
+    last (:mod:`experiments.command.folder`); the last gathers the agents into the plain
     checkpoint, which process 0 writes.
     """
 
@@ -378,12 +360,3 @@ def _duration(seconds: float) -> str:
     if seconds < 3600:
         return f"{seconds // 60}m{seconds % 60:02d}s"
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
-
-
-if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    # A stopped run may leave a compiled call running on the device: leave at once
-    # rather than wait for it at interpreter exit (the checkpoint is already whole).
-    os._exit(code)

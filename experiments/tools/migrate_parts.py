@@ -1,15 +1,15 @@
 """The one-off script that renamed the committed run folders to one way of holding a
 cell's seeds; kept as the record of how they were renamed, run once:
 
-    python -m experiments.migrate_parts [ROOT ...]    # default: results
+    python -m experiments.tools.migrate_parts [ROOT ...]    # default: results
 
 Before, a cell's extra seeds sat in ``<cell>-more`` (``extend=true``), and a cell or
 its extra seeds run as N runs in ``<cell>-part<i>of<N>`` and
 ``<cell>-more-part<i>of<N>``.
 Now every part of a cell is named by its seed range, ``<cell>-seeds<a>-<b>``
-(:mod:`experiments.parts`). For every cell that has such folders, this script renames
-each of them, and the cell's own folder beside them (which then holds only its first
-seeds), to ``<cell>-seeds<a>-<b>``, ``a`` and ``b`` read from the folder's
+(:mod:`experiments.figures.parts`). For every cell that has such folders, this script
+renames each of them, and the cell's own folder beside them (which then holds only its
+first seeds), to ``<cell>-seeds<a>-<b>``, ``a`` and ``b`` read from the folder's
 ``config.json`` (``first_seed``, ``seeds``), and rewrites the ``out`` that its
 ``config.json`` (the command's ``out=`` word) and ``summary.json`` record. Nothing else
 in a folder changes. It checks first that the folders of each cell hold its seeds from
@@ -23,9 +23,9 @@ import re
 import sys
 from pathlib import Path
 
-from experiments import folder
-from experiments.parts import PART
-from experiments.records import read_json, write_json
+from experiments.command import folder
+from experiments.command.records import read_json, write_json
+from experiments.figures.parts import PART
 
 OLD = re.compile(r"(?P<cell>.+?)(?P<more>-more)?(?:-part\d+of\d+)?")
 

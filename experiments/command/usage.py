@@ -7,9 +7,9 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 
-from experiments import args, defaults
-from experiments.args import HPARAM, RUN, STATIC, Key, fmt, keys_of
-from experiments.keys import (
+from experiments.command import args, defaults
+from experiments.command.args import HPARAM, RUN, STATIC, Key, fmt, keys_of
+from experiments.command.keys import (
     CHOICES,
     ENV_OPTION_CLASSES,
     FAMILY_GROUPS,

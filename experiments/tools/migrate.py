@@ -2,7 +2,7 @@
 schema; kept as the record of how their ``config.json`` and ``summary.json`` were
 rewritten, run once:
 
-    python -m experiments.migrate [ROOT ...]    # default: results
+    python -m experiments.tools.migrate [ROOT ...]    # default: results
 
 Before the split, a run's ``config.json`` held one flat ``static`` dict with every
 agent's static fields, and a flat ``hparams`` dict per point with every agent's traced
@@ -40,9 +40,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from experiments import folder
-from experiments.plan import SPEC_KEYS, RunPlan
-from experiments.records import read_json, write_json
+from experiments.command import folder
+from experiments.command.plan import SPEC_KEYS, RunPlan
+from experiments.command.records import read_json, write_json
 from ipblr_jax import envs
 from ipblr_jax.agents import FAMILIES
 from ipblr_jax.agents.base import BLOCK_STEPS

@@ -1,6 +1,7 @@
-"""Two checkouts' throughput, interleaved: ``experiments.bench`` per agent, best of N.
+"""Two checkouts' throughput, interleaved: ``experiments.tools.bench`` per agent, best
+of N.
 
-    python -m experiments.bench_compare BEFORE AFTER [repeats=3] [seeds=5]
+    python -m experiments.tools.bench_compare BEFORE AFTER [repeats=3] [seeds=5]
         [steps=20000] [env=CartPole] [agents=ipblr,bdqn,noisynet,dqn,bootdqn]
         [devices=N]
 
@@ -12,7 +13,7 @@ first on ``PYTHONPATH``. It prints one markdown row per agent: the best env step
 each checkout, their ratio, and the run-to-run spread ((max - min) / max over the
 repeats) of each; then ipblr over dqn in each checkout. The last line is JSON.
 ``devices=N`` runs both sides on N host devices (``XLA_FLAGS``); by default each CPU
-core is a device, as in ``experiments.bench``.
+core is a device, as in ``experiments.tools.bench``.
 """
 
 from __future__ import annotations
@@ -60,11 +61,11 @@ def parse(argv: list[str]) -> tuple[list[Path], dict[str, str]]:
 
 
 def bench_once(checkout: Path, agent: str, options: dict[str, str]) -> float:
-    """One ``experiments.bench`` run of ``agent`` in ``checkout``: env steps/s."""
+    """One ``experiments.tools.bench`` run of ``agent`` in ``checkout``: env steps/s."""
     command = [
         sys.executable,
         "-m",
-        "experiments.bench",
+        "experiments.tools.bench",
         f"env={options['env']}",
         f"agent={agent}",
         f"seeds={options['seeds']}",

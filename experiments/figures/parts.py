@@ -1,14 +1,15 @@
 """A cell's seeds, and the runs (parts) that hold them.
 
 A cell's seeds are a range in its settings, ``first_seed`` to ``first_seed + seeds -
-1``; its part size (seeds per run: :attr:`experiments.suite.Cell.part_seeds`, or the
-figure command's ``part_seeds=``) says how the figure layer splits that range into
-runs. A cell run whole has its own folder, ``<cell>``; a part has
+1``; its part size (seeds per run:
+:attr:`experiments.figures.suite.Cell.part_seeds`, or the figure command's
+``part_seeds=``) says how the figure layer splits that range into runs. A cell run
+whole has its own folder, ``<cell>``; a part has
 ``<cell>-seeds<a>-<b>``, seeds ``a`` to ``b`` (with the same seed keys as in one run:
 ``first_seed=a``). A finished part is found by that seed range, whichever part size
 made it: the cell is read as its own finished folder, else as the finished parts that
 cover its seeds in order (:func:`seed_folders`). Parts are also how one cell runs as
-several jobs side by side (``part=I``: :func:`experiments.suite.main`).
+several jobs side by side (``part=I``: :func:`experiments.figures.suite.main`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import dataclasses
 import re
 from pathlib import Path
 
-from experiments import folder
+from experiments.command import folder
 
 PART = "-seeds{first}-{last}"  # a part of a cell: <cell>-seeds10-19
 _PART = re.compile(r"-seeds(\d+)-(\d+)")

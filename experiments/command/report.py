@@ -9,10 +9,8 @@ rough: they are printed with a ``~``, and ``rough`` is true in ``summary.json``.
 A comparison of two sets of seeds is rliable's probability of improvement ``P(X > Y)``
 with a 95% stratified-bootstrap CI (:func:`compare`).
 
-``python -m experiments.report OUT [OUT ...]`` prints a Markdown table of finished run
-folders, one row per run or sweep point, with every seed's numbers;
-``python -m experiments.report results/paper`` (a study's results folder, found by
-:func:`experiments.suite.study_of`) writes that study's report instead.
+The Markdown table of finished run folders (:func:`markdown_rows`) is what
+``python -m experiments.report OUT [OUT ...]`` prints (:mod:`experiments.report`).
 """
 
 from __future__ import annotations
@@ -20,11 +18,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib.metadata
-import json
 import math
 import os
 import platform
-import sys
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -32,8 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments import folder, suite
-from experiments.plan import Plan, RunPlan
+from experiments.command.plan import Plan, RunPlan
 from ipblr_jax.harness.history import learning_time
 
 FINAL_WINDOW = 100  # final_return: the mean of the last 100 training episodes
@@ -369,37 +364,3 @@ def markdown_rows(summary: Mapping[str, Any]) -> list[str]:
             f"{point['eval_return']['mean']:.1f} | {point['steps_per_s']:.0f} |"
         )
     return lines
-
-
-def main(argv: list[str]) -> int:
-    if not argv or "-h" in argv or "--help" in argv:
-        print("usage: python -m experiments.report OUT [OUT ...]", file=sys.stderr)
-        return 0 if argv else 2
-    study = suite.study_of(Path(argv[0])) if len(argv) == 1 else None
-    if study is not None:
-        try:
-            print(f"wrote {study.write_report(Path(argv[0]))}")
-        except ValueError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
-        return 0
-    lines = [MARKDOWN_HEADER]
-    for name in argv:
-        path = Path(name) / "summary.json"
-        try:
-            folder.check_whole(Path(name))
-        except ValueError as error:
-            print(f"error: {error}", file=sys.stderr)
-            return 2
-        try:
-            lines += markdown_rows(json.loads(path.read_text()))
-        except (OSError, ValueError, KeyError, TypeError) as error:
-            reason = "no summary.json" if not path.is_file() else type(error).__name__
-            print(f"error: {name} holds no finished run ({reason})", file=sys.stderr)
-            return 2
-    print("\n".join(lines))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

@@ -1,10 +1,10 @@
 """Throughput benchmark: env steps/s of the training program, compile excluded.
 
-    python -m experiments.bench env=CartPole agent=ipblr seeds=5 steps=20000
-    python -m experiments.bench env=CartPole agent=all seeds=5 steps=20000 floor=true
-    python -m experiments.bench env=CartPole agent=ipblr scale=true
-    python -m experiments.bench env=CartPole agent=[ipblr,dqn] profile=true
-    python -m experiments.bench env=CartPole agent=[dqn,ipblr] seeds=10 deepsea=50
+    python -m experiments.tools.bench env=CartPole agent=ipblr seeds=5 steps=20000
+    python -m experiments.tools.bench env=CartPole agent=all seeds=5 floor=true
+    python -m experiments.tools.bench env=CartPole agent=ipblr scale=true
+    python -m experiments.tools.bench env=CartPole agent=[ipblr,dqn] profile=true
+    python -m experiments.tools.bench env=CartPole agent=[dqn,ipblr] seeds=10 deepsea=50
 
 Prints one line per agent (env steps/s summed over seeds, compile seconds, peak memory)
 and, with ``floor=true``, the bare gradient step of that agent's network, loss and batch
@@ -13,7 +13,7 @@ devices. With ``scale=true``, each agent runs at 1, 2, 5, 10, 20, 50 and 100 poi
 (seeds) instead, and a table gives steps/s, peak memory, the points per device and the
 bytes of one point's training state by part, up to the largest count that the memory
 check lets through. With ``profile=true``, XLA's op timings of a few traced chunks are
-added up by the source function of each op (:mod:`experiments.profile`). With
+added up by the source function of each op (:mod:`experiments.tools.profile`). With
 ``deepsea=N``, each agent then runs again on DeepSea of size N (bsuite's buffer of
 10,000), and the JSON gives each DeepSea row's steps/s over the same agent's on the
 env, and every row's over dqn's on the same env. The last line is JSON.
@@ -34,7 +34,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from experiments import args, keys, plan, usage  # noqa: E402
+from experiments.command import args, keys, plan, usage  # noqa: E402
 from ipblr_jax.config import AGENTS  # noqa: E402
 
 DEFAULT_STEPS = 20_000  # a benchmark's own budget: long enough to time, short to run
@@ -224,7 +224,7 @@ def main(argv: list[str]) -> int:
     try:
         runs, floor, mode = parse(argv)
     except args.HelpRequested:
-        print(usage.help_text("experiments.bench", KEYS))
+        print(usage.help_text("experiments.tools.bench", KEYS))
         return 0
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -244,7 +244,7 @@ def main(argv: list[str]) -> int:
         print(json.dumps(report))
         return 0
     if mode == "profile":
-        from experiments.profile import profile_run
+        from experiments.tools.profile import profile_run
 
         report["profile"] = {run.static.agent: profile_run(run.spec) for run in runs}
         print(json.dumps(report))

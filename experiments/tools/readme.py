@@ -1,6 +1,6 @@
 """Copies the generated results into the README, between its markers:
 
-    python -m experiments.readme
+    python -m experiments.tools.readme
 
 - ``<!-- verdicts: ... -->``: the verdict table of ``results/paper/REPORT.md``
   (``python -m experiments.report results/paper`` writes it);

@@ -11,8 +11,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from experiments.plan import RunPlan
-from experiments.report import ROUGH_BELOW, RunResult, band
+from experiments.command.plan import RunPlan
+from experiments.command.report import ROUGH_BELOW, RunResult, band
 
 SMOOTHING = 10  # episodes in the curves' moving average
 

@@ -8,8 +8,8 @@ name of that cell (read when the cell runs, :class:`Tuned`). :func:`main` runs t
 cells in order, each run in its own process, and skips every run whose folder already
 holds a finished run, so an interrupted figure goes on where it stopped (an
 interrupted run resumes from its checkpoint). A cell's seeds run in parts of its part
-size (:mod:`experiments.parts`), and ``--list`` shows every cell, its seeds and its
-state.
+size (:mod:`experiments.figures.parts`), and ``--list`` shows every cell, its seeds
+and its state.
 
 Each study package defines ``SUITE``, a :class:`Suite`; :func:`study_of` finds the
 study of a results folder, for ``python -m experiments.report ROOT``. This module
@@ -31,10 +31,10 @@ from pathlib import Path
 from typing import Any
 
 import experiments
-from experiments import args, folder, keys
-from experiments import parts as parts_module
-from experiments import plan as plan_module
-from experiments.args import RUN, STATIC, Key, field_docs, fmt
+from experiments.command import args, folder, keys
+from experiments.command import plan as plan_module
+from experiments.command.args import RUN, STATIC, Key, field_docs, fmt
+from experiments.figures import parts as parts_module
 
 # Every study tunes each agent over 4 configurations of its own free hyperparameters
 # (equal tuning effort); the paper's value is kept where it gives one (BDQN's beta).
@@ -167,11 +167,15 @@ class Suite:
     write_report: Callable[[Path], Path]  # root -> the REPORT.md it wrote
 
 
+LAYERS = ("command", "figures", "tools")  # the packages under experiments/ not studies
+
+
 def studies() -> list[Suite]:
-    """The ``SUITE`` of every study package under ``experiments/``."""
+    """The ``SUITE`` of every study package under ``experiments/``: each package but
+    :data:`LAYERS`."""
     found = []
     for module in pkgutil.iter_modules(experiments.__path__):
-        if module.ispkg:
+        if module.ispkg and module.name not in LAYERS:
             package = importlib.import_module(f"experiments.{module.name}")
             found.append(package.SUITE)
     return found
@@ -233,7 +237,7 @@ def cell_agent(cell: Cell) -> str:
 
 def takes(cell: Cell, name: str) -> bool:
     """Whether ``cell``'s agent takes the key ``name``: any key but another agent's
-    own (the rule of a list of agents, :mod:`experiments.plan`)."""
+    own (the rule of a list of agents, :mod:`experiments.command.plan`)."""
     return keys.agent_takes(cell_agent(cell), name)
 
 
@@ -300,7 +304,8 @@ def chosen_cells(
 
 
 def chosen_runs(todo: Sequence[Cell], options: Options, root: Path) -> list[Cell]:
-    """The runs that make up the chosen cells (:func:`experiments.parts.runs`), or
+    """The runs that make up the chosen cells
+    (:func:`experiments.figures.parts.runs`), or
     with ``part`` the I-th of each, with the keys each reads from its tuning."""
     if options.part_seeds is not None and options.part_seeds < 1:
         raise ValueError(f"part_seeds={options.part_seeds}: it is at least 1")

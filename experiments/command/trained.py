@@ -15,8 +15,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from experiments import folder
-from experiments.plan import RunPlan
+from experiments.command import folder
+from experiments.command.plan import RunPlan
 from ipblr_jax.agents import Agent
 from ipblr_jax.config import HParams
 from ipblr_jax.harness.snapshot import agent_states

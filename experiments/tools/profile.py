@@ -1,6 +1,6 @@
 """Where a chunk's time goes: XLA's own op timings, by the source function of each op.
 
-    python -m experiments.bench env=CartPole agent=[ipblr,dqn] seeds=5 profile=true
+    python -m experiments.tools.bench env=CartPole agent=[ipblr,dqn] profile=true
 
 runs each agent's warm-up and one BLR block (compiling everything), then traces the
 next block with ``jax.profiler`` and adds up the time of every XLA op (a thunk
@@ -10,8 +10,9 @@ compiled HLO's stack frames: ``train.py:train_step``,
 frame in this project, gymnax or optax); an op of a gradient's transpose is marked
 ``(backward)``, and an op with no frame is named by its opcode and shape. Tracing
 adds a fixed cost to every op, so many small ops look dearer than they are: the
-shares rank where the time goes; ``experiments.bench`` measures the throughput. Loops
-and calls are containers: their own time is their children's, so they are left out.
+shares rank where the time goes; ``experiments.tools.bench`` measures the throughput.
+Loops and calls are containers: their own time is their children's, so they are left
+out.
 Times are summed over the threads of all devices, so the shares are shares of the CPU
 (or GPU) time the ops took.
 """

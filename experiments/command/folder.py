@@ -4,12 +4,13 @@ the one owner of the resume decision), its lock, its checkpoints and its result 
 Files in ``out``:
 
 * ``config.json``: the resolved config of every run, written when the command starts
-  (:meth:`experiments.plan.RunPlan.config`); read back strictly (:func:`saved_config`),
-  so a folder written to another schema is refused, naming the field;
+  (:meth:`experiments.command.plan.RunPlan.config`); read back strictly
+  (:func:`saved_config`), so a folder written to another schema is refused, naming
+  the field;
 * ``checkpoint.npz`` (one run) or ``checkpoint-run{i}.npz`` (several runs):
   ``Run.snapshot()`` and the run's config, replaced atomically after the warm-up and
   after every chunk; once the run is finished, without the replay buffer unless
-  ``keep_buffer=true`` (the trained agents stay: :mod:`experiments.trained`);
+  ``keep_buffer=true`` (the trained agents stay: :mod:`experiments.command.trained`);
 * with ``K > 1`` processes (``jax.distributed``), each process ``I`` saves its own
   points instead, in ``checkpoint[-run{i}].p{I}of{K}.step{N}.npz`` at env step ``N``.
   It deletes its older files only once every process has saved step ``N`` (a barrier),
@@ -38,8 +39,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from experiments.plan import Plan, RunPlan, check_config, comparable
-from experiments.records import read_json, write_json
+from experiments.command.plan import Plan, RunPlan, check_config, comparable
+from experiments.command.records import read_json, write_json
 from ipblr_jax.harness import checkpoint, distributed
 
 CONFIG = "config.json"
@@ -250,7 +251,7 @@ def _check_png(path: Path) -> None:
 def saved_config(out: Path) -> dict | None:
     """``out``'s ``config.json``, or None when there is none; ``ValueError`` (one line
     naming the file and the field) unless every run in it parses strictly
-    (:func:`experiments.plan.check_config`)."""
+    (:func:`experiments.command.plan.check_config`)."""
     path = out / CONFIG
     if not path.exists():
         return None
