@@ -28,7 +28,7 @@ from experiments.deepsea.settings import (
     MEAN_CELLS,
     SIZES,
 )
-from experiments.verdict import Verdict
+from experiments.figures.verdict import Verdict
 
 Found = Mapping[tuple[str, int], dict]
 
