@@ -1109,11 +1109,13 @@ BAD_PRIORS = {
     ),
     "a-bare-mean": (  # the former (prior_mean, sigma) call, one argument short
         lambda m: m,
-        r"prior must be an IsotropicPrior\(mean, scale\), got an array of shape",
+        r"prior must be an IsotropicPrior\(mean, scale\) or a "
+        r"FullCovariancePrior\(mean, cov\), got an array of shape",
     ),
     "a-plain-tuple": (
         lambda m: (m, 1.0),
-        r"prior must be an IsotropicPrior\(mean, scale\), got tuple",
+        r"prior must be an IsotropicPrior\(mean, scale\) or a "
+        r"FullCovariancePrior\(mean, cov\), got tuple",
     ),
 }
 

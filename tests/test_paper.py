@@ -963,7 +963,9 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
 
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
     """``--list`` prints every cell, from the settings alone: in a folder with no
-    results each is to run, and on the committed results each is done."""
+    results each is to run, and on the committed results each is done, but su's
+    cells in the DeepSea control figure, which are being run part by part (each is
+    done, partial or to run)."""
 
     def columns(line):  # name, state, seeds[, reads]
         return re.split(r"\s{2,}", line.strip())
@@ -977,7 +979,9 @@ def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys)
         assert program.main(["--list", f"root={ROOT / suite_.root}"]) == 0
         done = [columns(line) for line in capsys.readouterr().out.splitlines()]
         assert [row[0] for row in done] == every
-        assert {row[1] for row in done} == {"done"}
+        running = [row for row in done if re.fullmatch(r"control/N\d+-su.*", row[0])]
+        assert {row[1] for row in done if row not in running} == {"done"}
+        assert {row[1] for row in running} <= {"done", "partial", "to run"}
     (row,) = [row for row in empty if row[0] == "control/N50-bootdqn"]
     assert row[2:] == ["seeds 0-9 in parts of 5", "reads tuning/N10-bootdqn"]
 
