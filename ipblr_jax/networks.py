@@ -53,6 +53,15 @@ class OneHotDense(nn.Module):
         return x @ kernel + bias
 
 
+def input_layer(hidden: int, one_hot_width: int | None) -> nn.Module:
+    """The first layer, named ``hidden``: ``nn.Dense(hidden)``, or
+    :class:`OneHotDense` on the cell indices of a one-hot env (``one_hot_width``).
+    Call it inside a compact module's ``__call__``."""
+    if one_hot_width is None:
+        return nn.Dense(hidden, name="hidden")
+    return OneHotDense(hidden, one_hot_width, name="hidden")
+
+
 class Torso(nn.Module):
     """``phi_theta(s)``: ``[..., obs] -> [..., D]``, or ``[...] -> [..., D]`` from
     indices when ``one_hot_width`` is set."""
@@ -64,11 +73,7 @@ class Torso(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        if self.one_hot_width is None:
-            first = nn.Dense(self.hidden, name="hidden")
-        else:
-            first = OneHotDense(self.hidden, self.one_hot_width, name="hidden")
-        x = nn.relu(first(obs))
+        x = nn.relu(input_layer(self.hidden, self.one_hot_width)(obs))
         return ACTIVATIONS[self.activation](nn.Dense(self.features, name="features")(x))
 
 

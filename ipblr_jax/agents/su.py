@@ -39,7 +39,7 @@ from flax import linen as nn
 
 from ipblr_jax import blr, blr_posterior
 from ipblr_jax.agents.base import Agent, AgentOptions, Batch, Family, PyTree
-from ipblr_jax.networks import ACTIVATIONS, OneHotDense, obs_batch_shape
+from ipblr_jax.networks import ACTIVATIONS, input_layer, obs_batch_shape
 from ipblr_jax.options import check_choice, check_int, check_number
 
 MEANS = ("sgd", "posterior")
@@ -126,11 +126,7 @@ class _Features(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        if self.one_hot_width is None:
-            first = nn.Dense(self.hidden, name="hidden")
-        else:
-            first = OneHotDense(self.hidden, self.one_hot_width, name="hidden")
-        x = nn.relu(first(obs))
+        x = nn.relu(input_layer(self.hidden, self.one_hot_width)(obs))
         x = nn.Dense(self.num_actions * self.features, name="out")(x)
         if self.activation is not None:
             x = ACTIVATIONS[self.activation](x)
