@@ -50,7 +50,7 @@ def parse(argv: list[str]) -> tuple[list[Path], dict[str, str]]:
     if len(paths) != 2:
         raise ValueError(f"need two checkouts, BEFORE and AFTER, got {len(paths)}")
     for path in paths:
-        if not (path / "experiments" / "bench.py").is_file():
+        if bench_module(path) is None:
             raise ValueError(f"{path} is not a checkout of this repository")
     for key in ("repeats", "seeds", "steps", "devices"):
         if key == "devices" and not options[key]:
@@ -60,12 +60,23 @@ def parse(argv: list[str]) -> tuple[list[Path], dict[str, str]]:
     return paths, options
 
 
+def bench_module(checkout: Path) -> str | None:
+    """The bench's module in ``checkout``: ``experiments.tools.bench``, or
+    ``experiments.bench`` in a checkout from before the tools had their own package;
+    None if it has neither."""
+    for module in ("experiments.tools.bench", "experiments.bench"):
+        if (checkout / (module.replace(".", "/") + ".py")).is_file():
+            return module
+    return None
+
+
 def bench_once(checkout: Path, agent: str, options: dict[str, str]) -> float:
-    """One ``experiments.tools.bench`` run of ``agent`` in ``checkout``: env steps/s."""
+    """One bench run (:func:`bench_module`) of ``agent`` in ``checkout``: env
+    steps/s."""
     command = [
         sys.executable,
         "-m",
-        "experiments.tools.bench",
+        bench_module(checkout),
         f"env={options['env']}",
         f"agent={agent}",
         f"seeds={options['seeds']}",
