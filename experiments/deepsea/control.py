@@ -227,10 +227,8 @@ def deep_goal(ctl: Found, agent: str) -> Verdict:
         )
         met = [str(r["size"]) for r in rows if r["met"]]
         outcome = "partly" if met else "does not hold"
-        reason = (
-            f"met at N = {', '.join(met) or 'none'}; first missed at N = "
-            f"{first['size']}: {why}"
-        )
+        where = f"met at N = {', '.join(met)}" if met else "met at no size"
+        reason = f"{where}; first missed at N = {first['size']}: {why}"
     return Verdict(claim, GOAL_RULE, tuple(rows), outcome, reason)
 
 
@@ -263,9 +261,11 @@ def deep_agent_lines(ctl: Found) -> list[str]:
         if key in ctl and (agent, size) in ctl:
             row = sooner(ctl[key], ctl[(agent, size)])
             words = " ".join(f"{k}={v}" for k, v in values.items())
+            low, high = row["ci"]
             lines.append(
                 f"- {agent} with {words} against its default at N = {size}: "
-                f"P(learns sooner) = {sooner_columns(row).rstrip(' |')}."
+                f"P(learns sooner) = {row['poi']:.2f} [{low:.2f}, {high:.2f}], "
+                f"{row['outcome']}."
             )
     return lines
 
