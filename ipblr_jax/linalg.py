@@ -1,4 +1,4 @@
-"""``eigh`` and ``cholesky`` that survive this machine's device topology (jax only).
+"""``eigh`` and ``cholesky`` that survive several CPU host devices (jax only).
 
 With several host devices (``--xla_force_host_platform_device_count``) a batched CPU
 ``eigh`` (D >= 128) spreads its batch over the same thread pool that runs the devices;
