@@ -21,7 +21,7 @@ Layouts accepted by every data function:
 Numerics (:mod:`ipblr_jax._spectrum`). Each call forms one Gram matrix
 ``G = Phi^T Phi`` and one eigendecomposition ``G = V diag(lam) V^T`` per regression;
 every beta iteration is then O(D) for the mean and the trace and O(N D) for the
-residual (docs/design.md). Eigenvalues at or below ``4 * eps(dtype) * max(lam)``
+residual. Eigenvalues at or below ``4 * eps(dtype) * max(lam)``
 are treated as exactly zero, and so is the projection of the data on their
 eigenvectors: the posterior never moves along a direction the data did not see.
 ``M - gamma`` is computed as ``(M - rank) + sum 1 / (1 + x)``. The computation runs in
