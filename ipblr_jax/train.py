@@ -59,12 +59,18 @@ class TrainState(NamedTuple):
 
 
 class StepMetrics(NamedTuple):
-    """Per env step: the episode that ended there, if any, and the TD loss."""
+    """Per env step: the episode that ended there, if any, and the TD loss.
+
+    On stochastic DeepSea the episode's bsuite flags too (``train_env.Env.
+    episode_flags``); elsewhere they are None (no leaf).
+    """
 
     done: jax.Array  # [] bool
     episode_return: jax.Array  # [] return of the episode ending here (else 0)
     episode_length: jax.Array  # [] int32
     loss: jax.Array  # []
+    episode_bad: jax.Array | None = None  # [] bool: a "left" on the diagonal
+    episode_treasure: jax.Array | None = None  # [] bool: the treasure, noise-free
 
 
 class BlockMetrics(NamedTuple):
@@ -179,11 +185,14 @@ def train_step(
     )
     episode_return = state.episode_return + reward
     episode_length = state.episode_length + 1
+    flags = env.episode_flags(state.env_state, env_state)  # stochastic DeepSea
     metrics = StepMetrics(
         done=done,
         episode_return=jnp.where(done, episode_return, 0.0),
         episode_length=jnp.where(done, episode_length, 0),
         loss=loss,
+        episode_bad=None if flags is None else done & flags[0],
+        episode_treasure=None if flags is None else done & flags[1],
     )
     state = state._replace(
         agent=agent_state._replace(params=params, target_params=target_params),

@@ -11,6 +11,11 @@
   gymnax's auto-reset puts its own mapping back at every episode end, so
   :meth:`Env.step` keeps the held one, and evaluation's resets take it from the
   training state.
+* Stochastic DeepSea (``envs.DeepSeaOptions.stochastic``, bsuite's
+  ``deep_sea_stochastic``): its reward is noisy, so each finished episode also carries
+  bsuite's two flags, read from gymnax's running counts (:meth:`Env.episode_flags`):
+  *bad* (a "left" taken on the diagonal, the cells from which the treasure can still
+  be reached) and *treasure* (the treasure's reward was collected, without the noise).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ class Env:
         num_actions: ``A``.
         one_hot_width: ``W`` where observations are held as indices, else None.
         mapping: DeepSea's action mapping, ``seed`` or ``shared``; None elsewhere.
+        stochastic: stochastic DeepSea, whose episodes carry bsuite's flags.
     """
 
     env: Any
@@ -46,13 +52,15 @@ class Env:
     num_actions: int
     one_hot_width: int | None = None
     mapping: str | None = None
+    stochastic: bool = False
 
     @classmethod
     def make(cls, config: EnvConfig) -> Env:
         """The env of a resolved :class:`ipblr_jax.config.EnvConfig`."""
         size = getattr(config.options, "size", None)
         env, params = envs.make_env(config.env_id, config.max_steps_in_episode, size)
-        if getattr(config.options, "stochastic", False):
+        stochastic = bool(getattr(config.options, "stochastic", False))
+        if stochastic:
             params = params.replace(deterministic=False)  # deep_sea_stochastic
         obs_shape = env.observation_space(params).shape
         return cls(
@@ -62,6 +70,7 @@ class Env:
             int(env.action_space(params).n),
             envs.one_hot_width(config),
             getattr(config.options, "mapping", None),
+            stochastic,
         )
 
     @property
@@ -110,6 +119,24 @@ class Env:
         )
         next_state = self._keep_mapping(next_state, state)
         return obs, next_state, reward, terminated, truncated, info
+
+    def episode_flags(
+        self, state: Any, next_state: Any
+    ) -> tuple[jax.Array, jax.Array] | None:
+        """bsuite's ``(bad, treasure)`` ``[]`` bool each, for the episode that ends
+        at the step from ``state`` to ``next_state`` (meaningful where it ends), on
+        stochastic DeepSea; None on every other env.
+
+        gymnax carries its running counts ``total_bad_episodes`` (episodes with a
+        "left" on the diagonal) and ``denoised_return`` (treasures collected, without
+        noise or move costs) across its auto-reset, so one step's increase is the
+        ending episode's flag (the treasure is paid on an episode's last step).
+        """
+        if not self.stochastic:
+            return None
+        bad = next_state.total_bad_episodes > state.total_bad_episodes
+        treasure = next_state.denoised_return > state.denoised_return
+        return bad, treasure
 
     def _keep_mapping(self, state: Any, held: Any) -> Any:
         if self.mapping != "seed":

@@ -148,6 +148,80 @@ def test_the_stochastic_variant_is_bsuites():
         make_config("DeepSea", size=SIZE, stochastic=1)
 
 
+def test_stochastic_episodes_carry_bsuites_flags():
+    """On stochastic DeepSea each finished episode carries bsuite's flags, read from
+    gymnax's running counts; here they are checked against the trajectory itself:
+    bad iff a "left" was taken in a cell with row == column, treasure iff "right" was
+    taken in the last column (the last row's). Random actions, 200 episodes of N = 4;
+    the deterministic env carries no flags."""
+    size = 4
+    env = Setup.make(make_config("DeepSea", size=size, stochastic=True)).env
+    assert Setup.make(make_config("DeepSea", size=size)).env.episode_flags(0, 0) is None
+
+    @jax.jit
+    def episodes(key):
+        key_start, key_map, key = jax.random.split(key, 3)
+        _, state = env.start(key_start, key_map)
+
+        def body(carry, key):
+            state, bad_so_far = carry
+            key_action, key_step = jax.random.split(key)
+            action = jax.random.bernoulli(key_action).astype(jnp.int32)
+            right = action == state.action_mapping[state.row, state.column]
+            bad = bad_so_far | (~right & (state.row == state.column))
+            treasure = right & (state.column == size - 1)
+            _, next_state, _, terminated, truncated, _ = env.step(
+                key_step, state, action
+            )
+            done = terminated | truncated
+            flags = env.episode_flags(state, next_state)
+            return (next_state, bad & ~done), (done, bad, treasure, *flags)
+
+        _, out = jax.lax.scan(
+            body, (state, jnp.zeros((), bool)), jax.random.split(key, 200 * size)
+        )
+        return out
+
+    done, bad, treasure, flag_bad, flag_treasure = (
+        np.asarray(x) for x in episodes(jax.random.key(3))
+    )
+    assert done.sum() == 200
+    np.testing.assert_array_equal(flag_bad[done], bad[done])
+    np.testing.assert_array_equal(flag_treasure[done], treasure[done])
+    assert 0 < bad[done].sum() < 200 and 0 < treasure[done].sum() < 200
+    assert not np.any(bad[done] & treasure[done])
+
+
+def test_the_stop_rule_reads_the_flags_where_they_are_recorded():
+    """Noisy returns, all below 0.5, with no bad episode by bsuite's flag: solved on
+    the flags at its first episode; the same returns without flags never solve."""
+    from ipblr_jax.harness.history import History, bad_episodes, learning_time_of
+    from ipblr_jax.train import StepMetrics
+
+    returns = np.array([[-0.3, 0.2, -1.1, 0.4]])
+    steps = StepMetrics(
+        done=np.ones((1, 4), bool),
+        episode_return=returns,
+        episode_length=np.full((1, 4), 4),
+        loss=np.zeros((1, 4)),
+        episode_bad=np.zeros((1, 4), bool),
+        episode_treasure=np.array([[False, True, False, False]]),
+    )
+    flagged, plain = History(1), History(1)
+    flagged.add_steps(steps, 0)
+    plain.add_steps(steps._replace(episode_bad=None, episode_treasure=None), 0)
+    assert flagged.all_solved(1, 0.5) and not plain.all_solved(1, 0.5)
+    arrays = flagged.arrays()
+    np.testing.assert_array_equal(arrays["episode_treasure"], [[0, 1, 0, 0]])
+    assert "episode_bad" not in plain.arrays()
+    back = History.from_arrays(1, arrays, ()).arrays()
+    np.testing.assert_array_equal(back["episode_bad"], arrays["episode_bad"])
+    assert (
+        learning_time_of(bad_episodes(returns[0], 0.5, arrays["episode_bad"][0])) == 1
+    )
+    assert learning_time_of(bad_episodes(returns[0], 0.5)) is None
+
+
 def test_size_is_a_static_field_with_clear_errors():
     static = make_config("DeepSea", size=SIZE)
     assert (static.env_id, static.env.options.size, static.max_steps_in_episode) == (

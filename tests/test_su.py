@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -289,15 +291,34 @@ def test_the_command_runs_su_and_load_agents_reads_it(tmp_path):
     """``experiments.run env=DeepSea agent=su`` (tiny sizes, 2 seeds): the folder's
     checkpoint gives each seed's su state back (``load_agents``): greedy on
     ``psi^T w`` (SGD's mean), exploring on ``psi^T w~`` (the held draw, whatever the
-    key), and the two seeds are different agents."""
+    key), and the two seeds are different agents. The env is stochastic DeepSea: the
+    folder holds bsuite's flags per episode, checked whole, and the summary each
+    seed's treasure rate; a folder without them is damaged."""
+    from experiments.command import folder
     from experiments.command import run as run_cli
+    from experiments.command.records import read_json
     from experiments.command.trained import load_agents
 
+    out = tmp_path / "su"
     words = ["env=DeepSea", "size=4", "agent=su", "hidden=8", "feature_dim=4"]
     words += ["buffer_size=256", "batch_size=8", "warmup=32", "steps=2200"]
-    words += ["seeds=2", "eval_episodes=1", f"out={tmp_path / 'su'}"]
-    assert run_cli.main(words) == 0
-    loaded = load_agents(tmp_path / "su")
+    words += ["seeds=2", "eval_episodes=1", "stochastic=true", "solve_return=0.5"]
+    assert run_cli.main([*words, f"out={out}"]) == 0
+    metrics = dict(np.load(out / "metrics.npz"))
+    bad, treasure = metrics["episode_bad"], metrics["episode_treasure"]
+    assert bad.shape == treasure.shape == metrics["episode_return"].shape
+    assert not np.any(bad & treasure) and bad.dtype == bool
+    per_seed = read_json(out / "summary.json")["points"][0]["per_seed"]
+    assert len(per_seed["final_treasure"]) == len(per_seed["learning_time"]) == 2
+    assert all(0 <= v <= 1 for v in per_seed["final_treasure"])
+    folder.check_whole(out)
+    damaged = tmp_path / "damaged"
+    shutil.copytree(out, damaged)
+    del metrics["episode_treasure"]
+    np.savez(damaged / "metrics.npz", **metrics)
+    with pytest.raises(ValueError, match="episode_treasure is not an array"):
+        folder.check_whole(damaged)
+    loaded = load_agents(out)
     assert [a.seed_index for a in loaded] == [0, 1]
     obs = jnp.eye(16)[:3]
     for trained in loaded:

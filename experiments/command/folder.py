@@ -41,7 +41,7 @@ import numpy as np
 
 from experiments.command.plan import Plan, RunPlan, check_config, comparable
 from experiments.command.records import read_json, write_json
-from ipblr_jax.harness import checkpoint, distributed
+from ipblr_jax.harness import checkpoint, distributed, history
 
 CONFIG = "config.json"
 SUMMARY = "summary.json"
@@ -61,6 +61,8 @@ SEED_ARRAYS = (
     "eval_return",
     "blr_failures",
 )
+# Stochastic DeepSea's too: bsuite's flags per episode.
+FLAG_ARRAYS = history.FLAGS
 PNG_START = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"
 
@@ -233,7 +235,8 @@ def _check_metrics(path: Path, runs: Sequence[RunPlan]) -> None:
     for i, run in enumerate(runs):
         prefix = f"run{i}/" if len(runs) > 1 else ""
         shape = (len(run.hparams), run.spec.seeds)
-        for name in SEED_ARRAYS:
+        flagged = getattr(run.static.env.options, "stochastic", False)
+        for name in SEED_ARRAYS + (FLAG_ARRAYS if flagged else ()):
             array = arrays.get(prefix + name)
             if array is None or array.shape[:2] != shape:
                 raise ValueError(

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from experiments.command.plan import Plan, RunPlan
-from ipblr_jax.harness.history import learning_time
+from ipblr_jax.harness.history import FLAGS, bad_episodes, learning_time_of
 
 FINAL_WINDOW = 100  # final_return: the mean of the last 100 training episodes
 BOOTSTRAP_REPS = 10_000
@@ -288,14 +288,28 @@ def diverged_steps(loss: np.ndarray, block_step: np.ndarray) -> list[int | None]
 
 
 def _learning_times(run: RunPlan, m, h: int, seeds: int) -> dict:
-    """``learning_time`` per seed (None: not solved) when the run has a solve rule."""
-    if run.spec.solve_return is None:
-        return {}
-    times = []
-    for s in range(seeds):
-        returns = m["episode_return"][h, s, : m["episode_count"][h, s]]
-        times.append(learning_time(returns, run.spec.solve_return))
-    return {"learning_time": times}
+    """``learning_time`` per seed (None: not solved) when the run has a solve rule,
+    its bad episodes by :func:`ipblr_jax.harness.history.bad_episodes`; where the run
+    recorded bsuite's flags (stochastic DeepSea) also ``final_treasure``, the
+    fraction of the last ``FINAL_WINDOW`` episodes that reached the treasure."""
+    out = {}
+    flagged = FLAGS[0] in m
+    if run.spec.solve_return is not None:
+        times = []
+        for s in range(seeds):
+            count = m["episode_count"][h, s]
+            flags = m[FLAGS[0]][h, s, :count] if flagged else None
+            returns = m["episode_return"][h, s, :count]
+            times.append(
+                learning_time_of(bad_episodes(returns, run.spec.solve_return, flags))
+            )
+        out["learning_time"] = times
+    if flagged:
+        out["final_treasure"] = [
+            final_return(m[FLAGS[1]][h, s].astype(np.float32), m["episode_count"][h, s])
+            for s in range(seeds)
+        ]
+    return out
 
 
 def format_table(summary: Mapping[str, Any]) -> str:

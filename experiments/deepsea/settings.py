@@ -26,7 +26,7 @@ from experiments.figures.suite import (
     make_cell,
     point_values,
 )
-from ipblr_jax.harness.history import learning_time
+from ipblr_jax.harness.history import FLAGS, bad_episodes, learning_time_of
 
 ROOT = Path("results") / "deepsea"
 FIGURES = ("tuning", "sizes", "prior", "draw", "control")
@@ -157,9 +157,13 @@ def seed_learning_times(out: Path) -> list[dict]:
             prefix = ""
         returns = arrays[prefix + "episode_return"][point["point"]]
         counts = arrays[prefix + "episode_count"][point["point"]]
+        flags = arrays.get(prefix + FLAGS[0])  # stochastic DeepSea: bsuite's flags
+        flags = [None] * len(counts) if flags is None else flags[point["point"]]
         times = [
-            learning_time(r[:c], SOLVE_RETURN)
-            for r, c in zip(returns, counts, strict=True)
+            learning_time_of(
+                bad_episodes(r[:c], SOLVE_RETURN, None if f is None else f[:c])
+            )
+            for r, c, f in zip(returns, counts, flags, strict=True)
         ]
         episodes = [int(c) for c in counts]
         points.append({**point, "learning_times": times, "episodes": episodes})

@@ -18,10 +18,20 @@ BAD_FRACTION = 0.9  # bsuite deep_sea: solved once fewer than 90% of episodes we
 def learning_time(
     returns: Sequence[float], solve_return: float, bad_fraction: float = BAD_FRACTION
 ) -> int | None:
+    """bsuite's deep_sea learning time with the bad episodes those whose return is
+    below ``solve_return`` (:func:`learning_time_of`)."""
+    return learning_time_of(
+        np.asarray(returns, np.float64) < solve_return, bad_fraction
+    )
+
+
+def learning_time_of(
+    bad: Sequence[bool], bad_fraction: float = BAD_FRACTION
+) -> int | None:
     """bsuite's deep_sea learning time: the first episode (1-based) at which the
-    fraction of the episodes so far whose return is below ``solve_return`` (the bad
-    ones) falls below ``bad_fraction``; ``None`` if that never happens."""
-    bad = np.asarray(returns, np.float64) < solve_return
+    fraction of the episodes so far that were bad (``bad``, one flag per episode in
+    order) falls below ``bad_fraction``; ``None`` if that never happens."""
+    bad = np.asarray(bad, bool)
     if bad.size == 0:
         return None
     fraction = np.cumsum(bad) / np.arange(1, bad.size + 1)
@@ -29,15 +39,31 @@ def learning_time(
     return int(hits[0]) + 1 if hits.size else None
 
 
+def bad_episodes(
+    returns: np.ndarray, solve_return: float, bad: np.ndarray | None = None
+) -> np.ndarray:
+    """Which episodes were bad: bsuite's flags ``bad`` where the run recorded them
+    (stochastic DeepSea, whose returns are noisy), else a return below
+    ``solve_return``."""
+    if bad is not None:
+        return np.asarray(bad, bool)
+    return np.asarray(returns, np.float64) < solve_return
+
+
+FLAGS = ("episode_bad", "episode_treasure")  # stochastic DeepSea's, per episode
+
+
 class History:
-    """Per point: episodes as ``(end step, return, length)``; per block and evaluation:
-    the step and ``[P]`` arrays."""
+    """Per point: episodes as ``(end step, return, length)`` and, where the run
+    records them (stochastic DeepSea), bsuite's flags ``(bad, treasure)`` per episode;
+    per block and evaluation: the step and ``[P]`` arrays."""
 
     def __init__(self, num_points: int):
         self.num_points = num_points
         self.episodes: list[list[tuple[int, float, int]]] = [
             [] for _ in range(num_points)
         ]
+        self.flags: list[list[tuple[bool, bool]]] | None = None  # set by add_steps
         self.block_step: list[int] = []
         self.head: dict[str, list[np.ndarray]] = {}  # name -> [P, blocks] per chunk
         self.loss: list[np.ndarray] = []  # [P, blocks] per chunk
@@ -47,6 +73,9 @@ class History:
     def add_steps(self, steps, offset: int) -> None:
         """``steps``: StepMetrics with ``[P, K]`` fields, K steps from ``offset``."""
         done = np.asarray(steps.done)
+        flagged = steps.episode_bad is not None
+        if flagged and self.flags is None:
+            self.flags = [[] for _ in range(self.num_points)]
         for p, k in zip(*np.nonzero(done), strict=True):
             self.episodes[p].append(
                 (
@@ -55,13 +84,26 @@ class History:
                     int(steps.episode_length[p, k]),
                 )
             )
+            if flagged:
+                flag = (
+                    bool(steps.episode_bad[p, k]),
+                    bool(steps.episode_treasure[p, k]),
+                )
+                self.flags[p].append(flag)
 
     def add_blocks(self, blocks, start_step: int, block_len: int) -> None:
         """``blocks``: BlockMetrics with ``[P, B, ...]`` fields, from ``start_step``."""
         for b in range(blocks.loss.shape[1]):
             offset = start_step + b * block_len
             self.block_step.append(offset)
-            self.add_steps(type(blocks.steps)(*(x[:, b] for x in blocks.steps)), offset)
+            steps = blocks.steps._replace(
+                **{
+                    name: value[:, b]
+                    for name, value in blocks.steps._asdict().items()
+                    if value is not None
+                }
+            )
+            self.add_steps(steps, offset)
         for name, value in blocks.head._asdict().items():
             self.head.setdefault(name, []).append(np.asarray(value))
         self.loss.append(np.asarray(blocks.loss))
@@ -75,11 +117,14 @@ class History:
         return np.array([len(e) for e in self.episodes])
 
     def all_solved(self, num_points: int, solve_return: float) -> bool:
-        """Whether each of the first ``num_points`` points has a learning time."""
-        return all(
-            learning_time([r for _, r, _ in e], solve_return) is not None
-            for e in self.episodes[:num_points]
-        )
+        """Whether each of the first ``num_points`` points has a learning time, its
+        bad episodes by :func:`bad_episodes`."""
+        for p, episodes in enumerate(self.episodes[:num_points]):
+            flags = None if self.flags is None else [b for b, _ in self.flags[p]]
+            bad = bad_episodes([r for _, r, _ in episodes], solve_return, flags)
+            if learning_time_of(bad) is None:
+                return False
+        return True
 
     def recent_return(self, num_points: int, window: int = 20) -> float:
         recent = [r for e in self.episodes[:num_points] for _, r, _ in e[-window:]]
@@ -119,6 +164,12 @@ class History:
                 else np.zeros((num_points, 0), np.float32)
             ),
         }
+        if self.flags is not None:
+            for i, name in enumerate(FLAGS):
+                flag = np.zeros((num_points, longest), bool)
+                for p, eps in enumerate(episodes):
+                    flag[p, : len(eps)] = [f[i] for f in self.flags[p][: len(eps)]]
+                out[name] = flag
         for name, values in self.head.items():
             out[name] = _cat(values, num_points)
         return out
@@ -139,6 +190,17 @@ class History:
                     data["episode_length"][p, : counts[p]],
                     strict=True,
                 )
+            ]
+        if FLAGS[0] in data:
+            history.flags = [
+                list(
+                    zip(
+                        (bool(v) for v in data[FLAGS[0]][p, : counts[p]]),
+                        (bool(v) for v in data[FLAGS[1]][p, : counts[p]]),
+                        strict=True,
+                    )
+                )
+                for p in range(num_points)
             ]
         history.block_step = [int(v) for v in data["block_step"]]
         history.eval_step = [int(v) for v in data["eval_step"]]

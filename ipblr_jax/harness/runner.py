@@ -46,8 +46,10 @@ class RunSpec:
             the command line makes it 0 when only steps is given).
         solve_return: stop (at a chunk end) once every seed has solved: the fraction
             of its episodes so far with a return below solve_return fell under 0.9
-            (bsuite's deep_sea learning time; DeepSea: 0.5, the treasure); null: never
-            stop early.
+            (bsuite's deep_sea learning time; DeepSea: 0.5, the treasure); on
+            stochastic DeepSea, whose returns are noisy, the bad episodes are
+            bsuite's flag instead (a "left" on the diagonal), and solve_return only
+            turns the stop on; null: never stop early.
         eval_every: greedy evaluation every this many env steps (at chunk ends).
         chunk_blocks: BLR blocks per jitted chunk, at most (a checkpoint each).
         nonfinite: what a point's non-finite TD loss does: stop (the run stops after
