@@ -152,8 +152,11 @@ def test_stochastic_episodes_carry_bsuites_flags():
     """On stochastic DeepSea each finished episode carries bsuite's flags, read from
     gymnax's running counts; here they are checked against the trajectory itself:
     bad iff a "left" was taken in a cell with row == column, treasure iff "right" was
-    taken in the last column (the last row's). Random actions, 200 episodes of N = 4;
-    the deterministic env carries no flags."""
+    taken in the last column (the last row's). Random actions, 1000 episodes of
+    N = 4: their bad fraction is the report's closed form for the random policy
+    (within 4 standard errors, 0.052); the deterministic env carries no flags."""
+    from experiments.deepsea.stochastic import random_bad_fraction
+
     size = 4
     env = Setup.make(make_config("DeepSea", size=size, stochastic=True)).env
     assert Setup.make(make_config("DeepSea", size=size)).env.episode_flags(0, 0) is None
@@ -178,18 +181,21 @@ def test_stochastic_episodes_carry_bsuites_flags():
             return (next_state, bad & ~done), (done, bad, treasure, *flags)
 
         _, out = jax.lax.scan(
-            body, (state, jnp.zeros((), bool)), jax.random.split(key, 200 * size)
+            body, (state, jnp.zeros((), bool)), jax.random.split(key, 1000 * size)
         )
         return out
 
     done, bad, treasure, flag_bad, flag_treasure = (
         np.asarray(x) for x in episodes(jax.random.key(3))
     )
-    assert done.sum() == 200
+    assert done.sum() == 1000
     np.testing.assert_array_equal(flag_bad[done], bad[done])
     np.testing.assert_array_equal(flag_treasure[done], treasure[done])
-    assert 0 < bad[done].sum() < 200 and 0 < treasure[done].sum() < 200
+    assert 0 < treasure[done].sum() < 1000
     assert not np.any(bad[done] & treasure[done])
+    chance = random_bad_fraction(size)
+    assert float(np.mean(bad[done])) == pytest.approx(chance, abs=0.052)
+    assert random_bad_fraction(size, stochastic=False) == pytest.approx(1 - 2**-size)
 
 
 def test_the_stop_rule_reads_the_flags_where_they_are_recorded():

@@ -55,6 +55,7 @@ from experiments.deepsea.settings import (
     score,
     seed_learning_times,
 )
+from experiments.deepsea.stochastic import stochastic, stochastic_section, summary_line
 from experiments.figures.suite import point_values
 from ipblr_jax.harness.history import BAD_FRACTION
 
@@ -75,9 +76,18 @@ def write_report(root: Path) -> Path:
     figures.plot(figures.posterior_figure, root / "deepsea_posterior.png", found, cells)
     lines = intro_lines(root, found, cells, held)
     at = lines.index(VERDICT)
-    lines[at:at] = [*control_section(ctl), "", *deep_section(root, ctl), ""]
+    noisy = stochastic(root)
+    lines[at:at] = [
+        *control_section(ctl),
+        "",
+        *deep_section(root, ctl),
+        "",
+        *stochastic_section(noisy, ctl),
+        "",
+    ]
     at = next(i for i, line in enumerate(lines) if line.startswith("## Tuning"))
-    lines[at:at] = [SUMMARY, "", *summary_lines(root, found, ctl), ""]
+    summary = [*summary_lines(root, found, ctl), *summary_line(noisy, ctl)]
+    lines[at:at] = [SUMMARY, "", *summary, ""]
     lines += reach_lines(found)
     lines += posterior_lines(found)
     lines += cap_lines(found, cells)

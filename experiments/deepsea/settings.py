@@ -29,7 +29,7 @@ from experiments.figures.suite import (
 from ipblr_jax.harness.history import FLAGS, bad_episodes, learning_time_of
 
 ROOT = Path("results") / "deepsea"
-FIGURES = ("tuning", "sizes", "prior", "draw", "control")
+FIGURES = ("tuning", "sizes", "prior", "draw", "control", "stochastic")
 # The sizes figure's agents, each tuned on N = 10 over its grid in
 # experiments.figures.suite.TUNING_GRID:
 # a new agent is its name here (its tuning and size
@@ -62,6 +62,7 @@ PROTOCOL = {
     "prior": {"seeds": 10, "seed": 10000},
     "draw": {"seeds": 10, "seed": 10000},
     "control": {"seeds": 10, "seed": 10000},
+    "stochastic": {"seeds": 10, "seed": 10000},
     "pilot": {"seeds": 3, "seed": 0},  # experiments.deepsea.deep: the tuning seeds
     "deep": {"seeds": 10, "seed": 10000},
 }
@@ -111,6 +112,16 @@ FACTORIAL = {  # (prior, beta rule) -> (figure, cell suffix)
 # pairs with the sizes cell of its agent and size.
 DRAW_SIZES = (10, 14, 20)
 DRAW_AGENTS = ("ipblr", "bdqn", "noisynet")
+# The stochastic figure: bsuite's deep_sea_stochastic (stochastic=true: a right move
+# fails with probability 1 / N, and the treasure's reward carries N(0, 1) noise), for
+# the control, the deep agent and ipblr (whose noise precision, fitted by the
+# evidence, has real noise to fit here), at these sizes, with the mapping per seed
+# and each agent's tuned values from the deterministic N = 10 (not retuned). An
+# episode is bad by bsuite's flag (a "left" on the diagonal), not by its noisy
+# return; the learning time is the same rule on those flags. Each cell pairs with the
+# control figure's deterministic cell of its agent and size, where there is one.
+STOCHASTIC_SIZES = (10, 20, 30)
+STOCHASTIC_AGENTS = (CONTROL, *DEEP_AGENTS, "ipblr")
 
 
 # The action mapping of the paper agents' tuning, sizes, prior and draw cells:
@@ -229,6 +240,19 @@ def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
         return tuning_cells()
     if figure == "control":
         return control_cells()
+    if figure == "stochastic":
+        return [
+            size_cell(
+                figure,
+                f"N{size}-{agent}",
+                agent,
+                size,
+                CONTROL_MAPPING,
+                stochastic="true",
+            )
+            for size in STOCHASTIC_SIZES
+            for agent in STOCHASTIC_AGENTS
+        ]
     if figure == "draw":
         return [
             size_cell(figure, f"N{size}-{agent}-episode", agent, size, draw="episode")
