@@ -10,8 +10,8 @@ those cells only).
 
 The paper fixture also holds the figures outside the claims
 (``experiments.paper.extra``: bootdqn's tuning, its cell and that cell's next seeds,
-and ipblr's deep cells); ``extra`` remakes only those, on the fixture's own
-tuning.
+su's tuning and its cell, and ipblr's deep cells); ``extra`` remakes only those, on
+the fixture's own tuning.
 
 Run from the repository root: ``python tests/make_paper_fixture.py
 [paper|deepsea|extra]`` (about 6, 4 and 2 minutes on 2 cores).
@@ -54,7 +54,13 @@ DEEPSEA_RUNS = (
 )
 KEPT = ("config.json", "summary.json", "metrics.npz")
 # bootdqn's cell: 4 seeds in parts of 2, as its 10 run in parts of 5
-EXTRA_RUNS = (("bootdqn-tuning",), ("bootdqn", "seeds=4", "part_seeds=2"), ("deep",))
+EXTRA_RUNS = (
+    ("bootdqn-tuning",),
+    ("bootdqn", "seeds=4", "part_seeds=2"),
+    ("su-tuning",),
+    ("su",),
+    ("deep",),
+)
 
 
 def make(name: str, program: str, runs, words) -> None:

@@ -961,11 +961,16 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
     ]
 
 
+# The committed cells still being run, figure by figure (each done, partial or to
+# run): su's DeepSea control cells, the stochastic DeepSea figure, su on the paper's
+# envs.
+IN_PROGRESS = r"control/N\d+-su.*|stochastic/.*|su-tuning/.*|su/.*"
+
+
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
     """``--list`` prints every cell, from the settings alone: in a folder with no
-    results each is to run, and on the committed results each is done, but su's
-    cells in the DeepSea control figure, which are being run part by part (each is
-    done, partial or to run)."""
+    results each is to run, and on the committed results each is done, but the
+    cells still being run (:data:`IN_PROGRESS`)."""
 
     def columns(line):  # name, state, seeds[, reads]
         return re.split(r"\s{2,}", line.strip())
@@ -979,7 +984,7 @@ def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys)
         assert program.main(["--list", f"root={ROOT / suite_.root}"]) == 0
         done = [columns(line) for line in capsys.readouterr().out.splitlines()]
         assert [row[0] for row in done] == every
-        running = [row for row in done if re.fullmatch(r"control/N\d+-su.*", row[0])]
+        running = [row for row in done if re.fullmatch(IN_PROGRESS, row[0])]
         assert {row[1] for row in done if row not in running} == {"done"}
         assert {row[1] for row in running} <= {"done", "partial", "to run"}
     (row,) = [row for row in empty if row[0] == "control/N50-bootdqn"]
@@ -1051,7 +1056,7 @@ def test_wall_times_are_per_cell(paper_root):
 
 def test_the_commands_defaults_are_the_tuning_folders_choices():
     """experiments/command/defaults.py's table is what results/paper/tuning chose
-    (bootdqn's: results/paper/bootdqn-tuning)."""
+    (bootdqn's and su's: results/paper/<agent>-tuning, where it has run)."""
     from experiments.command import defaults
     from experiments.paper import extra
     from ipblr_jax import envs
@@ -1062,6 +1067,9 @@ def test_the_commands_defaults_are_the_tuning_folders_choices():
         chosen = {
             agent: settings.tuned(root, env, agent) for agent in suite.PAPER_AGENTS
         }
-        chosen[extra.AGENT] = settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
+        for agent in extra.AGENTS:
+            figure = extra.tuning_figure(agent)
+            if (root / figure / f"{env}-{agent}").is_dir():
+                chosen[agent] = settings.tuned(root, env, agent, figure)
         table[envs.resolve_env_id(env)] = chosen
     assert table == defaults.TUNED

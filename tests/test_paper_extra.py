@@ -66,6 +66,25 @@ def test_the_cells_follow_the_protocol(root):
     cell = words["bootdqn"]["CartPole-bootdqn"]
     assert {f"prior_scale={winner(root):g}", "seeds=10", "seed=10000"} <= cell
     assert "episodes=1000" in cell
+    assert {
+        "agent=su",
+        "noise_variance=[1,5]",
+        "policy_scale=[0.01,1]",
+        "seeds=3",
+        "seed=0",
+        "episodes=300",
+    } <= words["su-tuning"]["CartPole-su"]
+    summary = json.loads(
+        (root / "su-tuning" / "CartPole-su" / "summary.json").read_text()
+    )
+    best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
+    su_values = {
+        f"{k}={best['hparams'][k]:g}" for k in ("noise_variance", "policy_scale")
+    }
+    assert (
+        su_values | {"seeds=10", "seed=10000", "episodes=1000"}
+        <= words["su"]["CartPole-su"]
+    )
     fig2 = settings.resolved("fig2", root, ["CartPole"])
     # Figure 2's ipblr at the deep cells' 10 seeds (the settings give it 20)
     ipblr = {c.name: set(c.words) - {"seeds=20"} | {"seeds=10"} for c in fig2}
@@ -109,7 +128,7 @@ def test_without_its_inputs_a_figure_is_one_line_and_exit_2(tmp_path, capsys):
 def test_bootdqn_cells_run_in_parts_of_5_seeds(root, capsys):
     (cell,) = settings.cells("bootdqn", ["CartPole"])
     assert parts.seed_range(cell) == (0, extra.SEEDS)
-    assert cell.part_seeds == extra.PART_SEEDS
+    assert cell.part_seeds == extra.PART_SEEDS["bootdqn"]
     # the fixture's cell: 4 seeds, run in parts of 2
     scale = [w for w in SCALE if not w.startswith("seeds=")]
     words = [f"root={root}", *scale, "seeds=4", *TINY, "dry_run=true"]
@@ -131,6 +150,7 @@ def test_the_report_section(root, monkeypatch):
     names = [(s.env, s.name, s.figure) for s in all_series["extra"]]
     assert names == [
         ("CartPole", "bootdqn", "bootdqn"),
+        ("CartPole", "su", "su"),
         ("CartPole", "ipblr + draw targets", "deep"),
         ("CartPole", "ipblr, draw held for an episode", "deep"),
     ]
@@ -142,6 +162,7 @@ def test_the_report_section(root, monkeypatch):
     assert f"prior_scale={winner(root):g} |" in section
     for row in (
         "| CartPole | bootdqn | 4 |",
+        "| CartPole | su | 2 |",
         "| CartPole | ipblr + draw targets | 2 |",
     ):
         assert row in section
@@ -156,6 +177,8 @@ def test_the_report_section(root, monkeypatch):
     pairs = [
         ("CartPole/bootdqn", y),
         ("CartPole/bootdqn", "CartPole/dqn"),
+        ("CartPole/su", y),
+        ("CartPole/su", "CartPole/bootdqn"),
         (x, y),
         (held, y),
         (x, held),
@@ -177,6 +200,9 @@ def test_the_report_section(root, monkeypatch):
         in section
     )
     assert "Beside it, `ipblr, draw held for an episode`'s mean" in section
+    assert "**su beside Figure 2's ipblr:** `su`'s mean final_return" in section
+    su_tuned = settings.tuned(root, "CartPole", "su", "su-tuning")
+    assert tables.values_text(su_tuned) + " |" in section
     # Figure 2's table lists them below the paper's series
     claim_a = text[text.index("## (a)") : text.index("## (b)")]
     assert "| CartPole | ipblr + draw targets |" in claim_a

@@ -1,14 +1,16 @@
 """Beyond the paper's claims, on its three envs at Figure 2's protocol: what a user
 would pick instead, and what deep exploration costs the BLR head there.
 
-* ``bootdqn-tuning``: bootdqn (Bootstrapped DQN with randomized prior functions, the
-  DeepSea study's positive control) tuned like the paper's agents: base seed 0, 3
-  seeds, 300 episodes, ``prior_scale`` over
+* ``bootdqn-tuning`` and ``su-tuning``: bootdqn (Bootstrapped DQN with randomized
+  prior functions, the DeepSea study's positive control) and su (Successor
+  Uncertainties, the DeepSea study's deep agent with a Bayesian linear head) tuned
+  like the paper's agents: base seed 0, 3 seeds, 300 episodes, over their grids in
   :data:`experiments.figures.suite.TUNING_GRID`.
-* ``bootdqn``: bootdqn at its tuned ``prior_scale``, base seed 10000, 1000 episodes.
-  Its K = 20 members cost about 20 dqns (docs/performance.md: about 250 env steps/s
-  summed over 10 seeds on a 2-core CPU), so a cell's 10 seeds run in parts of
-  :data:`PART_SEEDS`, which the report reads as the cell.
+* ``bootdqn`` and ``su``: each at its tuned values, base seed 10000, 10 seeds, 1000
+  episodes. bootdqn's K = 20 members cost about 20 dqns (docs/performance.md: about
+  250 env steps/s summed over 10 seeds on a 2-core CPU), so its cells' seeds run in
+  parts of :data:`PART_SEEDS` (the report reads them as the cell); su runs near
+  dqn's speed, its 10 seeds in one run.
 * ``deep``: ipblr with the option series that the DeepSea study chose for it
   (:data:`VARIANT`, stated here from the DeepSea report), on ipblr's tuned sigma for
   the env, base seed 10000, 10 seeds, 1000 episodes: against Figure 2's ipblr it
@@ -23,10 +25,12 @@ from __future__ import annotations
 
 from experiments.figures.suite import TUNING_GRID, Cell, make_cell
 
-FIGURES = ("bootdqn-tuning", "bootdqn", "deep")
-AGENT = "bootdqn"
-SEEDS = 10  # a bootdqn cell's seeds, as the other agents'
-PART_SEEDS = 5  # in runs of 5 seeds: 20 members cost about 20 dqns
+# The agents beside the paper's: each has a tuning figure, "<agent>-tuning", and a
+# figure of its cells, "<agent>".
+AGENTS = ("bootdqn", "su")
+FIGURES = ("bootdqn-tuning", "bootdqn", "su-tuning", "su", "deep")
+SEEDS = 10  # an agent's cell's seeds, as the other agents'
+PART_SEEDS = {"bootdqn": 5, "su": None}  # bootdqn's 20 members cost about 20 dqns
 # The deep figure's second cell per env: ipblr with only the draw held for an episode
 # (as every DeepSea deep cell holds it), which tells the option's own cost from the
 # held draw's. Added after the option's first rows showed a cost on CartPole.
@@ -49,28 +53,29 @@ def cells(figure: str, envs, protocol, reads) -> list[Cell]:
     and "report" to their words, ``reads(env, agents, values, figure)`` is the
     keys a cell reads from the tuning of ``agents``
     (:func:`experiments.paper.settings.reads`)."""
-    if figure == "bootdqn-tuning":
+    agent = figure.removesuffix("-tuning")
+    if agent in AGENTS and figure == tuning_figure(agent):
         return [
             make_cell(
                 figure,
-                f"{env}-{AGENT}",
+                f"{env}-{agent}",
                 env,
-                AGENT,
+                agent,
                 protocol["tuning"],
-                **TUNING_GRID[AGENT],
+                **TUNING_GRID[agent],
             )
             for env in envs
         ]
-    if figure == "bootdqn":
+    if agent in AGENTS:
         return [
             make_cell(
                 figure,
-                f"{env}-{AGENT}",
+                f"{env}-{agent}",
                 env,
-                AGENT,
+                agent,
                 {**protocol["report"], "seeds": SEEDS},
-                tuned=reads(env, (AGENT,), own, "bootdqn-tuning"),
-                part_seeds=PART_SEEDS,
+                tuned=reads(env, (agent,), _own(agent), tuning_figure(agent)),
+                part_seeds=PART_SEEDS[agent],
             )
             for env in envs
         ]
@@ -89,6 +94,11 @@ def cells(figure: str, envs, protocol, reads) -> list[Cell]:
     ]
 
 
-def own(best) -> dict:
-    """bootdqn's tuned values."""
-    return best[AGENT]
+def _own(agent: str):
+    """``best -> agent's tuned values``, for :func:`reads`."""
+    return lambda best: best[agent]
+
+
+def tuning_figure(agent: str) -> str:
+    """The figure that tunes ``agent`` (one of :data:`AGENTS`)."""
+    return f"{agent}-tuning"

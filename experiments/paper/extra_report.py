@@ -1,7 +1,8 @@
 """The reproduction report's section outside the paper's claims: bootdqn (what a user
-would pick instead) and ipblr with its DeepSea deep-exploration option (what that
-option costs on the paper's envs), each read against Figure 2's ipblr by the report's
-own comparison rule (:func:`experiments.paper.measures.comparisons`)."""
+would pick instead), su (the DeepSea study's deep agent with a Bayesian linear head)
+and ipblr with its DeepSea deep-exploration option (what that option costs on the
+paper's envs), each read against Figure 2's ipblr by the report's own comparison
+rule (:func:`experiments.paper.measures.comparisons`)."""
 
 from __future__ import annotations
 
@@ -23,28 +24,32 @@ from experiments.paper.tables import (
 COMPARED = ("final_return", "auc")
 # (X, Y) series names compared per env.
 PAIRS = (
-    (extra.AGENT, "ipblr"),
-    (extra.AGENT, "dqn"),
+    ("bootdqn", "ipblr"),
+    ("bootdqn", "dqn"),
+    ("su", "ipblr"),
+    ("su", "bootdqn"),
     (extra.VARIANT_NAME, "ipblr"),
     (extra.HELD_ONLY_NAME, "ipblr"),
     (extra.VARIANT_NAME, extra.HELD_ONLY_NAME),
 )
 
 
-def tuning_lines(root: Path) -> list[str]:
+def tuning_lines(root: Path, agent: str) -> list[str]:
+    """``agent``'s tuning (one of :data:`experiments.paper.extra.AGENTS`), per env."""
+    figure = extra.tuning_figure(agent)
     lines = [
         "| env | configurations (final_return mean over 3 tuning seeds) | chosen |",
         "|---|---|---|",
     ]
     for env in settings.ENVS:
-        out = root / "bootdqn-tuning" / f"{env}-{extra.AGENT}"
+        out = root / figure / f"{env}-{agent}"
         try:
             summary = records.read_json(out / folder.SUMMARY)
-            chosen = settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
+            chosen = settings.tuned(root, env, agent, figure)
         except (OSError, ValueError):
             lines.append(f"| {env} | not run | |")
             continue
-        points = tuning_points(summary, extra.AGENT)
+        points = tuning_points(summary, agent)
         lines.append(f"| {env} | {points} | {values_text(chosen)} |")
     return lines
 
@@ -66,17 +71,24 @@ def within_ci(data: Mapping[str, Data], x: str, y: str) -> str | None:
 def _introduction() -> str:
     """The section's title and protocol."""
     return f"""\
-## Outside the claims: bootdqn, and ipblr's deep-exploration option
+## Outside the claims: bootdqn, su, and ipblr's deep-exploration option
 
-Neither is in any claim above; both run on Figure 2's protocol (base seed
-10000, 1000 episodes, the paper's network) through the same code.
+None is in any claim above; all run on Figure 2's protocol (base seed 10000,
+1000 episodes, the paper's network) through the same code.
 
 - **bootdqn** (Bootstrapped DQN with randomized prior functions, K = 20, the
   DeepSea study's positive control): what a user would pick instead. Tuned like
   the paper's agents (`python -m experiments.paper bootdqn-tuning`: base seed 0,
   3 seeds, 300 episodes, prior_scale in {{1, 3, 5, 10}}); its cells run
-  {extra.SEEDS} seeds in parts of {extra.PART_SEEDS} (`python -m experiments.paper
-  bootdqn`: its K members cost about K dqns).
+  {extra.SEEDS} seeds in parts of {extra.PART_SEEDS["bootdqn"]} (`python -m
+  experiments.paper bootdqn`: its K members cost about K dqns).
+- **su** (Successor Uncertainties: a Bayesian linear regression on the reward,
+  carried to Q by successor features; the DeepSea study's deep agent with a
+  Bayesian linear head): tuned the same way (`python -m experiments.paper
+  su-tuning`, noise_variance in {{1, 5}} x policy_scale in {{0.01, 1}}, the grid
+  of its DeepSea tuning), then {extra.SEEDS} seeds in one run (`python -m
+  experiments.paper su`), with its presets on these envs (64 successor features,
+  Adam 1e-3).
 - **ipblr with the DeepSea option** (`python -m experiments.paper deep`):
   ipblr's tuned sigma with the option series the DeepSea study chose for it
   (most seeds solved at N = 20, then the sooner), draw held for an episode;
@@ -89,10 +101,11 @@ Neither is in any claim above; both run on Figure 2's protocol (base seed
 def section(
     root: Path, data: Mapping[str, Data], fig2: Sequence[Series], extra_series
 ) -> list[str]:
-    """The whole section: protocol, tuning, measures, comparisons and the two
-    readings (bootdqn against the paper's agents; the option's cost)."""
+    """The whole section: protocol, tuning, measures, comparisons and the
+    readings (bootdqn and su against the paper's agents; the option's cost)."""
     lines = text_lines(_introduction())
-    lines += ["bootdqn's tuning:", "", *tuning_lines(root), ""]
+    for agent in extra.AGENTS:
+        lines += [f"{agent}'s tuning:", "", *tuning_lines(root, agent), ""]
     if not any(key(s) in data for s in extra_series):
         return lines + ["No run of this section has finished yet.", ""]
     ipblr = [s for s in fig2 if s.name == "ipblr"]
@@ -117,11 +130,12 @@ def section(
 def cost_lines(data: Mapping[str, Data]) -> list[str]:
     """The option's cost: per env, where the mean final_return of ipblr with the
     option, and of ipblr with only the draw held, lies against the 95% CI of Figure
-    2's ipblr (the deep-exploration issue's goal: inside)."""
+    2's ipblr (the deep-exploration issue's goal: inside); and the same for su."""
     lines = []
     for name, what in (
         (extra.VARIANT_NAME, "**What the option costs:**"),
         (extra.HELD_ONLY_NAME, "Beside it,"),
+        ("su", "**su beside Figure 2's ipblr:**"),
     ):
         lines += [cost_text(data, name, what), ""]
     return lines

@@ -209,14 +209,15 @@ def series_of(
 
 
 def extra_series(root: Path, env: str) -> list[Series]:
-    """Outside the claims: bootdqn (once its tuning has finished) and ipblr with its
-    DeepSea option (:data:`experiments.paper.extra.VARIANT`)."""
+    """Outside the claims: bootdqn and su (each once its tuning has finished) and
+    ipblr with its DeepSea option (:data:`experiments.paper.extra.VARIANT`)."""
     out = []
-    try:
-        settings.tuned(root, env, extra.AGENT, "bootdqn-tuning")
-        out.append(Series(extra.AGENT, env, "bootdqn", f"{env}-{extra.AGENT}"))
-    except ValueError:
-        pass
+    for agent in extra.AGENTS:
+        try:
+            settings.tuned(root, env, agent, extra.tuning_figure(agent))
+        except ValueError:
+            continue
+        out.append(Series(agent, env, agent, f"{env}-{agent}"))
     variant = f"{env}-ipblr{extra.VARIANT}"
     out.append(Series(extra.VARIANT_NAME, env, "deep", variant))
     held = f"{env}-ipblr{extra.HELD_ONLY}"
