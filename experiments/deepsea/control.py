@@ -25,6 +25,7 @@ from experiments.deepsea.settings import (
     CONTROL_PAIR_SIZES,
     CONTROL_PAIRED,
     DEEP_AGENTS,
+    DEEP_MORE_SIZES,
     MEAN_CELLS,
     SIZES,
 )
@@ -36,7 +37,11 @@ Found = Mapping[tuple[str, int], dict]
 def control(root: Path) -> dict[tuple[str, int], dict]:
     """``{(agent, size): read_cell(...)}`` of the control figure's finished cells; a
     :data:`MEAN_CELLS` cell under its name less the size (``su-posterior``)."""
-    wanted = [(agent, size) for agent in (CONTROL, *DEEP_AGENTS) for size in SIZES]
+    wanted = [
+        (agent, size)
+        for agent in (CONTROL, *DEEP_AGENTS)
+        for size in (*SIZES, *DEEP_MORE_SIZES.get(agent, ()))
+    ]
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
             wanted.append((agent, size))
@@ -301,7 +306,8 @@ AUTHORS_PROTOCOL = [
     "",
     "| | here | the authors |",
     "|---|---|---|",
-    "| sizes | 10, 14, 20, 30, 40, 50 | 20, 40, 60, 80, 100 |",
+    f"| sizes | {', '.join(map(str, (*SIZES, *DEEP_MORE_SIZES['su'])))} "
+    "| 20, 40, 60, 80, 100 |",
     "| features, networks | 20; phi and psi each obs -> 20 (ReLU) -> A x 20 "
     "| 20; phi the same, psi linear in the one-hot state (a table, `use_network` "
     "off) |",

@@ -46,6 +46,11 @@ CONTROL = "bootdqn"
 # before its runs, is to solve every size that bootdqn solves on at least half its
 # seeds, with a median learning time within 2x bootdqn's.
 DEEP_AGENTS = ("su",)
+# Sizes past bsuite's 50 for a deep agent, 5 seeds each (the study's rule at N >= 30),
+# run once its N = 50 cell had finished: its authors' DeepSea runs go to N = 100, and
+# su's unsolved N = 50 (its whole budget, 10 seeds) took 39 minutes, so 5 seeds at
+# N = 100 fit in a day of CPU. Not chosen from su's results at any size.
+DEEP_MORE_SIZES = {"su": (100,)}
 # su's one option run both ways: the mean of w (sgd, the authors', in the size
 # cells; posterior, the regression's own mean, here), at N = 20.
 MEAN_CELLS = {"N20-su-posterior": ("su", 20, {"mean": "posterior"})}
@@ -293,14 +298,14 @@ def tuning_cells() -> list[Cell]:
 
 
 def control_cells() -> list[Cell]:
-    """bootdqn and the DEEP_AGENTS at every size, dqn and ipblr at
-    CONTROL_PAIR_SIZES, then the MEAN_CELLS, all with the mapping per seed, each with
-    its tuned values from N = 10."""
+    """bootdqn and the DEEP_AGENTS at every size (a deep agent also at its
+    DEEP_MORE_SIZES), dqn and ipblr at CONTROL_PAIR_SIZES, then the MEAN_CELLS, all
+    with the mapping per seed, each with its tuned values from N = 10."""
     seed = CONTROL_MAPPING
     out = [
         size_cell("control", f"N{size}-{agent}", agent, size, seed)
         for agent in (CONTROL, *DEEP_AGENTS)
-        for size in SIZES
+        for size in (*SIZES, *DEEP_MORE_SIZES.get(agent, ()))
     ]
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
