@@ -125,8 +125,16 @@ DRAW_AGENTS = ("ipblr", "bdqn", "noisynet")
 # episode is bad by bsuite's flag (a "left" on the diagonal), not by its noisy
 # return; the learning time is the same rule on those flags. Each cell pairs with the
 # control figure's deterministic cell of its agent and size, where there is one.
+# Its budget: a fixed 2,000 episodes, with no early stop. Under the deterministic
+# protocol's stop (every seed solved) its first N = 10 runs stopped within 310
+# episodes at chance: the random policy's bad fraction there is 0.909, and a seed
+# whose first episode is not bad has "learned" at episode 1. So the figure reads what
+# each agent does in a fixed budget, the treasure rate over its last episodes beside
+# bsuite's learning time; 2,000 is what the CPU allows bootdqn (about 400 env steps/s
+# over 10 seeds: 10,000 episodes at N = 20 would take 80 minutes a cell).
 STOCHASTIC_SIZES = (10, 20, 30)
 STOCHASTIC_AGENTS = (CONTROL, *DEEP_AGENTS, "ipblr")
+STOCHASTIC_EPISODES = 2000
 
 
 # The action mapping of the paper agents' tuning, sizes, prior and draw cells:
@@ -247,14 +255,7 @@ def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
         return control_cells()
     if figure == "stochastic":
         return [
-            size_cell(
-                figure,
-                f"N{size}-{agent}",
-                agent,
-                size,
-                CONTROL_MAPPING,
-                stochastic="true",
-            )
+            stochastic_cell(size, agent)
             for size in STOCHASTIC_SIZES
             for agent in STOCHASTIC_AGENTS
         ]
@@ -275,6 +276,25 @@ def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
         for size in SIZES
         for agent in AGENTS
     ]
+
+
+def stochastic_cell(size: int, agent: str) -> Cell:
+    """``agent`` on stochastic DeepSea at ``size``: the mapping per seed, its tuned
+    values, :data:`STOCHASTIC_EPISODES` episodes and no early stop."""
+    common = common_words("stochastic", CONTROL_MAPPING)
+    del common["solve_return"]  # no early stop: the whole budget
+    protocol, part_seeds = with_seeds("stochastic", f"N{size}-{agent}", common, size)
+    return make_cell(
+        "stochastic",
+        f"N{size}-{agent}",
+        "DeepSea",
+        agent,
+        {**protocol, "episodes": STOCHASTIC_EPISODES},
+        tuned=reads(agent),
+        part_seeds=part_seeds,
+        size=size,
+        stochastic="true",
+    )
 
 
 def tuning_cells() -> list[Cell]:

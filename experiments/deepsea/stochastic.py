@@ -26,6 +26,7 @@ from experiments.deepsea.measures import (
 )
 from experiments.deepsea.settings import (
     STOCHASTIC_AGENTS,
+    STOCHASTIC_EPISODES,
     STOCHASTIC_SIZES,
 )
 from experiments.figures.parts import seed_folders
@@ -95,7 +96,10 @@ def stochastic_section(found: Found, ctl: Found) -> list[str]:
         "treasure rate is (1 - 1/N)^(N - 1), about 0.37. `python -m experiments."
         f"deepsea stochastic` runs {', '.join(STOCHASTIC_AGENTS)} at N = "
         f"{', '.join(map(str, STOCHASTIC_SIZES))}, with the mapping per seed and each "
-        "agent's tuned values from the deterministic N = 10, not retuned.",
+        "agent's tuned values from the deterministic N = 10, not retuned, for a fixed "
+        f"{STOCHASTIC_EPISODES:,} episodes with no early stop (the deterministic "
+        "protocol's stop ends a run as soon as every seed has learnt, which here "
+        "happens at chance, below; 2,000 episodes is what the CPU allows bootdqn).",
         "",
         "**The rule.** The return is noisy, so an episode is judged by bsuite's "
         'flag, not by its return: it is bad when the agent took "left" in a cell '
@@ -104,16 +108,17 @@ def stochastic_section(found: Found, ctl: Found) -> list[str]:
         "without making the episode bad, so the rule judges the agent's choices, "
         "not the env's luck. A seed learns at the first episode at which fewer than "
         f"{BAD_FRACTION:.0%} of its episodes so far were bad, as on the "
-        "deterministic env, and a run stops once every seed has. The uniformly "
+        "deterministic env. The uniformly "
         f"random policy's bad fraction is {chance} (on the deterministic env "
-        f"1 - 2^-N){near_text}. The "
-        "treasure rate (each episode's denoised return: whether it reached the "
-        f"treasure, without the noise) is over each seed's last {FINAL_WINDOW} "
-        "episodes, the episodes just before its run stopped.",
+        f"1 - 2^-N){near_text}, and a seed whose first episode is not bad has "
+        "learnt at episode 1. The treasure rate (each episode's denoised return: "
+        "whether it reached the treasure, without the noise) is over each seed's "
+        f"last {FINAL_WINDOW} episodes, and tells an agent that goes for the "
+        "treasure from one that does not.",
         "",
-        "| N | agent | seeds | solved | median learning time | deterministic: "
-        "solved, median | treasure rate, last episodes (median over seeds) | best "
-        "possible |",
+        "| N | agent | seeds | solved | median learning time | deterministic, "
+        "within as many episodes: solved, median | treasure rate, last episodes "
+        "(median over seeds) | best possible |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for size in STOCHASTIC_SIZES:
@@ -127,7 +132,7 @@ def stochastic_section(found: Found, ctl: Found) -> list[str]:
             if other is None:
                 beside = "not in the control figure"
             else:
-                beside = ", ".join(solved_and_median(other))
+                beside = ", ".join(solved_and_median(within(other, cell["budget"])))
             rate = float(np.median(cell["treasure"]))
             lines.append(
                 f"| {size} | {agent} | {len(cell['times'])} | {solved} | {median} | "
@@ -135,6 +140,13 @@ def stochastic_section(found: Found, ctl: Found) -> list[str]:
             )
     more = [*reach_lines(found, ctl), *beta_lines(found, ctl)]
     return lines + ([""] + more if more else [])
+
+
+def within(cell: Mapping, budget: int) -> dict:
+    """``cell`` as if its budget were ``budget`` episodes: a seed that learnt later
+    is unsolved (the deterministic cells ran 10,000)."""
+    times = [t if t is not None and t <= budget else None for t in cell["times"]]
+    return {**cell, "times": times, "budget": budget}
 
 
 def reach_lines(found: Found, ctl: Found) -> list[str]:
@@ -146,32 +158,51 @@ def reach_lines(found: Found, ctl: Found) -> list[str]:
         if not ran:
             continue
         noisy = [s for s in ran if half_solved(found[(agent, s)])]
-        plain = [s for s in ran if (agent, s) in ctl and half_solved(ctl[(agent, s)])]
+        plain = [
+            s
+            for s in ran
+            if (agent, s) in ctl
+            and half_solved(within(ctl[(agent, s)], found[(agent, s)]["budget"]))
+        ]
         lines.append(
-            f"- {agent} solves on at least half its seeds at N = "
+            f"- {agent} meets bsuite's rule on at least half its seeds at N = "
             f"{_sizes(noisy)} of the stochastic env's {_sizes(ran)}; the "
-            f"deterministic env at {_sizes(plain)}."
+            f"deterministic env, within as many episodes, at {_sizes(plain)}."
         )
     return lines
 
 
 def summary_line(found: Found, ctl: Found) -> list[str]:
-    """One line for the report's summary: each agent's stochastic reach beside its
-    deterministic one (nothing before a cell has finished)."""
+    """One line for the report's summary: each agent's median treasure rate per
+    size against the best possible, and its sizes solved by bsuite's rule beside the
+    deterministic env's within as many episodes (nothing before a cell has
+    finished)."""
     parts = []
     for agent in STOCHASTIC_AGENTS:
         ran = [size for size in STOCHASTIC_SIZES if (agent, size) in found]
         if not ran:
             continue
+        rates = ", ".join(
+            f"{np.median(found[(agent, s)]['treasure']):.2f}" for s in ran
+        )
         noisy = [s for s in ran if half_solved(found[(agent, s)])]
-        plain = [s for s in ran if (agent, s) in ctl and half_solved(ctl[(agent, s)])]
-        parts.append(f"{agent} at N = {_sizes(noisy)} (deterministic: {_sizes(plain)})")
+        plain = [
+            s
+            for s in ran
+            if (agent, s) in ctl
+            and half_solved(within(ctl[(agent, s)], found[(agent, s)]["budget"]))
+        ]
+        parts.append(
+            f"{agent} {rates} (bsuite's rule met at N = {_sizes(noisy)}; "
+            f"deterministic: {_sizes(plain)})"
+        )
     if not parts:
         return []
-    sizes = _sizes(STOCHASTIC_SIZES)
+    best = ", ".join(f"{best_treasure_rate(s):.2f}" for s in STOCHASTIC_SIZES)
     return [
-        f"- Stochastic DeepSea (N = {sizes}, bad episodes by bsuite's flag): solved "
-        f"on at least half the seeds by {'; '.join(parts)}."
+        f"- Stochastic DeepSea (N = {_sizes(STOCHASTIC_SIZES)}, "
+        f"{STOCHASTIC_EPISODES:,} episodes): the median treasure rate over the last "
+        f"{FINAL_WINDOW} episodes is {'; '.join(parts)}, against a best of {best}."
     ]
 
 
