@@ -110,3 +110,27 @@ def _free_compiled_programs():
 
     runner._COMPILED.clear()
     jax.clear_caches()
+
+
+# The suite's files, slowest first (measured with ``--durations``), so that the two
+# workers, each taking whole files (``--dist loadfile``, with xdist's own reordering
+# by test count off in pyproject.toml), start on the longest and finish together; a
+# file not listed runs after these. Only the order of files changes, never the order
+# of the tests within one.
+SLOW_FIRST = (
+    "test_train.py",
+    "test_resume.py",
+    "test_paper.py",
+    "test_cli.py",
+    "test_distributed.py",
+    "test_bootdqn.py",
+    "test_make_train.py",
+    "test_su.py",
+    "test_deep.py",
+    "test_behaviour.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))

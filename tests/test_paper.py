@@ -698,7 +698,8 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     control = deepsea_settings.resolved("control", deepsea_root)
     control = {c.name: c.words for c in control}
     sizes = {c.name: c.words for c in deepsea_settings.resolved("sizes", deepsea_root)}
-    expected = [f"N{n}-{a}" for a in per_seed for n in (10, 14, 20, 30, 40, 50)]
+    expected = [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)]
+    expected += [f"N{n}-su" for n in (10, 14, 20, 30, 40, 50, 100)]  # its authors' 100
     expected += [f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")]
     expected += ["N20-su-posterior"]
     assert list(control) == expected

@@ -301,10 +301,18 @@ print("ok")
 # ----------------------------------------------------------------------------- smoke
 
 
-@pytest.mark.parametrize("agent", AGENTS)
-@pytest.mark.parametrize(
-    "env_id", ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "DeepSea-bsuite"]
-)
+# Every agent on the two kinds of input: Acrobot (dense observations, 3 actions) and
+# DeepSea (one-hot observations held as indices, 2 actions); CartPole and MountainCar,
+# whose differences from Acrobot (observation width, episode limit) are the env's and
+# not the agent's, with one agent each (CartPole runs in most other tests too).
+SMOKE = [
+    *[(agent, env) for env in ("Acrobot-v1", "DeepSea-bsuite") for agent in AGENTS],
+    ("ipblr", "CartPole-v1"),
+    ("dqn", "MountainCar-v0"),
+]
+
+
+@pytest.mark.parametrize("agent, env_id", SMOKE)
 def test_smoke_matrix(agent, env_id):
     own = dict(blr_size=32, blr_every=32) if agent in BLR_AGENTS else {}
     static = tiny(
