@@ -706,7 +706,8 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     assert "mean=posterior" in control["N20-su-posterior"]
     for name, words in control.items():
         assert "mapping=seed" in words and "seed=10000" in words
-        assert "seeds=10" in words  # bootdqn's and su's at N >= 30 in parts of 5
+        # bootdqn's and su's at N >= 30 in parts of 5; su's N = 100, 5 seeds
+        assert ("seeds=5" if name == "N100-su" else "seeds=10") in words
         if "-dqn" in name or "-ipblr" in name:  # the paper agents' cells, remapped
             remapped = set(words) - {"mapping=seed"}
             assert remapped == set(sizes[name]) - {"mapping=shared"}
