@@ -202,7 +202,8 @@ def summary_line(found: Found, ctl: Found) -> list[str]:
     return [
         f"- Stochastic DeepSea (N = {_sizes(STOCHASTIC_SIZES)}, "
         f"{STOCHASTIC_EPISODES:,} episodes): the median treasure rate over the last "
-        f"{FINAL_WINDOW} episodes is {'; '.join(parts)}, against a best of {best}."
+        f"{FINAL_WINDOW} episodes is {'; '.join(parts)}, against a best of {best} "
+        f"at N = {_sizes(STOCHASTIC_SIZES)}."
     ]
 
 
