@@ -149,21 +149,28 @@ def within(cell: Mapping, budget: int) -> dict:
     return {**cell, "times": times, "budget": budget}
 
 
+def reach(found: Found, ctl: Found, agent: str) -> tuple[list, list, list]:
+    """``agent``'s stochastic sizes run, those it solves on at least half its seeds,
+    and those its deterministic cell solves so within as many episodes."""
+    ran = [size for size in STOCHASTIC_SIZES if (agent, size) in found]
+    noisy = [s for s in ran if half_solved(found[(agent, s)])]
+    plain = [
+        s
+        for s in ran
+        if (agent, s) in ctl
+        and half_solved(within(ctl[(agent, s)], found[(agent, s)]["budget"]))
+    ]
+    return ran, noisy, plain
+
+
 def reach_lines(found: Found, ctl: Found) -> list[str]:
     """Per agent, the sizes it solves on at least half its seeds, stochastic and
     deterministic."""
     lines = []
     for agent in STOCHASTIC_AGENTS:
-        ran = [size for size in STOCHASTIC_SIZES if (agent, size) in found]
+        ran, noisy, plain = reach(found, ctl, agent)
         if not ran:
             continue
-        noisy = [s for s in ran if half_solved(found[(agent, s)])]
-        plain = [
-            s
-            for s in ran
-            if (agent, s) in ctl
-            and half_solved(within(ctl[(agent, s)], found[(agent, s)]["budget"]))
-        ]
         lines.append(
             f"- {agent} meets bsuite's rule on at least half its seeds at N = "
             f"{_sizes(noisy)} of the stochastic env's {_sizes(ran)}; the "
@@ -179,19 +186,12 @@ def summary_line(found: Found, ctl: Found) -> list[str]:
     finished)."""
     parts = []
     for agent in STOCHASTIC_AGENTS:
-        ran = [size for size in STOCHASTIC_SIZES if (agent, size) in found]
+        ran, noisy, plain = reach(found, ctl, agent)
         if not ran:
             continue
         rates = ", ".join(
             f"{np.median(found[(agent, s)]['treasure']):.2f}" for s in ran
         )
-        noisy = [s for s in ran if half_solved(found[(agent, s)])]
-        plain = [
-            s
-            for s in ran
-            if (agent, s) in ctl
-            and half_solved(within(ctl[(agent, s)], found[(agent, s)]["budget"]))
-        ]
         parts.append(
             f"{agent} {rates} (bsuite's rule met at N = {_sizes(noisy)}; "
             f"deterministic: {_sizes(plain)})"
