@@ -171,7 +171,7 @@ def test_the_readme_first_screen_says_what_it_is_and_found():
         "python -m experiments.deepsea",
         "(results/paper/REPORT.md)",
         "(results/deepsea/REPORT.md)",
-        "(docs/design.md)",
+        "(docs/architecture.md)",
     ):
         assert text in first, f"the README's first {FIRST_SCREEN} lines lack {text}"
 
