@@ -135,7 +135,8 @@ def train_step(
     """One step of Algorithm 1 (lines 6-13 and 18) for one point.
 
     One action (a Thompson draw for the BLR agents), one env step, one ring-buffer
-    write and, when ``learn``, one Adam step on a minibatch; the target network is
+    write and, when ``learn``, one Adam step on a minibatch (the agent's
+    ``updates_per_step``, each on its own minibatch); the target network is
     copied at every episode end (Algorithm 1 line 18), or every
     ``static.target_period`` steps where that is set.
     """
@@ -168,12 +169,27 @@ def train_step(
     params, opt_state, loss = agent_state.params, state.opt_state, jnp.zeros(())
     if learn:
         filled = jnp.minimum(step, static.buffer_size)
-        batch = replay.sample_minibatch(buffer, filled, key_batch, static.batch_size)
-        loss, grads = jax.value_and_grad(agent.td_loss)(
-            params, agent_state, hp, batch, key_loss
-        )
-        updates, opt_state = agents.optimizer().update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
+
+        def update(carry, keys):
+            params, opt_state = carry
+            batch = replay.sample_minibatch(buffer, filled, keys[0], static.batch_size)
+            loss, grads = jax.value_and_grad(agent.td_loss)(
+                params, agent_state, hp, batch, keys[1]
+            )
+            updates, opt_state = agents.optimizer().update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), loss
+
+        count = static.options.updates_per_step
+        if count == 1:
+            keys = (key_batch, key_loss)
+            (params, opt_state), loss = update((params, opt_state), keys)
+        else:  # several Adam steps, each on its own minibatch and its own loss key
+            keys = (
+                jax.random.split(key_batch, count),
+                jax.random.split(key_loss, count),
+            )
+            (params, opt_state), losses = lax.scan(update, (params, opt_state), keys)
+            loss = jnp.mean(losses)
     # Algorithm 1 line 18, per point: theta^- <- theta at every episode end (or on
     # the static target_period schedule).
     if static.target_period is None:

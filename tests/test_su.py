@@ -357,3 +357,25 @@ def test_mean_posterior_uses_the_regressions_mean(rng):
     )
     assert np.isfinite(float(loss))
     assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grads))
+
+
+def test_sgd_steps_takes_that_many_adam_steps_a_step():
+    """``sgd_steps=3``: after 5 learning steps Adam has counted 15 updates (and 5
+    with the default of 1), and the options reject 0 in one line."""
+    counts = {}
+    for steps in (1, 3):
+        static = static_config("su", env_id="DeepSea", size=4, sgd_steps=steps)
+        setup, hp = Setup.make(static), default_hparams("su").as_arrays()
+
+        @jax.jit
+        def run(key, setup=setup, hp=hp):
+            state, _ = warmup(setup, hp, init_state(setup, hp, key))
+            for _ in range(5):
+                state, _ = train_step(setup, hp, state, learn=True)
+            return state.opt_state
+
+        leaves = jax.tree.leaves(run(jax.random.key(0)))
+        counts[steps] = {int(x) for x in leaves if jnp.issubdtype(x.dtype, jnp.integer)}
+    assert counts == {1: {5}, 3: {15}}
+    with pytest.raises(ValueError, match="sgd_steps must be an integer >= 1, got 0"):
+        static_config("su", sgd_steps=0)

@@ -7,8 +7,9 @@ A key's value is, in this order: the one on the command line; the env's tuned va
 ``Family.defaults`` over them: bdqn's prior and beta rule). Every key of a preset is
 one of the agent's (a shared key, or one of its own groups'): a test checks it.
 :data:`TUNED` is what the reproduction's tuning chose, in ``results/paper/tuning``
-(bootdqn's in ``results/paper/bootdqn-tuning``; base seed 0, 3 seeds, 300 episodes, 4
-configurations per agent and env, the best mean ``final_return``); a test checks the
+(bootdqn's and su's in ``results/paper/<agent>-tuning``; base seed 0, 3 seeds, 300
+episodes, 4 configurations per agent and env, the best mean ``final_return``); a test
+checks the
 table against those folders. Envs without a tuning (DeepSea, the probes) keep the
 presets.
 
@@ -20,8 +21,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-# results/paper/tuning/<env>-<agent> (bootdqn:
-# results/paper/bootdqn-tuning/<env>-bootdqn): the chosen point of each folder.
+# results/paper/tuning/<env>-<agent> (bootdqn and su:
+# results/paper/<agent>-tuning/<env>-<agent>): the chosen point of each folder.
 TUNED: dict[str, dict[str, dict[str, float]]] = {
     "Acrobot-v1": {
         "ipblr": {"sigma": 0.3},
@@ -29,6 +30,7 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 1.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
     "CartPole-v1": {
         "ipblr": {"sigma": 3.0},
@@ -36,6 +38,7 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 3.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
     "MountainCar-v0": {
         "ipblr": {"sigma": 0.3},
@@ -43,9 +46,12 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 3.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
 }
-TUNING_SOURCE = "results/paper/tuning and, for bootdqn, results/paper/bootdqn-tuning"
+TUNING_SOURCE = (
+    "results/paper/tuning and, for bootdqn and su, results/paper/<agent>-tuning"
+)
 
 # Where no tuning applies. bdqn: the paper's beta = 100 and the small sigma it needs
 # (with beta = 100 and sigma >= 1 its head refits plain least squares and Q grows);

@@ -26,7 +26,7 @@ from experiments.deepsea.settings import (
     CONTROL_PAIRED,
     DEEP_AGENTS,
     DEEP_MORE_SIZES,
-    MEAN_CELLS,
+    OPTION_CELLS,
     SIZES,
 )
 from experiments.figures.verdict import Verdict
@@ -36,7 +36,7 @@ Found = Mapping[tuple[str, int], dict]
 
 def control(root: Path) -> dict[tuple[str, int], dict]:
     """``{(agent, size): read_cell(...)}`` of the control figure's finished cells; a
-    :data:`MEAN_CELLS` cell under its name less the size (``su-posterior``)."""
+    :data:`OPTION_CELLS` cell under its name less the size (``su-posterior``)."""
     wanted = [
         (agent, size)
         for agent in (CONTROL, *DEEP_AGENTS)
@@ -45,7 +45,7 @@ def control(root: Path) -> dict[tuple[str, int], dict]:
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
             wanted.append((agent, size))
-    wanted += [mean_key(name) for name in MEAN_CELLS]
+    wanted += [option_key(name) for name in OPTION_CELLS]
     out = {}
     for agent, size in wanted:
         found = read_cell(root / "control" / f"N{size}-{agent}")
@@ -54,10 +54,10 @@ def control(root: Path) -> dict[tuple[str, int], dict]:
     return out
 
 
-def mean_key(name: str) -> tuple[str, int]:
-    """A :data:`MEAN_CELLS` cell's key in :func:`control`: ``(name less "N<size>-",
+def option_key(name: str) -> tuple[str, int]:
+    """An :data:`OPTION_CELLS` cell's key in :func:`control`: ``(name less "N<size>-",
     size)``."""
-    _, size, _ = MEAN_CELLS[name]
+    _, size, _ = OPTION_CELLS[name]
     return name.removeprefix(f"N{size}-"), size
 
 
@@ -94,7 +94,7 @@ def control_table(ctl: Found) -> list[str]:
         CONTROL,
         *DEEP_AGENTS,
         *CONTROL_PAIRED,
-        *(mean_key(name)[0] for name in MEAN_CELLS),
+        *(option_key(name)[0] for name in OPTION_CELLS),
     )
 
     def agent_then_size(item):
@@ -239,7 +239,7 @@ def deep_goal(ctl: Found, agent: str) -> Verdict:
 
 def deep_agent_lines(ctl: Found) -> list[str]:
     """Each DEEP_AGENTS agent against the control: its goal's verdict, its reach, its
-    wall time beside bootdqn's, and its MEAN_CELLS comparison."""
+    wall time beside bootdqn's, and its OPTION_CELLS comparisons."""
     lines = []
     for agent in DEEP_AGENTS:
         if not any(a == agent for a, _ in ctl):
@@ -261,8 +261,8 @@ def deep_agent_lines(ctl: Found) -> list[str]:
                 for size, own, other in walls
             )
             lines.append(f"  Its wall time beside bootdqn's (same seeds): {text}.")
-    for name, (agent, size, values) in MEAN_CELLS.items():
-        key = mean_key(name)
+    for name, (agent, size, values) in OPTION_CELLS.items():
+        key = option_key(name)
         if key in ctl and (agent, size) in ctl:
             row = sooner(ctl[key], ctl[(agent, size)])
             words = " ".join(f"{k}={v}" for k, v in values.items())
@@ -311,8 +311,9 @@ AUTHORS_PROTOCOL = [
     "| features, networks | 20; phi and psi each obs -> 20 (ReLU) -> A x 20 "
     "| 20; phi the same, psi linear in the one-hot state (a table, `use_network` "
     "off) |",
-    "| updates | one Adam step (batch 100, lr 1e-3) per env step | 40 Adam steps "
-    "(batch 100, lr 1e-3) per episode |",
+    "| updates | one Adam step (batch 100, lr 1e-3) per env step (the cells "
+    "su-sgd4 and su-sgd2: 40 an episode, 4 or 2 a step) | 40 Adam steps (batch "
+    "100, lr 1e-3) at each episode's end |",
     "| replay | 10,000 | 10,000 |",
     "| discount | 0.99 | 1 |",
     "| reward | bsuite's: 1 at the treasure, 0.01 / N per right move | 1 at the "

@@ -51,9 +51,16 @@ DEEP_AGENTS = ("su",)
 # su's unsolved N = 50 (its whole budget, 10 seeds) took 39 minutes, so 5 seeds at
 # N = 100 fit in a day of CPU. Not chosen from su's results at any size.
 DEEP_MORE_SIZES = {"su": (100,)}
-# su's one option run both ways: the mean of w (sgd, the authors', in the size
-# cells; posterior, the regression's own mean, here), at N = 20.
-MEAN_CELLS = {"N20-su-posterior": ("su", 20, {"mean": "posterior"})}
+# su's options, each run beside its default (the size cells): the mean of w (sgd, the
+# authors'; posterior, the regression's own mean) at N = 20; and the authors' update
+# schedule, 40 Adam steps an episode (sgd_steps = 40 / N a step: 4 at N = 10, 2 at
+# N = 20) against one a step, chosen from the authors' spec before the runs, to test
+# whether the schedule explains su's slow learning at N = 10 and 20.
+OPTION_CELLS = {
+    "N20-su-posterior": ("su", 20, {"mean": "posterior"}),
+    "N10-su-sgd4": ("su", 10, {"sgd_steps": 4}),
+    "N20-su-sgd2": ("su", 20, {"sgd_steps": 2}),
+}
 CONTROL_PAIRED = ("dqn", "ipblr")
 CONTROL_PAIR_SIZES = (10, 14, 20)
 SIZES = (10, 14, 20, 30, 40, 50)
@@ -319,7 +326,7 @@ def tuning_cells() -> list[Cell]:
 
 def control_cells() -> list[Cell]:
     """bootdqn and the DEEP_AGENTS at every size (a deep agent also at its
-    DEEP_MORE_SIZES), dqn and ipblr at CONTROL_PAIR_SIZES, then the MEAN_CELLS, all
+    DEEP_MORE_SIZES), dqn and ipblr at CONTROL_PAIR_SIZES, then the OPTION_CELLS, all
     with the mapping per seed, each with its tuned values from N = 10."""
     seed = CONTROL_MAPPING
     out = [
@@ -330,7 +337,7 @@ def control_cells() -> list[Cell]:
     for size in CONTROL_PAIR_SIZES:
         for agent in CONTROL_PAIRED:
             out.append(size_cell("control", f"N{size}-{agent}", agent, size, seed))
-    for name, (agent, size, values) in MEAN_CELLS.items():
+    for name, (agent, size, values) in OPTION_CELLS.items():
         out.append(size_cell("control", name, agent, size, seed, **values))
     return out
 

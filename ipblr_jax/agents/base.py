@@ -91,12 +91,17 @@ class AgentOptions:
 
     ``block_steps`` is how many env steps a block of the loop has (one refit, then
     that many steps); ``held_draw`` whether the exploration noise is held for an
-    episode (one key per episode instead of one per step).
+    episode (one key per episode instead of one per step); ``updates_per_step`` how
+    many Adam steps, each on its own minibatch, follow each learning env step.
     """
 
     @property
     def block_steps(self) -> int:
         return BLOCK_STEPS
+
+    @property
+    def updates_per_step(self) -> int:
+        return 1
 
     @property
     def held_draw(self) -> bool:

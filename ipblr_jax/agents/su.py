@@ -60,17 +60,26 @@ class SUOptions(AgentOptions):
             the option changes nothing.
         policy_samples: the draws of Q whose argmax frequencies make the policy that
             the successor features bootstrap with (the authors': 20).
+        sgd_steps: Adam steps, each on its own minibatch, after each env step (1: the
+            library's schedule; the authors' 40 steps at each episode's end are
+            ``40 / N`` a step on DeepSea of size N, whose episodes have N steps).
     """
 
     mean: str = "sgd"
     prior: str = "informative"
     policy_samples: int = 20
+    sgd_steps: int = 1
 
     def __post_init__(self) -> None:
 
         check_choice("mean", self.mean, MEANS)
         check_choice("prior", self.prior, PRIORS)
         check_int("policy_samples", self.policy_samples, 1)
+        check_int("sgd_steps", self.sgd_steps, 1)
+
+    @property
+    def updates_per_step(self) -> int:
+        return self.sgd_steps
 
 
 class SUHParams(NamedTuple):
