@@ -379,6 +379,26 @@ def test_a_finished_run_keeps_its_agents_not_its_buffer(
         np.testing.assert_array_equal(a.state.posterior.mean, b.state.posterior.mean)
 
 
+def test_load_agents_drops_the_padding_points(reference_run, tmp_path):
+    """Points that do not divide over the devices are padded, and the snapshot
+    keeps the padding rows after the run's own (3 seeds on 2 devices: 4 rows):
+    load_agents gives the run's points alone, the same agents."""
+    from experiments.command.trained import load_agents
+
+    padded = tmp_path / "padded"
+    shutil.copytree(reference_run, padded)
+    data = checkpoint.load(padded / "checkpoint.npz")
+    for name, value in data.items():
+        if name.startswith("state/agent/"):
+            data[name] = np.concatenate([value, value[:1]])  # a padding point
+    checkpoint.save(padded / "checkpoint.npz", data)
+    agents, again = load_agents(reference_run), load_agents(padded)
+    assert len(again) == len(agents) == 4
+    for a, b in zip(agents, again, strict=True):
+        assert (a.label, a.seed_index) == (b.label, b.seed_index)
+        np.testing.assert_array_equal(a.state.posterior.mean, b.state.posterior.mean)
+
+
 def test_each_familys_trained_agent_is_its_own_state(tmp_path, env):
     """A dqn folder's agents hold dqn's state (its networks, no head); they act
     epsilon-greedily, at the final epsilon by default."""

@@ -131,7 +131,11 @@ def restore_tree(template, data, prefix: str, rows: int | None = None, wrap=True
 
 def agent_states(setup: Setup, data, num_points: int):
     """The trained agents ``[P, ...]`` in a snapshot's arrays (with or without the
-    buffer), as ``setup.agent``'s methods take them."""
+    buffer), as ``setup.agent``'s methods take them.
+
+    A run whose points did not divide evenly over its devices saved its padding
+    points too, after its own (3 points on 2 devices: 4 rows); those are dropped.
+    """
 
     def init(key, hp):
         return setup.agent.init(key, setup.env.obs_dim, hp)
@@ -139,4 +143,8 @@ def agent_states(setup: Setup, data, num_points: int):
     defaults = default_hparams(setup.static.agent)
     hp = jax.tree.map(lambda v: jnp.full((num_points,), v, jnp.float32), defaults)
     keys = jax.random.split(jax.random.key(0), num_points)
-    return restore_tree(jax.eval_shape(jax.vmap(init), keys, hp), data, "state/agent")
+    template = jax.eval_shape(jax.vmap(init), keys, hp)
+    first = next(iter(named_leaves(template, "state/agent")))
+    saved = np.shape(data[first])[0] if first in data else num_points
+    states = restore_tree(template, data, "state/agent", max(saved, num_points))
+    return jax.tree.map(lambda x: x[:num_points], states)
