@@ -30,7 +30,6 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 1.0},
-        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
     "CartPole-v1": {
         "ipblr": {"sigma": 3.0},
@@ -38,7 +37,6 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 3.0},
-        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
     "MountainCar-v0": {
         "ipblr": {"sigma": 0.3},
@@ -46,7 +44,6 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 3.0},
-        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
 }
 TUNING_SOURCE = (
@@ -62,7 +59,11 @@ AGENT_PRESETS: dict[str, dict[str, float]] = {
     # su: the authors' Adam rate, and their Atari code's 64 successor features (its
     # output layers are A x D wide and its bootstrap policy pays A D^2 a row: at the
     # shared D = 256 it runs at 0.2x dqn's env steps on CartPole, docs/performance.md).
-    "su": {"lr": 1e-3, "feature_dim": 64},
+    # A target copy on a period, as their Atari code has (update_interval), at the
+    # classic-control DQN's 500 steps (purejaxrl's and CleanRL's): copied at every
+    # episode's end instead, su's successor features and Q diverge on CartPole, whose
+    # early episodes are 10 steps (its loss 1e4 by env step 3,000, 2e9 by 100,000).
+    "su": {"lr": 1e-3, "feature_dim": 64, "target_period": 500},
 }
 # bsuite's boot_dqn on its own env: MLP [50, 50] (ReLU) members and priors, batch
 # 128, replay 10,000 from 128 transitions on, a target copy every 4 steps (one SGD
@@ -91,12 +92,18 @@ ENV_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
         "batch_size": 100,
         "buffer_size": 10_000,
         "warmup": 100,
+        # the copy at every episode's end, N steps apart, as every agent here but
+        # bootdqn (the tabular code takes its targets from the online networks)
+        "target_period": None,
     },
 }
 PRESET_SOURCES = {
     "bdqn": "the paper's beta = 100, with the small sigma it needs",
     "bootdqn": "bsuite's boot_dqn",
-    "su": "the authors' code (Adam 1e-3, 64 features; on DeepSea their spec's sizes)",
+    "su": (
+        "the authors' code (Adam 1e-3, 64 features, a target copy every 500 steps; "
+        "on DeepSea their spec's sizes)"
+    ),
 }
 
 
