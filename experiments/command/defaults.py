@@ -30,6 +30,7 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 1.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 0.01},
     },
     "CartPole-v1": {
         "ipblr": {"sigma": 3.0},
@@ -37,6 +38,7 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 3.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 0.01},
     },
     "MountainCar-v0": {
         "ipblr": {"sigma": 0.3},
@@ -44,6 +46,7 @@ TUNED: dict[str, dict[str, dict[str, float]]] = {
         "noisynet": {"noisy_sigma_0": 0.5},
         "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
         "bootdqn": {"prior_scale": 3.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
     },
 }
 TUNING_SOURCE = (
