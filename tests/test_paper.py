@@ -966,9 +966,8 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
 
 
 # The committed cells still being run, figure by figure (each done, partial or to
-# run): su's DeepSea control cells, the stochastic DeepSea figure, su on the paper's
-# envs.
-IN_PROGRESS = r"control/N\d+-su.*|stochastic/.*|su-tuning/.*|su/.*"
+# run): su's DeepSea control cells and the stochastic DeepSea figure.
+IN_PROGRESS = r"control/N\d+-su.*|stochastic/.*"
 
 
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
