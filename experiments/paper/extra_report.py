@@ -88,7 +88,8 @@ None is in any claim above; all run on Figure 2's protocol (base seed 10000,
   su-tuning`, noise_variance in {{1, 5}} x policy_scale in {{0.01, 1}}, the grid
   of its DeepSea tuning), then {extra.SEEDS} seeds in one run (`python -m
   experiments.paper su`), with its presets on these envs (64 successor features,
-  Adam 1e-3).
+  Adam 1e-3, a target copy every 500 env steps: copied at every episode's end,
+  its successor features and Q diverge on CartPole).
 - **ipblr with the DeepSea option** (`python -m experiments.paper deep`):
   ipblr's tuned sigma with the option series the DeepSea study chose for it
   (most seeds solved at N = 20, then the sooner), draw held for an episode;
