@@ -966,8 +966,8 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
 
 
 # The committed cells still being run, figure by figure (each done, partial or to
-# run): su's DeepSea control cells and the stochastic DeepSea figure.
-IN_PROGRESS = r"control/N\d+-su.*|stochastic/.*"
+# run): su's DeepSea cell past bsuite's sizes.
+IN_PROGRESS = r"control/N100-su"
 
 
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
