@@ -370,9 +370,11 @@ def test_sgd_steps_takes_that_many_adam_steps_a_step():
         @jax.jit
         def run(key, setup=setup, hp=hp):
             state, _ = warmup(setup, hp, init_state(setup, hp, key))
-            for _ in range(5):
-                state, _ = train_step(setup, hp, state, learn=True)
-            return state.opt_state
+
+            def body(state, _):
+                return train_step(setup, hp, state, learn=True)[0], None
+
+            return jax.lax.scan(body, state, length=5)[0].opt_state
 
         leaves = jax.tree.leaves(run(jax.random.key(0)))
         counts[steps] = {int(x) for x in leaves if jnp.issubdtype(x.dtype, jnp.integer)}

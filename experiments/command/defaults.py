@@ -9,9 +9,8 @@ one of the agent's (a shared key, or one of its own groups'): a test checks it.
 :data:`TUNED` is what the reproduction's tuning chose, in ``results/paper/tuning``
 (bootdqn's and su's in ``results/paper/<agent>-tuning``; base seed 0, 3 seeds, 300
 episodes, 4 configurations per agent and env, the best mean ``final_return``); a test
-checks the
-table against those folders. Envs without a tuning (DeepSea, the probes) keep the
-presets.
+checks the table against those folders. Envs without a tuning (DeepSea, the probes)
+keep the presets.
 
 This module is data: it knows no study, so the generic command can read it.
 """
