@@ -701,11 +701,12 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     expected = [f"N{n}-bootdqn" for n in (10, 14, 20, 30, 40, 50)]
     expected += [f"N{n}-su" for n in (10, 14, 20, 30, 40, 50, 100)]  # its authors' 100
     expected += [f"N{n}-{a}" for n in (10, 14, 20) for a in ("dqn", "ipblr")]
-    expected += ["N20-su-posterior", "N10-su-sgd4", "N20-su-sgd2"]
+    expected += ["N20-su-posterior", "N10-su-sgd4", "N20-su-sgd2", "N30-su-sgd2"]
     assert list(control) == expected
     assert "mean=posterior" in control["N20-su-posterior"]
     assert "sgd_steps=4" in control["N10-su-sgd4"]
     assert "sgd_steps=2" in control["N20-su-sgd2"]
+    assert "sgd_steps=2" in control["N30-su-sgd2"]
     for name, words in control.items():
         assert "mapping=seed" in words and "seed=10000" in words
         # bootdqn's and su's at N >= 30 in parts of 5; su's N = 100, 5 seeds
@@ -966,8 +967,8 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
 
 
 # The committed cells still being run, figure by figure (each done, partial or to
-# run): su's DeepSea cell past bsuite's sizes.
-IN_PROGRESS = r"control/N100-su"
+# run): su's DeepSea cell past bsuite's sizes and its N = 30 schedule cell.
+IN_PROGRESS = r"control/(N100-su|N30-su-sgd2)"
 
 
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):

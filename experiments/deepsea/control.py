@@ -312,8 +312,9 @@ AUTHORS_PROTOCOL = [
     "| 20; phi the same, psi linear in the one-hot state (a table, `use_network` "
     "off) |",
     "| updates | one Adam step (batch 100, lr 1e-3) per env step (the cells "
-    "su-sgd4 and su-sgd2: 40 an episode, 4 or 2 a step) | 40 Adam steps (batch "
-    "100, lr 1e-3) at each episode's end |",
+    "su-sgd4 at N = 10 and su-sgd2 at N = 20: 40 an episode, 4 or 2 a step; su-sgd2 "
+    "at N = 30: 60 an episode) | 40 Adam steps (batch 100, lr 1e-3) at each "
+    "episode's end |",
     "| replay | 10,000 | 10,000 |",
     "| discount | 0.99 | 1 |",
     "| reward | bsuite's: 1 at the treasure, 0.01 / N per right move | 1 at the "

@@ -55,11 +55,15 @@ DEEP_MORE_SIZES = {"su": (100,)}
 # authors'; posterior, the regression's own mean) at N = 20; and the authors' update
 # schedule, 40 Adam steps an episode (sgd_steps = 40 / N a step: 4 at N = 10, 2 at
 # N = 20) against one a step, chosen from the authors' spec before the runs, to test
-# whether the schedule explains su's slow learning at N = 10 and 20.
+# whether the schedule explains su's slow learning at N = 10 and 20. Then, added
+# once those had run and before its own run, N = 30 with sgd_steps = 2 (60 Adam steps
+# an episode, the nearest whole rate at or above the authors' 40 / 30 a step), at the
+# control's 10 seeds: whether the authors' rate of updates carries su past N = 20.
 OPTION_CELLS = {
     "N20-su-posterior": ("su", 20, {"mean": "posterior"}),
     "N10-su-sgd4": ("su", 10, {"sgd_steps": 4}),
     "N20-su-sgd2": ("su", 20, {"sgd_steps": 2}),
+    "N30-su-sgd2": ("su", 30, {"sgd_steps": 2}),
 }
 CONTROL_PAIRED = ("dqn", "ipblr")
 CONTROL_PAIR_SIZES = (10, 14, 20)
@@ -95,6 +99,7 @@ MORE_SEEDS = {
         for size in (30, 40, 50)
         for agent in DEEP_AGENTS
     },
+    ("control", "N30-su-sgd2"): 10,  # beside su's N = 30 cell, the same seeds
     **{
         ("deep", f"N30-{agent}{series}"): 10
         for agent in ("ipblr", "bdqn")
