@@ -876,6 +876,13 @@ def test_the_deep_goal_needs_half_the_seeds_and_twice_the_controls_time():
     lines = deepsea_control.deep_agent_lines(timed)
     assert lines[0].startswith("- **su explores as deeply as the control: holds")
     assert "N = 10: 2 min against 2" in lines[2]
+    # su's size past bsuite's has no control beside it: its own line
+    far = {**timed, ("su", 100): {**cell_of([None, 900, None], 5000), "wall_s": 600}}
+    lines = deepsea_control.deep_agent_lines(far)
+    assert lines[3] == (
+        "  Past bsuite's sizes, at N = 100: 1/3 seeds solved, "
+        "median learning time > 5000 episodes, 10 min."
+    )
 
 
 def test_deepsea_reach_is_the_largest_size_half_the_seeds_solve():
@@ -966,15 +973,9 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
     ]
 
 
-# The committed cells still being run, figure by figure (each done, partial or to
-# run): su's DeepSea cell past bsuite's sizes and its N = 30 schedule cell.
-IN_PROGRESS = r"control/(N100-su|N30-su-sgd2)"
-
-
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
     """``--list`` prints every cell, from the settings alone: in a folder with no
-    results each is to run, and on the committed results each is done, but the
-    cells still being run (:data:`IN_PROGRESS`)."""
+    results each is to run, and on the committed results each is done."""
 
     def columns(line):  # name, state, seeds[, reads]
         return re.split(r"\s{2,}", line.strip())
@@ -988,9 +989,7 @@ def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys)
         assert program.main(["--list", f"root={ROOT / suite_.root}"]) == 0
         done = [columns(line) for line in capsys.readouterr().out.splitlines()]
         assert [row[0] for row in done] == every
-        running = [row for row in done if re.fullmatch(IN_PROGRESS, row[0])]
-        assert {row[1] for row in done if row not in running} == {"done"}
-        assert {row[1] for row in running} <= {"done", "partial", "to run"}
+        assert {row[1] for row in done} == {"done"}
     (row,) = [row for row in empty if row[0] == "control/N50-bootdqn"]
     assert row[2:] == ["seeds 0-9 in parts of 5", "reads tuning/N10-bootdqn"]
 

@@ -261,6 +261,15 @@ def deep_agent_lines(ctl: Found) -> list[str]:
                 for size, own, other in walls
             )
             lines.append(f"  Its wall time beside bootdqn's (same seeds): {text}.")
+        for size in DEEP_MORE_SIZES.get(agent, ()):
+            if (agent, size) in ctl:
+                cell = ctl[(agent, size)]
+                solved, median = solved_and_median(cell)
+                lines.append(
+                    f"  Past bsuite's sizes, at N = {size}: {solved} seeds solved, "
+                    f"median learning time {median} episodes, "
+                    f"{cell['wall_s'] / 60:.0f} min."
+                )
     for name, (agent, size, values) in OPTION_CELLS.items():
         key = option_key(name)
         if key in ctl and (agent, size) in ctl:
