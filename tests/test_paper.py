@@ -707,6 +707,12 @@ def test_deepsea_control_cells_are_the_sizes_cells_with_the_mapping_per_seed(
     assert "sgd_steps=4" in control["N10-su-sgd4"]
     assert "sgd_steps=2" in control["N20-su-sgd2"]
     assert "sgd_steps=2" in control["N30-su-sgd2"]
+    # the report's protocol row names each schedule cell with its Adam steps
+    assert deepsea_control.SCHEDULE_CELLS.split("; ") == [
+        "su-sgd4 at N = 10: 4 a step, 40 an episode",
+        "su-sgd2 at N = 20: 2 a step, 40 an episode",
+        "su-sgd2 at N = 30: 2 a step, 60 an episode",
+    ]
     for name, words in control.items():
         assert "mapping=seed" in words and "seed=10000" in words
         # bootdqn's and su's at N >= 30 in parts of 5; su's N = 100, 5 seeds

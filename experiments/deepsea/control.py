@@ -308,6 +308,14 @@ def control_section(ctl: Found) -> list[str]:
     ]
 
 
+# The OPTION_CELLS that change su's update schedule, each with its Adam steps a step
+# and an episode (a DeepSea episode is N steps).
+SCHEDULE_CELLS = "; ".join(
+    f"{option_key(name)[0]} at N = {size}: {values['sgd_steps']} a step, "
+    f"{values['sgd_steps'] * size} an episode"
+    for name, (_, size, values) in OPTION_CELLS.items()
+    if "sgd_steps" in values
+)
 # su's protocol beside its authors' DeepSea runs (their paper's Figure 3, and
 # specs/deepsea_su.json with config.py's defaults in successor_uncertainties_tabular).
 AUTHORS_PROTOCOL = [
@@ -321,9 +329,7 @@ AUTHORS_PROTOCOL = [
     "| 20; phi the same, psi linear in the one-hot state (a table, `use_network` "
     "off) |",
     "| updates | one Adam step (batch 100, lr 1e-3) per env step (the cells "
-    "su-sgd4 at N = 10 and su-sgd2 at N = 20: 40 an episode, 4 or 2 a step; su-sgd2 "
-    "at N = 30: 60 an episode) | 40 Adam steps (batch 100, lr 1e-3) at each "
-    "episode's end |",
+    f"{SCHEDULE_CELLS}) | 40 Adam steps (batch 100, lr 1e-3) at each episode's end |",
     "| replay | 10,000 | 10,000 |",
     "| discount | 0.99 | 1 |",
     "| reward | bsuite's: 1 at the treasure, 0.01 / N per right move | 1 at the "
