@@ -8,10 +8,15 @@ Loop shape:
 * ``warmup``: ``static.warmup`` env steps that act with the initial policy and fill the
   replay buffer, with no learning;
 * a *block*: the agent's refit (for a BLR head Algorithm 2, between two scans, never
-  under a ``lax.cond``; a no-op for the others) followed by ``static.block_steps`` env
-  steps, each with one action (a Thompson draw for the BLR agents), one env step, one
-  buffer write and one Adam step on a minibatch;
+  under a ``lax.cond``; a no-op for the others) followed by ``setup.block_steps`` env
+  steps, each with the agent's action, one env step, one write of the agent's buffer
+  row and the agent's update (:meth:`ipblr_jax.agents.Agent.update`: its Adam steps,
+  target copies, per-step posterior updates and held draws, all its own);
 * a *chunk*: ``lax.scan`` over ``chunk_blocks`` blocks.
+
+The loop knows no agent: it holds the agent's state, optimiser state and buffer rows
+as opaque pytrees, and records what every agent reports (each episode's return and
+length, the step's loss) and the refit's metrics, whatever their fields.
 
 :func:`make_train` scans every block in one call, for a fixed budget of env steps:
 ``train(key, hparams)`` is pure, jittable and vmappable. The harness
@@ -33,7 +38,7 @@ import optax
 from jax import lax
 
 from ipblr_jax import agents, replay
-from ipblr_jax.agents import Batch, HeadMetrics
+from ipblr_jax.agents import Batch, Step
 from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.train_env import Env
 
@@ -44,18 +49,14 @@ class TrainState(NamedTuple):
     """One point's whole training state (a vmapped axis is added in front)."""
 
     agent: Any  # the agent's own state: its params, target params and the rest
-    opt_state: PyTree
-    buffer: Batch  # ring buffer, [buffer_size, ...]
+    opt_state: PyTree  # the agent's optimiser state
+    buffer: PyTree  # ring buffer of the agent's rows, [buffer_size, ...]
     env_state: PyTree
     obs: jax.Array  # [obs_dim], or [] int32 on one-hot envs (train_env.Env.encode)
     episode_return: jax.Array  # [] running return of the current episode
     episode_length: jax.Array  # [] int32
     step: jax.Array  # [] int32, env steps taken
     key: jax.Array  # typed PRNG key
-    blr_failures: jax.Array  # [] int32, rejected non-finite BLR updates
-    # ``draw=episode``: the key of this episode's held exploration noise (typed PRNG
-    # key); None (no leaf, so the checkpoint layout is unchanged) under ``draw=step``.
-    episode_key: jax.Array | None = None
 
 
 class StepMetrics(NamedTuple):
@@ -74,130 +75,110 @@ class StepMetrics(NamedTuple):
 
 
 class BlockMetrics(NamedTuple):
-    head: HeadMetrics  # the BLR update that opens the block
+    head: Any  # the agent's refit that opens the block: its ``refit_metrics``
     loss: jax.Array  # [] mean TD loss over the block's steps
     steps: StepMetrics  # [block_steps] per step
 
 
 @dataclasses.dataclass(frozen=True)
 class Setup:
-    """What one static config fixes at trace time: the config, the env, the agent."""
+    """What one static config fixes at trace time: the config, the env, the agent,
+    and the env steps of a block (the agent's ``block_steps``, or fewer for a budget
+    shorter than one block: :func:`block_steps_for`)."""
 
     static: StaticConfig
     env: Env
     agent: agents.Agent
+    block_steps: int
 
     @classmethod
-    def make(cls, static: StaticConfig) -> Setup:
+    def make(cls, static: StaticConfig, block_steps: int | None = None) -> Setup:
         env = Env.make(static.env)
-        return cls(static, env, agents.make_agent(static, env.num_actions))
+        agent = agents.make_agent(static, env.num_actions)
+        return cls(static, env, agent, block_steps or static.block_steps)
 
 
 def init_state(setup: Setup, hp: HParams, key: jax.Array) -> TrainState:
-    """A fresh state for one point; ``key`` is that point's seed key."""
+    """A fresh state for one point; ``key`` is that point's seed key.
+
+    The keys in order: the networks' and the env's, then the agent's own draws
+    (:meth:`ipblr_jax.agents.Agent.init_draw`), then DeepSea's action mapping.
+    """
     key, key_net, key_env = jax.random.split(key, 3)
-    key_draw = None  # noise drawn at every step: no held key
-    if setup.static.options.held_draw:
-        key, key_draw = jax.random.split(key)
-    env, size = setup.env, setup.static.buffer_size
+    env, agent, size = setup.env, setup.agent, setup.static.buffer_size
+    agent_state = agent.init(key_net, env.obs_dim, hp)
+    agent_state, key = agent.init_draw(agent_state, key)
     key_mapping = None  # mapping=seed only: this run's DeepSea action mapping
     if env.mapping == "seed":
         key, key_mapping = jax.random.split(key)
-    agent_state = setup.agent.init(key_net, env.obs_dim, hp)
     obs, env_state = env.start(key_env, key_mapping)
     held = (size, *env.obs_shape)  # one-hot envs: an int32 index per row
-    buffer = Batch(
+    transitions = Batch(
         obs=jnp.zeros(held, env.obs_dtype),
         action=jnp.zeros((size,), jnp.int32),
         reward=jnp.zeros((size,)),
         next_obs=jnp.zeros(held, env.obs_dtype),
         terminated=jnp.zeros((size,), bool),
-        **setup.agent.buffer_extras(size),
     )
     return TrainState(
         agent=agent_state,
-        opt_state=setup.agent.init_optimizer(agent_state.params, hp),
-        buffer=buffer,
+        opt_state=agent.init_optimizer(agent_state, hp),
+        buffer=agent.init_buffer(transitions),
         env_state=env_state,
         obs=env.encode(obs),
         episode_return=jnp.zeros(()),
         episode_length=jnp.zeros((), jnp.int32),
         step=jnp.zeros((), jnp.int32),
         key=key,
-        blr_failures=jnp.zeros((), jnp.int32),
-        episode_key=key_draw,
     )
 
 
 def train_step(
     setup: Setup, hp: HParams, state: TrainState, learn: bool
 ) -> tuple[TrainState, StepMetrics]:
-    """One step of Algorithm 1 (lines 6-13 and 18) for one point.
+    """One env step for one point (Algorithm 1 lines 6-13 and 18 for ipblr).
 
-    One action (a Thompson draw for the BLR agents), one env step, one ring-buffer
-    write and, when ``learn``, one Adam step on a minibatch (the agent's
-    ``updates_per_step``, each on its own minibatch); the target network is
-    copied at every episode end (Algorithm 1 line 18), or every
-    ``static.target_period`` steps where that is set.
+    The agent's action, one env step, the write of the agent's buffer row, then the
+    agent's update from the step (its Adam steps when ``learn``, its target copies,
+    its per-step posterior updates and held draws: ``Agent.update``). The loop's key
+    splits in five each step: the one it carries on, the action's, the env's, the
+    minibatch's and the loss's; the row and the update take theirs from the first.
     """
     static, env, agent = setup.static, setup.env, setup.agent
     key, key_act, key_env, key_batch, key_loss = jax.random.split(state.key, 5)
-    held = state.episode_key is not None  # draw=episode: this episode's noise
-    action = agent.act(
-        state.agent, hp, state.step, state.episode_key if held else key_act, state.obs
-    )
+    action = agent.act(state.agent, hp, state.step, key_act, state.obs)
     obs, env_state, reward, terminated, truncated, info = env.step(
         key_env, state.env_state, action
     )
     # On truncation gymnax has already reset: bootstrap from the final observation.
     next_obs = env.encode(info["final_observation"])
-    # The agent's own fields of the row (bootdqn: its mask and its priors' values).
-    key, extras = agent.row_extras(state.agent, key, state.obs, next_obs)
     transition = Batch(
         state.obs,
         action,
         jnp.asarray(reward, jnp.float32),
         next_obs,
         jnp.asarray(terminated, bool),
-        **extras,
     )
-    buffer = replay.write(state.buffer, state.step % static.buffer_size, transition)
+    key, row = agent.row(state.agent, key, transition)
+    buffer = replay.write(state.buffer, state.step % static.buffer_size, row)
     done = jnp.logical_or(terminated, truncated)
-    # The agent's own per-step update (su: its regression and its held draw).
-    agent_state, key = agent.observe(state.agent, hp, key, transition, done)
     step = state.step + 1
-    params, opt_state, loss = agent_state.params, state.opt_state, jnp.zeros(())
-    if learn:
-        filled = jnp.minimum(step, static.buffer_size)
-
-        def update(carry, keys):
-            params, opt_state = carry
-            batch = replay.sample_minibatch(buffer, filled, keys[0], static.batch_size)
-            loss, grads = jax.value_and_grad(agent.td_loss)(
-                params, agent_state, hp, batch, keys[1]
-            )
-            updates, opt_state = agents.optimizer().update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), loss
-
-        count = static.options.updates_per_step
-        if count == 1:
-            keys = (key_batch, key_loss)
-            (params, opt_state), loss = update((params, opt_state), keys)
-        else:  # several Adam steps, each on its own minibatch and its own loss key
-            keys = (
-                jax.random.split(key_batch, count),
-                jax.random.split(key_loss, count),
-            )
-            (params, opt_state), losses = lax.scan(update, (params, opt_state), keys)
-            loss = jnp.mean(losses)
-    # Algorithm 1 line 18, per point: theta^- <- theta at every episode end (or on
-    # the static target_period schedule).
-    if static.target_period is None:
-        copy = done
-    else:
-        copy = step % static.target_period == 0
-    target_params = jax.tree.map(
-        lambda new, old: jnp.where(copy, new, old), params, agent_state.target_params
+    agent_state, opt_state, key, loss = agent.update(
+        state.agent,
+        state.opt_state,
+        hp,
+        key,
+        Step(
+            transition=transition,
+            done=done,
+            step=step,
+            buffer=buffer,
+            filled=jnp.minimum(step, static.buffer_size),
+            key_act=key_act,
+            key_batch=key_batch,
+            key_loss=key_loss,
+        ),
+        learn,
     )
     episode_return = state.episode_return + reward
     episode_length = state.episode_length + 1
@@ -210,8 +191,8 @@ def train_step(
         episode_bad=None if flags is None else done & flags[0],
         episode_treasure=None if flags is None else done & flags[1],
     )
-    state = state._replace(
-        agent=agent_state._replace(params=params, target_params=target_params),
+    state = TrainState(
+        agent=agent_state,
         opt_state=opt_state,
         buffer=buffer,
         env_state=env_state,
@@ -220,33 +201,18 @@ def train_step(
         episode_length=jnp.where(done, 0, episode_length),
         step=step,
         key=key,
-        # draw=episode: the next episode draws afresh, from the key this step left
-        # unused.
-        episode_key=_select_key(done, key_act, state.episode_key) if held else None,
     )
     return state, metrics
 
 
-def _select_key(pred, on_true: jax.Array, on_false: jax.Array) -> jax.Array:
-    """``jnp.where`` for typed PRNG keys (through their raw data)."""
-    data = jnp.where(pred, jax.random.key_data(on_true), jax.random.key_data(on_false))
-    return jax.random.wrap_key_data(data, impl=jax.random.key_impl(on_true))
-
-
-def refit_step(
-    setup: Setup, hp: HParams, state: TrainState
-) -> tuple[TrainState, HeadMetrics]:
-    """The agent's refit that opens a block (a no-op for noisynet, dqn, bootdqn)."""
+def refit_step(setup: Setup, hp: HParams, state: TrainState):
+    """The agent's refit that opens a block: ``(state, metrics)`` (a no-op for the
+    agents that never refit, whose metrics have no fields)."""
     filled = jnp.minimum(state.step, setup.static.buffer_size)
     agent_state, metrics, key = setup.agent.refit(
         state.agent, hp, state.buffer, filled, state.key
     )
-    state = state._replace(
-        agent=agent_state,
-        key=key,
-        blr_failures=state.blr_failures + metrics.failed,
-    )
-    return state, metrics
+    return state._replace(agent=agent_state, key=key), metrics
 
 
 def warmup(setup: Setup, hp: HParams, state: TrainState):
@@ -259,14 +225,15 @@ def warmup(setup: Setup, hp: HParams, state: TrainState):
 
 
 def chunk(setup: Setup, chunk_blocks: int, hp: HParams, state: TrainState):
-    """``chunk_blocks`` blocks: each a refit, then ``block_steps`` learning steps."""
+    """``chunk_blocks`` blocks: each a refit, then ``setup.block_steps`` learning
+    steps."""
 
     def steps(state, _):
         return train_step(setup, hp, state, learn=True)
 
     def block(state, _):
         state, head = refit_step(setup, hp, state)
-        state, step_metrics = lax.scan(steps, state, length=setup.static.block_steps)
+        state, step_metrics = lax.scan(steps, state, length=setup.block_steps)
         return state, BlockMetrics(head, jnp.mean(step_metrics.loss), step_metrics)
 
     return lax.scan(block, state, length=chunk_blocks)
@@ -286,8 +253,9 @@ def evaluate(setup: Setup, agent_state, run_env_state, key: jax.Array):
         def body(carry, _):
             key, obs, env_state, total, running = carry
             key, key_step = jax.random.split(key)
-            q = agent.greedy_q(agent_state, env.encode(obs))
-            action = jnp.argmax(q).astype(jnp.int32)
+            # The greedy action's own key, apart from the env's stream.
+            key_greedy = jax.random.fold_in(key_step, 1)
+            action = agent.greedy_action(agent_state, key_greedy, env.encode(obs))
             obs, env_state, reward, terminated, truncated, _ = env.step(
                 key_step, env_state, action
             )
@@ -317,7 +285,8 @@ def state_bytes_per_point(static: StaticConfig, hp: HParams) -> dict[str, int]:
     def size(tree) -> int:
         return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
 
-    params = size((shapes.agent.params, shapes.agent.target_params))
+    nets = [getattr(shapes.agent, name, ()) for name in ("params", "target_params")]
+    params = size(nets)
     parts = {
         "buffer": size(shapes.buffer),
         "params": params,
@@ -344,10 +313,23 @@ class TrainOutput(NamedTuple):
     blocks: BlockMetrics
 
 
+def block_steps_for(static: StaticConfig, num_steps: int) -> int:
+    """The env steps of a block for a budget of ``num_steps`` env steps (warm-up
+    included): the agent's own ``static.block_steps``, or, for a budget that ends
+    before one whole block past the warm-up, the rest of the budget (one short
+    block)."""
+    rest = num_steps - static.warmup
+    return rest if 0 < rest < static.block_steps else static.block_steps
+
+
 def num_blocks(static: StaticConfig, num_steps: int) -> int:
     """The blocks that a budget of ``num_steps`` env steps (warm-up included) takes,
-    rounded up to whole blocks, at least one."""
-    return max(1, math.ceil((num_steps - static.warmup) / static.block_steps))
+    rounded up to whole blocks of :func:`block_steps_for`; none for the warm-up
+    alone."""
+    rest = num_steps - static.warmup
+    if rest <= 0:
+        return 0
+    return math.ceil(rest / block_steps_for(static, num_steps))
 
 
 def make_train(config: StaticConfig, num_steps: int):

@@ -191,7 +191,7 @@ def time_floor(static, num_seeds: int, steps: int) -> dict:
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), None
 
-        carry = (state.params, agent.init_optimizer(state.params, hp))
+        carry = (state.params, agent.init_optimizer(state, hp))
         carry, _ = jax.lax.scan(step, carry, jax.random.split(key, steps))
         return carry[0]
 

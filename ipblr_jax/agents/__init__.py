@@ -9,7 +9,8 @@
 * :mod:`~ipblr_jax.agents.su`: ``su``, Successor Uncertainties, a Bayesian linear
   regression on the reward carried to Q by successor features.
 
-A family owns its network, its state, its loss and its two option groups (static and
+A family owns its network, its state, its loss, its update (what it learns from each
+env step, and when: :meth:`Agent.update`) and its two option groups (static and
 traced); a new agent is one more module and one more entry here. The kind is static,
 so the choice of code happens at trace time; nothing is chosen by ``lax.cond``.
 """
@@ -21,9 +22,10 @@ from ipblr_jax.agents.base import (
     AgentOptions,
     Batch,
     Family,
-    HeadMetrics,
     NoHParams,
+    NoMetrics,
     QState,
+    Step,
     optimizer,
 )
 from ipblr_jax.agents.blr_head import BDQN, IPBLR
@@ -57,9 +59,10 @@ __all__ = [
     "AgentOptions",
     "Batch",
     "Family",
-    "HeadMetrics",
     "NoHParams",
+    "NoMetrics",
     "QState",
+    "Step",
     "make_agent",
     "optimizer",
 ]

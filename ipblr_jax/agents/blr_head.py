@@ -18,14 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from ipblr_jax import blr, blr_posterior, replay
-from ipblr_jax.agents.base import (
-    DRAWS,
-    Agent,
-    AgentOptions,
-    Family,
-    HeadMetrics,
-    PyTree,
-)
+from ipblr_jax.agents.base import DRAWS, Agent, AgentOptions, Family, PyTree
 from ipblr_jax.networks import Torso
 from ipblr_jax.options import check_choice, check_int, check_number
 from ipblr_jax.targets import td_targets
@@ -135,6 +128,20 @@ class BLRHParams(NamedTuple):
         check_number("beta_prior_s0", self.beta_prior_s0, lambda v: v > 0, "> 0")
 
 
+class HeadMetrics(NamedTuple):
+    """One refit's diagnostics, recorded per block (``BLRAgent.refit_metrics``)."""
+
+    beta: jax.Array
+    beta_bound: jax.Array  # the hyperprior's (M + nu - 2) / (nu s0^2); inf without one
+    mse_prior: jax.Array  # ||y - Phi m_p||^2 / M
+    mse_first: jax.Array  # after the first posterior update (at the warm-start beta)
+    mse_last: jax.Array  # after the last iteration (at the returned beta)
+    trace: jax.Array  # Tr(Phi S' Phi^T), pooled over actions
+    kl_posterior_prior: jax.Array  # summed over actions
+    kl_predictive: jax.Array  # mean over the M rows
+    failed: jax.Array  # 1 where a non-finite result was rejected (int32)
+
+
 class BLRState(NamedTuple):
     """A BLR agent: its torso and its head.
 
@@ -148,6 +155,8 @@ class BLRState(NamedTuple):
         target_draw: ``targets=draw``: ``[A, D]``, the head drawn at the last refit,
             which the torso's TD targets bootstrap from until the next; None (no
             leaf) otherwise.
+        draw_key: ``draw=episode``: the key of this episode's held standard normal
+            draw (a typed PRNG key); None (no leaf) under ``draw=step``.
     """
 
     params: PyTree
@@ -155,11 +164,14 @@ class BLRState(NamedTuple):
     posterior: blr.BLRPosterior
     beta: jax.Array
     target_draw: PyTree = None
+    draw_key: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class BLRAgent(Agent):
     """``ipblr`` and ``bdqn``: the torso ``phi_theta`` and a per-action BLR head."""
+
+    refit_metrics = HeadMetrics
 
     def init(self, key: jax.Array, obs_dim: int, hp) -> BLRState:
         """Fresh torso params, the prior head ``N(0, sigma^2 I)``, the initial beta."""
@@ -190,10 +202,11 @@ class BLRAgent(Agent):
         return self.module.apply(params, obs) @ state.posterior.mean.T
 
     def act(self, state, hp, step, key, obs) -> jax.Array:
-        """Algorithm 1 lines 6-7: a Thompson draw from ``key``, greedy on
+        """Algorithm 1 lines 6-7: a Thompson draw from ``key`` (``draw=episode``: the
+        episode's held key, mapped through the current posterior), greedy on
         ``w_a^T phi(s)``."""
         del hp, step
-        w = blr_posterior.thompson_sample(key, state.posterior)
+        w = blr_posterior.thompson_sample(self.held_key(state, key), state.posterior)
         return jnp.argmax(w @ self.module.apply(state.params, obs)).astype(jnp.int32)
 
     def bootstrap_q(self, state, next_obs, key):

@@ -75,8 +75,28 @@ class EnsembleHParams(NamedTuple):
         check_number("prior_scale", self.prior_scale, lambda v: v >= 0, ">= 0")
 
 
+class EnsembleBatch(NamedTuple):
+    """bootdqn's buffer rows: the transition's fields (:class:`Batch`'s), then its
+    own; ``[N, ...]`` fields.
+
+    ``mask``: ``[N, K]`` bool, which members learn from each row (``mask_prob < 1``);
+    None (no leaf) otherwise. ``prior_q``, ``next_prior_q``: ``[N, K, A]``, the frozen
+    priors' values at ``obs`` and ``next_obs``, stored with the row
+    (``prior_cache``); None (no leaf) otherwise.
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    mask: jax.Array | None = None
+    prior_q: jax.Array | None = None
+    next_prior_q: jax.Array | None = None
+
+
 class EnsembleState(NamedTuple):
-    """bootdqn's members and their priors.
+    """bootdqn's members, their priors and the episode's member.
 
     Attributes:
         params: the members' flax params, stacked ``[K, ...]``.
@@ -84,11 +104,14 @@ class EnsembleState(NamedTuple):
         prior_params: the frozen prior networks' params, ``[K, ...]``, their output
             layer scaled by ``prior_scale`` at init. Kept apart from ``params``, so
             Adam never sees them.
+        draw_key: the key that holds this episode's member (:meth:`EnsembleAgent.
+            held_member`), a typed PRNG key.
     """
 
     params: PyTree
     target_params: PyTree
     prior_params: PyTree
+    draw_key: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,11 +169,11 @@ class EnsembleAgent(Agent):
         return jax.random.randint(key, (), 0, self.options.ensemble_size, jnp.int32)
 
     def act(self, state, hp, step, key, obs) -> jax.Array:
-        """Greedy on the member that ``key`` holds (the episode's key: a member per
+        """Greedy on the episode's member (held by ``state.draw_key``: a member per
         episode); only that member's network runs."""
         del hp, step
         chex.assert_equal(obs_batch_shape(obs), ())
-        member = self.held_member(key)
+        member = self.held_member(self.held_key(state, key))
 
         def pick(tree):
             return jax.tree.map(lambda x: x[member], tree)
@@ -159,7 +182,7 @@ class EnsembleAgent(Agent):
         q = q + self.module.apply(pick(state.prior_params), obs)
         return jnp.argmax(q).astype(jnp.int32)
 
-    def td_loss(self, params, state, hp, batch: Batch, key):
+    def td_loss(self, params, state, hp, batch: EnsembleBatch, key):
         """The members' TD losses on the one minibatch, summed over the ``K``.
 
         Member ``k``: the mean squared TD error of ``Q_k`` against its own target
@@ -187,21 +210,23 @@ class EnsembleAgent(Agent):
         per_member = jnp.sum(mask * squared, -1) / jnp.maximum(jnp.sum(mask, -1), 1)
         return jnp.sum(per_member)
 
-    def buffer_extras(self, size: int) -> dict[str, jax.Array]:
-        """The bootstrap mask ``[size, K]`` (``mask_prob < 1``) and the priors' values
-        ``[size, K, A]`` at both ends of each row (``prior_cache``), as zeros."""
-        rows = (size, self.options.ensemble_size)
+    def init_buffer(self, transitions: Batch) -> EnsembleBatch:
+        """The empty rows: the transitions, the bootstrap mask ``[size, K]``
+        (``mask_prob < 1``) and the priors' values ``[size, K, A]`` at both ends of
+        each row (``prior_cache``), as zeros."""
+        rows = (transitions.reward.shape[0], self.options.ensemble_size)
         extras = {}
         if self.options.masked:
             extras["mask"] = jnp.zeros(rows, bool)
         if self.options.prior_cache:
             priors = jnp.zeros((*rows, self.num_actions))
             extras["prior_q"] = extras["next_prior_q"] = priors
-        return extras
+        return EnsembleBatch(*transitions, **extras)
 
-    def row_extras(self, state, key, obs, next_obs):
-        """A new row's bootstrap mask ``[K]`` (Bernoulli(mask_prob), Osband et al.,
-        2016; drawn from ``key``, which is split only then) and its priors' values."""
+    def row(self, state, key, transition: Batch):
+        """A new row: the transition, its bootstrap mask ``[K]`` (Bernoulli(mask_prob),
+        Osband et al., 2016; drawn from ``key``, which is split only then) and its
+        priors' values."""
         extras = {}
         if self.options.masked:
             key, key_mask = jax.random.split(key)
@@ -210,10 +235,10 @@ class EnsembleAgent(Agent):
                 key_mask, self.options.mask_prob, shape
             )
         if self.options.prior_cache:
-            rows = jnp.stack([obs, next_obs])
+            rows = jnp.stack([transition.obs, transition.next_obs])
             prior_q, next_prior_q = self.prior_q_values(state.prior_params, rows)
             extras["prior_q"], extras["next_prior_q"] = prior_q, next_prior_q
-        return key, extras
+        return key, EnsembleBatch(*transition, **extras)
 
 
 def make(static, num_actions: int, one_hot_width: int | None) -> EnsembleAgent:

@@ -41,15 +41,18 @@ class NoisyOptions(AgentOptions):
 
 @dataclasses.dataclass(frozen=True)
 class NoisyAgent(Agent):
-    """``noisynet``: a noisy Q-network; ``key`` draws its noise."""
+    """``noisynet``: a noisy Q-network; ``key`` draws its noise (with
+    ``draw=episode`` the episode's key, held in ``QState.draw_key``)."""
 
     def q_values(self, state, params, obs, key=None) -> jax.Array:
         del state
         return self.module.apply(params, obs, key)
 
     def act(self, state, hp, step, key, obs) -> jax.Array:
+        """Greedy on the network with the noise of ``key`` (``draw=episode``: the
+        episode's held key)."""
         del hp, step
-        q = self.q_values(state, state.params, obs, key)
+        q = self.q_values(state, state.params, obs, self.held_key(state, key))
         return jnp.argmax(q).astype(jnp.int32)
 
 

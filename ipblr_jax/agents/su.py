@@ -38,7 +38,14 @@ import optax
 from flax import linen as nn
 
 from ipblr_jax import blr, blr_posterior
-from ipblr_jax.agents.base import Agent, AgentOptions, Batch, Family, PyTree
+from ipblr_jax.agents.base import (
+    Agent,
+    AgentOptions,
+    Batch,
+    Family,
+    PyTree,
+    Step,
+)
 from ipblr_jax.networks import ACTIVATIONS, input_layer, obs_batch_shape
 from ipblr_jax.options import check_choice, check_int, check_number
 
@@ -76,10 +83,6 @@ class SUOptions(AgentOptions):
         check_choice("prior", self.prior, PRIORS)
         check_int("policy_samples", self.policy_samples, 1)
         check_int("sgd_steps", self.sgd_steps, 1)
-
-    @property
-    def updates_per_step(self) -> int:
-        return self.sgd_steps
 
 
 class SUHParams(NamedTuple):
@@ -287,6 +290,19 @@ class SUAgent(Agent):
         q_target = batch.reward + continues * jnp.max(q_next, axis=-1)
         q_loss = huber(psi_sa @ w - jax.lax.stop_gradient(q_target))
         return reward_loss + sf_loss + q_loss
+
+    def update(self, state, opt_state, hp, key, step: Step, learn: bool):
+        """su's update from one env step: :meth:`observe` (the regression's rank-one
+        update, and the next episode's draw where this one ended), then, when
+        ``learn``, ``sgd_steps`` Adam steps, each on its own minibatch, then the
+        target copy (at the episode's end, or on ``target_period``)."""
+        state, key = self.observe(state, hp, key, step.transition, step.done)
+        params, loss = state.params, jnp.zeros(())
+        if learn:
+            count = self.options.sgd_steps
+            params, opt_state, loss = self.adam_steps(state, opt_state, hp, step, count)
+        state = self.copy_target(state._replace(params=params), step)
+        return state, opt_state, key, loss
 
     def observe(self, state, hp, key, transition: Batch, done):
         """After each env step: the regression's rank-one update with the row

@@ -68,11 +68,14 @@ def _per_device(fn, num_args: int, mesh: Mesh):
     )
 
 
-def build_program(static: StaticConfig, chunk_blocks: int, mesh: Mesh) -> Program:
+def build_program(
+    static: StaticConfig, chunk_blocks: int, mesh: Mesh, block_steps: int | None = None
+) -> Program:
     """The program of one static config: every function maps over the point axis,
-    sharded over the devices of ``mesh`` (:func:`point_mesh`). Nothing compiles here;
-    ``Run`` compiles each function once per shape and keeps it in its cache."""
-    setup = Setup.make(static)
+    sharded over the devices of ``mesh`` (:func:`point_mesh`), with blocks of
+    ``block_steps`` env steps (None: the agent's). Nothing compiles here; ``Run``
+    compiles each function once per shape and keeps it in its cache."""
+    setup = Setup.make(static, block_steps)
     bind = functools.partial
     return Program(
         init=jax.jit(_per_device(bind(init_state, setup), 2, mesh)),

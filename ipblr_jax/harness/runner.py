@@ -21,7 +21,7 @@ from ipblr_jax.config import HParams, StaticConfig
 from ipblr_jax.harness import distributed, snapshot
 from ipblr_jax.harness.history import SHARED, History
 from ipblr_jax.harness.program import Program, build_program, point_sharding
-from ipblr_jax.train import TrainState
+from ipblr_jax.train import TrainState, block_steps_for, num_blocks
 
 EVAL_KEY_OFFSET = 1_000_003  # eval keys never collide with a training seed's key
 POLL_S = 0.02  # how often a stop request is looked at while a compiled call runs
@@ -40,8 +40,10 @@ class RunSpec:
         seed: base seed.
         first_seed: index of the first seed, so that a run with first_seed=K adds
             seeds K, K+1, ... to a K-seed run of the same base seed.
-        steps: env-step budget per seed, warm-up included (rounded up to whole BLR
-            blocks); null: episodes * max_steps_in_episode.
+        steps: env-step budget per seed, warm-up included, at least the warm-up
+            (rounded up to whole chunks of blocks; a budget that ends before one whole
+            block past the warm-up runs one short block); null: episodes *
+            max_steps_in_episode.
         episodes: stop once every seed has finished this many episodes (0: no limit;
             the command line makes it 0 when only steps is given).
         solve_return: stop (at a chunk end) once every seed has solved: the fraction
@@ -87,11 +89,10 @@ class RunSpec:
                 raise ValueError(
                     f"{name} must be an integer >= {low}, got {getattr(self, name)}"
                 )
-        least = self.static.warmup + self.static.block_steps
-        if self.steps < least:
+        if self.steps < self.static.warmup:
             raise ValueError(
-                f"steps must be >= warmup + one block of {self.static.block_steps} "
-                f"steps = {least}, got {self.steps}"
+                f"steps must be >= the warm-up of {self.static.warmup} steps, got "
+                f"{self.steps}"
             )
         if self.nonfinite not in NONFINITE:
             raise ValueError(
@@ -104,12 +105,20 @@ class RunSpec:
             hp.validate()
 
     @property
+    def block_steps(self) -> int:
+        """Env steps of a block: the agent's, or the short block of a budget that
+        ends before one whole block (:func:`ipblr_jax.train.block_steps_for`)."""
+        return block_steps_for(self.static, self.steps)
+
+    @property
     def num_blocks(self) -> int:
-        return math.ceil((self.steps - self.static.warmup) / self.static.block_steps)
+        return num_blocks(self.static, self.steps)
 
     @property
     def blocks_per_chunk(self) -> int:
         # As even as possible, so that the last chunk has the same shape (one compile).
+        if not self.num_blocks:
+            return 1  # the warm-up alone: no chunk runs
         chunks = math.ceil(self.num_blocks / min(self.chunk_blocks, self.num_blocks))
         return math.ceil(self.num_blocks / chunks)
 
@@ -120,7 +129,7 @@ class RunSpec:
     @property
     def total_steps(self) -> int:
         blocks = self.num_chunks * self.blocks_per_chunk
-        return self.static.warmup + blocks * self.static.block_steps
+        return self.static.warmup + blocks * self.block_steps
 
     @property
     def num_points(self) -> int:
@@ -160,7 +169,8 @@ class Callbacks:
         return False
 
 
-_COMPILED: dict[tuple, object] = {}  # (static, blocks, name, points, devices) -> exe
+# (static, blocks, block steps, name, points, devices) -> executable
+_COMPILED: dict[tuple, object] = {}
 
 
 class Run:
@@ -174,7 +184,7 @@ class Run:
         self.num_points = spec.num_points
         self.sharding, self.padded = point_sharding(self.num_points)
         self.program: Program = build_program(
-            spec.static, spec.blocks_per_chunk, self.sharding.mesh
+            spec.static, spec.blocks_per_chunk, self.sharding.mesh, spec.block_steps
         )
         self.compile_s = 0.0
         self.run_s = 0.0
@@ -214,6 +224,7 @@ class Run:
         cache_key = (
             self.spec.static,
             self.spec.blocks_per_chunk,
+            self.spec.block_steps,
             name,
             self.padded,
             self.sharding.mesh.size,
@@ -252,9 +263,9 @@ class Run:
         start_step = self.steps_done
         self.state, blocks = self._call("chunk", self.point_hparams(), self.state)
         blocks = distributed.to_host(blocks)
-        self.history.add_blocks(blocks, start_step, self.spec.static.block_steps)
+        self.history.add_blocks(blocks, start_step, self.spec.block_steps)
         self.chunks_done += 1
-        self.steps_done += self.spec.blocks_per_chunk * self.spec.static.block_steps
+        self.steps_done += self.spec.blocks_per_chunk * self.spec.block_steps
         if self.steps_done // self.spec.eval_every > start_step // self.spec.eval_every:
             self.evaluate()
 
@@ -275,7 +286,7 @@ class Run:
         if self.chunks_done >= self.spec.num_chunks:
             return True
         if not self.chunks_done:
-            return False  # a run trains at least one chunk, whatever the budgets
+            return False  # a run trains at least one chunk (where its budget has one)
         solve = self.spec.solve_return
         if solve is not None and self.history.all_solved(self.num_points, solve):
             return True  # looked at chunk ends
@@ -347,7 +358,7 @@ class Run:
         hparams = " ".join(f"{k}={v:g}" for k, v in self.spec.hparams[h].flat().items())
         raise NonFiniteLoss(
             "non-finite loss at env steps "
-            f"{step}-{step + self.spec.static.block_steps}: "
+            f"{step}-{step + self.spec.block_steps}: "
             f"seed index {self.spec.first_seed + s} (base seed {self.spec.seed}), "
             f"hyperparameter point {h} "
             f"({hparams})"
@@ -380,11 +391,20 @@ class Run:
         budget does. A snapshot without its buffer restores a finished run's history
         only.
         """
-        self.history = snapshot.restore_history(data, self.padded)
+        head_names = self.program.setup.agent.refit_metrics._fields
+        self.history = snapshot.restore_history(data, self.padded, head_names)
         self.compile_s, self.run_s = (float(v) for v in data["seconds"])
         self.steps_done = int(data["counters"][1])
         static = self.spec.static
-        blocks_done = (self.steps_done - static.warmup) // static.block_steps
+        trained = self.steps_done - static.warmup
+        if trained % self.spec.block_steps:
+            raise ValueError(
+                f"it trained {trained} steps past the warm-up, not a whole number of "
+                f"this budget's blocks of {self.spec.block_steps} steps (a budget "
+                "shorter than one block runs one short block: resume it with that "
+                "budget)"
+            )
+        blocks_done = trained // self.spec.block_steps
         self.chunks_done = blocks_done // self.spec.blocks_per_chunk
         if not any(k.startswith(snapshot.BUFFER) for k in data):
             if not self.finished:
@@ -403,7 +423,6 @@ class Run:
         """Per-point arrays with a leading ``[H, S]``; see the README for the keys."""
         shape = (len(self.spec.hparams), self.spec.seeds)
         out = self.history.arrays(self.num_points, self.spec.episodes)
-        out["blr_failures"] = out["failed"].sum(axis=1).astype(np.int32)
         return {
             k: (v if k in SHARED else v.reshape(shape + v.shape[1:]))
             for k, v in out.items()

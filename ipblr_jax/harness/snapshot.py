@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ipblr_jax.agents import HeadMetrics
 from ipblr_jax.config import default_hparams
 from ipblr_jax.harness import distributed
 from ipblr_jax.harness.history import History
@@ -77,12 +76,13 @@ def history_arrays(history: History) -> dict[str, np.ndarray]:
     return {f"{HISTORY}{k}": v for k, v in history.arrays().items()}
 
 
-def restore_history(data, padded: int) -> History:
-    """The inverse of :func:`history_arrays`."""
+def restore_history(data, padded: int, head_names) -> History:
+    """The inverse of :func:`history_arrays`; ``head_names``: the fields of the
+    agent's refit metrics."""
     arrays = {
         k.removeprefix(HISTORY): v for k, v in data.items() if k.startswith(HISTORY)
     }
-    return History.from_arrays(padded, arrays, HeadMetrics._fields)
+    return History.from_arrays(padded, arrays, head_names)
 
 
 def restore_state(template, data, sharding, padded: int):
@@ -138,7 +138,8 @@ def agent_states(setup: Setup, data, num_points: int):
     """
 
     def init(key, hp):
-        return setup.agent.init(key, setup.env.obs_dim, hp)
+        state = setup.agent.init(key, setup.env.obs_dim, hp)
+        return setup.agent.init_draw(state, key)[0]
 
     defaults = default_hparams(setup.static.agent)
     hp = jax.tree.map(lambda v: jnp.full((num_points,), v, jnp.float32), defaults)
