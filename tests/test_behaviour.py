@@ -27,7 +27,7 @@ from test_train import PROBE as TRAIN_PROBE
 
 from ipblr_jax import agents, posterior_covariance
 from ipblr_jax.agents.blr_head import BLRState
-from ipblr_jax.agents.bootdqn import EnsembleState
+from ipblr_jax.agents.bootdqn import EnsembleBatch, EnsembleState
 from ipblr_jax.config import HParams, StaticConfig, default_hparams
 from ipblr_jax.harness.runner import Run, RunSpec
 
@@ -81,8 +81,10 @@ def fresh_state(agent, hp: HParams, obs_dim: int, seed: int = 0):
 
 
 def transitions(obs, action, reward, next_obs, terminated, **extra) -> agents.Batch:
-    """A batch of transitions; ``extra``: bootdqn's ``mask``, ``prior_q``, ..."""
-    return agents.Batch(
+    """A batch of transitions; ``extra``: bootdqn's ``mask``, ``prior_q``, ... (its
+    own rows, :class:`EnsembleBatch`)."""
+    rows = EnsembleBatch if extra else agents.Batch
+    return rows(
         obs=jnp.asarray(obs, jnp.float32),
         action=jnp.asarray(action, jnp.int32),
         reward=jnp.asarray(reward, jnp.float32),
@@ -207,6 +209,7 @@ def hand_case(case: str):
     agent = stub_agent(static, nn.Dense(2, use_bias=False))
     params, target = kernel(MEMBER_ONLINE), kernel(MEMBER_TARGET)
     loss, grad = HAND_ENSEMBLE["bootdqn-masked" if "masked" in case else "bootdqn"]
+    batch = EnsembleBatch(*batch)  # bootdqn's rows: the transition and its own
     if "masked" in case:
         batch = batch._replace(mask=jnp.asarray(MASK))
     prior = kernel(MEMBER_PRIOR)

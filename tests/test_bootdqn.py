@@ -19,7 +19,7 @@ import pytest
 from ipblr_jax import agents
 from ipblr_jax.agents.base import BLOCK_STEPS
 from ipblr_jax.agents.blr_head import BLROptions
-from ipblr_jax.agents.bootdqn import EnsembleAgent, EnsembleOptions
+from ipblr_jax.agents.bootdqn import EnsembleAgent, EnsembleBatch, EnsembleOptions
 from ipblr_jax.config import StaticConfig, default_hparams, make_config
 from ipblr_jax.harness import resources, snapshot
 from ipblr_jax.harness.runner import Run, RunSpec
@@ -67,8 +67,8 @@ def run_tiny(static, hparams, seeds=2, steps=STEPS, **kwargs) -> Run:
     return run
 
 
-def random_batch(rng, rows: int) -> agents.Batch:
-    return agents.Batch(
+def random_batch(rng, rows: int) -> EnsembleBatch:
+    return EnsembleBatch(
         obs=jnp.asarray(rng.normal(size=(rows, OBS_DIM)), jnp.float32),
         action=jnp.asarray(rng.integers(0, ACTIONS, rows), jnp.int32),
         reward=jnp.asarray(rng.normal(size=rows), jnp.float32),
@@ -520,7 +520,7 @@ def test_held_member_changes_only_at_episode_ends():
     hp = boot_hp(lr=1e-2).as_arrays()
 
     def body(state, _):
-        member = agent.held_member(state.episode_key)
+        member = agent.held_member(state.agent.draw_key)
         q = agent.member_q_values(
             state.agent.params, state.agent.prior_params, state.obs
         )[member]

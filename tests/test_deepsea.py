@@ -21,9 +21,6 @@ import numpy as np
 import pytest
 
 from ipblr_jax import agents, envs
-from ipblr_jax.agents.blr_head import BLRAgent
-from ipblr_jax.agents.bootdqn import EnsembleAgent
-from ipblr_jax.agents.su import SUAgent
 from ipblr_jax.config import (
     StaticConfig,
     default_hparams,
@@ -498,18 +495,28 @@ def test_observations_are_held_as_cell_indices():
     assert (cartpole.obs_shape, cartpole.one_hot_width) == ((4,), None)
 
 
-COMPACT_AGENTS = ["dqn", "ipblr", "noisynet", "bootdqn", "su"]
+# Every family once (bdqn shares ipblr's network and head).
+COMPACT_AGENTS = [name for name in agents.FAMILIES if name != "bdqn"]
+
+
+def perturbed(state):
+    """``state`` with every float leaf moved off its initial value (a BLR head's and
+    su's zero means among them), so that the Q-values depend on every network that
+    they are made from."""
+    leaves, tree = jax.tree.flatten(state)
+    keys = jax.random.split(jax.random.key(5), len(leaves))
+    moved = [
+        x + 0.5 * jax.random.normal(k, x.shape, x.dtype)
+        if jnp.issubdtype(x.dtype, jnp.floating)
+        else x
+        for x, k in zip(leaves, keys, strict=True)
+    ]
+    return jax.tree.unflatten(tree, moved)
 
 
 def forward(agent, params, state, obs, key):
-    """The network's output for every agent: Q-values, the BLR torso's features, or
-    su's two networks' (phi and psi, side by side)."""
-    if isinstance(agent, SUAgent):
-        return jnp.concatenate(agent.module.apply(params["net"], obs), -1)
-    if isinstance(agent, EnsembleAgent):
-        return agent.member_q_values(params, state.prior_params, obs)
-    if isinstance(agent, BLRAgent):
-        return agent.module.apply(params, obs)
+    """The network's output for every agent, through its own Q-values (the agent
+    protocol's ``q_values``) at ``params``."""
     return agent.q_values(state, params, obs, key)
 
 
@@ -543,7 +550,7 @@ def test_the_row_lookup_is_the_one_hot_matmul(agent_name, noise):
         pytest.skip("only noisynet has noise in its first layer")
     setup = compact_setup(agent_name)
     agent, width = setup.agent, setup.env.one_hot_width
-    state = agent.init(jax.random.key(0), width, hparams_of(setup))
+    state = perturbed(agent.init(jax.random.key(0), width, hparams_of(setup)))
     rng = np.random.default_rng(2024)
     index = jnp.asarray(np.r_[rng.integers(0, width, 60), [width] * 4], jnp.int32)
     one_hot = jax.nn.one_hot(index, width, dtype=jnp.float32)  # width: all zeros

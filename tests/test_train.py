@@ -19,6 +19,7 @@ from conftest import xla_flags
 from ipblr_jax import agents, posterior_covariance, replay
 from ipblr_jax.config import AGENTS, StaticConfig, default_hparams, make_config
 from ipblr_jax.harness.program import build_program
+from ipblr_jax.agents.blr_head import HeadMetrics
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import Setup
 
@@ -182,7 +183,7 @@ def test_an_episode_budget_met_in_the_warmup_still_trains_one_chunk():
     run = run_tiny(tiny(max_steps_in_episode=5), seeds=1, steps=320, episodes=2)
     assert run.chunks_done == 1
     metrics = run.metrics()
-    assert metrics["blr_failures"].shape == (1, 1)
+    assert metrics["failed"].shape == (1, 1, 1)
     assert np.isfinite(metrics["loss"]).any()
 
 
@@ -261,7 +262,7 @@ np.savez({str(tmp_path / "two.npz")!r}, **run.run())
         )
     # The first BLR update fits the warm-up's data with the initial torso: every one
     # of its metrics agrees to float32 rounding (seen: under 2e-6).
-    for name in agents.HeadMetrics._fields:
+    for name in HeadMetrics._fields:
         if name != "failed":
             np.testing.assert_allclose(
                 one[name][..., 0], two[name][..., 0], rtol=1e-4, err_msg=name
@@ -341,9 +342,9 @@ def test_smoke_matrix(agent, env_id):
             "kl_predictive",
         ):
             assert np.all(np.isfinite(metrics[key])), key
-        assert metrics["blr_failures"].sum() == 0
-    else:
-        assert np.all(np.isnan(metrics["beta"]))
+        assert metrics["failed"].sum() == 0
+    else:  # an agent that never refits records no refit metrics
+        assert not set(HeadMetrics._fields) & set(metrics)
     json.dumps({k: v.tolist() for k, v in metrics.items()})  # plain arrays, no objects
 
 
@@ -362,7 +363,7 @@ def test_stress_settings_run_without_failure(feature_dim, beta_rule, points):
     static = tiny(feature_dim=feature_dim, activation="tanh", beta_rule=beta_rule)
     run = run_tiny(static, points, seeds=1, steps=256)
     metrics = run.metrics()
-    assert metrics["blr_failures"].sum() == 0
+    assert metrics["failed"].sum() == 0
     for key in ("loss", "beta", "mse_last", "trace", "kl_posterior_prior"):
         assert np.all(np.isfinite(metrics[key])), key
 
@@ -403,15 +404,17 @@ def test_make_agent_is_the_one_switch(agent):
     hp = hparams(agent).as_arrays()
     state = made.init(jax.random.key(1), 4, hp)
     obs = jnp.linspace(-1, 1, 4)
+    blr = ("params", "target_params", "posterior", "beta", "target_draw", "draw_key")
     fields = {
-        "ipblr": ("params", "target_params", "posterior", "beta", "target_draw"),
-        "bdqn": ("params", "target_params", "posterior", "beta", "target_draw"),
-        "noisynet": ("params", "target_params"),
-        "dqn": ("params", "target_params"),
-        "bootdqn": ("params", "target_params", "prior_params"),
+        "ipblr": blr,
+        "bdqn": blr,
+        "noisynet": ("params", "target_params", "draw_key"),
+        "dqn": ("params", "target_params", "draw_key"),
+        "bootdqn": ("params", "target_params", "prior_params", "draw_key"),
         "su": ("params", "target_params", "posterior", "draw"),
     }
     assert state._fields == fields[agent]
+    state, _ = made.init_draw(state, jax.random.key(4))  # the held draw, if any
     if agent == "bootdqn":  # its values need its priors: member_q_values (K, A)
         members = made.member_q_values(state.params, state.prior_params, obs)
         assert members.shape == (static.options.ensemble_size, 2)
@@ -523,10 +526,11 @@ def test_episode_draw_holds_the_noise_for_an_episode():
     for t in range(23):
         before = state
         state, metrics = step(state)
-        w = thompson_sample(before.episode_key, before.agent.posterior)  # [A, D]
+        held = before.agent.draw_key
+        w = thompson_sample(held, before.agent.posterior)  # [A, D]
         phi = setup.agent.module.apply(before.agent.params, before.obs)  # [D]
         assert int(state.buffer.action[t]) == int(jnp.argmax(w @ phi)), t
-        keys.append(np.asarray(jax.random.key_data(before.episode_key)))
+        keys.append(np.asarray(jax.random.key_data(held)))
         dones.append(bool(metrics.done))
     assert sum(dones) == 4  # truncated every 5 steps
     for t in range(len(keys) - 1):
@@ -537,12 +541,12 @@ def test_episode_draw_holds_the_noise_for_an_episode():
 
 def test_step_draw_keeps_the_state_and_the_checkpoint_layout():
     """draw=step (the default) adds nothing to the state; draw=episode adds the
-    held key and nothing else."""
+    agent's held key and nothing else."""
     step_names = run_tiny(tiny(feature_dim=4), seeds=1, steps=128).snapshot().keys()
-    assert not [n for n in step_names if "episode_key" in n]
+    assert not [n for n in step_names if "draw_key" in n]
     episode = run_tiny(tiny(feature_dim=4, draw="episode"), seeds=1, steps=128)
     extra = set(episode.snapshot()) - set(step_names)
-    assert extra and all("episode_key" in n for n in extra)
+    assert extra == {"state/agent/draw_key"}
 
 
 @pytest.mark.parametrize("agent", ["ipblr", "noisynet"])

@@ -48,6 +48,18 @@ class RunResult:
     steps_per_s: float
 
 
+
+def with_refit_failures(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``metrics`` with ``blr_failures [H, S]``: each seed's rejected non-finite
+    refits, from the refit metric ``failed`` of an agent that reports it (the BLR
+    head's), 0 for an agent that never refits."""
+    seeds = metrics["episode_count"].shape
+    if "failed" in metrics:
+        failures = metrics["failed"].sum(axis=-1).astype(np.int32)
+    else:
+        failures = np.zeros(seeds, np.int32)
+    return {**metrics, "blr_failures": failures}
+
 def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
     """Mean, std (ddof 1), IQM and their 95% stratified-bootstrap CIs over seeds
     (rliable's); NaNs are dropped, and ``rough`` says fewer than 10 seeds remain."""

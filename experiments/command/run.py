@@ -208,7 +208,7 @@ def train(hooks: Checkpoints, resumable: bool) -> report.RunResult:
         ) from None
     hooks.progress_line.end()
     result = report.RunResult(
-        metrics=metrics,
+        metrics=report.with_refit_failures(metrics),
         steps=run.steps_done,
         compile_s=run.compile_s,
         run_s=run.run_s,

@@ -57,12 +57,14 @@ class TrainedAgent:
         """The exploration policy's action ``[]`` for one observation ``[obs_dim]``:
         a Thompson draw (BLR agents), a noise draw (noisynet), the member the key
         draws (bootdqn), or epsilon-greedy at env step ``step`` (dqn; ``None``: the
-        final epsilon, reached at ``eps_decay_steps``)."""
+        final epsilon, reached at ``eps_decay_steps``). An agent that holds its draw
+        for an episode acts on ``key``'s (``Agent.hold``)."""
         hp = self.hparams.as_arrays()
         if step is None:
             step = getattr(hp.options, "eps_decay_steps", 0)
         obs = jnp.reshape(jnp.asarray(obs, jnp.float32), (-1,))
-        return self.agent.act(self.state, hp, step, key, obs)
+        state = self.agent.hold(self.state, key)
+        return self.agent.act(state, hp, step, key, obs)
 
 
 def load_agents(out: str | os.PathLike) -> list[TrainedAgent]:
