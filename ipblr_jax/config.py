@@ -16,6 +16,13 @@ Each group is a small frozen class that its agent (or env) module owns, so an op
 that does not apply to the agent cannot be given: :func:`build_group` names the key,
 the owner and what the owner allows. :func:`static_from_dict` and
 :func:`hparams_from_dict` read the JSON form back, as strictly.
+
+The owner of every key is known here, once: the shared fields (:data:`SHARED_STATIC`,
+:data:`SHARED_TRACED`), each env's (:func:`env_keys`) and each agent family's
+(:func:`agent_keys`). :func:`make_config` (static values), :func:`default_hparams`
+(traced ones) and :func:`make_run_config` (both at once, as the command line gives
+them) route each value to its owner and refuse, in one line, a key or a value that
+the owner does not take; the command line builds its runs through them.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from ipblr_jax.options import (
     build_group,
     check_choice,
     check_int,
+    check_names,
     check_number,
     group_dict,
     group_fields,
@@ -41,20 +49,33 @@ from ipblr_jax.options import (
 
 __all__ = [
     "AGENTS",
+    "SHARED_STATIC",
+    "SHARED_TRACED",
     "EnvConfig",
     "HParams",
     "StaticConfig",
+    "agent_keys",
     "build_group",
     "default_hparams",
     "env_from_dict",
+    "env_keys",
+    "family_of",
     "group_dict",
     "group_fields",
     "hparams_from_dict",
     "make_config",
+    "make_run_config",
     "static_from_dict",
 ]
 
 AGENTS = tuple(agents.FAMILIES)
+
+
+def family_of(agent: str) -> agents.Family:
+    """The family of ``agent`` (:data:`ipblr_jax.agents.FAMILIES`); ``ValueError``
+    naming the agents if it is none of them."""
+    check_choice("agent", agent, AGENTS)
+    return agents.FAMILIES[agent]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,8 +111,7 @@ class StaticConfig:
     eval_episodes: int = 10
 
     def __post_init__(self) -> None:
-        check_choice("agent", self.agent, AGENTS)
-        family = agents.FAMILIES[self.agent]
+        family = family_of(self.agent)
         if self.options is None:
             object.__setattr__(self, "options", family.options())
         if type(self.options) is not family.Options:
@@ -176,14 +196,20 @@ class HParams(NamedTuple):
         return {"lr": self.lr, "gamma": self.gamma, **group_dict(self.options)}
 
 
+SHARED_TRACED = tuple(name for name in HParams._fields if name != "options")
+
+
 def default_hparams(agent: str, **values) -> HParams:
     """The agent's hyperparameters: ``lr`` and ``gamma`` and its own options from
     ``values`` (a flat dict), the rest at their defaults; strict like
-    :func:`build_group`."""
-    family = agents.FAMILIES[agent]
-    shared = {k: values.pop(k) for k in ("lr", "gamma") if k in values}
+    :func:`build_group`, and checked as the command line checks them
+    (:meth:`HParams.validate`: ``lr must be > 0, got 0.0``; arrays are not read)."""
+    family = family_of(agent)
+    shared = {k: values.pop(k) for k in SHARED_TRACED if k in values}
     options = build_group(family.HParams, f"agent {agent}", values)
-    return HParams(**shared, options=options)
+    hparams = HParams(**shared, options=options)
+    hparams.validate()
+    return hparams
 
 
 def static_from_dict(data: Mapping[str, Any]) -> StaticConfig:
@@ -199,8 +225,7 @@ def static_from_dict(data: Mapping[str, Any]) -> StaticConfig:
             raise ValueError(f"static config has no field {name!r}")
     env = env_from_dict(data.pop("env"))
     agent = data["agent"]
-    check_choice("agent", agent, AGENTS)
-    family = agents.FAMILIES[agent]
+    family = family_of(agent)
     options = build_group(family.Options, f"agent {agent}", data.pop("options"))
     return StaticConfig(env=env, options=options, **data)
 
@@ -233,30 +258,97 @@ SHARED_STATIC = tuple(
 )
 
 
+def env_keys(env_id: str) -> tuple[str, ...]:
+    """The keys that the env ``env_id`` takes: its episode limit, then its own
+    options."""
+    return ("max_steps_in_episode", *group_fields(envs.options_class(env_id)))
+
+
+def agent_keys(agent: str) -> tuple[str, ...]:
+    """The keys of ``agent``'s own groups: its static options, then its traced
+    ones."""
+    family = family_of(agent)
+    return group_fields(family.Options) + group_fields(family.HParams)
+
+
+# The keys that some env owns (each env's own options; the episode limit is every
+# env's) and those that some agent family owns (static or traced): every key but the
+# shared ones has its owner among these.
+ENV_OPTION_KEYS = tuple(
+    dict.fromkeys(
+        name for cls in envs.ENV_OPTIONS.values() for name in group_fields(cls)
+    )
+)
+AGENT_OPTION_KEYS = tuple(
+    dict.fromkeys(name for agent in AGENTS for name in agent_keys(agent))
+)
+# The families' option groups, (Options, HParams), each with the agents that share
+# it (ipblr and bdqn share theirs), in the registry's order.
+OPTION_GROUPS: dict[tuple[type, type], tuple[str, ...]] = {}
+for _agent, _family in agents.FAMILIES.items():
+    _classes = (_family.Options, _family.HParams)
+    OPTION_GROUPS[_classes] = (*OPTION_GROUPS.get(_classes, ()), _agent)
+
+
+def _check_taken(env_id: str, agent: str, names, taken: tuple[str, ...]) -> None:
+    """``ValueError`` naming the first of ``names`` that is not in ``taken``, the keys
+    that ``agent`` on ``env_id`` takes."""
+    rest = [name for name in names if name not in taken]
+    if rest:
+        raise ValueError(
+            f"{rest[0]} does not apply to agent {agent} on env {env_id}; they take "
+            f"{', '.join(taken)}"
+        )
+
+
 def make_config(env: str, agent: str = "ipblr", **values) -> StaticConfig:
     """A :class:`StaticConfig` from flat keyword values, each routed to its owner: the
     shared fields, ``max_steps_in_episode`` and the env's own options (resolved by
     :func:`ipblr_jax.envs.env_config`), and the agent's own static options (over its
     family's defaults). A key that none of them has is a ``ValueError`` naming it.
     For example ``make_config("DeepSea", "bootdqn", size=20, ensemble_size=10)``.
+    With traced values too: :func:`make_run_config`.
     """
-    check_choice("agent", agent, AGENTS)
-    family = agents.FAMILIES[agent]
+    family = family_of(agent)
     env_id = envs.resolve_env_id(env)
-    env_keys = ("max_steps_in_episode", *group_fields(envs.options_class(env_id)))
-    agent_keys = group_fields(family.Options)
+    taken = (*SHARED_STATIC, *env_keys(env_id), *group_fields(family.Options))
+    _check_taken(env_id, agent, values, taken)
+    static, _ = make_run_config(env_id, agent, **values)
+    return static
+
+
+def make_run_config(
+    env: str, agent: str = "ipblr", **values
+) -> tuple[StaticConfig, dict[str, Any]]:
+    """A run's :class:`StaticConfig` and its traced values, from one flat set of
+    values of both kinds, as the command line gives them. Each key goes to its owner,
+    which refuses one that it does not have, in one line naming the key, the owner
+    and what the owner has: ``max_steps_in_episode`` and every env's own options to
+    the env (:func:`ipblr_jax.envs.env_config`: ``size does not apply to env
+    CartPole-v1; it has none``), every agent family's options, static or traced, to
+    the agent (``sigma does not apply to agent dqn; its options are eps_start,
+    eps_end, eps_decay_steps``), the shared fields to :class:`StaticConfig`. The
+    traced values (``lr``, ``gamma`` and the agent's own) come back as given, in
+    ``values``' order, for :func:`default_hparams` (which checks them); a caller may
+    hold several values of one, a sweep.
+    """
+    family = family_of(agent)
+    env_id = envs.resolve_env_id(env)
+    env_names = ("max_steps_in_episode", *ENV_OPTION_KEYS)
+    env_values = {k: v for k, v in values.items() if k in env_names}
+    env = envs.env_config(env_id, **env_values)
+    own = {
+        k: v
+        for k, v in values.items()
+        if k in AGENT_OPTION_KEYS and k not in env_values
+    }
+    check_names(agent_keys(agent), f"agent {agent}", own)
+    traced_names = (*SHARED_TRACED, *group_fields(family.HParams))
+    traced = {k: v for k, v in values.items() if k in traced_names}
+    taken = (*SHARED_STATIC, *env_keys(env_id), *agent_keys(agent), *SHARED_TRACED)
+    _check_taken(env_id, agent, values, taken)
     shared = {k: v for k, v in values.items() if k in SHARED_STATIC}
-    env_values = {k: v for k, v in values.items() if k in env_keys}
-    own = {k: v for k, v in values.items() if k in agent_keys}
-    rest = [k for k in values if k not in {**shared, **env_values, **own}]
-    if rest:
-        raise ValueError(
-            f"{rest[0]} does not apply to agent {agent} on env {env_id}; they take "
-            f"{', '.join((*SHARED_STATIC, *env_keys, *agent_keys))}"
-        )
-    return StaticConfig(
-        env=envs.env_config(env_id, **env_values),
-        agent=agent,
-        options=family.options(**own),
-        **shared,
-    )
+    own_static = {k: v for k, v in own.items() if k not in traced}
+    options = family.options(**own_static)
+    static = StaticConfig(env=env, agent=agent, options=options, **shared)
+    return static, traced

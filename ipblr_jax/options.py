@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import jax
@@ -23,14 +23,21 @@ def group_fields(cls) -> tuple[str, ...]:
     return tuple(cls._fields)
 
 
-def build_group(cls, owner: str, values: Mapping[str, Any]):
-    """``cls(**values)``; a key that ``cls`` does not have is a ``ValueError`` that
-    names it, ``owner`` (e.g. ``agent dqn``) and the keys it does have."""
-    allowed = group_fields(cls)
-    unknown = [name for name in values if name not in allowed]
+def check_names(allowed: Sequence[str], owner: str, names) -> None:
+    """The one check of an owner's key names: the first of ``names`` that is not in
+    ``allowed`` is a ``ValueError`` that names it, ``owner`` (e.g. ``agent dqn``) and
+    the keys it does have."""
+    unknown = [name for name in names if name not in allowed]
     if unknown:
         has = f"its options are {', '.join(allowed)}" if allowed else "it has none"
         raise ValueError(f"{unknown[0]} does not apply to {owner}; {has}")
+
+
+def build_group(cls, owner: str, values: Mapping[str, Any]):
+    """``cls(**values)``; a key that ``cls`` does not have is a ``ValueError`` that
+    names it, ``owner`` (e.g. ``agent dqn``) and the keys it does have
+    (:func:`check_names`)."""
+    check_names(group_fields(cls), owner, values)
     return cls(**values)
 
 

@@ -127,6 +127,12 @@ class Family:
         defaults: this agent's defaults of ``Options`` fields, where they differ from
             the class's own (ipblr and bdqn share a class).
         doc: one line on what the agent is.
+        presets: the values that the command line gives this agent where the user
+            gives none, by env id (``None``: on every env; an env's own go over
+            those), each a key of the shared config or of this family's groups,
+            static or traced. The library's constructors (``make_config``,
+            ``default_hparams``) do not read them.
+        preset_source: where the presets come from, in a few words (``--help``).
     """
 
     Options: type
@@ -134,11 +140,17 @@ class Family:
     make: Callable[..., Agent]
     defaults: dict[str, Any] = dataclasses.field(default_factory=dict)
     doc: str = ""
+    presets: dict[str | None, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    preset_source: str = ""
 
     def options(self, **values) -> Any:
         """The static options: this agent's defaults, then ``values``."""
 
         return build_group(self.Options, "this agent", {**self.defaults, **values})
+
+    def preset(self, env_id: str) -> dict[str, Any]:
+        """The presets on ``env_id``: those of every env, then the env's own."""
+        return {**self.presets.get(None, {}), **self.presets.get(env_id, {})}
 
 
 def optimizer(learning_rate: jax.Array | float = 0.0) -> optax.GradientTransformation:

@@ -322,4 +322,8 @@ BDQN = Family(
     make,
     defaults={"prior": "zero", "beta_rule": "fixed"},
     doc="BDQN: a zero prior and a fixed beta",
+    # The paper's beta = 100 and the small sigma it needs (with beta = 100 and
+    # sigma >= 1 its head refits plain least squares and Q grows).
+    presets={None: {"sigma": 0.1, "beta": 100.0}},
+    preset_source="the paper's beta = 100, with the small sigma it needs",
 )

@@ -252,4 +252,25 @@ BOOTDQN = Family(
     EnsembleHParams,
     make,
     doc="Bootstrapped DQN with randomized prior functions",
+    presets={
+        # bsuite's boot_dqn learning rate (bsuite/baselines/jax/boot_dqn/agent.py).
+        None: {"lr": 1e-3},
+        # bsuite's boot_dqn on its own env: MLP [50, 50] (ReLU) members and priors,
+        # batch 128, replay 10,000 from 128 transitions on, a target copy every 4
+        # steps (one SGD step per env step). K = 20 and prior_scale = 5 are the field
+        # defaults. The priors' values are computed on each minibatch there
+        # (prior_cache off): the committed DeepSea control ran so, and the library's
+        # default (on) would change its numerics by float rounding.
+        "DeepSea-bsuite": {
+            "hidden": 50,
+            "feature_dim": 50,
+            "activation": "relu",
+            "batch_size": 128,
+            "buffer_size": 10_000,
+            "warmup": 128,
+            "target_period": 4,
+            "prior_cache": False,
+        },
+    },
+    preset_source="bsuite's boot_dqn",
 )

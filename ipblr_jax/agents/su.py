@@ -341,4 +341,34 @@ SU = Family(
     SUHParams,
     make,
     doc="Successor Uncertainties: a BLR on the reward, carried by successor features",
+    presets={
+        # The authors' Adam rate, and their Atari code's 64 successor features (its
+        # output layers are A x D wide and its bootstrap policy pays A D^2 a row: at
+        # the shared D = 256 it runs at 0.2x dqn's env steps on CartPole,
+        # docs/performance.md). A target copy on a period, as their Atari code has
+        # (update_interval), at the classic-control DQN's 500 steps (purejaxrl's and
+        # CleanRL's): copied at every episode's end instead, su's successor features
+        # and Q diverge on CartPole, whose early episodes are 10 steps (its loss 1e4
+        # by env step 3,000, 2e9 by 100,000).
+        None: {"lr": 1e-3, "feature_dim": 64, "target_period": 500},
+        # The authors' DeepSea spec (successor_uncertainties_tabular,
+        # specs/deepsea_su.json and config.py's defaults): 20 features, phi's hidden
+        # layer as wide (ReLU), batch 100, replay 10,000; learning from the first
+        # full batch.
+        "DeepSea-bsuite": {
+            "hidden": 20,
+            "feature_dim": 20,
+            "activation": "relu",
+            "batch_size": 100,
+            "buffer_size": 10_000,
+            "warmup": 100,
+            # the copy at every episode's end, N steps apart, as every agent here but
+            # bootdqn (the tabular code takes its targets from the online networks)
+            "target_period": None,
+        },
+    },
+    preset_source=(
+        "the authors' code (Adam 1e-3, 64 features, a target copy every 500 steps; "
+        "on DeepSea their spec's sizes)"
+    ),
 )
