@@ -24,9 +24,11 @@ import pytest
 from conftest import xla_flags
 
 from experiments import report as report_cli
-from experiments.command import defaults, folder, keys, plan, plots, report
+from experiments.command import folder, keys, plan, plots, report
 from experiments.command import run as run_cli
 from experiments.tools import bench
+from ipblr_jax import config as config_module
+from ipblr_jax import envs
 from ipblr_jax.agents import FAMILIES
 from ipblr_jax.config import AGENTS
 
@@ -83,7 +85,7 @@ def tiny_for(agent: str, *extra: str) -> list[str]:
     without the BLR keys unless ``agent`` has a BLR head."""
     given = any(word.startswith("agent=") for word in extra)
     words = with_args(*extra) if given else with_args(f"agent={agent}", *extra)
-    if "blr_every" in keys.agent_keys(agent):
+    if "blr_every" in config_module.agent_keys(agent):
         return words
     return [w for w in words if w.split("=", 1)[0] not in BLR_ONLY]
 
@@ -94,13 +96,12 @@ def test_help_lists_every_key(capsys):
     for name in keys.KEYS:
         assert re.search(rf"^  {name}=", text, re.MULTILINE), name
     assert "seeds=5" in text and "chunk_blocks=5" in text and "resume=true" in text
-    assert (
-        "sigma=1 (bdqn 0.1; tuned ipblr: Acrobot 0.3, CartPole 3, MountainCar 0.3"
-        in text
-    )
-    assert (
-        "lr=0.0003 (bootdqn 0.001; su 0.001)" in text and "results/paper/tuning" in text
-    )
+    assert "sigma=1 (bdqn 0.1)" in text and "beta=1 (bdqn 100)" in text
+    assert "lr=0.0003 (bootdqn 0.001; su 0.001)" in text
+    assert "feature_dim=256 (su 64; bootdqn on DeepSea 50; su on DeepSea 20)" in text
+    # the generic command knows no study: no tuned value is a default
+    assert "tuned" not in text.split("defaults:")[0]
+    assert "The studies' tuned values are not defaults here" in " ".join(text.split())
     assert run_cli.main(["lr=1", "-h"]) == 0
 
 
@@ -127,13 +128,14 @@ def test_overrides_and_defaults():
 
 
 def test_each_agent_takes_its_own_defaults_unless_set():
-    # CartPole: each agent's tuned values (experiments/command/defaults.py, checked
+    # CartPole: each family's defaults and presets (bdqn's sigma and beta), no tuned
+    # value: the studies pass theirs (experiments/paper/settings.py's TUNED, checked
     # against results/paper/tuning in test_paper).
     ipblr, bdqn, noisynet = plan.parse_plan(
         with_args("agent=[ipblr,bdqn,noisynet]", "steps=2200")
     ).runs
     own = ipblr.hparams[0].options
-    assert (own.sigma, own.beta) == (3.0, 1.0)
+    assert (own.sigma, own.beta) == (1.0, 1.0)
     assert (bdqn.hparams[0].options.sigma, bdqn.hparams[0].options.beta) == (0.1, 100.0)
     assert bdqn.static.options.prior == "zero"
     assert bdqn.static.options.beta_rule == "fixed"
@@ -142,9 +144,10 @@ def test_each_agent_takes_its_own_defaults_unless_set():
     assert noisynet.static.block_steps == 2000 and ipblr.static.block_steps == 200
     ipblr, bdqn = plan.parse_plan(with_args("agent=[ipblr,bdqn]", "sigma=0.5")).runs
     assert ipblr.hparams[0].options.sigma == bdqn.hparams[0].options.sigma == 0.5
-    # The main job: Acrobot's tuned sigma; dqn has only its own (and the shared) keys.
+    # The main job: ipblr's own sigma (no study's tuned value); dqn has only its own
+    # (and the shared) keys.
     (ipblr,) = plan.parse_plan(["env=Acrobot"]).runs
-    assert ipblr.hparams[0].options.sigma == 0.3
+    assert ipblr.hparams[0].options.sigma == 1.0
     (dqn,) = plan.parse_plan(["env=Acrobot", "agent=dqn"]).runs
     assert dqn.hparams[0].flat() == {
         "lr": 3e-4,
@@ -153,7 +156,7 @@ def test_each_agent_takes_its_own_defaults_unless_set():
         "eps_end": 0.01,
         "eps_decay_steps": 5000.0,
     }
-    # Envs without a tuning keep the presets; bootdqn takes bsuite's learning rate.
+    # Every env takes the presets; bootdqn takes bsuite's learning rate.
     ipblr, bdqn, bootdqn = plan.parse_plan(
         ["env=DeepSea", "size=10", "agent=[ipblr,bdqn,bootdqn]"]
     ).runs
@@ -168,10 +171,10 @@ def test_each_agent_takes_its_own_defaults_unless_set():
     # DeepSea's committed control computed the priors on each minibatch
     assert boot.options.prior_cache is False
     assert bootdqn.hparams[0].options.prior_scale == 5.0
-    # On the paper's envs bootdqn's prior_scale is its tuning's (bootdqn-tuning), and
-    # its priors' values are cached (the library's default).
+    # On the paper's envs bootdqn's prior_scale is its default (the paper study passes
+    # its tuning's), and its priors' values are cached (the library's default).
     (boot,) = plan.parse_plan(["env=CartPole", "agent=bootdqn"]).runs
-    assert boot.hparams[0].options.prior_scale == 3.0 and boot.hparams[0].lr == 1e-3
+    assert boot.hparams[0].options.prior_scale == 5.0 and boot.hparams[0].lr == 1e-3
     assert boot.static.options.prior_cache is True
     assert (ipblr.static.feature_dim, ipblr.static.batch_size) == (256, 64)
     (boot,) = plan.parse_plan(["env=DeepSea", "agent=bootdqn", "batch_size=32"]).runs
@@ -253,19 +256,83 @@ def test_an_option_applies_to_the_listed_agents_that_have_it():
 
 
 def test_every_key_belongs_to_its_owners_groups():
-    """The keys are the groups' fields, and each preset key one of its agent's."""
-    shared = (*keys.SHARED_STATIC_KEYS, *keys.SHARED_HPARAM_KEYS)
-    for agent in FAMILIES:
-        assert set(keys.agent_keys(agent)) <= set(keys.KEYS), agent
-        assert not set(shared) & set(keys.agent_keys(agent)), agent
-    presets = [(agent, v) for agent, v in defaults.AGENT_PRESETS.items()]
-    presets += [(agent, v) for (_, agent), v in defaults.ENV_PRESETS.items()]
-    presets += [
-        (agent, v) for agents in defaults.TUNED.values() for agent, v in agents.items()
-    ]
-    for agent, values in presets:
-        for name in values:
-            assert name in shared or name in keys.agent_keys(agent), (agent, name)
+    """The keys are the groups' fields (the library's owners), and each preset key,
+    on every env it names, one of its agent's."""
+    shared = (*config_module.SHARED_STATIC, *config_module.SHARED_TRACED)
+    assert set(shared) | {"agent"} <= set(keys.KEYS)
+    for agent, family in FAMILIES.items():
+        own = config_module.agent_keys(agent)
+        assert set(own) <= set(keys.KEYS), agent
+        assert not set(shared) & set(own), agent
+        for env_id, values in family.presets.items():
+            if env_id is not None:
+                envs.resolve_env_id(env_id)  # a known env
+            for name in values:
+                assert name in shared or name in own, (agent, env_id, name)
+            config_module.make_run_config(env_id or "CartPole", agent, **values)
+
+
+# The library's constructors refuse what the command refuses, in the same line: a
+# Python user's call, and the command's words (after TINY, for a BLR agent).
+SAME_REFUSALS = [
+    ("lr", {"lr": 0.0}, "ipblr"),
+    ("gamma", {"gamma": 1.5}, "ipblr"),
+    ("sigma", {"sigma": 0.0}, "ipblr"),
+    ("beta", {"beta": -1.0}, "bdqn"),
+    ("beta_prior_s0", {"beta_prior_s0": 0.0}, "ipblr"),
+    ("eps_end", {"eps_end": 2.0}, "dqn"),
+    ("eps_decay_steps", {"eps_decay_steps": -5.0}, "dqn"),
+    ("prior_scale", {"prior_scale": -1.0}, "bootdqn"),
+    ("noise_variance", {"noise_variance": 0.0}, "su"),
+    ("another agent's key", {"sigma": 1.0}, "dqn"),
+]
+
+
+@pytest.mark.parametrize("case", SAME_REFUSALS, ids=[c[0] for c in SAME_REFUSALS])
+def test_default_hparams_refuses_what_the_command_refuses(case, capsys):
+    _, values, agent = case
+    with pytest.raises(ValueError) as info:
+        config_module.default_hparams(agent, **values)
+    words = [f"{name}={value:g}" for name, value in values.items()]
+    assert run_cli.main(tiny_for(agent, f"agent={agent}", "steps=2200", *words)) == 2
+    assert capsys.readouterr().err == f"error: {info.value}\n"
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        {"prior": "zero"},
+        {"ensemble_size": 10},
+        {"prior": "zero", "sigma": 1.0},
+        {"size": 20},
+        {"mapping": "seed"},
+        {"max_steps_in_episode": 0},
+        {"batch_size": 3000, "buffer_size": 2000},
+    ],
+    ids=str,
+)
+def test_make_run_config_refuses_what_the_command_refuses(values, capsys):
+    """The command builds its static config through ``make_run_config``: the same
+    one-line refusal, whether the key is another owner's or its value impossible."""
+    with pytest.raises(ValueError) as info:
+        config_module.make_run_config("CartPole", "dqn", **values)
+    words = [f"{name}={value}" for name, value in values.items()]
+    assert run_cli.main(tiny_for("dqn", "steps=2200", *words)) == 2
+    assert capsys.readouterr().err == f"error: {info.value}\n"
+
+
+def test_the_generic_command_knows_no_study():
+    """No module of the command reads a study's tuned values: the main job runs
+    ipblr's own sigma, and the command's plan equals the library's constructors over
+    the family's presets."""
+    (run,) = plan.parse_plan(["env=Acrobot"]).runs
+    assert run.hparams == (config_module.default_hparams("ipblr"),)
+    assert run.static == config_module.make_config("Acrobot")
+    (run,) = plan.parse_plan(["env=DeepSea", "size=10", "agent=su"]).runs
+    preset = FAMILIES["su"].preset("DeepSea-bsuite")
+    static, traced = config_module.make_run_config("DeepSea", "su", size=10, **preset)
+    assert run.static == static and traced == {"lr": 1e-3}
+    assert run.hparams == (config_module.default_hparams("su", lr=1e-3),)
 
 
 def test_default_out_hash_ignores_the_budget_only():

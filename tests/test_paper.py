@@ -1063,10 +1063,10 @@ def test_wall_times_are_per_cell(paper_root):
     assert row.endswith("| not finished | | | |")
 
 
-def test_the_commands_defaults_are_the_tuning_folders_choices():
-    """experiments/command/defaults.py's table is what results/paper/tuning chose
-    (bootdqn's and su's: results/paper/<agent>-tuning, where it has run)."""
-    from experiments.command import defaults
+def test_the_studys_tuned_table_is_the_tuning_folders_choices():
+    """experiments/paper/settings.py's TUNED is what results/paper/tuning chose
+    (bootdqn's and su's: results/paper/<agent>-tuning, where it has run), over the
+    keys of its grid."""
     from experiments.paper import extra
     from ipblr_jax import envs
 
@@ -1081,4 +1081,36 @@ def test_the_commands_defaults_are_the_tuning_folders_choices():
             if (root / figure / f"{env}-{agent}").is_dir():
                 chosen[agent] = settings.tuned(root, env, agent, figure)
         table[envs.resolve_env_id(env)] = chosen
-    assert table == defaults.TUNED
+    assert table == settings.TUNED
+    for chosen in settings.TUNED.values():
+        for agent, values in chosen.items():
+            assert tuple(values) == settings.TUNED_KEYS[agent], agent
+
+
+def test_every_study_tunes_over_the_same_grid():
+    """Equal tuning effort: the DeepSea study's grid is the paper study's, each kept in
+    its own settings (a study reads no other study)."""
+    assert deepsea_settings.TUNING_GRID == settings.TUNING_GRID
+    assert deepsea_settings.TUNED_KEYS == settings.TUNED_KEYS
+    agents = (*deepsea_settings.AGENTS, deepsea_settings.CONTROL)
+    assert set(settings.TUNING_GRID) == {*agents, *deepsea_settings.DEEP_AGENTS}
+
+
+def test_the_study_commands_pass_their_tuned_values():
+    """The generic command applies no tuned value, so every cell that runs at its
+    agent's tuned values names them in its own words once resolved: on the fixture's
+    tuning folders, each tuned key of the cell's agent is one of its words."""
+    cells = [
+        cell
+        for figure in settings.ALL_FIGURES
+        for cell in settings.cells(figure)
+        if cell.tuned is not None
+    ]
+    assert cells
+    for cell in cells:
+        agent = suite.cell_agent(cell)
+        words = {w.partition("=")[0] for w in cell.words}
+        tuned = set(settings.TUNED_KEYS[agent]) - words  # read when it runs
+        resolved = cell.resolved(ROOT / "results" / "paper")
+        names = {w.partition("=")[0] for w in resolved.words}
+        assert tuned <= names, (cell.figure, cell.name, tuned - names)

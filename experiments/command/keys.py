@@ -9,18 +9,18 @@ each) and the hyperparameters (a list: a sweep) are the shared fields of
 :class:`ipblr_jax.config.StaticConfig` and :class:`ipblr_jax.config.HParams`, and the
 fields of the groups that an env or an agent family owns: each env's options class
 (:func:`ipblr_jax.envs.options_class`: DeepSea's ``size`` and ``mapping``) and each
-family's ``Options`` (static) and ``HParams`` (traced) in
-:data:`ipblr_jax.agents.FAMILIES`. A name that two families share (``draw``) is one
-key.
+family's ``Options`` (static) and ``HParams`` (traced), grouped by
+:data:`ipblr_jax.config.OPTION_GROUPS`. A name that two families share (``draw``) is
+one key.
 
-An owned key applies to its owner only: :func:`check_own` (``build_group``'s check over
-every group of an agent) and :func:`ipblr_jax.envs.env_config` refuse it elsewhere,
-naming the key and the owner.
+Who owns a key is the library's to say (:mod:`ipblr_jax.config`: ``agent_keys``,
+``env_keys``, the shared fields), and an owned key applies to its owner only: the
+library's constructors refuse it elsewhere, naming the key and the owner. This module
+only types and documents the keys.
 """
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 from collections.abc import Mapping
 from typing import Any
@@ -28,15 +28,16 @@ from typing import Any
 from experiments.command import args
 from experiments.command.args import HPARAM, RUN, STATIC, Key, keys_of
 from ipblr_jax import envs
-from ipblr_jax.agents import FAMILIES
 from ipblr_jax.agents.blr_head import BETA_RULES, PRIORS
 from ipblr_jax.config import (
+    AGENT_OPTION_KEYS,
     AGENTS,
+    ENV_OPTION_KEYS,
+    OPTION_GROUPS,
     EnvConfig,
     HParams,
     StaticConfig,
-    build_group,
-    group_fields,
+    agent_keys,
 )
 from ipblr_jax.harness.distributed import Processes
 from ipblr_jax.harness.runner import NONFINITE, RunSpec
@@ -88,22 +89,6 @@ MAX_STEPS_KEY = Key(
 SPEC_KEYS = tuple(k.name for k in keys_of(RunSpec, RUN, skip=("static", "hparams")))
 OPTION_KEYS = tuple(f.name for f in dataclasses.fields(Options))
 PROCESS_KEYS = tuple(f.name for f in dataclasses.fields(Processes))
-# StaticConfig's own fields: the same for every agent (env and options are groups).
-SHARED_STATIC_KEYS = tuple(
-    k.name for k in keys_of(StaticConfig, STATIC, skip=("env", "options"))
-)
-SHARED_HPARAM_KEYS = tuple(k.name for k in keys_of(HParams, HPARAM, skip=("options",)))
-
-
-def _family_groups() -> dict[tuple[type, type], tuple[str, ...]]:
-    """The agents by their option classes (ipblr and bdqn share theirs)."""
-    groups: dict[tuple[type, type], list[str]] = {}
-    for agent, family in FAMILIES.items():
-        groups.setdefault((family.Options, family.HParams), []).append(agent)
-    return {classes: tuple(agents) for classes, agents in groups.items()}
-
-
-FAMILY_GROUPS = _family_groups()
 ENV_OPTION_CLASSES = dict(envs.ENV_OPTIONS)  # env id -> its own options' class
 
 
@@ -114,18 +99,13 @@ def _owned_keys() -> list[Key]:
     for cls in ENV_OPTION_CLASSES.values():
         for key in keys_of(cls, STATIC):
             found.setdefault(key.name, key)
-    for options, hparams in FAMILY_GROUPS:
+    for options, hparams in OPTION_GROUPS:
         for key in keys_of(options, STATIC) + keys_of(hparams, HPARAM):
             found.setdefault(key.name, key)
     return list(found.values())
 
 
 _OWNED = _owned_keys()
-ENV_OPTION_KEYS = tuple(
-    dict.fromkeys(
-        name for cls in ENV_OPTION_CLASSES.values() for name in group_fields(cls)
-    )
-)
 _ALL_KEYS = (
     [ENV_KEY]
     + keys_of(RunSpec, RUN, skip=("static", "hparams"))
@@ -143,35 +123,9 @@ STATIC_KEYS = tuple(k.name for k in _ALL_KEYS if k.group == STATIC)
 HPARAM_KEYS = tuple(k.name for k in _ALL_KEYS if k.group == HPARAM)
 
 
-# Every key that some agent family owns (its static or traced options).
-AGENT_OWNED_KEYS = tuple(
-    dict.fromkeys(
-        name
-        for options, hparams in FAMILY_GROUPS
-        for name in group_fields(options) + group_fields(hparams)
-    )
-)
-
-
 def agent_takes(agent: str, name: str) -> bool:
     """Whether ``agent`` takes the key ``name``: any key but another agent's own."""
-    return name not in AGENT_OWNED_KEYS or name in agent_keys(agent)
-
-
-def agent_keys(agent: str) -> tuple[str, ...]:
-    """The keys that ``agent``'s own groups have: its static options, then its
-    traced ones."""
-    family = FAMILIES[agent]
-    return group_fields(family.Options) + group_fields(family.HParams)
-
-
-def check_own(agent: str, values: Mapping[str, Any]) -> None:
-    """``build_group``'s check over every group ``agent`` owns at once: a key that
-    neither its static nor its traced options have is a ``ValueError`` naming the
-    key, the agent and the keys it has."""
-    own = agent_keys(agent)
-    schema = collections.namedtuple("AgentKeys", own, defaults=(None,) * len(own))
-    build_group(schema, f"agent {agent}", values)
+    return name not in AGENT_OPTION_KEYS or name in agent_keys(agent)
 
 
 def flat_static(static: StaticConfig | Mapping[str, Any]) -> dict[str, Any]:

@@ -4,10 +4,12 @@ The keys are :mod:`experiments.command.keys`' (the config classes' fields, each 
 and agent family's own groups among them). Our rule on top: a list on a hyperparameter
 is a sweep, the cartesian product of every listed hyperparameter being the ``H`` points
 of ONE compiled run; a list on a static key makes one run per combination, each
-compiled apart; every other key takes one value. An env's or an agent's own key
-applies to that env or agent only: its group is built by
-:func:`ipblr_jax.config.build_group`, which refuses a key that the group's class does
-not have, naming the key and the owner. With a list of agents, such a key applies to
+compiled apart; every other key takes one value. Each run is built by the library's
+constructors, which route every value to its owner and check it:
+:func:`ipblr_jax.config.make_run_config` (the static config, over the agent family's
+presets, ``Family.preset``) and :func:`ipblr_jax.config.default_hparams` (each point).
+An env's or an agent's own key applies to that env or agent only, and they refuse it
+elsewhere, naming the key and the owner. With a list of agents, such a key applies to
 the listed agents that have it (the others run as they are) and is an error only when
 none of them has it. Errors are ``ValueError`` with one line that names the key, the
 bad value and what is allowed; nothing is written or compiled before the plan is whole.
@@ -26,29 +28,21 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments.command import defaults
 from experiments.command.args import fmt, parse_words
 from experiments.command.keys import (
     ENV_KEY,
-    ENV_OPTION_KEYS,
     HPARAM_KEYS,
     KEYS,
-    MAX_STEPS_KEY,
     OPTION_KEYS,
     PROCESS_KEYS,
-    SHARED_HPARAM_KEYS,
-    SHARED_STATIC_KEYS,
     SPEC_KEYS,
     STATIC_KEYS,
     Options,
-    agent_keys,
-    check_own,
     flat_static,
 )
 from ipblr_jax import config as config_module
 from ipblr_jax import envs
-from ipblr_jax.agents import FAMILIES
-from ipblr_jax.config import AGENTS, HParams, StaticConfig, build_group
+from ipblr_jax.config import HParams, StaticConfig, agent_keys, family_of
 from ipblr_jax.harness.distributed import Processes
 from ipblr_jax.harness.runner import RunSpec
 
@@ -238,7 +232,7 @@ def build_runs(
     }
     agents = static_lists.get("agent", (KEYS["agent"].default,))
     for agent in agents:
-        config_module.check_choice("agent", agent, AGENTS)
+        family_of(agent)  # an unknown agent fails here, before any run
     listed = tuple(agents if listed is None else listed)
     combos = [
         dict(zip(static_lists, combo, strict=True))
@@ -265,42 +259,21 @@ def _build_run(
     listed: Sequence[str],
 ) -> RunPlan:
     agent = combo.get("agent", KEYS["agent"].default)
-    family = FAMILIES[agent]
-    preset = defaults.agent_defaults(env_id, agent)
     # A key of another listed agent's that this one lacks is left to that agent.
     others = {name for other in listed if other != agent for name in agent_keys(other)}
     theirs = others - set(agent_keys(agent))
     given = {k: v for k, v in combo.items() if k != "agent" and k not in theirs}
     given_hp = {k: values[k] for k in HPARAM_KEYS if k in values and k not in theirs}
-    static_values = {k: v for k, v in preset.items() if k in STATIC_KEYS} | given
-    hp_values = {k: v for k, v in preset.items() if k in HPARAM_KEYS} | given_hp
-
-    env_options = {k: v for k, v in static_values.items() if k in ENV_OPTION_KEYS}
-    env = envs.env_config(
-        env_id, static_values.get("max_steps_in_episode"), **env_options
+    preset = family_of(agent).preset(env_id)
+    static, traced = config_module.make_run_config(
+        env_id, agent, **{**preset, **given, **given_hp}
     )
-    shared = {k: v for k, v in static_values.items() if k in SHARED_STATIC_KEYS}
-    own_static = {
-        k: v
-        for k, v in static_values.items()
-        if k not in SHARED_STATIC_KEYS + ENV_OPTION_KEYS + (MAX_STEPS_KEY.name,)
-    }
-    own_hp = {k: v for k, v in hp_values.items() if k not in SHARED_HPARAM_KEYS}
-    check_own(agent, {**own_static, **own_hp})
-    owner = f"agent {agent}"
-    options = build_group(family.Options, owner, {**family.defaults, **own_static})
-    static = StaticConfig(env=env, agent=agent, options=options, **shared)
-
-    class_defaults = {
-        **HParams._field_defaults,
-        **family.HParams._field_defaults,
-    }
-    names = [n for n in HPARAM_KEYS if n in class_defaults]
-    grid = {n: as_tuple(hp_values.get(n, class_defaults[n])) for n in names}
+    defaults = config_module.default_hparams(agent).flat()
+    grid = {name: as_tuple(traced.get(name, value)) for name, value in defaults.items()}
     sweep = {name: tuple(map(float, v)) for name, v in grid.items() if len(v) > 1}
     hparams = tuple(
         config_module.default_hparams(
-            agent, **dict(zip(names, map(float, point), strict=True))
+            agent, **dict(zip(grid, map(float, point), strict=True))
         )
         for point in itertools.product(*grid.values())
     )

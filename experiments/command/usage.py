@@ -7,19 +7,18 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 
-from experiments.command import args, defaults
+from experiments.command import args
 from experiments.command.args import HPARAM, RUN, STATIC, Key, fmt, keys_of
 from experiments.command.keys import (
     CHOICES,
     ENV_OPTION_CLASSES,
-    FAMILY_GROUPS,
     KEYS,
     MAX_STEPS_KEY,
 )
 from ipblr_jax import config as config_module
 from ipblr_jax import envs
 from ipblr_jax.agents import FAMILIES
-from ipblr_jax.config import HParams, StaticConfig, group_fields
+from ipblr_jax.config import OPTION_GROUPS, HParams, StaticConfig, group_fields
 
 INTRO = """Trains agents; writes config.json, metrics.npz, summary.json and curves.png
 to out. Values: ints, floats (1e-3), true/false, strings, null, lists [a,b,c]. Rerunning
@@ -73,7 +72,7 @@ def help_text(
     for env_id, cls in ENV_OPTION_CLASSES.items():
         title = f"env {env_id}: its own options ({STATIC_TITLE})"
         sections.append(section(title, keys_of(cls, STATIC)))
-    for (options, hparams), agents in FAMILY_GROUPS.items():
+    for (options, hparams), agents in OPTION_GROUPS.items():
         owner = f"agent{'s' if len(agents) > 1 else ''} {', '.join(agents)}"
         title = f"{owner}: static options ({STATIC_TITLE})"
         sections.append(section(title, keys_of(options, STATIC), agents))
@@ -99,18 +98,23 @@ def _with_choices(key: Key) -> Key:
 
 
 DEFAULTS_NOTE = (
-    "defaults: a value set here; else the env's tuned value (chosen by the "
-    f"reproduction's tuning, {defaults.TUNING_SOURCE}: base seed 0, 3 seeds, 300 "
-    "episodes, 4 configurations per agent and env); else the agent's preset ("
-    + "; ".join(f"{a}: {src}" for a, src in defaults.PRESET_SOURCES.items())
-    + "); else the agent's own default, shown first."
+    "defaults: a value set here; else the agent's preset ("
+    + "; ".join(
+        f"{agent}: {family.preset_source}"
+        for agent, family in FAMILIES.items()
+        if family.preset_source
+    )
+    + "); else the agent's own default, shown first. The studies' tuned values are "
+    "not defaults here: a study's figure command gives each of its runs the values "
+    "its tuning chose (python -m experiments.paper --help)."
 )
 
 
 def _default_text(key: Key, agents: Sequence[str] = ()) -> str:
     """A key's default (``agents``' first's, where the key is an agent's own) with
-    the other ``agents``' own defaults where they differ (bdqn's prior), each agent's
-    preset and each env's tuned value, if any; ``""`` when there is nothing to add."""
+    the other ``agents``' own defaults where they differ (bdqn's prior) and each
+    agent's presets (its family's, on every env, then each env's own), if any; ``""``
+    when there is nothing to add."""
     value = key.default
     parts = []
     if agents and key.name in group_fields(FAMILIES[agents[0]].Options):
@@ -121,24 +125,22 @@ def _default_text(key: Key, agents: Sequence[str] = ()) -> str:
             for a in agents[1:]
             if own[a][key.name] != value
         ]
+    presets = [
+        (agent, env_id, values)
+        for agent, family in FAMILIES.items()
+        for env_id, values in family.presets.items()
+        if key.name in values
+    ]
     parts += [
         f"{agent} {fmt(values[key.name])}"
-        for agent, values in defaults.AGENT_PRESETS.items()
-        if key.name in values
+        for agent, env_id, values in presets
+        if env_id is None
     ]
     parts += [
         f"{agent} on {env_id.split('-')[0]} {fmt(values[key.name])}"
-        for (env_id, agent), values in defaults.ENV_PRESETS.items()
-        if key.name in values
+        for agent, env_id, values in presets
+        if env_id is not None
     ]
-    tuned = {}
-    for env_id, tuned_agents in defaults.TUNED.items():
-        for agent, values in tuned_agents.items():
-            if key.name in values:
-                tuned.setdefault(agent, []).append(
-                    f"{env_id.split('-')[0]} {fmt(values[key.name])}"
-                )
-    parts += [f"tuned {agent}: {', '.join(found)}" for agent, found in tuned.items()]
     if not parts and value == key.default:
         return ""
     return f"{fmt(value)} ({'; '.join(parts)})" if parts else fmt(value)

@@ -51,6 +51,7 @@ from experiments.deepsea.settings import (
     PRIOR_SIZES,
     PROTOCOL,
     SIZES,
+    TUNED_KEYS,
     TUNING_SIZE,
     score,
     seed_learning_times,
@@ -398,7 +399,7 @@ def tuning_table(root: Path) -> list[str]:
 
 def _values_text(point: Mapping, config: Mapping, agent: str) -> str:
     """A tuning point's values: ``sigma=1, beta=100``."""
-    values = point_values(point, config, agent)
+    values = point_values(point, config, TUNED_KEYS[agent])
     return ", ".join(f"{k}={v:g}" for k, v in values.items())
 
 

@@ -7,7 +7,7 @@ falls below 0.9, and it solves the size if that happens within the budget. A run
 early once every seed has solved (``solve_return=0.5``). Every size keeps the same BLR
 schedule in env steps (a refit every 2000 steps) and bsuite's baseline replay
 capacity of 10,000 (a 1e5 buffer of 2500-wide observations would be 2 GB per seed).
-Each agent is tuned on N = 10 over :data:`experiments.figures.suite.TUNING_GRID`.
+Each agent is tuned on N = 10 over :data:`TUNING_GRID`.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import numpy as np
 from experiments.command import folder, records
 from experiments.figures.suite import (
     PAPER_AGENTS,
-    TUNING_GRID,
     Cell,
     Tuned,
     make_cell,
@@ -30,11 +29,24 @@ from ipblr_jax.harness.history import FLAGS, bad_episodes, learning_time_of
 
 ROOT = Path("results") / "deepsea"
 FIGURES = ("tuning", "sizes", "prior", "draw", "control", "stochastic")
-# The sizes figure's agents, each tuned on N = 10 over its grid in
-# experiments.figures.suite.TUNING_GRID:
-# a new agent is its name here (its tuning and size
-# cells follow, with bsuite's mapping per seed), and a cell given more seeds is a line
-# of MORE_SEEDS below.
+# Each agent is tuned over 4 configurations of its own free hyperparameters (equal
+# tuning effort), the grid of the paper's study (experiments.paper.settings, as every
+# study tunes; a test checks that the two are the same); BDQN keeps the paper's beta.
+TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
+    "ipblr": {"sigma": (0.3, 1, 3, 10)},
+    "bdqn": {"sigma": (0.03, 0.1, 0.3, 1), "beta": (100,)},
+    "noisynet": {"noisy_sigma_0": (0.1, 0.25, 0.5, 1)},
+    "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
+    "bootdqn": {"prior_scale": (1, 3, 5, 10)},  # K = 20 (its default)
+    # su: the two readings of its authors' tabular DeepSea setting
+    # (docs/deviations.md, item 20) crossed (noise variance x the bootstrap policy's
+    # spread).
+    "su": {"noise_variance": (1, 5), "policy_scale": (0.01, 1)},
+}
+TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
+# The sizes figure's agents, each tuned on N = 10 over its grid in TUNING_GRID: a new
+# agent is its name here (its tuning and size cells follow, with bsuite's mapping per
+# seed), and a cell given more seeds is a line of MORE_SEEDS below.
 AGENTS = PAPER_AGENTS
 # The control figure: bootdqn (Bootstrapped DQN with randomized prior functions,
 # bsuite's reference agent for deep_sea) at every size, and the paper agents it is
@@ -223,7 +235,7 @@ def tuned(root: Path, agent: str, episodes: int = EPISODES) -> dict[str, float]:
             f"tuning root={root}` first"
         ) from None
     best = min(points, key=lambda p: score(p["learning_times"], episodes))
-    return point_values(best, config, agent)
+    return point_values(best, config, TUNED_KEYS[agent])
 
 
 def reads(agent: str) -> Tuned:

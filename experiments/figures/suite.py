@@ -36,25 +36,9 @@ from experiments.command import plan as plan_module
 from experiments.command.args import RUN, STATIC, Key, field_docs, fmt
 from experiments.figures import parts as parts_module
 
-# Every study tunes each agent over 4 configurations of its own free hyperparameters
-# (equal tuning effort); the paper's value is kept where it gives one (BDQN's beta).
-TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
-    "ipblr": {"sigma": (0.3, 1, 3, 10)},
-    "bdqn": {"sigma": (0.03, 0.1, 0.3, 1), "beta": (100,)},
-    "noisynet": {"noisy_sigma_0": (0.1, 0.25, 0.5, 1)},
-    "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
-    "bootdqn": {"prior_scale": (1, 3, 5, 10)},  # K = 20 (its default)
-    # su: the two readings of its authors' tabular DeepSea setting
-    # (docs/deviations.md, item 20) crossed: the reward regression's noise variance,
-    # 1 (master) or 5 (the pull request's version, policy_arg as the noise), and
-    # the bootstrap policy's spread, 0.01 (master's policy_arg, nearly greedy on
-    # the mean) or 1 (the pull request's unscaled ThompsonPolicy.forward).
-    "su": {"noise_variance": (1, 5), "policy_scale": (0.01, 1)},
-}
 # The paper's four agents, whose series its claims and figures compare; bootdqn is the
 # field's positive control for deep exploration, run beside them (not one of them).
 PAPER_AGENTS = ("ipblr", "bdqn", "noisynet", "dqn")
-TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,10 +180,11 @@ def study_of(root: Path) -> Suite | None:
     return None
 
 
-def point_values(point: Mapping, config: Mapping, agent: str) -> dict[str, float]:
-    """``{key: value}`` over ``TUNED_KEYS[agent]`` of one summary point, read from its
-    hyperparameters or, for a static key, from its run's config."""
-    names = TUNED_KEYS[agent]
+def point_values(
+    point: Mapping, config: Mapping, names: Sequence[str]
+) -> dict[str, float]:
+    """``{key: value}`` over ``names`` (the keys a study tuned) of one summary point,
+    read from its hyperparameters or, for a static key, from its run's config."""
     if all(name in point["hparams"] for name in names):
         return {name: point["hparams"][name] for name in names}
     static = keys.flat_static(config["runs"][point["run"]]["static"])

@@ -5,7 +5,7 @@ would pick instead, and what deep exploration costs the BLR head there.
   prior functions, the DeepSea study's positive control) and su (Successor
   Uncertainties, the DeepSea study's deep agent with a Bayesian linear head) tuned
   like the paper's agents: base seed 0, 3 seeds, 300 episodes, over their grids in
-  :data:`experiments.figures.suite.TUNING_GRID`.
+  :data:`experiments.paper.settings.TUNING_GRID`.
 * ``bootdqn`` and ``su``: each at its tuned values, base seed 10000, 10 seeds, 1000
   episodes. bootdqn's K = 20 members cost about 20 dqns (docs/performance.md: about
   250 env steps/s summed over 10 seeds on a 2-core CPU), so its cells' seeds run in
@@ -23,7 +23,7 @@ None of these is in any of the paper's claims (a)-(f); the report shows them apa
 
 from __future__ import annotations
 
-from experiments.figures.suite import TUNING_GRID, Cell, make_cell
+from experiments.figures.suite import Cell, make_cell
 
 # The agents beside the paper's: each has a tuning figure, "<agent>-tuning", and a
 # figure of its cells, "<agent>".
@@ -48,11 +48,12 @@ VARIANT_WORDS = {**HELD, "targets": "draw"}
 DEEPSEA_REPORT = "../deepsea/REPORT.md"  # from this study's REPORT.md
 
 
-def cells(figure: str, envs, protocol, reads) -> list[Cell]:
+def cells(figure: str, envs, protocol, reads, grid) -> list[Cell]:
     """The cells of one of :data:`FIGURES` on ``envs``; ``protocol`` maps "tuning"
     and "report" to their words, ``reads(env, agents, values, figure)`` is the
     keys a cell reads from the tuning of ``agents``
-    (:func:`experiments.paper.settings.reads`)."""
+    (:func:`experiments.paper.settings.reads`), ``grid`` each agent's tuning grid
+    (:data:`experiments.paper.settings.TUNING_GRID`)."""
     agent = figure.removesuffix("-tuning")
     if agent in AGENTS and figure == tuning_figure(agent):
         return [
@@ -62,7 +63,7 @@ def cells(figure: str, envs, protocol, reads) -> list[Cell]:
                 env,
                 agent,
                 protocol["tuning"],
-                **TUNING_GRID[agent],
+                **grid[agent],
             )
             for env in envs
         ]

@@ -3,11 +3,12 @@
 The protocol (its fairness rules):
 
 * ``tuning``: base seed 0, 3 seeds, 300 episodes, 4 configurations per agent over its
-  own free hyperparameters (:data:`experiments.figures.suite.TUNING_GRID`), per env; the
-  paper's value is kept where it gives one (BDQN's beta = 100);
+  own free hyperparameters (:data:`TUNING_GRID`), per env; the paper's value is kept
+  where it gives one (BDQN's beta = 100);
 * every other figure: base seed 10000 (never a tuning seed), 1000 episodes, each agent
   at the configuration that won its tuning by ``final_return`` (read from the tuning
-  folders, never typed in).
+  folders when the cell runs, never typed in; :data:`TUNED` is the record of what they
+  chose, which a test checks against them).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from pathlib import Path
 from experiments.command import folder, records
 from experiments.figures.suite import (
     PAPER_AGENTS,
-    TUNING_GRID,
     Cell,
     Tuned,
     make_cell,
@@ -26,6 +26,54 @@ from experiments.figures.suite import (
 )
 from experiments.paper import extra
 
+# Each agent is tuned over 4 configurations of its own free hyperparameters (equal
+# tuning effort); the paper's value is kept where it gives one (BDQN's beta). The
+# DeepSea study tunes over the same grid (experiments.deepsea.settings.TUNING_GRID).
+TUNING_GRID: dict[str, dict[str, tuple[float, ...]]] = {
+    "ipblr": {"sigma": (0.3, 1, 3, 10)},
+    "bdqn": {"sigma": (0.03, 0.1, 0.3, 1), "beta": (100,)},
+    "noisynet": {"noisy_sigma_0": (0.1, 0.25, 0.5, 1)},
+    "dqn": {"eps_decay_steps": (5000, 20000), "eps_end": (0.01, 0.05)},
+    "bootdqn": {"prior_scale": (1, 3, 5, 10)},  # K = 20 (its default)
+    # su: the two readings of its authors' tabular DeepSea setting
+    # (docs/deviations.md, item 20) crossed: the reward regression's noise variance,
+    # 1 (master) or 5 (the pull request's version, policy_arg as the noise), and
+    # the bootstrap policy's spread, 0.01 (master's policy_arg, nearly greedy on
+    # the mean) or 1 (the pull request's unscaled ThompsonPolicy.forward).
+    "su": {"noise_variance": (1, 5), "policy_scale": (0.01, 1)},
+}
+TUNED_KEYS = {agent: tuple(grid) for agent, grid in TUNING_GRID.items()}
+# What the tuning chose, env by env (results/paper/tuning/<env>-<agent>; bootdqn's and
+# su's results/paper/<agent>-tuning/<env>-<agent>: base seed 0, 3 seeds, 300
+# episodes, the best mean final_return). A record, not an input: each cell reads its
+# values from those folders when it runs (:func:`tuned`), and a test checks this table
+# against them.
+TUNED: dict[str, dict[str, dict[str, float]]] = {
+    "Acrobot-v1": {
+        "ipblr": {"sigma": 0.3},
+        "bdqn": {"sigma": 1.0, "beta": 100.0},
+        "noisynet": {"noisy_sigma_0": 0.5},
+        "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+        "bootdqn": {"prior_scale": 1.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 0.01},
+    },
+    "CartPole-v1": {
+        "ipblr": {"sigma": 3.0},
+        "bdqn": {"sigma": 0.1, "beta": 100.0},
+        "noisynet": {"noisy_sigma_0": 0.5},
+        "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+        "bootdqn": {"prior_scale": 3.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 0.01},
+    },
+    "MountainCar-v0": {
+        "ipblr": {"sigma": 0.3},
+        "bdqn": {"sigma": 0.3, "beta": 100.0},
+        "noisynet": {"noisy_sigma_0": 0.5},
+        "dqn": {"eps_decay_steps": 5000.0, "eps_end": 0.01},
+        "bootdqn": {"prior_scale": 3.0},
+        "su": {"noise_variance": 1.0, "policy_scale": 1.0},
+    },
+}
 FIGURES = ("tuning", "fig2", "ablation", "fig4a", "target", "fig3")  # the claims'
 # The command's figures: the claims', then those outside them (experiments.paper.extra).
 ALL_FIGURES = FIGURES + extra.FIGURES
@@ -76,7 +124,7 @@ def tuned(root: Path, env: str, agent: str, figure: str = "tuning") -> dict[str,
             f"{figure} root={root}` first"
         ) from None
     best = max(summary["points"], key=lambda p: p["final_return"]["mean"])
-    return point_values(best, config, agent)
+    return point_values(best, config, TUNED_KEYS[agent])
 
 
 def figure_envs(figure: str, envs: Sequence[str] | None) -> tuple[str, ...]:
@@ -127,7 +175,7 @@ def cells(
         raise ValueError(f"unknown figure {figure!r}; one of: {', '.join(ALL_FIGURES)}")
     chosen_envs = figure_envs(figure, envs)
     if figure in extra.FIGURES:
-        return extra.cells(figure, chosen_envs, PROTOCOL, reads)
+        return extra.cells(figure, chosen_envs, PROTOCOL, reads, TUNING_GRID)
     if figure == "tuning":
         return [
             make_cell(
