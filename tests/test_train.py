@@ -394,44 +394,59 @@ def test_non_finite_blr_update_keeps_the_previous_posterior():
     assert not np.array_equal(new.posterior.mean, posterior.mean)
 
 
-@pytest.mark.parametrize("agent", AGENTS)
+@pytest.mark.parametrize("agent", list(agents.FAMILIES))
 def test_make_agent_is_the_one_switch(agent):
-    """Each kind gets its head and only its own state: the BLR agents' Q is phi @ mean
-    (posterior-driven), noisynet's depends on the noise key, dqn's on neither;
-    bootdqn's greedy Q is its ensemble mean, with its frozen priors."""
+    """Every family through the protocol alone: ``make_agent`` gives the family's own
+    agent and ``init`` its own state; after ``init_draw``, Q-values ``[A]``, an
+    exploring action and a greedy action, each an int32 in ``[0, A)``."""
     static = tiny(agent=agent, feature_dim=4)
     made = agents.make_agent(static, 2)
+    family = agents.FAMILIES[agent]
+    assert type(made) is type(family.make(static, 2, None))
     hp = hparams(agent).as_arrays()
     state = made.init(jax.random.key(1), 4, hp)
-    obs = jnp.linspace(-1, 1, 4)
-    blr = ("params", "target_params", "posterior", "beta", "target_draw", "draw_key")
-    fields = {
-        "ipblr": blr,
-        "bdqn": blr,
-        "noisynet": ("params", "target_params", "draw_key"),
-        "dqn": ("params", "target_params", "draw_key"),
-        "bootdqn": ("params", "target_params", "prior_params", "draw_key"),
-        "su": ("params", "target_params", "posterior", "draw"),
-    }
-    assert state._fields == fields[agent]
+    assert type(state) is type(made.init(jax.random.key(2), 4, hp))
     state, _ = made.init_draw(state, jax.random.key(4))  # the held draw, if any
-    if agent == "bootdqn":  # its values need its priors: member_q_values (K, A)
-        members = made.member_q_values(state.params, state.prior_params, obs)
-        assert members.shape == (static.options.ensemble_size, 2)
-        np.testing.assert_allclose(made.greedy_q(state, obs), members.mean(0))
-        action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
+    obs = jnp.linspace(-1, 1, 4)
+    assert made.greedy_q(state, obs).shape == (2,)
+    for action in (
+        made.act(state, hp, jnp.int32(0), jax.random.key(3), obs),
+        made.greedy_action(state, jax.random.key(3), obs),
+    ):
         assert action.dtype == jnp.int32 and 0 <= int(action) < 2
-        return
+
+
+@pytest.mark.parametrize("agent", ["ipblr", "bdqn"])
+def test_a_blr_agents_values_follow_its_posterior_mean(agent):
+    static = tiny(agent=agent, feature_dim=4)
+    made = agents.make_agent(static, 2)
+    state = made.init(jax.random.key(1), 4, hparams(agent).as_arrays())
+    obs = jnp.linspace(-1, 1, 4)
     same = made.q_values(state, state.params, obs)
-    assert same.shape == (2,)
-    if agent in BLR_AGENTS:
-        shifted = state.posterior._replace(mean=state.posterior.mean + 1.0)
-        moved = made.q_values(state._replace(posterior=shifted), state.params, obs)
-        assert not np.allclose(moved, same)
-    noisy = made.q_values(state, state.params, obs, jax.random.key(2))
-    assert (not np.allclose(noisy, same)) == (agent == "noisynet")
-    action = made.act(state, hp, jnp.int32(0), jax.random.key(3), obs)
-    assert action.dtype == jnp.int32 and 0 <= int(action) < 2
+    shifted = state.posterior._replace(mean=state.posterior.mean + 1.0)
+    moved = made.q_values(state._replace(posterior=shifted), state.params, obs)
+    assert not np.allclose(moved, same)
+
+
+@pytest.mark.parametrize("agent, noisy", [("noisynet", True), ("dqn", False)])
+def test_only_noisynet_values_depend_on_a_noise_key(agent, noisy):
+    static = tiny(agent=agent, feature_dim=4)
+    made = agents.make_agent(static, 2)
+    state = made.init(jax.random.key(1), 4, hparams(agent).as_arrays())
+    obs = jnp.linspace(-1, 1, 4)
+    same = made.q_values(state, state.params, obs)
+    drawn = made.q_values(state, state.params, obs, jax.random.key(2))
+    assert (not np.allclose(drawn, same)) == noisy
+
+
+def test_bootdqn_greedy_values_are_its_ensemble_mean():
+    static = tiny(agent="bootdqn", feature_dim=4)
+    made = agents.make_agent(static, 2)
+    state = made.init(jax.random.key(1), 4, hparams("bootdqn").as_arrays())
+    obs = jnp.linspace(-1, 1, 4)
+    members = made.member_q_values(state.params, state.prior_params, obs)
+    assert members.shape == (static.options.ensemble_size, 2)
+    np.testing.assert_allclose(made.greedy_q(state, obs), members.mean(0))
 
 
 def test_training_set_larger_than_the_filled_buffer_fits_only_filled_rows():

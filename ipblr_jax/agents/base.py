@@ -233,6 +233,13 @@ class Agent:
         ``key`` is the step's own (an agent that holds a draw uses its held key)."""
         raise NotImplementedError
 
+    def hold(self, state, key: jax.Array):
+        """``state`` holding the draw of ``key`` as its episode's
+        (``options.held_draw``), else ``state``: to act on a chosen draw."""
+        if not self.options.held_draw:
+            return state
+        return state._replace(draw_key=key)
+
     def held_key(self, state, key: jax.Array) -> jax.Array:
         """The key the exploration draws from: the episode's held one
         (``options.held_draw``) or the step's ``key``."""
