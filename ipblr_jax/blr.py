@@ -36,7 +36,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -126,6 +125,31 @@ def _check_layout(phi, y, prior, mask) -> bool:
                 f"got {jnp.shape(value)}"
             )
     return len(phi_shape) == 3
+
+
+def _check_posterior(posterior, rank: int | None = None) -> tuple[int, ...]:
+    """Validates a :class:`BLRPosterior`'s fields against each other (``mean
+    [..., D]``, ``eigvecs [..., D, D]``, ``stddev [..., D]``; ``rank``: the mean's
+    rank, if only one is allowed); returns the mean's shape."""
+    if not all(hasattr(posterior, name) for name in BLRPosterior._fields):
+        raise ValueError(
+            "posterior must be a BLRPosterior(mean, eigvecs, stddev), got "
+            f"{type(posterior).__name__}"
+        )
+    mean_shape = jnp.shape(posterior.mean)
+    if rank is not None and len(mean_shape) != rank:
+        wanted = "[D]" if rank == 1 else f"of rank {rank}"
+        raise ValueError(f"posterior.mean must be {wanted}, got shape {mean_shape}")
+    if not mean_shape:
+        raise ValueError(f"posterior.mean must be [..., D], got shape {mean_shape}")
+    expected = {"eigvecs": mean_shape + mean_shape[-1:], "stddev": mean_shape}
+    for name, shape in expected.items():
+        if jnp.shape(getattr(posterior, name)) != shape:
+            raise ValueError(
+                f"posterior.{name} must have shape {shape} for posterior.mean of "
+                f"shape {mean_shape}, got {jnp.shape(getattr(posterior, name))}"
+            )
+    return mean_shape
 
 
 def _check_iteration(num_iters, rule) -> None:
@@ -399,16 +423,20 @@ def rank_one_update(
     Returns:
         The posterior ``N(m', S')``, in ``posterior.mean``'s dtype.
     """
-    mean = jnp.asarray(posterior.mean)
-    chex.assert_rank(mean, 1)
-    chex.assert_shape(posterior.eigvecs, mean.shape * 2)
-    chex.assert_shape([posterior.stddev, phi], mean.shape)
-    chex.assert_shape(y, ())
+    mean_shape = _check_posterior(posterior, rank=1)
+    context = f" for posterior.mean of shape {mean_shape}"
+    for name, value in (("phi", phi), ("prior_mean", prior_mean)):
+        if value is not None and jnp.shape(value) != mean_shape:
+            raise ValueError(
+                f"{name} must have shape {mean_shape}{context}, got {jnp.shape(value)}"
+            )
+    if jnp.shape(y) != ():
+        raise ValueError(f"y must be a scalar (one row), got shape {jnp.shape(y)}")
     check_scalar("beta", beta)
+    mean = jnp.asarray(posterior.mean)
     dtype = mean.dtype
     phi = jnp.asarray(phi, dtype)
     prior_mean = mean if prior_mean is None else jnp.asarray(prior_mean, dtype)
-    chex.assert_shape(prior_mean, mean.shape)
     noise_var = 1 / jnp.asarray(beta, dtype)
     factor = jnp.asarray(posterior.eigvecs, dtype) * posterior.stddev.astype(dtype)
     u = jnp.matmul(phi, factor, precision=HIGHEST)  # F^T phi

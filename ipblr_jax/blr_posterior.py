@@ -11,13 +11,12 @@ the general Gaussian formulas).
 
 from __future__ import annotations
 
-import chex
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from ipblr_jax._spectrum import HIGHEST
-from ipblr_jax.blr import BLRPosterior, _check_layout
+from ipblr_jax.blr import BLRPosterior, _check_layout, _check_posterior
 from ipblr_jax.linalg import cholesky
 from ipblr_jax.priors import (
     FullCovariancePrior,
@@ -37,8 +36,7 @@ def thompson_sample(key: jax.Array, posterior: BLRPosterior) -> jax.Array:
     Returns:
         ``[..., D]`` the sample, in the dtype of ``posterior.mean``.
     """
-    chex.assert_equal_shape([posterior.mean, posterior.stddev])
-    chex.assert_rank(posterior.eigvecs, posterior.mean.ndim + 1)
+    _check_posterior(posterior)
     noise = jax.random.normal(key, posterior.mean.shape, posterior.stddev.dtype)
     scaled = (posterior.stddev * noise).astype(posterior.eigvecs.dtype)
     offset = jnp.einsum(
@@ -60,14 +58,7 @@ def posterior_covariance(posterior: BLRPosterior) -> jax.Array:
     Returns:
         ``[..., D, D]`` the covariance, in the dtype of ``posterior.eigvecs``.
     """
-    mean_shape = jnp.shape(posterior.mean)
-    expected = {"eigvecs": mean_shape + mean_shape[-1:], "stddev": mean_shape}
-    for name, shape in expected.items():
-        if jnp.shape(getattr(posterior, name)) != shape:
-            raise ValueError(
-                f"posterior.{name} must have shape {shape} for posterior.mean of "
-                f"shape {mean_shape}, got {jnp.shape(getattr(posterior, name))}"
-            )
+    _check_posterior(posterior)
     eigvecs = jnp.asarray(posterior.eigvecs)
     var = jnp.asarray(posterior.stddev, eigvecs.dtype) ** 2
     return jnp.einsum(
@@ -123,7 +114,7 @@ def kl_posterior_prior(
     Returns:
         ``[...]`` one KL per regression (``[A]`` in the per-action layout).
     """
-    prior = check_prior(prior, posterior.mean.shape, " like posterior.mean")
+    prior = check_prior(prior, _check_posterior(posterior), " like posterior.mean")
     if isinstance(prior, FullCovariancePrior):
         return _kl_full(posterior, prior)
     var = jnp.asarray(prior.scale, posterior.mean.dtype) ** 2
@@ -158,11 +149,12 @@ def kl_predictive(
     phi = jnp.asarray(phi)
     _check_layout(phi, None, prior, None)
     check_scalar("beta", beta)
-    if posterior.mean.shape != jnp.shape(prior.mean):
+    if jnp.shape(posterior.mean) != jnp.shape(prior.mean):
         raise ValueError(
             f"posterior.mean must have shape {jnp.shape(prior.mean)}, "
-            f"got {posterior.mean.shape}"
+            f"got {jnp.shape(posterior.mean)}"
         )
+    _check_posterior(posterior)
     dtype = posterior.mean.dtype
     phi = phi.astype(dtype)
     noise_var = 1 / jnp.asarray(beta, dtype)

@@ -98,6 +98,11 @@ class BetaPrior(NamedTuple):
     def bound(self, num_rows) -> jax.Array:
         """``(M + nu - 2) / (nu s0^2)``: the beta of an exact fit; inf without a
         hyperprior. ``num_rows``: ``[]`` M."""
+        check_beta_prior(self)
+        if jnp.shape(num_rows) != ():
+            raise ValueError(
+                f"num_rows must be a scalar, got shape {jnp.shape(num_rows)}"
+            )
         dtype = jnp.result_type(num_rows, self.nu, self.s0, jnp.float32)
         rows, sq = self.pseudo_rows(dtype)
         safe = jnp.where(sq > 0, sq, 1)
