@@ -150,7 +150,7 @@ class StaticConfig:
     @property
     def block_steps(self) -> int:
         """Env steps between two of the agent's refits: a block of the loop."""
-        return self.options.block_steps
+        return self.options.block_steps_in(self)
 
     def replace(self, **changes) -> StaticConfig:
         return dataclasses.replace(self, **changes)

@@ -206,13 +206,13 @@ def train_step(
 
 
 def refit_step(setup: Setup, hp: HParams, state: TrainState):
-    """The agent's refit that opens a block: ``(state, metrics)`` (a no-op for the
-    agents that never refit, whose metrics have no fields)."""
+    """The agent's update that opens a block, ``Agent.refit``: ``(state, metrics)``
+    (a no-op for the agents that never refit, whose metrics have no fields)."""
     filled = jnp.minimum(state.step, setup.static.buffer_size)
-    agent_state, metrics, key = setup.agent.refit(
-        state.agent, hp, state.buffer, filled, state.key
+    agent_state, opt_state, metrics, key = setup.agent.refit(
+        state.agent, state.opt_state, hp, state.buffer, filled, state.key
     )
-    return state._replace(agent=agent_state, key=key), metrics
+    return state._replace(agent=agent_state, opt_state=opt_state, key=key), metrics
 
 
 def warmup(setup: Setup, hp: HParams, state: TrainState):

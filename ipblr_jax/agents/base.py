@@ -97,15 +97,21 @@ class NoHParams(NamedTuple):
 class AgentOptions:
     """The static options of an agent family: a frozen dataclass of its own.
 
-    ``block_steps`` is how many env steps a block of the loop has (one refit, then
-    that many steps: the loop's one static schedule); ``held_draw`` whether the
-    agent's exploration noise is held for an episode (one key per episode, kept in
-    its state, instead of one per step).
+    :meth:`block_steps_in` is how many env steps a block of the loop has (one refit,
+    then that many steps: the loop's one static schedule), ``block_steps`` by default;
+    ``held_draw`` whether the agent's exploration noise is held for an episode (one
+    key per episode, kept in its state, instead of one per step).
     """
 
     @property
     def block_steps(self) -> int:
         return BLOCK_STEPS
+
+    def block_steps_in(self, static) -> int:
+        """The env steps of a block under the shared config ``static`` (an agent whose
+        block is lined up with episodes reads their length there)."""
+        del static
+        return self.block_steps
 
     @property
     def held_draw(self) -> bool:
@@ -174,8 +180,8 @@ class Agent:
       step (here: one Adam step on a minibatch when ``learn``, then a target copy at
       each episode's end or every ``static.target_period`` steps, then a held draw's
       next key at an episode's end);
-    * each block of ``options.block_steps`` steps opens with :meth:`refit` (a no-op
-      here);
+    * each block of ``static.block_steps`` steps opens with :meth:`refit` (a no-op
+      here), which may take Adam steps of its own;
     * evaluation: :meth:`greedy_action`.
 
     Subclasses give the Q-values and the exploration, and where they need them their
@@ -260,12 +266,13 @@ class Agent:
         network's."""
         return self.q_values(state, state.target_params, next_obs, key)
 
-    def refit(self, state, hp, buffer, filled, key):
-        """The refit that opens each block (Algorithm 1 line 16 for a BLR head):
-        ``(state, metrics, key)``, ``metrics`` a :attr:`refit_metrics`. Here a no-op
+    def refit(self, state, opt_state, hp, buffer, filled, key):
+        """The update that opens each block (Algorithm 1 line 16 for a BLR head's
+        refit; Adam steps of its own for an agent whose block is an episode): ``(state,
+        opt_state, metrics, key)``, ``metrics`` a :attr:`refit_metrics`. Here a no-op
         that leaves ``key`` unsplit."""
         del hp, buffer, filled
-        return state, self.refit_metrics(), key
+        return state, opt_state, self.refit_metrics(), key
 
     def init_buffer(self, transitions: Batch) -> PyTree:
         """The empty buffer of the agent's rows, from ``transitions``, a zero

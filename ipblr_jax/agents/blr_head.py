@@ -216,9 +216,10 @@ class BLRAgent(Agent):
             return super().bootstrap_q(state, next_obs, key)
         return self.module.apply(state.target_params, next_obs) @ state.target_draw.T
 
-    def refit(self, state, hp, buffer, filled, key):
+    def refit(self, state, opt_state, hp, buffer, filled, key):
         """A fresh training set of ``blr_size`` rows from the buffer's first
-        ``filled``, then :meth:`head_update` on it."""
+        ``filled``, then :meth:`head_update` on it (no Adam step: ``opt_state`` comes
+        back as it was)."""
         key, key_sample = jax.random.split(key)
         key_draw = None
         if self.options.targets != "mean":  # targets=mean keeps its key stream
@@ -227,7 +228,7 @@ class BLRAgent(Agent):
             buffer, filled, key_sample, self.options.blr_size
         )
         state, metrics = self.head_update(state, hp, batch, valid, key_draw)
-        return state, metrics, key
+        return state, opt_state, metrics, key
 
     def head_update(self, state, hp, batch, valid=None, key=None):
         """Refit the head on a training set ``batch`` (``[M, ...]``).
