@@ -68,13 +68,14 @@ __all__ = [
     "static_from_dict",
 ]
 
-AGENTS = tuple(agents.FAMILIES)
+AGENTS = tuple(agents.FAMILIES)  # the library's own families
 
 
 def family_of(agent: str) -> agents.Family:
-    """The family of ``agent`` (:data:`ipblr_jax.agents.FAMILIES`); ``ValueError``
-    naming the agents if it is none of them."""
-    check_choice("agent", agent, AGENTS)
+    """The family of ``agent`` in :data:`ipblr_jax.agents.FAMILIES` as it is now (a
+    family registered after import included); ``ValueError`` naming the agents if it
+    is none of them."""
+    check_choice("agent", agent, tuple(agents.FAMILIES))
     return agents.FAMILIES[agent]
 
 

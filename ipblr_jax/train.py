@@ -34,7 +34,6 @@ from typing import Any, NamedTuple
 import chex
 import jax
 import jax.numpy as jnp
-import optax
 from jax import lax
 
 from ipblr_jax import agents, replay
@@ -340,15 +339,16 @@ def make_train(config: StaticConfig, num_steps: int):
     ``jax.jit(jax.vmap(train))`` runs many seeds (and hyperparameter points, with
     ``in_axes``) in one compiled call. It runs the warm-up and then
     :func:`num_blocks` blocks, ``warmup + blocks * block_steps`` env steps in all
-    (``num_steps`` rounded up to whole blocks), with :func:`chunk`'s step function.
+    (``num_steps`` rounded up to whole blocks of :func:`block_steps_for`: any budget
+    of at least the warm-up), with :func:`chunk`'s step function.
     """
     if isinstance(num_steps, bool) or not isinstance(num_steps, int):
         raise ValueError(f"num_steps must be an integer, got {num_steps!r}")
-    if num_steps <= config.warmup:
+    if num_steps < config.warmup:
         raise ValueError(
-            f"num_steps must exceed the warm-up ({config.warmup}), got {num_steps}"
+            f"num_steps must be at least the warm-up ({config.warmup}), got {num_steps}"
         )
-    setup = Setup.make(config)
+    setup = Setup.make(config, block_steps_for(config, num_steps))
     blocks = num_blocks(config, num_steps)
 
     def train(key: jax.Array, hparams: HParams) -> TrainOutput:

@@ -31,6 +31,7 @@ from ipblr_jax import config as config_module
 from ipblr_jax import envs
 from ipblr_jax.agents import FAMILIES
 from ipblr_jax.config import AGENTS
+from ipblr_jax.harness.runner import RunSpec
 
 TINY = [
     "env=CartPole",
@@ -372,8 +373,8 @@ BAD_INPUTS = {
     "list on out": (["out=[a,b]"], "out takes one value, not a list"),
     "seeds=0": (["seeds=0"], "seeds must be an integer >= 1, got 0"),
     "steps below warm-up": (
-        ["steps=300"],
-        "steps must be >= warmup + one block of 200 steps = 400",
+        ["steps=150"],
+        "steps must be >= the warm-up of 200 steps, got 150",
     ),
     "sigma=0": (["sigma=0"], "sigma must be > 0"),
     "beta<0": (["beta=-1"], "beta must be > 0"),
@@ -509,12 +510,13 @@ def test_memory_estimate_counts_the_state():
     assert parts["agent"] == 4 * (2 * 16 * 2 + 2 * 16 * 16 + 1)
     assert parts["total"] == sum(v for k, v in parts.items() if k != "total")
     assert estimate["needed"] >= 3 * parts["total"]
-    # dqn holds no head of its own, bootdqn its K frozen priors
+    # dqn holds no head of its own, bootdqn its K frozen priors (one net each) and
+    # the key that holds its episode's member (a threefry key: 8 bytes)
     (dqn,) = plan.parse_plan(tiny_for("dqn", "steps=2200")).runs
     assert resources.memory_estimate(dqn.spec)["per_point"]["agent"] == 0
     (boot,) = plan.parse_plan(tiny_for("bootdqn", "steps=2200")).runs
     boot_parts = resources.memory_estimate(boot.spec)["per_point"]
-    assert boot_parts["agent"] == boot_parts["params"] // 2  # priors: one net each
+    assert boot_parts["agent"] == boot_parts["params"] // 2 + 8
 
 
 def test_bad_input_through_the_entry_point(tmp_path, tmp_path_factory):
@@ -889,3 +891,38 @@ def test_table_of_a_finished_run(sweep_run, capsys, tmp_path):
     assert all(line.count(" / ") == 2 * 1 for line in lines[2:])  # 2 seeds each
     assert report_cli.main([str(tmp_path)]) == 2
     assert "no finished run" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- budgets
+
+
+@pytest.mark.parametrize("agent", list(FAMILIES))
+@pytest.mark.parametrize(
+    "words",
+    [
+        ("env=DeepSea", "size=10", "episodes=200"),
+        ("env=CartPole", "steps=1500"),
+    ],
+)
+def test_a_budget_shorter_than_one_block_runs_one_short_block(agent, words):
+    """Any budget of at least the warm-up plans, for every agent: one short block
+    after the warm-up, ending on the budget (DeepSea N = 10: 200 episodes of 10
+    steps; CartPole: 1,500 steps), at every agent's own warm-up."""
+    (run,) = plan.parse_plan([*words, f"agent={agent}"]).runs
+    spec = run.spec
+    budget = 2000 if "env=DeepSea" in words else 1500
+    assert spec.steps == budget and spec.total_steps == budget
+    assert spec.num_blocks == 1
+    assert spec.block_steps == budget - run.static.warmup < run.static.block_steps
+
+
+def test_a_budget_of_whole_blocks_keeps_its_rounding():
+    """A budget that holds a block rounds up to whole chunks of whole blocks, as it
+    always has; only a budget shorter than one block gets a short block."""
+    static = config_module.make_config("CartPole", "dqn", warmup=1000)
+    hp = (config_module.default_hparams("dqn"),)
+    for steps, total in ((3000, 3000), (3500, 5000), (11_000, 11_000)):
+        spec = RunSpec(static, hp, seeds=1, steps=steps, episodes=0)
+        assert (spec.block_steps, spec.total_steps) == (2000, total), steps
+    warm = RunSpec(static, hp, seeds=1, steps=1000, episodes=0)
+    assert (warm.num_blocks, warm.num_chunks, warm.total_steps) == (0, 0, 1000)

@@ -91,8 +91,8 @@ def test_make_train_is_the_runners_program():
 def test_make_train_refuses_a_budget_inside_the_warmup():
     config = make_config("CartPole", "dqn", warmup=100, buffer_size=1000)
     try:
-        make_train(config, 100)
+        make_train(config, 99)
     except ValueError as error:
-        assert "num_steps must exceed the warm-up (100)" in str(error)
+        assert "num_steps must be at least the warm-up (100), got 99" in str(error)
     else:
         raise AssertionError("no error")

@@ -17,9 +17,9 @@ import pytest
 from conftest import xla_flags
 
 from ipblr_jax import agents, posterior_covariance, replay
+from ipblr_jax.agents.blr_head import HeadMetrics
 from ipblr_jax.config import AGENTS, StaticConfig, default_hparams, make_config
 from ipblr_jax.harness.program import build_program
-from ipblr_jax.agents.blr_head import HeadMetrics
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import Setup
 

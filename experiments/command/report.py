@@ -48,7 +48,6 @@ class RunResult:
     steps_per_s: float
 
 
-
 def with_refit_failures(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """``metrics`` with ``blr_failures [H, S]``: each seed's rejected non-finite
     refits, from the refit metric ``failed`` of an agent that reports it (the BLR
@@ -59,6 +58,7 @@ def with_refit_failures(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]
     else:
         failures = np.zeros(seeds, np.int32)
     return {**metrics, "blr_failures": failures}
+
 
 def interval(values: Sequence[float], reps: int = BOOTSTRAP_REPS) -> dict:
     """Mean, std (ddof 1), IQM and their 95% stratified-bootstrap CIs over seeds

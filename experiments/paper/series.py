@@ -52,7 +52,7 @@ class Data:
     lengths: np.ndarray
     end_steps: np.ndarray
     block_step: np.ndarray  # [B]
-    head: dict[str, np.ndarray]  # beta, mse_prior, mse_first, mse_last: [S, B]
+    head: dict[str, np.ndarray]  # beta, mse_prior, mse_first, mse_last: [S, B] (BLR)
     wall_s: float  # the whole folder's compile + run time (all its points)
     diverged_step: np.ndarray  # [S] first env step of a non-finite TD loss, -1: none
 
@@ -119,7 +119,12 @@ def _load_folder(out: Path, series: Series) -> Data | None:
         lengths=array("episode_length")[h, :, :take],
         end_steps=array("episode_end_step")[h, :, :take],
         block_step=block_step,
-        head={k: array(k)[h] for k in ("beta", "mse_prior", "mse_first", "mse_last")},
+        # The refit metrics the agent records (none for one that never refits).
+        head={
+            k: array(k)[h]
+            for k in ("beta", "mse_prior", "mse_first", "mse_last")
+            if prefix + k in arrays
+        },
         wall_s=folder.wall_seconds(summary),
         diverged_step=np.array([-1 if v is None else v for v in diverged], np.int64),
     )
