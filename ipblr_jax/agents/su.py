@@ -20,8 +20,13 @@ As the authors' code does (``DavidJanz/successor_uncertainties_tabular``):
 * the successor features bootstrap with the policy that takes each action with the
   frequency with which it is the argmax over ``policy_samples`` draws of
   ``N(Q(s', a), (policy_scale sd(s', a))^2)``, ``sd^2 = psi^T Sigma psi``: nearly the
-  greedy policy on the mean for a small scale (0.01 on DeepSea);
+  greedy policy on the mean for a small scale (0.01 in master's DeepSea spec);
 * evaluation is greedy on the mean.
+
+By default su differs from that code where the library's shared choices go another
+way; the options ``psi``, ``ties``, ``targets``, ``schedule`` and ``phi_init`` of
+:class:`SUOptions` give the tabular code's choice instead, each named there with its
+source file.
 
 Dimension letters: ``N`` batch, ``A`` actions, ``D`` features.
 """
@@ -46,11 +51,29 @@ from ipblr_jax.agents.base import (
     PyTree,
     Step,
 )
-from ipblr_jax.networks import ACTIVATIONS, input_layer, obs_batch_shape
+from ipblr_jax.envs import one_hot_width
+from ipblr_jax.networks import (
+    ACTIVATIONS,
+    input_layer,
+    is_index,
+    lookup_rows,
+    obs_batch_shape,
+)
 from ipblr_jax.options import check_choice, check_int, check_number
 
 MEANS = ("sgd", "posterior")
 PRIORS = ("informative", "zero")
+PSIS = ("mlp", "table")
+TIES = ("first", "random")
+TARGETS = ("copied", "online")
+SCHEDULES = ("step", "episode")
+PHI_INITS = ("lecun", "authors")
+# The tabular code's tie-breaking noise: uniform in +-1e-5, added before every argmax
+# (core/policies.py, _argmax_stochastic).
+TIE_NOISE = 1e-5
+# The envs whose every episode lasts the same env steps (DeepSea: N, or its episode
+# limit where that is shorter): the only ones where a block can be an episode.
+FIXED_LENGTH = ("DeepSea-bsuite",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,15 +90,48 @@ class SUOptions(AgentOptions):
             the option changes nothing.
         policy_samples: the draws of Q whose argmax frequencies make the policy that
             the successor features bootstrap with (the authors': 20).
-        sgd_steps: Adam steps, each on its own minibatch, after each env step (1: the
-            library's schedule; the authors' 40 steps at each episode's end are
-            ``40 / N`` a step on DeepSea of size N, whose episodes have N steps).
+        sgd_steps: K, the Adam steps, each on its own minibatch, that ``schedule``
+            takes after each env step or at each episode's end (1: the library's
+            schedule; the authors' are 40 at each episode's end,
+            ``specs/deepsea_su.json`` ``n_grad_steps`` and ``run/inner_loops.py``
+            ``sf_train_iter``).
+        psi: the successor features: mlp (the library's: ``obs -> hidden (ReLU) -> A
+            x D``, linear out) or table (the authors' default and DeepSea runs, where
+            ``use_network`` is off: ``models/temporal_difference.py`` ``_Psi``, a
+            bias-free linear map from the one-hot state to ``A x D``, every weight
+            initialised to 1, so that a pair never visited keeps ``psi = 1``); a
+            table only on an env with one-hot observations (DeepSea).
+        ties: how an argmax tie is broken: first (the lowest action, ``jnp.argmax``)
+            or random (the authors': uniform noise in ``+-1e-5`` added before the
+            argmax, ``core/policies.py`` ``_argmax_stochastic``) in acting, in the
+            greedy action and in the bootstrap policy's draws.
+        targets: what the losses bootstrap from: copied (the target networks,
+            ``target_params``, copied at each episode's end or every
+            ``target_period`` steps) or online (the authors': the online networks,
+            held fixed in the targets, no copies; ``models/nn/losses_functional.py``
+            and ``config.py`` ``get_loss``, one model).
+        schedule: when the ``sgd_steps`` Adam steps are taken: step (after each env
+            step, the library's) or episode (the authors', ``core/player.py`` and
+            ``run/inner_loops.py``: at each episode's end and none during it, the next
+            episode's draw of ``w`` after them; su's block is then one episode, so
+            only on an env whose episodes all last the same steps, DeepSea, with a
+            warm-up of whole episodes).
+        phi_init: phi's initialisation: lecun (flax's default: lecun normal kernels,
+            zero biases) or authors (``models/nn/utils.py`` ``folded_init`` on both of
+            ``_R``'s layers: ``|Xavier normal|`` kernels, and PyTorch's default
+            biases, uniform in ``+-1 / sqrt(fan_in)``, so that phi starts dense and
+            positive); psi's initialisation is ``psi``'s.
     """
 
     mean: str = "sgd"
     prior: str = "informative"
     policy_samples: int = 20
     sgd_steps: int = 1
+    psi: str = "mlp"
+    ties: str = "first"
+    targets: str = "copied"
+    schedule: str = "step"
+    phi_init: str = "lecun"
 
     def __post_init__(self) -> None:
 
@@ -83,6 +139,48 @@ class SUOptions(AgentOptions):
         check_choice("prior", self.prior, PRIORS)
         check_int("policy_samples", self.policy_samples, 1)
         check_int("sgd_steps", self.sgd_steps, 1)
+        check_choice("psi", self.psi, PSIS)
+        check_choice("ties", self.ties, TIES)
+        check_choice("targets", self.targets, TARGETS)
+        check_choice("schedule", self.schedule, SCHEDULES)
+        check_choice("phi_init", self.phi_init, PHI_INITS)
+
+    def block_steps_in(self, static) -> int:
+        """``schedule=episode``: one episode (:func:`episode_steps`); else the
+        default block."""
+        if self.schedule == "episode":
+            return episode_steps(static)
+        return super().block_steps_in(static)
+
+    def check(self, static) -> None:
+        """``ValueError`` for ``psi=table`` on an env without one-hot observations,
+        and for ``schedule=episode`` on an env whose episodes can end early or with
+        a warm-up that is not whole episodes."""
+        env = static.env_id
+        if self.psi == "table" and one_hot_width(static.env) is None:
+            raise ValueError(
+                f"psi=table needs an env with one-hot observations (DeepSea); {env} "
+                "has none"
+            )
+        if self.schedule != "episode":
+            return
+        if env not in FIXED_LENGTH:
+            raise ValueError(
+                "schedule=episode needs an env whose episodes all last the same steps "
+                f"(DeepSea); {env}'s can end early"
+            )
+        length = episode_steps(static)
+        if static.warmup % length:
+            raise ValueError(
+                f"schedule=episode needs a warmup of whole episodes (a multiple of "
+                f"{env}'s {length} steps), got {static.warmup}"
+            )
+
+
+def episode_steps(static) -> int:
+    """The env steps of every episode of a fixed-length env (:data:`FIXED_LENGTH`):
+    DeepSea's N, or its episode limit where that is shorter."""
+    return min(static.env.options.size, static.max_steps_in_episode)
 
 
 class SUHParams(NamedTuple):
@@ -90,11 +188,18 @@ class SUHParams(NamedTuple):
 
     Attributes:
         prior_precision: the precision of the regression's prior ``N(0, I /
-            prior_precision)`` (the authors' ``prior``, named a variance in their code
-            but used as a precision: 1 on DeepSea).
-        noise_variance: the reward regression's fixed noise variance (the authors': 1).
+            prior_precision)`` (the authors' ``prior``: on their master named a
+            variance but used as a precision, ``models/linear_uncertainty.py``; their
+            pull request 1, merge ``0b619d3``, reads it as a variance; 1 on DeepSea,
+            ``specs/deepsea_su.json``, where the readings agree).
+        noise_variance: the reward regression's fixed noise variance (the authors'
+            master: 1, ``models/linear_uncertainty.py`` ``scale = 1 + phi^T Sigma
+            phi``; pull request 1: ``policy_arg``, 5 in its DeepSea spec).
         policy_scale: the scale of the bootstrap policy's draws' spread, >= 0 (the
-            authors' 0.01 on DeepSea; 0: greedy on the mean).
+            authors' master: ``policy_arg``, ``core/policies.py``
+            ``ThompsonPolicy.forward``, 0.01 in master's DeepSea spec, 5 in issue
+            51's runs of master; pull request 1: 1, unscaled; 0: greedy on the
+            mean).
     """
 
     prior_precision: jax.Array | float = 1.0
@@ -114,10 +219,12 @@ class SUState(NamedTuple):
     Attributes:
         params: ``{"net": phi and psi, "w": [D]}`` (``mean=sgd``; ``"net"`` alone with
             ``mean=posterior``).
-        target_params: the same, ``theta^-``, for the TD targets.
+        target_params: the same, ``theta^-``, for the TD targets (``targets=online``:
+            the initial params, never copied nor read).
         posterior: the reward regression ``N(m, Sigma)``: ``mean [D]``, a factor
             ``eigvecs [D, D]`` and ``stddev [D]``, ``Sigma = F diag(stddev^2) F^T``.
-        draw: ``[D]`` this episode's ``w~``, drawn when the last one ended.
+        draw: ``[D]`` this episode's ``w~``, drawn when the last one ended
+            (``schedule=episode``: at the block's start, after its Adam steps).
     """
 
     params: PyTree
@@ -145,20 +252,43 @@ class _Features(nn.Module):
         return x.reshape((*x.shape[:-1], self.num_actions, self.features))
 
 
+class _Table(nn.Module):
+    """The tabular successor features ``[..., W] -> [..., A, D]`` (or ``[...]``
+    indices): a bias-free linear map from the one-hot state, ``kernel [W, A * D]``,
+    every entry initialised to 1; an index takes its kernel row (``W``, the all-zeros
+    observation, gives zeros), a float row the matmul, with the same params."""
+
+    features: int
+    num_actions: int
+    one_hot_width: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        shape = (self.one_hot_width, self.num_actions * self.features)
+        kernel = self.param("kernel", nn.initializers.ones_init(), shape)
+        x = lookup_rows(kernel, obs) if is_index(obs) else obs @ kernel
+        return x.reshape((*x.shape[:-1], self.num_actions, self.features))
+
+
 class SUNetwork(nn.Module):
     """The two networks: ``phi`` (the reward's features, last activation from the
-    config) and ``psi`` (the successor features, linear out)."""
+    config) and ``psi`` (the successor features, linear out: an MLP, or with
+    ``psi_kind="table"`` a :class:`_Table` on a one-hot env)."""
 
     hidden: int
     features: int
     activation: str
     num_actions: int
     one_hot_width: int | None = None
+    psi_kind: str = "mlp"
 
     def setup(self) -> None:
         width = (self.hidden, self.features, self.num_actions)
         self.phi_net = _Features(*width, self.activation, self.one_hot_width)
-        self.psi_net = _Features(*width, None, self.one_hot_width)
+        if self.psi_kind == "table":
+            self.psi_net = _Table(self.features, self.num_actions, self.one_hot_width)
+        else:
+            self.psi_net = _Features(*width, None, self.one_hot_width)
 
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         """``(phi, psi)``, each ``[..., A, D]``."""
@@ -192,13 +322,57 @@ def successor_td_loss(psi_sa, phi_sa, psi_next, next_policy, terminated, gamma):
     return huber(psi_sa - jax.lax.stop_gradient(target))
 
 
-def bootstrap_policy(key, q: jax.Array, stddev: jax.Array, samples: int):
+def argmax(values: jax.Array, key: jax.Array | None = None) -> jax.Array:
+    """``[...]`` int32 the argmax of ``values [..., A]`` over its last axis: ties to
+    the first action (``key`` None), or broken at random by the authors' uniform
+    noise in ``+-TIE_NOISE`` added first (``core/policies.py``,
+    ``_argmax_stochastic``)."""
+    if key is not None:
+        noise = jax.random.uniform(
+            key, values.shape, values.dtype, -TIE_NOISE, TIE_NOISE
+        )
+        values = values + noise
+    return jnp.argmax(values, axis=-1).astype(jnp.int32)
+
+
+def bootstrap_policy(
+    key, q: jax.Array, stddev: jax.Array, samples: int, key_ties=None
+) -> jax.Array:
     """``[N, A]`` the frequency with which each action is the argmax over ``samples``
-    draws of ``N(q, stddev^2)`` (independent per action), ``q, stddev [N, A]``."""
+    draws of ``N(q, stddev^2)`` (independent per action), ``q, stddev [N, A]``; each
+    draw's ties to its first action, or (``key_ties``) broken at random
+    (:func:`argmax`)."""
     chex.assert_equal_shape([q, stddev])
     noise = jax.random.normal(key, (samples, *q.shape), q.dtype)
-    best = jnp.argmax(q + stddev * noise, axis=-1)  # [samples, N]
+    draws = q + stddev * noise  # [samples, N, A]
+    if key_ties is None:
+        best = jnp.argmax(draws, axis=-1)  # [samples, N]
+    else:
+        best = argmax(draws, key_ties)
     return jnp.mean(jax.nn.one_hot(best, q.shape[-1], dtype=q.dtype), axis=0)
+
+
+def authors_phi(key: jax.Array, layers: PyTree) -> PyTree:
+    """phi's layers ``{name: {"kernel": [fan_in, fan_out], "bias": [fan_out]}}``
+    re-drawn as the authors' ``folded_init`` leaves them (``models/nn/utils.py``,
+    on every layer of ``_R``): ``|N(0, 2 / (fan_in + fan_out))|`` kernels (PyTorch's
+    ``xavier_normal_``, untruncated, then the absolute value) and PyTorch's default
+    ``nn.Linear`` biases, uniform in ``+-1 / sqrt(fan_in)``."""
+    out = {}
+    for name, key_layer in zip(
+        sorted(layers), jax.random.split(key, len(layers)), strict=True
+    ):
+        kernel, bias = layers[name]["kernel"], layers[name]["bias"]
+        fan_in, fan_out = kernel.shape
+        key_kernel, key_bias = jax.random.split(key_layer)
+        std = jnp.sqrt(2.0 / (fan_in + fan_out))
+        normal = jax.random.normal(key_kernel, kernel.shape, kernel.dtype)
+        bound = 1 / jnp.sqrt(jnp.asarray(fan_in, bias.dtype))
+        out[name] = {
+            "kernel": jnp.abs(std * normal),
+            "bias": jax.random.uniform(key_bias, bias.shape, bias.dtype, -bound, bound),
+        }
+    return out
 
 
 def _pick(values: jax.Array, action: jax.Array) -> jax.Array:
@@ -211,11 +385,20 @@ class SUAgent(Agent):
     """``su``: ``phi``, ``psi``, the reward regression and the held draw of ``w``."""
 
     def init(self, key: jax.Array, obs_dim: int, hp) -> SUState:
-        """Fresh networks, ``w = 0`` (the authors'), the prior ``N(0, I /
-        prior_precision)`` and the first episode's draw from it."""
+        """Fresh networks (``phi_init=authors``: phi's layers re-drawn by
+        :func:`authors_phi`, from a key split off the networks'), ``w = 0`` (the
+        authors'), the prior ``N(0, I / prior_precision)`` and the first episode's
+        draw from it."""
         key_net, key_draw = jax.random.split(key)
         dim = self.static.feature_dim
-        params = {"net": self.module.init(key_net, jnp.zeros((obs_dim,)))}
+        if self.options.phi_init == "authors":
+            key_net, key_phi = jax.random.split(key_net)
+        net = self.module.init(key_net, jnp.zeros((obs_dim,)))
+        if self.options.phi_init == "authors":
+            layers = net["params"]["phi_net"]
+            phi = authors_phi(key_phi, layers)
+            net = {**net, "params": {**net["params"], "phi_net": phi}}
+        params = {"net": net}
         if self.options.mean == "sgd":
             params["w"] = jnp.zeros((dim,))
         scale = 1 / jnp.sqrt(jnp.asarray(hp.options.prior_precision, jnp.float32))
@@ -248,12 +431,24 @@ class SUAgent(Agent):
         del key
         return self.psi(params, obs) @ self.mean_w(params, state.posterior)
 
+    def tie_key(self, key: jax.Array) -> jax.Array | None:
+        """The key that breaks an argmax's ties (:func:`argmax`): ``key`` with
+        ``ties=random``, else None (ties to the first action, ``key`` unused)."""
+        return key if self.options.ties == "random" else None
+
     def act(self, state, hp, step, key, obs) -> jax.Array:
-        """Greedy on the episode's draw, ``argmax_a psi(s, a)^T w~``."""
-        del hp, step, key
+        """Greedy on the episode's draw, ``argmax_a psi(s, a)^T w~`` ``[]`` (int32);
+        ``ties=random`` breaks its ties with the step's ``key``, else ``key`` is
+        unused."""
+        del hp, step
         chex.assert_equal(obs_batch_shape(obs), ())
         q = self.psi(state.params, obs) @ state.draw
-        return jnp.argmax(q).astype(jnp.int32)
+        return argmax(q, self.tie_key(key))
+
+    def greedy_action(self, state, key: jax.Array, obs: jax.Array) -> jax.Array:
+        """Greedy on the mean, ``argmax_a psi(s, a)^T mean(w)`` ``[]`` (int32), its
+        ties broken with ``key`` under ``ties=random``."""
+        return argmax(self.greedy_q(state, obs), self.tie_key(key))
 
     def q_stddev(self, posterior: blr.BLRPosterior, psi: jax.Array) -> jax.Array:
         """``[..., A]`` ``sqrt(psi^T Sigma psi)`` for ``psi [..., A, D]``."""
@@ -264,20 +459,29 @@ class SUAgent(Agent):
     def td_loss(self, params, state, hp, batch: Batch, key):
         """The reward loss, the successor features' TD loss and the Q loss, summed.
 
-        The targets use the target networks (and their ``w`` under ``mean=sgd``); the
+        The targets use the target networks (and their ``w`` under ``mean=sgd``), or
+        with ``targets=online`` the online ones, ``params`` held fixed; the
         successor features bootstrap with :func:`bootstrap_policy` on the target's
-        Q and spread.
+        Q and spread (``ties=random``: its draws' ties broken with a key split off
+        ``key``).
         """
         phi_all, psi_all = self.module.apply(params["net"], batch.obs)
         phi_sa = _pick(phi_all, batch.action)  # [N, D]
         psi_sa = _pick(psi_all, batch.action)
         w = self.mean_w(params, state.posterior)
         reward_loss = jnp.mean((phi_sa @ w - batch.reward) ** 2)
-        target = state.target_params
+        if self.options.targets == "online":
+            target = jax.lax.stop_gradient(params)
+        else:
+            target = state.target_params
         psi_next = self.psi(target, batch.next_obs)  # [N, A, D]
         q_next = psi_next @ self.mean_w(target, state.posterior)  # [N, A]
         stddev = hp.options.policy_scale * self.q_stddev(state.posterior, psi_next)
-        policy = bootstrap_policy(key, q_next, stddev, self.options.policy_samples)
+        key_ties = None
+        if self.options.ties == "random":
+            key, key_ties = jax.random.split(key)
+        samples = self.options.policy_samples
+        policy = bootstrap_policy(key, q_next, stddev, samples, key_ties)
         sf_loss = successor_td_loss(
             psi_sa,
             jax.lax.stop_gradient(phi_sa),
@@ -295,20 +499,58 @@ class SUAgent(Agent):
         """su's update from one env step: :meth:`observe` (the regression's rank-one
         update, and the next episode's draw where this one ended), then, when
         ``learn``, ``sgd_steps`` Adam steps, each on its own minibatch, then the
-        target copy (at the episode's end, or on ``target_period``)."""
-        state, key = self.observe(state, hp, key, step.transition, step.done)
+        target copy (at the episode's end, or on ``target_period``).
+
+        ``schedule=episode``: no Adam step here (``loss`` 0), and once learning the
+        next episode's draw is :meth:`refit`'s, after its Adam steps (in the warm-up
+        it is drawn here, as under ``schedule=step``). ``targets=online``: no copy.
+        """
+        per_step = self.options.schedule == "step"
+        redraw = per_step or not learn
+        state, key = self.observe(
+            state, hp, key, step.transition, step.done, redraw=redraw
+        )
         params, loss = state.params, jnp.zeros(())
-        if learn:
+        if learn and per_step:
             count = self.options.sgd_steps
             params, opt_state, loss = self.adam_steps(state, opt_state, hp, step, count)
-        state = self.copy_target(state._replace(params=params), step)
+        state = state._replace(params=params)
+        if self.options.targets == "copied":
+            state = self.copy_target(state, step)
         return state, opt_state, key, loss
 
-    def observe(self, state, hp, key, transition: Batch, done):
+    def refit(self, state, opt_state, hp, buffer, filled, key):
+        """The block's opening update: with ``schedule=episode`` (a block is one
+        episode) ``sgd_steps`` Adam steps, each on its own minibatch of the
+        buffer's ``filled`` rows (with replacement, so from fewer rows than a batch
+        too), then this episode's draw of ``w`` from the updated params and the
+        posterior; the keys are split off ``key``. Else the no-op."""
+        if self.options.schedule != "episode":
+            return super().refit(state, opt_state, hp, buffer, filled, key)
+        key, key_batch, key_loss, key_draw = jax.random.split(key, 4)
+        # adam_steps reads a Step's buffer, filled rows and two keys, nothing else.
+        step = Step(
+            transition=None,
+            done=None,
+            step=None,
+            buffer=buffer,
+            filled=filled,
+            key_act=None,
+            key_batch=key_batch,
+            key_loss=key_loss,
+        )
+        count = self.options.sgd_steps
+        params, opt_state, _ = self.adam_steps(state, opt_state, hp, step, count)
+        draw = self.draw_w(key_draw, params, state.posterior)
+        state = state._replace(params=params, draw=draw)
+        return state, opt_state, self.refit_metrics(), key
+
+    def observe(self, state, hp, key, transition: Batch, done, redraw: bool = True):
         """After each env step: the regression's rank-one update with the row
         ``(phi(s, a), r)``, ``phi`` of the current (pre-update) params, and, where the
-        episode ended (``done``), the next episode's draw from the updated posterior;
-        elsewhere the draw is kept bit for bit."""
+        episode ended (``done``) and ``redraw`` (static), the next episode's draw
+        from the updated posterior; elsewhere the draw is kept bit for bit (and
+        without ``redraw``, ``key`` is returned unsplit)."""
         phi = self.module.apply(
             state.params["net"], transition.obs, method=SUNetwork.phi
         )
@@ -323,6 +565,8 @@ class SUAgent(Agent):
             1 / hp.options.noise_variance,
             prior_mean,
         )
+        if not redraw:
+            return state._replace(posterior=posterior), key
         key, key_draw = jax.random.split(key)
         fresh = self.draw_w(key_draw, state.params, posterior)
         draw = jnp.where(done, fresh, state.draw)
@@ -331,7 +575,12 @@ class SUAgent(Agent):
 
 def make(static, num_actions: int, one_hot_width: int | None) -> SUAgent:
     module = SUNetwork(
-        static.hidden, static.feature_dim, static.activation, num_actions, one_hot_width
+        static.hidden,
+        static.feature_dim,
+        static.activation,
+        num_actions,
+        one_hot_width,
+        static.options.psi,
     )
     return SUAgent(static, module, num_actions)
 
