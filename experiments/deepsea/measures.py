@@ -43,6 +43,8 @@ def read_cell(path: Path) -> dict | None:
     curves = {}
     blocks = min(len(a["block_step"]) for a in arrays)
     for name in ("beta", "trace", "kl_posterior_prior"):
+        if not all(name in a for a in arrays):
+            continue  # an agent that never refits records no refit metrics
         values = [a[name][0] for a in arrays]  # [S, B] per part
         if not all(v.size for v in values):
             continue
