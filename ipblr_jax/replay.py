@@ -27,9 +27,7 @@ def sample_minibatch(buffer: Rows, filled, key, size: int) -> Rows:
     return jax.tree.map(lambda b: b[index], buffer)
 
 
-def sample_training_set(
-    buffer: Rows, filled, key, size: int
-) -> tuple[Rows, jax.Array]:
+def sample_training_set(buffer: Rows, filled, key, size: int) -> tuple[Rows, jax.Array]:
     """``size`` distinct transitions, uniform over the filled part of the buffer, and
     ``valid [size]``: False on the rows drawn from the unfilled part, which only
     happens while ``filled < size`` (the training set is then the whole filled part)."""

@@ -5,7 +5,7 @@
   alike, and Adam leaves a state that no minibatch row visits bit for bit;
 * ``ties=random`` splits exact ties evenly (binomial tolerance) in the argmax, the
   action, the greedy action and the bootstrap policy; ``ties=first`` takes the first;
-* ``targets=online``: the loss and its gradient are those of the copied targets set
+* ``target_net=online``: the loss and its gradient are those of the copied targets set
   to the online params, and nothing is copied;
 * ``schedule=episode`` in the real loop: exactly K Adam steps an episode at its start,
   none within it, and the episode's draw after them;
@@ -212,10 +212,10 @@ def test_agent_ties_random_in_acting_greedy_and_bootstrap():
 
 def test_online_targets_are_the_online_networks():
     """On a state whose target params are another init's, the loss and gradient with
-    ``targets=online`` equal, bit for bit, those with ``targets=copied`` and the
+    ``target_net=online`` equal, bit for bit, those with ``target_net=copied`` and the
     target params set to the online ones, and differ from the copied targets' as
     they stand. An episode's end copies under ``copied`` and not under ``online``."""
-    online, state = fresh(tiny(targets="online"))
+    online, state = fresh(tiny(target_net="online"))
     copied, other = fresh(tiny(), seed=7)
     state = state._replace(target_params=other.params)
     rows = rows_at(
@@ -409,8 +409,8 @@ def test_authors_phi_init_is_folded_xavier_with_torch_biases():
         ("DeepSea", {"ties": "last"}, "ties must be one of first, random, got 'last'"),
         (
             "DeepSea",
-            {"targets": "soft"},
-            "targets must be one of copied, online, got 'soft'",
+            {"target_net": "soft"},
+            "target_net must be one of copied, online, got 'soft'",
         ),
         (
             "DeepSea",
@@ -439,7 +439,7 @@ def test_episode_block_is_the_episode_and_step_keeps_the_default_block():
 
 
 DEFAULTS = dict(
-    psi="mlp", ties="first", targets="copied", schedule="step", phi_init="lecun"
+    psi="mlp", ties="first", target_net="copied", schedule="step", phi_init="lecun"
 )
 
 

@@ -24,13 +24,14 @@ from experiments.command.records import read_json, write_json
 ADDED = {"sgd_steps": 1}
 
 
-def migrated(config: dict) -> dict | None:
-    """``config`` with the su runs' new option filled in; None if none lacks it."""
+def migrated(config: dict, added: dict = ADDED) -> dict | None:
+    """``config`` with the su runs' new options (``added``) filled in; None if none
+    lacks them."""
     changed = False
     runs = []
     for run in config["runs"]:
         static = run["static"]
-        missing = {k: v for k, v in ADDED.items() if k not in static["options"]}
+        missing = {k: v for k, v in added.items() if k not in static["options"]}
         if static["agent"] == "su" and missing:
             options = {**static["options"], **missing}
             run = {**run, "static": {**static, "options": options}}
@@ -39,13 +40,15 @@ def migrated(config: dict) -> dict | None:
     return {**config, "runs": runs} if changed else None
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str], added: dict = ADDED) -> int:
+    """Rewrites every ``config.json`` under the roots in ``argv`` whose su runs lack
+    an option of ``added``; 2 (nothing written) if any cannot be rewritten."""
     roots = [Path(a) for a in argv] or [Path("results")]
     rewrites, errors = [], []
     for root in roots:
         for path in sorted(root.rglob(folder.CONFIG)):
             try:
-                new = migrated(read_json(path))
+                new = migrated(read_json(path), added)
                 if new is None:
                     continue
                 for run in new["runs"]:

@@ -24,7 +24,7 @@ As the authors' code does (``DavidJanz/successor_uncertainties_tabular``):
 * evaluation is greedy on the mean.
 
 By default su differs from that code where the library's shared choices go another
-way; the options ``psi``, ``ties``, ``targets``, ``schedule`` and ``phi_init`` of
+way; the options ``psi``, ``ties``, ``target_net``, ``schedule`` and ``phi_init`` of
 :class:`SUOptions` give the tabular code's choice instead, each named there with its
 source file.
 
@@ -65,7 +65,7 @@ MEANS = ("sgd", "posterior")
 PRIORS = ("informative", "zero")
 PSIS = ("mlp", "table")
 TIES = ("first", "random")
-TARGETS = ("copied", "online")
+TARGET_NETS = ("copied", "online")
 SCHEDULES = ("step", "episode")
 PHI_INITS = ("lecun", "authors")
 # The tabular code's tie-breaking noise: uniform in +-1e-5, added before every argmax
@@ -105,7 +105,7 @@ class SUOptions(AgentOptions):
             or random (the authors': uniform noise in ``+-1e-5`` added before the
             argmax, ``core/policies.py`` ``_argmax_stochastic``) in acting, in the
             greedy action and in the bootstrap policy's draws.
-        targets: what the losses bootstrap from: copied (the target networks,
+        target_net: what the losses bootstrap from: copied (the target networks,
             ``target_params``, copied at each episode's end or every
             ``target_period`` steps) or online (the authors': the online networks,
             held fixed in the targets, no copies; ``models/nn/losses_functional.py``
@@ -129,7 +129,7 @@ class SUOptions(AgentOptions):
     sgd_steps: int = 1
     psi: str = "mlp"
     ties: str = "first"
-    targets: str = "copied"
+    target_net: str = "copied"
     schedule: str = "step"
     phi_init: str = "lecun"
 
@@ -141,7 +141,7 @@ class SUOptions(AgentOptions):
         check_int("sgd_steps", self.sgd_steps, 1)
         check_choice("psi", self.psi, PSIS)
         check_choice("ties", self.ties, TIES)
-        check_choice("targets", self.targets, TARGETS)
+        check_choice("target_net", self.target_net, TARGET_NETS)
         check_choice("schedule", self.schedule, SCHEDULES)
         check_choice("phi_init", self.phi_init, PHI_INITS)
 
@@ -219,7 +219,7 @@ class SUState(NamedTuple):
     Attributes:
         params: ``{"net": phi and psi, "w": [D]}`` (``mean=sgd``; ``"net"`` alone with
             ``mean=posterior``).
-        target_params: the same, ``theta^-``, for the TD targets (``targets=online``:
+        target_params: the same, ``theta^-``, for the TD targets (``target_net=online``:
             the initial params, never copied nor read).
         posterior: the reward regression ``N(m, Sigma)``: ``mean [D]``, a factor
             ``eigvecs [D, D]`` and ``stddev [D]``, ``Sigma = F diag(stddev^2) F^T``.
@@ -460,7 +460,7 @@ class SUAgent(Agent):
         """The reward loss, the successor features' TD loss and the Q loss, summed.
 
         The targets use the target networks (and their ``w`` under ``mean=sgd``), or
-        with ``targets=online`` the online ones, ``params`` held fixed; the
+        with ``target_net=online`` the online ones, ``params`` held fixed; the
         successor features bootstrap with :func:`bootstrap_policy` on the target's
         Q and spread (``ties=random``: its draws' ties broken with a key split off
         ``key``).
@@ -470,7 +470,7 @@ class SUAgent(Agent):
         psi_sa = _pick(psi_all, batch.action)
         w = self.mean_w(params, state.posterior)
         reward_loss = jnp.mean((phi_sa @ w - batch.reward) ** 2)
-        if self.options.targets == "online":
+        if self.options.target_net == "online":
             target = jax.lax.stop_gradient(params)
         else:
             target = state.target_params
@@ -503,7 +503,7 @@ class SUAgent(Agent):
 
         ``schedule=episode``: no Adam step here (``loss`` 0), and once learning the
         next episode's draw is :meth:`refit`'s, after its Adam steps (in the warm-up
-        it is drawn here, as under ``schedule=step``). ``targets=online``: no copy.
+        it is drawn here, as under ``schedule=step``). ``target_net=online``: no copy.
         """
         per_step = self.options.schedule == "step"
         redraw = per_step or not learn
@@ -515,7 +515,7 @@ class SUAgent(Agent):
             count = self.options.sgd_steps
             params, opt_state, loss = self.adam_steps(state, opt_state, hp, step, count)
         state = state._replace(params=params)
-        if self.options.targets == "copied":
+        if self.options.target_net == "copied":
             state = self.copy_target(state, step)
         return state, opt_state, key, loss
 
