@@ -2,7 +2,7 @@
 committed su run folders; kept as the record of how their ``config.json`` was
 rewritten, run once:
 
-    python -m experiments.tools.migrate_su_authors_options [ROOT ...]  # default: results
+    python -m experiments.tools.migrate_su_authors_options [ROOT ...]   # results
 
 su's option group gained ``psi``, ``ties``, ``target_net``, ``schedule`` and
 ``phi_init`` (the authors' tabular psi, random ties, online targets, Adam steps at
