@@ -397,7 +397,7 @@ def test_td_loss_matches_float64_reference(case, rng):
 
 def member_rows(batch: agents.Batch, members: int):
     """Each member's rows of ``batch``: its mask column, or None (all rows)."""
-    if batch.mask is None:
+    if getattr(batch, "mask", None) is None:  # a Batch, or rows without a mask
         return [None] * members
     return [np.asarray(batch.mask[:, k]) for k in range(members)]
 

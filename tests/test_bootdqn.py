@@ -97,8 +97,15 @@ def loss_and_grad(agent):
 
 
 def leaves_equal(a, b) -> bool:
+    """Every leaf bit for bit, PRNG keys (the held member's) by their key data."""
+
+    def data(x):
+        if jax.dtypes.issubdtype(getattr(x, "dtype", None), jax.dtypes.prng_key):
+            return jax.random.key_data(x)
+        return x
+
     return all(
-        np.array_equal(x, y)
+        np.array_equal(data(x), data(y))
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
     )
 
@@ -466,7 +473,8 @@ def test_memory_estimate_counts_the_ensemble(runs):
     hp = boot_hp()
     parts = state_bytes_per_point(static, hp)
     assert parts["params"] == 2 * members * net * 4
-    assert parts["agent"] == members * net * 4  # the frozen priors
+    # the frozen priors, and the key that holds the episode's member (8 bytes)
+    assert parts["agent"] == members * net * 4 + 8
     assert 2 * members * net * 4 <= parts["optimizer"] < 2 * members * net * 4 + 64
     row = (2 * OBS_DIM + 2) * 4 + 1  # obs, next_obs, action, reward, terminated
     row += 2 * members * ACTIONS * 4  # the priors' values at obs and next_obs

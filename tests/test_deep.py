@@ -432,7 +432,7 @@ def test_deep_runs_its_large_cells_in_parts(monkeypatch, tmp_path, capsys):
 def test_a_checkpoint_from_before_the_bound_reads_it_as_nan():
     """History saved without ``beta_bound`` (checkpoints made before it): NaN for
     the blocks it holds, the other metrics as saved."""
-    from ipblr_jax.agents import HeadMetrics
+    from ipblr_jax.agents.blr_head import HeadMetrics
     from ipblr_jax.harness.history import History
 
     old = History(2)

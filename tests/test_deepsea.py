@@ -273,7 +273,7 @@ def test_a_short_run_on_deepsea_flattens_the_grid():
     assert np.all(metrics["episode_length"][metrics["episode_length"] > 0] == 4)
     returns = metrics["episode_return"][np.isfinite(metrics["episode_return"])]
     assert np.all((returns <= 0.99 + 1e-6) & (returns >= -0.01 - 1e-6))
-    assert np.all(np.isfinite(metrics["loss"])) and metrics["blr_failures"].sum() == 0
+    assert np.all(np.isfinite(metrics["loss"])) and metrics["failed"].sum() == 0
     buffer = jnp.asarray(run.state.buffer.obs)  # [P, rows]: one int32 cell index a row
     assert buffer.shape == (2, 256) and buffer.dtype == jnp.int32
     assert int(buffer.max()) <= 16
@@ -325,7 +325,7 @@ def test_a_run_stops_once_every_seed_has_solved(solve_return, stops_early):
     metrics = run.run()
     first_chunk = static.warmup + static.block_steps
     assert run.steps_done == (first_chunk if stops_early else spec.total_steps)
-    assert metrics["beta"].shape[:2] == (1, 2)
+    assert metrics["loss"].shape[:2] == (1, 2)
 
 
 # ----------------------------------------------------------------------------- mapping
@@ -462,11 +462,10 @@ class MappingPlayer:
     def __init__(self, mapping):
         self.mapping = jnp.asarray(mapping)
 
-    def greedy_q(self, agent_state, index):
-        del agent_state
+    def greedy_action(self, agent_state, key, index):
+        del agent_state, key
         row, column = index // SIZE, index % SIZE
-        right = self.mapping[jnp.minimum(row, SIZE - 1), column]
-        return jax.nn.one_hot(right, 2)
+        return self.mapping[jnp.minimum(row, SIZE - 1), column].astype(jnp.int32)
 
 
 def test_evaluation_plays_the_points_own_mapping():

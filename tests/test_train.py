@@ -183,7 +183,7 @@ def test_an_episode_budget_met_in_the_warmup_still_trains_one_chunk():
     run = run_tiny(tiny(max_steps_in_episode=5), seeds=1, steps=320, episodes=2)
     assert run.chunks_done == 1
     metrics = run.metrics()
-    assert metrics["failed"].shape == (1, 1, 1)
+    assert metrics["failed"].shape[:2] == (1, 1)
     assert np.isfinite(metrics["loss"]).any()
 
 

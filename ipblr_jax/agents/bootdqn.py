@@ -182,7 +182,7 @@ class EnsembleAgent(Agent):
         q = q + self.module.apply(pick(state.prior_params), obs)
         return jnp.argmax(q).astype(jnp.int32)
 
-    def td_loss(self, params, state, hp, batch: EnsembleBatch, key):
+    def td_loss(self, params, state, hp, batch: EnsembleBatch | Batch, key):
         """The members' TD losses on the one minibatch, summed over the ``K``.
 
         Member ``k``: the mean squared TD error of ``Q_k`` against its own target
@@ -194,6 +194,8 @@ class EnsembleAgent(Agent):
         acts per parameter).
         """
         del key
+        # bootdqn's rows, or plain transitions (a Batch: no mask, no stored priors).
+        batch = EnsembleBatch(*batch)
         prior = state.prior_params
         q_all = self.member_q_values(params, prior, batch.obs, batch.prior_q)
         next_q = self.member_q_values(
