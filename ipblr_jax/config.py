@@ -131,11 +131,7 @@ class StaticConfig:
             )
         if isinstance(self.warmup, bool) or not isinstance(self.warmup, int):
             raise ValueError(f"warmup must be an integer, got {self.warmup!r}")
-        if self.warmup < self.batch_size:
-            raise ValueError(
-                f"warmup must be an integer >= {self.batch_size} (the batch size), "
-                f"got {self.warmup!r}"
-            )
+        self.options.check_warmup(self)
         if self.target_period is not None:
             check_int("target_period", self.target_period, 1)
         self.options.check(self)

@@ -117,6 +117,16 @@ class AgentOptions:
     def held_draw(self) -> bool:
         return False
 
+    def check_warmup(self, static) -> None:
+        """``ValueError`` unless ``static.warmup`` (an int) is enough for the agent's
+        first update: here a whole minibatch, ``static.batch_size`` rows (an agent
+        that samples with replacement from fewer rows may ask for less)."""
+        if static.warmup < static.batch_size:
+            raise ValueError(
+                f"warmup must be an integer >= {static.batch_size} (the batch size), "
+                f"got {static.warmup!r}"
+            )
+
     def check(self, static) -> None:
         """``ValueError`` where the options do not fit the shared config ``static``."""
         del static
