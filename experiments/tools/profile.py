@@ -170,7 +170,7 @@ def profile_run(spec, blocks: int = 1, top: int = 20) -> dict:
             run.run_chunk()
         jax.profiler.stop_trace()
         totals = op_times(trace_dir, sources)
-    steps = chunks * spec.blocks_per_chunk * spec.static.block_steps * run.num_points
+    steps = chunks * spec.blocks_per_chunk * spec.block_steps * run.num_points
     total = sum(totals.values())
     print(
         f"{spec.static.agent} on {spec.static.env_id}: {chunks} chunks, "
