@@ -334,11 +334,10 @@ def make_run_config(
     env_names = ("max_steps_in_episode", *ENV_OPTION_KEYS)
     env_values = {k: v for k, v in values.items() if k in env_names}
     env = envs.env_config(env_id, **env_values)
-    own = {
-        k: v
-        for k, v in values.items()
-        if k in AGENT_OPTION_KEYS and k not in env_values
-    }
+    # Another agent's key goes to this agent's group, which refuses it; a family
+    # registered after import owns keys that AGENT_OPTION_KEYS does not list.
+    owned = {*AGENT_OPTION_KEYS, *agent_keys(agent)}
+    own = {k: v for k, v in values.items() if k in owned and k not in env_values}
     check_names(agent_keys(agent), f"agent {agent}", own)
     traced_names = (*SHARED_TRACED, *group_fields(family.HParams))
     traced = {k: v for k, v in values.items() if k in traced_names}

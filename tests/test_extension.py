@@ -125,3 +125,21 @@ def test_a_new_family_trains_through_the_command(registered, tmp_path, capsys):
     assert "beta" not in names and counts.shape == (1, 2)
     assert np.all(counts > 10)
     assert 5 <= lengths[lengths > 0].mean() <= 50
+
+
+@dataclasses.dataclass(frozen=True)
+class MarkedOptions(AgentOptions):
+    """A static option that no library family has."""
+
+    marker: int = 0
+
+
+def test_a_new_familys_own_option_reaches_its_config(monkeypatch):
+    """A family registered after import: its own key is routed to its group, not
+    dropped, and a key it does not have is refused naming it."""
+    marked = Family(MarkedOptions, NoHParams, make, doc="random, with a marker")
+    monkeypatch.setitem(agents.FAMILIES, "marked", marked)
+    config = make_config("CartPole", "marked", marker=7, warmup=64)
+    assert config.options == MarkedOptions(marker=7)
+    with pytest.raises(ValueError, match="^sigma does not apply to agent marked"):
+        make_config("CartPole", "marked", sigma=1.0)
