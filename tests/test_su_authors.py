@@ -28,7 +28,6 @@ from ipblr_jax.train import (
     Setup,
     chunk,
     init_state,
-    make_train,
     refit_step,
     train_step,
     warmup,
@@ -443,18 +442,10 @@ DEFAULTS = dict(
 )
 
 
-@pytest.mark.parametrize("env", ["CartPole", "DeepSea"])
-def test_defaults_given_are_the_defaults(env):
-    """su with the five options given at their defaults is the same config as su
-    without them, and ``make_train`` gives every leaf of its output bit for bit."""
-    given, plain = tiny(env, **DEFAULTS), tiny(env)
-    assert given == plain
-    outputs = [
-        jax.jit(make_train(static, 40))(jax.random.key(4), hparams())
-        for static in (given, plain)
-    ]
-    leaves = [jax.tree.leaves(out) for out in outputs]
-    for a, c in zip(*leaves, strict=True):
-        if jnp.issubdtype(a.dtype, jax.dtypes.prng_key):
-            a, c = jax.random.key_data(a), jax.random.key_data(c)
-        np.testing.assert_array_equal(a, c)
+def test_the_defaults_are_the_old_path():
+    """su's five new options default to the one path su had before them, so a config
+    that names them at those values is the config that does not. (That this path
+    computes what it did, bit for bit, is ``experiments.tools.bits_compare``'s check
+    against the commit before the options, not a test here.)"""
+    for env in ("CartPole", "DeepSea"):
+        assert tiny(env, **DEFAULTS) == tiny(env)
