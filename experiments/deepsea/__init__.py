@@ -33,7 +33,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from experiments.deepsea import deep, report, settings
+from experiments.deepsea import authors, deep, report, settings
 from experiments.deepsea.figures import figure, posterior_figure
 from experiments.deepsea.measures import draws, factorial, results
 from experiments.deepsea.report import draw_table, factorial_table, table
@@ -50,10 +50,19 @@ __all__ = [  # what notebooks/reproduction.ipynb draws
     "table",
 ]
 
+
+def cells(figure: str, envs=None, blr_size: int = 1000) -> list:
+    """The cells of ``figure``: the ``authors`` figure's
+    (:mod:`experiments.deepsea.authors`), else :func:`experiments.deepsea.deep.cells`."""
+    if figure in authors.FIGURES:
+        return authors.cells(figure, envs, blr_size)
+    return deep.cells(figure, envs, blr_size)
+
+
 SUITE = suite.Suite(
     "experiments.deepsea",
-    settings.FIGURES + deep.FIGURES,
-    deep.cells,
+    settings.FIGURES + deep.FIGURES + authors.FIGURES,
+    cells,
     settings.ROOT,
     report.write_report,
 )

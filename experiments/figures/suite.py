@@ -357,9 +357,11 @@ class _Forward:
 
 def main(argv: Sequence[str], suite: Suite) -> int:
     """Runs the runs of ``argv``'s figure that are not finished (or, with
-    ``--list``, lists every cell); the exit code."""
+    ``--list``, lists every cell; ``FIGURE --list``, the figure's); the exit code."""
     if argv and argv[0] == "--list":
         return list_main(argv[1:], suite)
+    if len(argv) > 1 and argv[1] == "--list" and argv[0] in suite.figures:
+        return list_main(argv[2:], suite, (argv[0],))
     try:
         figure, options, overrides, passed = parse(argv, suite)
         root = Path(options.root) if options.root is not None else suite.root
@@ -385,9 +387,12 @@ def main(argv: Sequence[str], suite: Suite) -> int:
     return run_cells(runs, states, root)
 
 
-def list_main(words: Sequence[str], suite: Suite) -> int:
-    """``--list [root=ROOT]``: every cell of every figure, its seeds, the tuning cells
-    it reads and its state; listed from the settings, whatever ``ROOT`` holds."""
+def list_main(
+    words: Sequence[str], suite: Suite, figures: Sequence[str] | None = None
+) -> int:
+    """``[FIGURE] --list [root=ROOT]``: every cell of ``figures`` (None: every
+    figure), its seeds, the tuning cells it reads and its state; listed from the
+    settings, whatever ``ROOT`` holds."""
     roots = [w.partition("=")[2] for w in words if w.startswith("root=")]
     others = [w for w in words if not w.startswith("root=")]
     if others:
@@ -399,15 +404,17 @@ def list_main(words: Sequence[str], suite: Suite) -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    print("\n".join(cell_lines(suite, root)))
+    print("\n".join(cell_lines(suite, root, figures)))
     return 0
 
 
-def cell_lines(suite: Suite, root: Path) -> list[str]:
+def cell_lines(
+    suite: Suite, root: Path, figures: Sequence[str] | None = None
+) -> list[str]:
     """One line per cell: ``figure/cell  state  seeds a-b [in parts of k]  [reads
     the tuning cells it reads]``, the state one of done, partial, to run."""
     rows = []
-    for figure in suite.figures:
+    for figure in suite.figures if figures is None else figures:
         for cell in suite.cells(figure):
             first, count = parts_module.seed_range(cell)
             seeds = f"seeds {first}-{first + count - 1}"
@@ -457,7 +464,7 @@ def help_text(suite: Suite) -> str:
     reserved = ", ".join(RESERVED)
     lines = [
         f"usage: python -m {suite.program} FIGURE [key=value ...]",
-        f"       python -m {suite.program} --list [root=ROOT]",
+        f"       python -m {suite.program} [FIGURE] --list [root=ROOT]",
         "",
         f"FIGURE: one of {figures} (run in this order: each figure after",
         "tuning reads the tuned values from ROOT/tuning). Runs each cell of the figure",

@@ -67,6 +67,7 @@ PSIS = ("mlp", "table")
 TIES = ("first", "random")
 TARGET_NETS = ("copied", "online")
 SCHEDULES = ("step", "episode")
+BLOCKS = ("steps", "episode")
 PHI_INITS = ("lecun", "authors")
 # The tabular code's tie-breaking noise: uniform in +-1e-5, added before every argmax
 # (core/policies.py, _argmax_stochastic).
@@ -116,6 +117,11 @@ class SUOptions(AgentOptions):
             episode's draw of ``w`` after them; su's block is then one episode, so
             only on an env whose episodes all last the same steps, DeepSea, with a
             warm-up of whole episodes).
+        block: the loop's block (its chunks, evaluations and stops come at block
+            ends): steps (the shared 2,000 env steps) or episode (one episode, on an
+            env whose episodes all last the same steps, DeepSea, with a warm-up of
+            whole episodes; so that a greedy test can come every so many episodes);
+            null: episode under ``schedule=episode`` (which needs it), else steps.
         phi_init: phi's initialisation: lecun (flax's default: lecun normal kernels,
             zero biases) or authors (``models/nn/utils.py`` ``folded_init`` on both of
             ``_R``'s layers: ``|Xavier normal|`` kernels, and PyTorch's default
@@ -132,6 +138,7 @@ class SUOptions(AgentOptions):
     target_net: str = "copied"
     schedule: str = "step"
     phi_init: str = "lecun"
+    block: str | None = None
 
     def __post_init__(self) -> None:
 
@@ -144,35 +151,59 @@ class SUOptions(AgentOptions):
         check_choice("target_net", self.target_net, TARGET_NETS)
         check_choice("schedule", self.schedule, SCHEDULES)
         check_choice("phi_init", self.phi_init, PHI_INITS)
+        if self.block is not None:
+            check_choice("block", self.block, BLOCKS)
+        if self.schedule == "episode" and self.block == "steps":
+            raise ValueError(
+                "schedule=episode needs block=episode (or null): its Adam steps open "
+                "each episode's block"
+            )
+
+    @property
+    def episode_block(self) -> bool:
+        """Whether a block is one episode (``block``, resolved)."""
+        if self.block is None:
+            return self.schedule == "episode"
+        return self.block == "episode"
 
     def block_steps_in(self, static) -> int:
-        """``schedule=episode``: one episode (:func:`episode_steps`); else the
+        """One episode (:func:`episode_steps`) where :attr:`episode_block`; else the
         default block."""
-        if self.schedule == "episode":
+        if self.episode_block:
             return episode_steps(static)
         return super().block_steps_in(static)
 
+    def check_warmup(self, static) -> None:
+        """``ValueError`` unless ``static.warmup`` (an int) is at least one env step:
+        su samples its minibatches with replacement, so it learns from fewer rows
+        than a batch (the authors' from the first episode's end; the whole episodes
+        of ``schedule=episode`` are :meth:`check`'s)."""
+        if static.warmup < 1:
+            raise ValueError(f"warmup must be an integer >= 1, got {static.warmup!r}")
+
     def check(self, static) -> None:
         """``ValueError`` for ``psi=table`` on an env without one-hot observations,
-        and for ``schedule=episode`` on an env whose episodes can end early or with
-        a warm-up that is not whole episodes."""
+        and for a block of one episode (``schedule=episode``, ``block=episode``) on
+        an env whose episodes can end early or with a warm-up that is not whole
+        episodes."""
         env = static.env_id
         if self.psi == "table" and one_hot_width(static.env) is None:
             raise ValueError(
                 f"psi=table needs an env with one-hot observations (DeepSea); {env} "
                 "has none"
             )
-        if self.schedule != "episode":
+        if not self.episode_block:
             return
+        what = "schedule=episode" if self.schedule == "episode" else "block=episode"
         if env not in FIXED_LENGTH:
             raise ValueError(
-                "schedule=episode needs an env whose episodes all last the same steps "
+                f"{what} needs an env whose episodes all last the same steps "
                 f"(DeepSea); {env}'s can end early"
             )
         length = episode_steps(static)
         if static.warmup % length:
             raise ValueError(
-                f"schedule=episode needs a warmup of whole episodes (a multiple of "
+                f"{what} needs a warmup of whole episodes (a multiple of "
                 f"{env}'s {length} steps), got {static.warmup}"
             )
 
@@ -571,6 +602,28 @@ class SUAgent(Agent):
         fresh = self.draw_w(key_draw, state.params, posterior)
         draw = jnp.where(done, fresh, state.draw)
         return state._replace(posterior=posterior, draw=draw), key
+
+
+# The authors' tabular DeepSea protocol (``successor_uncertainties_tabular``: its
+# ``specs/deepsea_su.json``, ``config.py``'s defaults and its DeepSea env's
+# ``default_args``), as run keys over su's DeepSea presets (their 20 features, batch
+# 100, replay 10,000): the table psi, random ties, online targets, 40 Adam steps at
+# each episode's end and none within it, their phi initialisation, gamma 1 (the env's
+# default_args, merged after the arguments) and their prior 1. With a warm-up of one
+# episode (``warmup=N``: they learn from the first episode's end, with replacement)
+# and a reading of the noise and the spread (``noise_variance``, ``policy_scale``:
+# master's 1 and policy_arg, their runs at 5; master's spec 0.01; pull request 1's
+# policy_arg and 1), these are the whole protocol: ``experiments.deepsea.authors``.
+AUTHORS = {
+    "psi": "table",
+    "ties": "random",
+    "target_net": "online",
+    "schedule": "episode",
+    "sgd_steps": 40,
+    "phi_init": "authors",
+    "gamma": 1.0,
+    "prior_precision": 1.0,
+}
 
 
 def make(static, num_actions: int, one_hot_width: int | None) -> SUAgent:

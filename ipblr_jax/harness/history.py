@@ -39,6 +39,17 @@ def learning_time_of(
     return int(hits[0]) + 1 if hits.size else None
 
 
+def first_run(passed: Sequence[bool], length: int) -> int | None:
+    """The index of the first of ``length`` consecutive True flags in ``passed`` (in
+    order); ``None`` if there is no such run."""
+    run = 0
+    for i, ok in enumerate(np.asarray(passed, bool)):
+        run = run + 1 if ok else 0
+        if run == length:
+            return i - length + 1
+    return None
+
+
 def bad_episodes(
     returns: np.ndarray, solve_return: float, bad: np.ndarray | None = None
 ) -> np.ndarray:
@@ -125,6 +136,15 @@ class History:
             if learning_time_of(bad) is None:
                 return False
         return True
+
+    def all_tests_passed(self, num_points: int, solve_return: float, run: int) -> bool:
+        """Whether each of the first ``num_points`` points has passed ``run`` greedy
+        evaluations in a row, each's mean return at least ``solve_return``
+        (:func:`first_run`)."""
+        if not self.eval_return:
+            return False
+        passed = np.stack(self.eval_return, axis=1)[:num_points] >= solve_return
+        return all(first_run(row, run) is not None for row in passed)
 
     def recent_return(self, num_points: int, window: int = 20) -> float:
         recent = [r for e in self.episodes[:num_points] for _, r, _ in e[-window:]]

@@ -52,6 +52,11 @@ class RunSpec:
             stochastic DeepSea, whose returns are noisy, the bad episodes are
             bsuite's flag instead (a "left" on the diagonal), and solve_return only
             turns the stop on; null: never stop early.
+        solve_tests: with solve_return, the stop also waits until every seed has
+            passed this many greedy evaluations in a row, each's mean return at least
+            solve_return (the solve test of Successor Uncertainties' authors on
+            DeepSea: 10 greedy episodes in a row, one every 10 training episodes);
+            0: bsuite's rule alone.
         eval_every: greedy evaluation every this many env steps (at chunk ends).
         chunk_blocks: BLR blocks per jitted chunk, at most (a checkpoint each).
         nonfinite: what a point's non-finite TD loss does: stop (the run stops after
@@ -69,6 +74,7 @@ class RunSpec:
     steps: int | None = None
     episodes: int = 1000
     solve_return: float | None = None
+    solve_tests: int = 0
     eval_every: int = 10_000
     chunk_blocks: int = 5
     nonfinite: str = "stop"
@@ -82,6 +88,7 @@ class RunSpec:
             ("seed", 0),
             ("first_seed", 0),
             ("episodes", 0),
+            ("solve_tests", 0),
             ("eval_every", 1),
             ("chunk_blocks", 1),
         ):
@@ -101,6 +108,11 @@ class RunSpec:
             )
         if self.solve_return is not None and not math.isfinite(self.solve_return):
             raise ValueError(f"solve_return must be finite, got {self.solve_return}")
+        if self.solve_tests and self.solve_return is None:
+            raise ValueError(
+                "solve_tests needs solve_return (the return that a greedy test must "
+                "reach)"
+            )
         for hp in self.hparams:
             hp.validate()
 
@@ -289,7 +301,11 @@ class Run:
             return False  # a run trains at least one chunk (where its budget has one)
         solve = self.spec.solve_return
         if solve is not None and self.history.all_solved(self.num_points, solve):
-            return True  # looked at chunk ends
+            tests = self.spec.solve_tests
+            if not tests or self.history.all_tests_passed(
+                self.num_points, solve, tests
+            ):
+                return True  # looked at chunk ends
         if self.spec.episodes:
             counts = self.history.episode_counts()[: self.num_points]
             return bool(np.all(counts >= self.spec.episodes))
