@@ -53,7 +53,8 @@ __all__ = [  # what notebooks/reproduction.ipynb draws
 
 def cells(figure: str, envs=None, blr_size: int = 1000) -> list:
     """The cells of ``figure``: the ``authors`` figure's
-    (:mod:`experiments.deepsea.authors`), else :func:`experiments.deepsea.deep.cells`."""
+    (:mod:`experiments.deepsea.authors`), else
+    :func:`experiments.deepsea.deep.cells`'s."""
     if figure in authors.FIGURES:
         return authors.cells(figure, envs, blr_size)
     return deep.cells(figure, envs, blr_size)

@@ -10,8 +10,9 @@ them stopped on bsuite's rule alone, ``solve_tests=0``, and every su run had the
 its schedule implied, ``block=null``. For every ``ROOT/**/config.json`` whose runs
 lack them, this script sets them (``solve_tests`` after ``solve_return``, where the
 config puts it), checks that each run then parses strictly back to itself
-(``RunPlan.from_config``) and writes the file back. Nothing else changes. A folder already in the new form is left as it is; a folder that
-cannot be rewritten is named, and nothing is written while any can't.
+(``RunPlan.from_config``) and writes the file back. Nothing else changes. A folder
+already in the new form is left as it is; a folder that cannot be rewritten is
+named, and nothing is written while any can't.
 """
 
 from __future__ import annotations
