@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from experiments.deepsea.measures import authors_learning_time
 from ipblr_jax import agents, envs
 from ipblr_jax.config import (
     StaticConfig,
@@ -27,6 +28,7 @@ from ipblr_jax.config import (
     make_config,
     static_from_dict,
 )
+from ipblr_jax.harness.history import first_run
 from ipblr_jax.harness.runner import Run, RunSpec
 from ipblr_jax.train import (
     Setup,
@@ -622,3 +624,50 @@ def test_seed_mapping_run_is_key_clean():
         run = Run(spec)
         run.run()
     assert list(run.history.eval_step) == [steps]
+
+
+def test_first_run_finds_the_first_of_k_passes_in_a_row():
+    assert first_run([True, False, True, True, True, False], 3) == 2
+    assert first_run([True, True, False, True, True], 3) is None
+    assert first_run([True] * 5, 5) == 0
+    assert first_run([], 1) is None
+
+
+def test_the_authors_learning_time_on_hand_made_tests():
+    """A greedy test every 10 episodes of 7 steps: a pass at tests 1 and 3 to 12
+    (10 in a row from test 3), so the learning time is the episodes before test 3;
+    a miss inside the window moves it to the next 10 in a row; 9 in a row do not
+    solve."""
+    steps = 70 * np.arange(14) + 7  # after a warm-up episode: 1, 11, 21, ... episodes
+    returns = np.array([0, 0.99, 0, *([0.99] * 10), -0.01])
+    assert authors_learning_time(returns, steps, 7) == 31
+    broken = returns.copy()
+    broken[6] = -0.01
+    assert authors_learning_time(broken, steps, 7) is None
+    assert authors_learning_time(returns[:12], steps[:12], 7) is None
+    assert authors_learning_time([0.4] * 10 + [0.5] * 10, np.arange(20) * 10, 10) == 10
+
+
+@pytest.mark.parametrize("tests, chunks", [(0, 1), (3, 3)])
+def test_the_stop_also_waits_for_greedy_tests_in_a_row(tests, chunks):
+    """Probe-OneStep pays 1 every episode, so every seed solves by bsuite's rule at
+    the first chunk end and passes the greedy test at every evaluation (one each
+    chunk here): with ``solve_tests=3`` the run stops once 3 tests in a row have
+    passed, at the third chunk's end."""
+    static = config("Probe-OneStep", "dqn", **PROBE)
+    spec = RunSpec(
+        static,
+        (default_hparams("dqn"),),
+        seeds=2,
+        steps=static.warmup + 5 * static.block_steps,
+        episodes=0,
+        solve_return=0.5,
+        solve_tests=tests,
+        eval_every=static.block_steps,
+        chunk_blocks=1,
+    )
+    run = Run(spec)
+    run.run()
+    assert run.steps_done == static.warmup + chunks * static.block_steps
+    with pytest.raises(ValueError, match="solve_tests needs solve_return"):
+        dataclasses.replace(spec, solve_return=None, solve_tests=1)

@@ -22,8 +22,9 @@ import pytest
 
 from ipblr_jax import agents, replay
 from ipblr_jax.agents import Batch, Step
+from ipblr_jax.agents import su as su_module
 from ipblr_jax.agents.su import argmax, bootstrap_policy
-from ipblr_jax.config import default_hparams, make_config
+from ipblr_jax.config import default_hparams, make_config, make_run_config
 from ipblr_jax.train import (
     Setup,
     chunk,
@@ -449,3 +450,48 @@ def test_the_defaults_are_the_old_path():
     against the commit before the options, not a test here.)"""
     for env in ("CartPole", "DeepSea"):
         assert tiny(env, **DEFAULTS) == tiny(env)
+
+
+def test_block_episode_lines_a_step_schedule_up_with_episodes():
+    """``block=episode`` gives ``schedule=step`` a block of one episode; the block
+    that its schedule implies is the default (null); the refusals name the option."""
+    assert tiny(schedule="step", block="episode").block_steps == SIZE
+    assert tiny(schedule="episode", block="episode").block_steps == SIZE
+    assert tiny(block="steps").block_steps == tiny().block_steps == 2000
+    with pytest.raises(ValueError, match="schedule=episode needs block=episode"):
+        tiny(schedule="episode", block="steps")
+    with pytest.raises(ValueError, match="block=episode needs an env whose episodes"):
+        tiny("CartPole", block="episode")
+    with pytest.raises(ValueError, match="block must be one of steps, episode"):
+        tiny(block="step")
+
+
+def test_su_learns_from_one_row_and_refuses_no_warmup():
+    """su samples with replacement, so its warm-up may be shorter than a batch (one
+    episode of the authors' protocol); a warm-up of 0 has no row to learn from."""
+    assert tiny(warmup=1).warmup == 1
+    assert tiny(schedule="episode", warmup=SIZE).warmup == SIZE
+    with pytest.raises(ValueError, match="warmup must be an integer >= 1, got 0"):
+        tiny(warmup=0)
+
+
+def test_the_authors_protocol_is_a_valid_su_config():
+    """su.AUTHORS with a warm-up of one episode is an su config on DeepSea (a table
+    psi, random ties, online targets, 40 Adam steps an episode), and its block is the
+    episode."""
+    static, traced = make_run_config(
+        "DeepSea", "su", size=SIZE, warmup=SIZE, **su_module.AUTHORS
+    )
+    options = static.options
+    assert (options.psi, options.ties, options.target_net) == (
+        "table",
+        "random",
+        "online",
+    )
+    assert (options.schedule, options.sgd_steps, options.phi_init) == (
+        "episode",
+        40,
+        "authors",
+    )
+    assert static.block_steps == SIZE
+    assert traced["gamma"] == 1.0 and traced["prior_precision"] == 1.0

@@ -23,12 +23,66 @@ from experiments.deepsea.settings import (
 )
 from experiments.figures.parts import seed_folders
 from experiments.figures.verdict import Verdict
+from ipblr_jax.harness.history import first_run
+
+# The authors' solve test (successor_uncertainties_tabular, run/__main__.py and
+# environments.py is_solved): 10 greedy tests in a row that reach the treasure.
+TESTS_IN_A_ROW = 10
+
+
+def authors_learning_time(
+    returns: Sequence[float],
+    steps: Sequence[int],
+    episode_steps: int,
+    solve_return: float = 0.5,
+    tests: int = TESTS_IN_A_ROW,
+) -> int | None:
+    """One seed's learning time by its authors' solve test: the training episodes
+    done before the first of ``tests`` greedy tests in a row whose return reaches
+    ``solve_return`` (the treasure); None if no such run.
+
+    ``returns`` and ``steps``: each test's return and the env steps done before it;
+    ``episode_steps``: the env steps of every episode. The authors' code tests before
+    every 10th training episode (0, 10, 20, ...) and reports the episode of the first
+    of 10 passing tests (``ep_n - 100`` once ``is_solved``, which looks at the windows
+    before the newest, so it fires one test late and reports the same episode);
+    a window that ends at the budget's last test counts here, not there."""
+    passed = np.asarray(returns, np.float64) >= solve_return
+    first = first_run(passed, tests)
+    if first is None:
+        return None
+    return int(steps[first]) // episode_steps
+
+
+def test_learning_times(out: Path) -> list[int | None] | None:
+    """Per seed of a finished folder's one point: :func:`authors_learning_time`
+    over its greedy tests; None where the run took no solve test
+    (``solve_tests`` 0)."""
+    run = records.read_json(out / folder.CONFIG)["runs"][0]
+    if not run.get("solve_tests"):
+        return None
+    arrays = np.load(out / folder.METRICS)
+    prefix = "run0/" if "run0/eval_return" in arrays else ""
+    returns = arrays[prefix + "eval_return"][0]  # [S, tests] of the one point
+    steps = arrays[prefix + "eval_step"]
+    length = run["static"]["env"]["max_steps_in_episode"]
+    return [
+        authors_learning_time(
+            row, steps, length, run["solve_return"], run["solve_tests"]
+        )
+        for row in returns
+    ]
 
 
 def read_cell(path: Path) -> dict | None:
     """A finished cell (its own folder, or its parts: ``parts.seed_folders``):
-    ``{times, episodes, budget, wall_s, diagnostics, curves, beta_max}``, or None
-    when not finished.
+    ``{times, test_times, episodes, budget, wall_s, steps, diagnostics, curves,
+    beta_max}``, or None when not finished.
+
+    ``test_times``: each seed's learning time by the authors' solve test
+    (:func:`test_learning_times`), None for a cell without one. ``steps``: the env
+    steps of every seed, summed; ``run_s``: the seconds they took, compiling
+    excluded (``wall_s``: the folder's whole wall time).
 
     ``diagnostics``: the median over seeds of each seed's beta, posterior trace and
     KL(posterior, prior) at its last refit. ``curves``: ``block_step`` and the median
@@ -58,8 +112,16 @@ def read_cell(path: Path) -> dict | None:
     if curves:
         curves["block_step"] = arrays[0]["block_step"][:blocks]
     summaries = [records.read_json(p / folder.SUMMARY) for p in parts]
+    tests = [test_learning_times(p) for p in parts]
     return {
+        "test_times": None if None in tests else [t for p in tests for t in p],
+        "steps": sum(
+            run["steps"] * records.read_json(p / folder.CONFIG)["runs"][0]["seeds"]
+            for p, summary in zip(parts, summaries, strict=True)
+            for run in summary["runs"]
+        ),
         "wall_s": sum(folder.wall_seconds(summary) for summary in summaries),
+        "run_s": sum(run["run_s"] for summary in summaries for run in summary["runs"]),
         "machines": [machine_text(summary.get("machine")) for summary in summaries],
         "times": [t for p in points for t in p["learning_times"]],
         "episodes": [e for p in points for e in p["episodes"]],

@@ -9,6 +9,8 @@ import numpy as np
 
 from experiments.command import folder, records
 from experiments.deepsea import figures
+from experiments.deepsea.authors_report import authors_section, goal
+from experiments.deepsea.authors_report import found as authors_cells
 from experiments.deepsea.control import (
     control,
     control_lines,
@@ -81,13 +83,19 @@ def write_report(root: Path) -> Path:
     lines[at:at] = [
         *control_section(ctl),
         "",
+        *authors_section(root, ctl, noisy),
+        "",
         *deep_section(root, ctl),
         "",
         *stochastic_section(noisy, ctl),
         "",
     ]
     at = next(i for i, line in enumerate(lines) if line.startswith("## Tuning"))
-    summary = [*summary_lines(root, found, ctl), *summary_line(noisy, ctl)]
+    summary = [
+        *summary_lines(root, found, ctl),
+        f"- {goal(authors_cells(root)).statement()}",
+        *summary_line(noisy, ctl),
+    ]
     lines[at:at] = [SUMMARY, "", *summary, ""]
     lines += reach_lines(found)
     lines += posterior_lines(found)

@@ -67,12 +67,18 @@ def stochastic(root: Path) -> dict[tuple[str, int], dict]:
             cell = read_cell(path)
             if cell is None:
                 continue
-            treasure = []
-            for part in seed_folders(path):
-                summary = records.read_json(part / folder.SUMMARY)
-                treasure += summary["points"][0]["per_seed"]["final_treasure"]
-            out[(agent, size)] = {**cell, "treasure": treasure}
+            out[(agent, size)] = {**cell, "treasure": final_treasure(path)}
     return out
+
+
+def final_treasure(path: Path) -> list[float]:
+    """Per seed of the finished cell at ``path`` (its folder or its parts): the
+    fraction of its last ``FINAL_WINDOW`` episodes that reached the treasure."""
+    treasure = []
+    for part in seed_folders(path):
+        summary = records.read_json(part / folder.SUMMARY)
+        treasure += summary["points"][0]["per_seed"]["final_treasure"]
+    return treasure
 
 
 def stochastic_section(found: Found, ctl: Found) -> list[str]:
