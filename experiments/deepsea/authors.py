@@ -23,7 +23,8 @@ under 0.9) and the authors' (:func:`experiments.deepsea.measures.authors_learnin
 a greedy test episode every 10 training episodes, solved at 10 tests in a row that
 reach the treasure, the learning time the episodes before the first of those 10). A
 run stops once every seed has solved by both. Sizes are bsuite's: the authors' grid of
-size N has N - 1 steps, so their N = 20 is N = 21 here (docs/deviations.md).
+size N has N - 1 steps, so their N = 20 is N = 19 here, and each size here is one
+step deeper than theirs of the same N (docs/deviations.md).
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ AGENT = "su"
 # spec, ``specs/deepsea_su.json`` env_size), 5 seeds there.
 SIZES = (10, 14, 20, 30, 40, 50, 100)
 SEEDS = {100: 5}  # every other size: 10 seeds, in parts of 5 from N = 30
-# The readings of the noise variance and the bootstrap policy's spread (issue item 6;
-# su.SUHParams' docs). The first is the primary one, the protocol's.
+# The readings of the noise variance and the bootstrap policy's spread (su.SUHParams'
+# docs, docs/deviations.md item 20). The first is the primary one, the protocol's.
 READINGS = {
     # master (50fdac1) at policy_arg 5, the runs of the authors' table below:
     # models/linear_uncertainty.py fixes the noise variance at 1 (scale = 1 +

@@ -131,7 +131,7 @@ def section(
 def cost_lines(data: Mapping[str, Data]) -> list[str]:
     """The option's cost: per env, where the mean final_return of ipblr with the
     option, and of ipblr with only the draw held, lies against the 95% CI of Figure
-    2's ipblr (the deep-exploration issue's goal: inside); and the same for su."""
+    2's ipblr (the goal stated before the runs: inside); and the same for su."""
     lines = []
     for name, what in (
         (extra.VARIANT_NAME, "**What the option costs:**"),

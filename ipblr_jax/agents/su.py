@@ -24,9 +24,10 @@ As the authors' code does (``DavidJanz/successor_uncertainties_tabular``):
 * evaluation is greedy on the mean.
 
 By default su differs from that code where the library's shared choices go another
-way; the options ``psi``, ``ties``, ``target_net``, ``schedule`` and ``phi_init`` of
-:class:`SUOptions` give the tabular code's choice instead, each named there with its
-source file.
+way; the options ``psi``, ``ties``, ``target_net``, ``schedule``, ``block`` and
+``phi_init`` of :class:`SUOptions` give the tabular code's choice instead, each named
+there with its source file, and :data:`AUTHORS` is the whole of the authors' DeepSea
+protocol as run keys (``python -m experiments.deepsea authors`` runs it).
 
 Dimension letters: ``N`` batch, ``A`` actions, ``D`` features.
 """
@@ -228,9 +229,9 @@ class SUHParams(NamedTuple):
             phi``; pull request 1: ``policy_arg``, 5 in its DeepSea spec).
         policy_scale: the scale of the bootstrap policy's draws' spread, >= 0 (the
             authors' master: ``policy_arg``, ``core/policies.py``
-            ``ThompsonPolicy.forward``, 0.01 in master's DeepSea spec, 5 in issue
-            51's runs of master; pull request 1: 1, unscaled; 0: greedy on the
-            mean).
+            ``ThompsonPolicy.forward``, 0.01 in master's DeepSea spec, 5 in the
+            authors' runs of master that solve DeepSea to N = 50; pull request 1:
+            1, unscaled; 0: greedy on the mean).
     """
 
     prior_precision: jax.Array | float = 1.0
