@@ -152,6 +152,36 @@ def test_adam_leaves_unvisited_table_rows_bit_for_bit():
     assert len(moved) + len(kept) == len(pairs)
 
 
+@pytest.mark.parametrize("psi", ["one_plus", "local"])
+def test_the_network_psis_start_at_one_and_only_local_keeps_unvisited_cells(psi):
+    """Both network psis are 1 at every cell and action before any update, as the
+    table is. After three Adam steps on rows that visit cells 0 to 5 only, ``local``
+    keeps ``psi = 1`` bit for bit at cells 6 to 15 (their rows had no gradient)
+    and has moved visited ones; ``one_plus`` has moved unvisited cells too (its
+    layers are every state's)."""
+    static = tiny(psi=psi)
+    agent, state = fresh(static)
+    cells = jnp.arange(CELLS, dtype=jnp.int32)
+    np.testing.assert_array_equal(agent.psi(state.params, cells), 1.0)
+    np.testing.assert_array_equal(
+        agent.psi(state.params, jnp.eye(CELLS, dtype=jnp.float32)), 1.0
+    )
+    hp = hparams()
+    visited = np.array([0, 1, 2, 3, 4, 5] * 2)
+    actions = np.array([0, 1] * 6)
+    rows = rows_at(visited, actions, np.array([1, 2, 3, 4, 5, 0] * 2))
+    opt_state = agent.init_optimizer(state, hp)
+    params, _, _ = jax.jit(agent.adam_steps, static_argnums=4)(
+        state, opt_state, hp, buffer_step(rows), 3
+    )
+    after = np.asarray(agent.psi(params, cells))
+    assert np.any(after[:6] != 1.0)
+    if psi == "local":
+        np.testing.assert_array_equal(after[6:], 1.0)
+    else:
+        assert np.any(after[6:] != 1.0)
+
+
 # --------------------------------------------------------------------------- ties
 
 
@@ -395,6 +425,12 @@ def test_authors_phi_init_is_folded_xavier_with_torch_biases():
         ),
         (
             "CartPole",
+            {"psi": "local"},
+            "psi=local needs an env with one-hot observations (DeepSea); "
+            "CartPole-v1 has none",
+        ),
+        (
+            "CartPole",
             {"schedule": "episode"},
             "schedule=episode needs an env whose episodes all last the same steps "
             "(DeepSea); CartPole-v1's can end early",
@@ -405,7 +441,11 @@ def test_authors_phi_init_is_folded_xavier_with_torch_biases():
             "schedule=episode needs a warmup of whole episodes (a multiple of "
             "DeepSea-bsuite's 4 steps), got 10",
         ),
-        ("DeepSea", {"psi": "tabel"}, "psi must be one of mlp, table, got 'tabel'"),
+        (
+            "DeepSea",
+            {"psi": "tabel"},
+            "psi must be one of mlp, table, one_plus, local, got 'tabel'",
+        ),
         ("DeepSea", {"ties": "last"}, "ties must be one of first, random, got 'last'"),
         (
             "DeepSea",

@@ -6,7 +6,7 @@ su at the protocol of its authors' tabular DeepSea code
 (``DavidJanz/successor_uncertainties_tabular``; :data:`ipblr_jax.agents.su.AUTHORS`,
 with a warm-up of one episode), in each reading of their noise and their bootstrap
 policy's spread (:data:`READINGS`), with bsuite's mapping per seed, base seed 10000
-and bsuite's budget of 10,000 episodes. Three series, each stated here before its
+and bsuite's budget of 10,000 episodes. Four series, each stated here before its
 runs:
 
 * the protocol (``N<size>-su-authors``) at :data:`SIZES`, in the primary reading, and
@@ -14,6 +14,9 @@ runs:
 * the one-factor ablation (``N<size>-su-authors-<factor>``) at
   :data:`ABLATION_SIZES`: from the protocol, one factor set to su's library default
   (:data:`ABLATION`), and the other readings;
+* the network psis (``N<size>-su-authors-psi-<design>``) at :data:`PSI_SIZES`:
+  psi designs that keep what the table gives (:data:`PSI_DESIGNS`), each written
+  once the ablation's N = 20 row had run;
 * stochastic DeepSea (``stochastic-N<size>-su-authors``) at
   :data:`STOCHASTIC_SIZES`, the stochastic figure's protocol, beside its bootdqn
   cells.
@@ -100,6 +103,34 @@ ABLATION = {
 # readings little at N = 20 (where the authors' code solves in each) but the
 # spec's near-greedy spread (0.01) to solve fewer seeds at N = 30.
 EXPECTED_CARRIERS = ("psi", "ties")
+# Network psis that keep what the table gives, written once the ablation's N = 20 row
+# had run and before any of their runs. There the table is what carries deep
+# exploration: with psi=mlp (all else the protocol's) no seed of 10 solves N = 20,
+# each reaching the treasure 1 to 3 times in 10,000 episodes, where the ties, the
+# targets and the schedule each set to su's default still solve all 10. The table
+# gives every pair never visited the same psi, 1: one draw of w rates all of them
+# alike, 1^T w~, for a whole episode, so an episode whose draw rates the unknown
+# above the known goes to an untried action at every state it meets; and a visit
+# moves only its own rows. Each design is psi = 1 + f(obs) (su's psi=one_plus,
+# psi=local), the rest of the protocol as it is:
+PSI_DESIGNS = {
+    # f an MLP (ReLU) whose output layer starts at zero: it keeps the table's
+    # start (psi = 1 at every pair), not its locality (f's layers are every
+    # state's, so a visit moves psi at the states never visited too).
+    "one_plus": {"psi": "one_plus"},
+    # f = W tanh(E[s]), E's per-cell rows starting at zero and no biases: it keeps
+    # the start and the locality (a state never visited keeps psi = 1 exactly, its
+    # row without a gradient), while the visited states share W. It needs one-hot
+    # states, as the table does: it tests whether a low-rank network with the
+    # table's two properties explores as the table does.
+    "local": {"psi": "local"},
+}
+PSI_SIZES = (20, 30, 50)
+# What we expect, written before their runs: local solves N = 20, 30 and 50 on at
+# least half its seeds, as the table does (it keeps both properties); one_plus
+# solves N = 20 on fewer seeds than the table and N = 30 on fewer than half (its
+# start is gone once its shared layers train). A Bayesian linear head on a neural
+# psi that solves N >= 30 on half its seeds would be what no anchor here shows.
 STOCHASTIC_SIZES = (10, 20)
 TEST_EVERY = 10  # training episodes between two greedy tests
 TESTS_IN_A_ROW = 10
@@ -179,6 +210,19 @@ def ablation_cells() -> list[Cell]:
     return out
 
 
+def psi_cells() -> list[Cell]:
+    """Each of :data:`PSI_DESIGNS` at :data:`PSI_SIZES`, on the protocol."""
+    return [
+        cell(
+            f"N{size}-su-authors-psi-{design}",
+            size,
+            {**protocol_words(size), **values},
+        )
+        for design, values in PSI_DESIGNS.items()
+        for size in PSI_SIZES
+    ]
+
+
 def stochastic_cells() -> list[Cell]:
     """su at its authors' protocol on stochastic DeepSea: the stochastic figure's
     budget (:data:`experiments.deepsea.settings.STOCHASTIC_EPISODES`, no early
@@ -205,14 +249,18 @@ def stochastic_cells() -> list[Cell]:
 
 def cells(figure: str, envs=None, blr_size: int = 1000) -> list[Cell]:
     """The ``authors`` figure's cells, in the order they run: the protocol to N = 50
-    and its readings, the ablation, the protocol at N = 100, stochastic DeepSea."""
+    and its readings, the ablation, the network psis to N = 30, stochastic DeepSea,
+    the network psis at N = 50, the protocol at N = 100."""
     del envs, blr_size
     if figure != "authors":
         raise ValueError(f"no figure {figure!r} here")
     protocol = protocol_cells()
     first = [c for c in protocol if _size(c) <= 50]
     last = [c for c in protocol if _size(c) > 50]
-    return first + ablation_cells() + last + stochastic_cells()
+    designs = psi_cells()
+    small = [c for c in designs if _size(c) <= 30]
+    large = [c for c in designs if _size(c) > 30]
+    return first + ablation_cells() + small + stochastic_cells() + large + last
 
 
 def _size(c: Cell) -> int:

@@ -64,7 +64,8 @@ from ipblr_jax.options import check_choice, check_int, check_number
 
 MEANS = ("sgd", "posterior")
 PRIORS = ("informative", "zero")
-PSIS = ("mlp", "table")
+PSIS = ("mlp", "table", "one_plus", "local")
+ONE_HOT_PSIS = ("table", "local")  # the psis that read a state's one-hot row
 TIES = ("first", "random")
 TARGET_NETS = ("copied", "online")
 SCHEDULES = ("step", "episode")
@@ -101,8 +102,12 @@ class SUOptions(AgentOptions):
             x D``, linear out) or table (the authors' default and DeepSea runs, where
             ``use_network`` is off: ``models/temporal_difference.py`` ``_Psi``, a
             bias-free linear map from the one-hot state to ``A x D``, every weight
-            initialised to 1, so that a pair never visited keeps ``psi = 1``); a
-            table only on an env with one-hot observations (DeepSea).
+            initialised to 1, so that a pair never visited keeps ``psi = 1``), or
+            one of two networks that start where the table does, ``psi = 1 +
+            f(obs)`` (:class:`_OnePlus`): one_plus (``f`` an MLP whose output
+            layer starts at zero) or local (``f = W tanh(E[s])``, ``E``'s per-cell
+            rows starting at zero, so a state never visited keeps ``psi = 1``); a
+            table and local only on an env with one-hot observations (DeepSea).
         ties: how an argmax tie is broken: first (the lowest action, ``jnp.argmax``)
             or random (the authors': uniform noise in ``+-1e-5`` added before the
             argmax, ``core/policies.py`` ``_argmax_stochastic``) in acting, in the
@@ -188,10 +193,10 @@ class SUOptions(AgentOptions):
         an env whose episodes can end early or with a warm-up that is not whole
         episodes."""
         env = static.env_id
-        if self.psi == "table" and one_hot_width(static.env) is None:
+        if self.psi in ONE_HOT_PSIS and one_hot_width(static.env) is None:
             raise ValueError(
-                f"psi=table needs an env with one-hot observations (DeepSea); {env} "
-                "has none"
+                f"psi={self.psi} needs an env with one-hot observations (DeepSea); "
+                f"{env} has none"
             )
         if not self.episode_block:
             return
@@ -302,10 +307,48 @@ class _Table(nn.Module):
         return x.reshape((*x.shape[:-1], self.num_actions, self.features))
 
 
+class _OnePlus(nn.Module):
+    """Successor features that start where the table's do: ``psi = 1 + f(obs)``,
+    ``[..., obs] -> [..., A, D]``.
+
+    * ``local=False`` (``psi=one_plus``): ``f`` an MLP (hidden, ReLU, then ``A * D``)
+      whose output layer, kernel and bias, starts at zero, so every pair starts at
+      ``psi = 1``; its layers are shared by every state, so a visit moves ``psi``
+      at the states never visited too.
+    * ``local=True`` (``psi=local``, one-hot envs): ``f = W tanh(E[s])``, ``E [W,
+      hidden]`` one row per cell starting at zero, no biases, ``W`` lecun normal: a
+      state's row gets a gradient only once the state is in a minibatch, so every
+      pair of a state never visited keeps ``psi = 1`` exactly, as in the table,
+      while the visited states share ``W``.
+    """
+
+    hidden: int
+    features: int
+    num_actions: int
+    one_hot_width: int | None
+    local: bool
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        width = self.num_actions * self.features
+        if self.local:
+            shape = (self.one_hot_width, self.hidden)
+            rows = self.param("rows", nn.initializers.zeros_init(), shape)
+            x = jnp.tanh(lookup_rows(rows, obs) if is_index(obs) else obs @ rows)
+            x = nn.Dense(width, use_bias=False, name="out")(x)
+        else:
+            x = nn.relu(input_layer(self.hidden, self.one_hot_width)(obs))
+            zeros = nn.initializers.zeros_init()
+            x = nn.Dense(width, kernel_init=zeros, bias_init=zeros, name="out")(x)
+        x = 1 + x
+        return x.reshape((*x.shape[:-1], self.num_actions, self.features))
+
+
 class SUNetwork(nn.Module):
     """The two networks: ``phi`` (the reward's features, last activation from the
     config) and ``psi`` (the successor features, linear out: an MLP, or with
-    ``psi_kind="table"`` a :class:`_Table` on a one-hot env)."""
+    ``psi_kind="table"`` a :class:`_Table` on a one-hot env, or :class:`_OnePlus`
+    with ``one_plus`` or ``local``)."""
 
     hidden: int
     features: int
@@ -319,6 +362,9 @@ class SUNetwork(nn.Module):
         self.phi_net = _Features(*width, self.activation, self.one_hot_width)
         if self.psi_kind == "table":
             self.psi_net = _Table(self.features, self.num_actions, self.one_hot_width)
+        elif self.psi_kind in ("one_plus", "local"):
+            local = self.psi_kind == "local"
+            self.psi_net = _OnePlus(*width, self.one_hot_width, local)
         else:
             self.psi_net = _Features(*width, None, self.one_hot_width)
 
