@@ -184,6 +184,97 @@ def ablation_table(cells: Mapping[str, dict]) -> list[str]:
     return lines
 
 
+ABLATION_RULE = (
+    "a factor carries deep exploration where, set to su's default, su solves fewer "
+    "than half its seeds at a size where the protocol solves at least half; it slows "
+    "it where, at a size, P(it learns sooner than the protocol) has its 95% CI below "
+    "0.5; it speeds it up where that CI is above 0.5; else it is neutral there"
+)
+
+
+def ablation_reading(cells: Mapping[str, dict]) -> list[str]:
+    """Each ablation row's role by :data:`ABLATION_RULE` at the sizes it ran, and
+    whether the expectation (:data:`authors.EXPECTED_CARRIERS`) held."""
+    roles: dict[str, list[str]] = {}
+    carriers = set()
+    for size in authors.ABLATION_SIZES:
+        base = cells.get(protocol_name(size))
+        if base is None:
+            continue
+        for label, name in comparison_cells(size):
+            cell = cells.get(name)
+            if cell is None:
+                continue
+            factor = label.split(":")[0]
+            tested = by_test(cell)
+            if half_solved(by_test(base)) and not half_solved(tested):
+                role = "carries it"
+                carriers.add(factor)
+            else:
+                low, high = sooner(tested, by_test(base))["ci"]
+                role = "neutral"
+                if high < 0.5:
+                    role = "slows it"
+                elif low > 0.5:
+                    role = "speeds it up"
+            roles.setdefault(factor, []).append(f"{role} at N = {size}")
+    if not roles:
+        return ["- The ablation has not run yet."]
+    parts = [f"{factor} {', '.join(found)}" for factor, found in roles.items()]
+    expected = set(authors.EXPECTED_CARRIERS)
+    pending = sorted(
+        {
+            label.split(":")[0]
+            for size in authors.ABLATION_SIZES
+            for label, name in comparison_cells(size)
+            if name not in cells or protocol_name(size) not in cells
+        }
+    )
+    held = "held" if carriers == expected else "did not hold"
+    if pending and carriers <= expected:
+        held = "is pending"
+    return [
+        f"- **What carries su's deep exploration: "
+        f"{', '.join(sorted(carriers)) or 'no factor'}** "
+        f"({'; '.join(parts)}). Rule: {ABLATION_RULE}.",
+        f"  The expectation stated before the runs, that it depends on "
+        f"{' and '.join(authors.EXPECTED_CARRIERS)}, {held}"
+        + (f" ({', '.join(pending)}: not every size run yet)." if pending else "."),
+    ]
+
+
+def psi_table(cells: Mapping[str, dict]) -> list[str]:
+    """One row per psi: the table (the protocol), the MLP (the ablation's psi row)
+    and each network design; at each of :data:`authors.PSI_SIZES` its seeds solved,
+    its median (the authors' count) and P(it learns sooner than the table)."""
+    sizes = authors.PSI_SIZES
+    head = "| psi |" + "".join(
+        f" N = {size} solved | median | P(sooner than the table) [95% CI] |"
+        for size in sizes
+    )
+    lines = [head, "|---|" + "---|---|---|" * len(sizes)]
+    rows = [("table (the protocol)", lambda size: protocol_name(size))]
+    rows.append(("mlp (su's default)", lambda size: f"N{size}-su-authors-psi"))
+    for design in authors.PSI_DESIGNS:
+        rows.append((design, lambda size, d=design: f"N{size}-su-authors-psi-{d}"))
+    for label, name_at in rows:
+        row = f"| {label} |"
+        for size in sizes:
+            cell, base = cells.get(name_at(size)), cells.get(protocol_name(size))
+            if cell is None:
+                row += " - | | |"
+                continue
+            solved, median = solved_and_median(by_test(cell))
+            if base is None or cell is base:
+                row += f" {solved} | {median} | |"
+                continue
+            got = sooner(by_test(cell), by_test(base))
+            low, high = got["ci"]
+            row += f" {solved} | {median} | {got['poi']:.2f} [{low:.2f}, {high:.2f}] |"
+        lines.append(row)
+    return lines
+
+
 def cost_lines(cells: Mapping[str, dict], ctl: Mapping) -> list[str]:
     """Each protocol cell's wall time and env steps a second summed over its seeds
     (compiling left out), beside bootdqn's cell at the size, and the ratio to the
@@ -294,6 +385,20 @@ def authors_section(root: Path, ctl: Mapping, noisy: Mapping) -> list[str]:
         f"{' and '.join(authors.EXPECTED_CARRIERS)}.",
         "",
         *ablation_table(cells),
+        "",
+        *ablation_reading(cells),
+        "",
+        "### A network psi that keeps what the table gives",
+        "",
+        "Written from the ablation's N = 20 row and before their runs "
+        "(`PSI_DESIGNS` in `experiments/deepsea/authors.py`, with the property of "
+        "the table each keeps and what we expected): psi = 1 + f(obs), `one_plus` "
+        "with f an MLP whose output layer starts at zero (the table's start, psi = 1 "
+        "at every pair), `local` with f = W tanh(E[s]), E's per-cell rows starting "
+        "at zero (the start, and a state never visited keeps psi = 1 exactly). The "
+        "rest is the protocol; `-`: not run (the MLP runs at the ablation's sizes).",
+        "",
+        *psi_table(cells),
         "",
         "### Stochastic DeepSea",
         "",
