@@ -979,9 +979,16 @@ def test_more_seeds_are_the_settings_own(paper_root, tmp_path, capsys):
     ]
 
 
+# Figures whose cells are still being run and committed part by part (a figure's runs
+# go on where they stopped): on the committed results their cells may be to run or
+# partial. Once every cell of one is done, the test below asks for its name to go.
+RUNNING = {"authors"}
+
+
 def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys):
     """``--list`` prints every cell, from the settings alone: in a folder with no
-    results each is to run, and on the committed results each is done."""
+    results each is to run, and on the committed results each is done (a figure of
+    :data:`RUNNING`: at least one is not yet)."""
 
     def columns(line):  # name, state, seeds[, reads]
         return re.split(r"\s{2,}", line.strip())
@@ -995,7 +1002,11 @@ def test_the_lists_are_the_settings_cells_whatever_the_results(tmp_path, capsys)
         assert program.main(["--list", f"root={ROOT / suite_.root}"]) == 0
         done = [columns(line) for line in capsys.readouterr().out.splitlines()]
         assert [row[0] for row in done] == every
-        assert {row[1] for row in done} == {"done"}
+        finished = {row[1] for row in done if row[0].split("/")[0] not in RUNNING}
+        assert finished == {"done"}
+        for figure in RUNNING & set(suite_.figures):
+            states = {row[1] for row in done if row[0].split("/")[0] == figure}
+            assert states != {"done"}, f"{figure} is done: take it out of RUNNING"
     (row,) = [row for row in empty if row[0] == "control/N50-bootdqn"]
     assert row[2:] == ["seeds 0-9 in parts of 5", "reads tuning/N10-bootdqn"]
 

@@ -187,13 +187,18 @@ def cell(name: str, size: int, values: dict) -> Cell:
     )
 
 
+def reading_cells(size: int) -> list[Cell]:
+    """The protocol at ``size`` in each reading but the primary one."""
+    return [
+        cell(f"N{size}-su-authors-{reading}", size, protocol_words(size, reading))
+        for reading in READINGS
+        if reading != PRIMARY
+    ]
+
+
 def protocol_cells() -> list[Cell]:
     out = [cell(f"N{size}-su-authors", size, protocol_words(size)) for size in SIZES]
-    for reading in READINGS:
-        if reading != PRIMARY:
-            name = f"N{READING_SIZE}-su-authors-{reading}"
-            out.append(cell(name, READING_SIZE, protocol_words(READING_SIZE, reading)))
-    return out
+    return out + reading_cells(READING_SIZE)
 
 
 def ablation_cells() -> list[Cell]:
@@ -203,10 +208,7 @@ def ablation_cells() -> list[Cell]:
             name = f"N{size}-su-authors-{factor}"
             out.append(cell(name, size, ablation_words(size, factor)))
         if size != READING_SIZE:
-            for reading in READINGS:
-                if reading != PRIMARY:
-                    name = f"N{size}-su-authors-{reading}"
-                    out.append(cell(name, size, protocol_words(size, reading)))
+            out += reading_cells(size)
     return out
 
 

@@ -18,11 +18,7 @@ named, and nothing is written while any can't.
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-from experiments.command import folder
-from experiments.command.plan import RunPlan
-from experiments.command.records import read_json, write_json
 from experiments.tools import migrate_su_options
 
 SU_ADDED = {"block": None}
@@ -55,31 +51,9 @@ def migrated(config: dict) -> dict | None:
 
 def main(argv: list[str]) -> int:
     """Rewrites every ``config.json`` under the roots in ``argv`` whose runs lack
-    ``solve_tests``; 2 (nothing written) if any cannot be rewritten."""
-    roots = [Path(a) for a in argv] or [Path("results")]
-    rewrites, errors = [], []
-    for root in roots:
-        for path in sorted(root.rglob(folder.CONFIG)):
-            try:
-                new = migrated(read_json(path))
-                if new is None:
-                    continue
-                for run in new["runs"]:
-                    if RunPlan.from_config(run).config() != run:
-                        raise ValueError("it does not parse back to itself")
-            except (KeyError, TypeError, ValueError) as error:
-                errors.append(f"{path}: {error}")
-                continue
-            rewrites.append((path, new))
-    if errors:
-        for line in errors:
-            print(f"error: {line}", file=sys.stderr)
-        print("nothing written", file=sys.stderr)
-        return 2
-    for path, new in rewrites:
-        write_json(path, new)
-        print(f"rewrote {path}")
-    return 0
+    ``solve_tests`` or su's ``block``; 2 (nothing written) if any cannot be
+    rewritten (:func:`experiments.tools.migrate_su_options.rewrite`)."""
+    return migrate_su_options.rewrite(argv, migrated)
 
 
 if __name__ == "__main__":

@@ -43,12 +43,20 @@ def migrated(config: dict, added: dict = ADDED) -> dict | None:
 def main(argv: list[str], added: dict = ADDED) -> int:
     """Rewrites every ``config.json`` under the roots in ``argv`` whose su runs lack
     an option of ``added``; 2 (nothing written) if any cannot be rewritten."""
+    return rewrite(argv, lambda config: migrated(config, added))
+
+
+def rewrite(argv: list[str], migrate) -> int:
+    """Rewrites every ``config.json`` under the roots in ``argv`` (default:
+    results) that ``migrate`` changes (``migrate(config) -> new config | None``),
+    once each of its runs parses strictly back to itself; 2 (nothing written) if any
+    cannot be rewritten, each such folder named."""
     roots = [Path(a) for a in argv] or [Path("results")]
     rewrites, errors = [], []
     for root in roots:
         for path in sorted(root.rglob(folder.CONFIG)):
             try:
-                new = migrated(read_json(path), added)
+                new = migrate(read_json(path))
                 if new is None:
                     continue
                 for run in new["runs"]:
