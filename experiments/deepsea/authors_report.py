@@ -236,7 +236,8 @@ def ablation_reading(cells: Mapping[str, dict]) -> list[str]:
     return [
         f"- **What carries su's deep exploration: "
         f"{', '.join(sorted(carriers)) or 'no factor'}** "
-        f"({'; '.join(parts)}). Rule: {ABLATION_RULE}.",
+        f"({'; '.join(parts)}). Rule, written once the first rows at N = 20 had "
+        f"run and before any at N = 30: {ABLATION_RULE}.",
         f"  The expectation stated before the runs, that it depends on "
         f"{' and '.join(authors.EXPECTED_CARRIERS)}, {held}"
         + (f" ({', '.join(pending)}: not every size run yet)." if pending else "."),
