@@ -35,6 +35,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments.deepsea import settings
+from experiments.deepsea.measures import TESTS_IN_A_ROW
 from experiments.deepsea.settings import CONTROL_MAPPING, common_words
 from experiments.figures.suite import Cell, make_cell
 from ipblr_jax.agents import su
@@ -133,7 +134,6 @@ PSI_SIZES = (20, 30, 50)
 # psi that solves N >= 30 on half its seeds would be what no anchor here shows.
 STOCHASTIC_SIZES = (10, 20)
 TEST_EVERY = 10  # training episodes between two greedy tests
-TESTS_IN_A_ROW = 10
 CHUNK_BLOCKS = TEST_EVERY  # a block is an episode: a chunk, and a test, per 10
 
 
